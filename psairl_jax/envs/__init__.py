@@ -1,0 +1,87 @@
+"""Swarm scenarios as pure JAX environments: `make(name, **overrides) -> (env, params)`.
+
+Overrides are either static fields of the env (n_agents, n_neighbours, max_steps, n_substeps,
+neighbour_method, cell_capacity) or traced physical parameters (any EnvParams field).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from psairl_jax.envs import neighbours as nb
+from psairl_jax.envs.base import SwarmEnv
+from psairl_jax.envs.rendezvous import Rendezvous
+from psairl_jax.envs.swarm import EnvParams, EnvState, order_parameter
+from psairl_jax.envs.vicsek import Vicsek
+
+SCENARIOS = {"rendezvous": Rendezvous, "vicsek": Vicsek}
+DEFAULT_AGENTS = {"rendezvous": 10, "vicsek": 10}
+STATIC_FIELDS = ("n_agents", "n_neighbours", "max_steps", "n_substeps", "neighbour_method", "cell_capacity")
+PARAM_FIELDS = tuple(f.name for f in dataclasses.fields(EnvParams))
+
+__all__ = ["SCENARIOS", "EnvParams", "EnvState", "SwarmEnv", "make", "order_parameter", "param_dict"]
+
+_POSITIVE = ("world_size", "radius", "v_max", "omega_max", "dt")
+_NON_NEGATIVE = ("noise", "action_cost", "init_margin", "init_speed")
+
+
+def _check(name: str, static: dict, params: dict) -> None:
+    """Raise ValueError (one sentence) for a value outside its range."""
+    if static["n_agents"] < 2:
+        raise ValueError(f"n_agents must be at least 2, got {static['n_agents']}")
+    if static["n_neighbours"] < 1:
+        raise ValueError(f"n_neighbours must be at least 1, got {static['n_neighbours']}")
+    for k in ("max_steps", "n_substeps", "cell_capacity"):
+        if static[k] < 1:
+            raise ValueError(f"{k} must be at least 1, got {static[k]}")
+    for k in _POSITIVE:
+        if not (math.isfinite(params[k]) and params[k] > 0):
+            raise ValueError(f"{k} must be a finite number > 0, got {params[k]}")
+    for k in _NON_NEGATIVE:
+        if not (math.isfinite(params[k]) and params[k] >= 0):
+            raise ValueError(f"{k} must be a finite number >= 0, got {params[k]}")
+    if 2 * params["init_margin"] >= params["world_size"]:
+        raise ValueError("init_margin must be less than half the world size")
+
+
+def _default_capacity(n_agents: int, cells: int) -> int:
+    """Cell capacity with head-room for clustering: 6 x the mean occupancy, at least 16."""
+    mean = n_agents / max(cells * cells, 1)
+    return max(16, int(math.ceil(6 * mean)) + 8)
+
+
+def make(name: str, **overrides) -> tuple[SwarmEnv, EnvParams]:
+    """Build a scenario with its default parameters and the given overrides.
+
+    Example: `env, params = make("vicsek", n_agents=20, noise=0.5)`.
+    """
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}")
+    unknown = sorted(set(overrides) - set(STATIC_FIELDS) - set(PARAM_FIELDS))
+    if unknown:
+        valid = ", ".join(STATIC_FIELDS + PARAM_FIELDS)
+        raise ValueError(f"unknown environment setting(s) {', '.join(unknown)}; valid ones are {valid}")
+    cls = SCENARIOS[name]
+    proto = cls(n_agents=DEFAULT_AGENTS[name])
+    params = {k: float(v) for k, v in param_dict(proto.default_params()).items()}
+    params.update({k: float(v) for k, v in overrides.items() if k in PARAM_FIELDS})
+    static = {f: getattr(proto, f) for f in STATIC_FIELDS}
+    static.update({k: v for k, v in overrides.items() if k in STATIC_FIELDS})
+    for k in STATIC_FIELDS:
+        if k != "neighbour_method":
+            static[k] = int(static[k])
+    _check(name, static, params)
+    cells = nb.grid_side(params["world_size"], params["radius"])
+    static["neighbour_method"] = nb.choose_method(
+        overrides.get("neighbour_method", nb.AUTO), static["n_agents"], cells
+    )
+    if "cell_capacity" not in overrides:
+        static["cell_capacity"] = _default_capacity(static["n_agents"], cells)
+    env = cls(grid_cells=cells, **static)
+    return env, EnvParams(**params)
+
+
+def param_dict(params: EnvParams) -> dict:
+    """EnvParams as a plain dict of Python floats (for JSON metadata)."""
+    return {f.name: float(getattr(params, f.name)) for f in dataclasses.fields(EnvParams)}

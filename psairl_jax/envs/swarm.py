@@ -1,0 +1,121 @@
+"""Shared swarm physics: state and parameter pytrees, unicycle kinematics (eq. 10), boundaries.
+
+Axes: N agents. Angles are radians wrapped to [-pi, pi).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+WALLS = "walls"
+TORUS = "torus"
+BOUNDARIES = (WALLS, TORUS)
+
+
+@struct.dataclass
+class EnvState:
+    """Physical state of one swarm.
+
+    pos [N, 2] positions; heading [N] phi; speed [N] last applied v; omega [N] last applied
+    angular velocity; t [] int32 steps since the last reset.
+    """
+
+    pos: jax.Array
+    heading: jax.Array
+    speed: jax.Array
+    omega: jax.Array
+    t: jax.Array
+
+
+@struct.dataclass
+class EnvParams:
+    """Traced physical parameters: every leaf may be batched with vmap.
+
+    world_size: side L of the square world [0, L]^2.
+    radius: observation radius R (Vicsek: the interaction radius).
+    v_max, omega_max: action box [0, v_max] x [-omega_max, omega_max].
+    dt: duration of one environment step (split into the env's static number of sub-steps).
+    noise: Vicsek angular noise eta (uniform in [-eta/2, eta/2]); unused by rendezvous.
+    action_cost: weight of the action penalty in the rendezvous reward.
+    init_margin: start positions are uniform in [margin, L - margin]^2.
+    init_speed: speed an agent has at reset (shown in observations before its first action).
+    """
+
+    world_size: jax.Array | float = 1.0
+    radius: jax.Array | float = 0.3
+    v_max: jax.Array | float = 0.03
+    omega_max: jax.Array | float = jnp.pi
+    dt: jax.Array | float = 1.0
+    noise: jax.Array | float = 0.3
+    action_cost: jax.Array | float = 0.0
+    init_margin: jax.Array | float = 0.0
+    init_speed: jax.Array | float = 0.0
+
+
+def wrap_angle(a: jax.Array) -> jax.Array:
+    """Wrap angles to [-pi, pi)."""
+    return jnp.mod(a + jnp.pi, 2.0 * jnp.pi) - jnp.pi
+
+
+def min_image(d: jax.Array, world_size, boundary: str) -> jax.Array:
+    """Displacements [..., 2] under the boundary's geometry (minimum image on the torus)."""
+    if boundary == TORUS:
+        return d - world_size * jnp.round(d / world_size)
+    return d
+
+
+def clip_action(action: jax.Array, params: EnvParams) -> jax.Array:
+    """Clip actions [N, 2] = (v, omega) to [0, v_max] x [-omega_max, omega_max]."""
+    v = jnp.clip(action[..., 0], 0.0, params.v_max)
+    w = jnp.clip(action[..., 1], -params.omega_max, params.omega_max)
+    return jnp.stack([v, w], axis=-1)
+
+
+def confine(pos: jax.Array, world_size, boundary: str) -> jax.Array:
+    """Apply the boundary to positions [N, 2]: clip to the walls or wrap around the torus."""
+    if boundary == TORUS:
+        return jnp.mod(pos, world_size)
+    return jnp.clip(pos, 0.0, world_size)
+
+
+def integrate(pos, heading, action, params: EnvParams, n_substeps: int, boundary: str):
+    """Unicycle kinematics (eq. 10) with `n_substeps` semi-implicit Euler sub-steps.
+
+    Each sub-step of length h = dt / n_substeps first turns, then moves along the new heading:
+        phi <- phi + omega h;  x <- x + v cos(phi) h;  y <- y + v sin(phi) h
+    so with one sub-step a Vicsek update (new heading, then move) is reproduced exactly.
+    The boundary is applied after every sub-step.
+
+    pos [N, 2], heading [N], action [N, 2] already clipped. Returns (pos [N, 2], heading [N]).
+    """
+    h = params.dt / n_substeps
+    v, w = action[:, 0], action[:, 1]
+
+    def sub(carry, _):
+        p, phi = carry
+        phi = phi + w * h
+        p = p + (v * h)[:, None] * jnp.stack([jnp.cos(phi), jnp.sin(phi)], axis=-1)
+        return (confine(p, params.world_size, boundary), phi), None
+
+    (pos, heading), _ = jax.lax.scan(sub, (pos, heading), None, length=n_substeps)
+    return pos, wrap_angle(heading)
+
+
+def order_parameter(heading: jax.Array) -> jax.Array:
+    """Eq. 13: |mean unit heading| in [0, 1] for headings [N] (constant speeds)."""
+    return jnp.linalg.norm(jnp.mean(jnp.stack([jnp.cos(heading), jnp.sin(heading)], -1), axis=0))
+
+
+def wall_features(pos, heading, world_size) -> jax.Array:
+    """Own wall features [N, 3]: distance to the nearest wall / (L/2), and (cos, sin) of its bearing.
+
+    The bearing is the direction of the nearest wall's outward normal relative to the heading.
+    """
+    gaps = jnp.stack([pos[:, 0], world_size - pos[:, 0], pos[:, 1], world_size - pos[:, 1]], -1)
+    normals = jnp.array([jnp.pi, 0.0, -jnp.pi / 2, jnp.pi / 2])
+    nearest = jnp.argmin(gaps, axis=-1)
+    rel = normals[nearest] - heading
+    dist = jnp.min(gaps, axis=-1) / (0.5 * world_size)
+    return jnp.stack([dist, jnp.cos(rel), jnp.sin(rel)], axis=-1)

@@ -1,0 +1,117 @@
+"""Networks for PS-AIRL: Gaussian policy, value function and the AIRL discriminator.
+
+Modules hold architecture only (layer sizes); data and hyperparameters live elsewhere.
+Axis names: B batch, D observation features, A action dimension.
+
+Parameter sharing is done by the caller: the agent axis is folded into B before a
+network sees it, so one set of parameters serves every agent.
+"""
+
+from collections.abc import Sequence
+
+import distrax
+import flax.linen as nn
+import jax.numpy as jnp
+import numpy as np
+
+_SQRT2 = float(np.sqrt(2.0))
+
+
+def _dense(features: int, scale: float) -> nn.Dense:
+    """Dense layer with orthogonal kernel of gain `scale` and zero bias (PPO-style init)."""
+    return nn.Dense(features, kernel_init=nn.initializers.orthogonal(scale), bias_init=nn.initializers.zeros)
+
+
+class MLP(nn.Module):
+    """tanh MLP with a linear output head.
+
+    `__call__(x [B, D]) -> [B, out_dim]`. An empty `hidden` gives a single linear layer.
+    """
+
+    hidden: Sequence[int]
+    out_dim: int
+    out_scale: float = 1.0
+
+    @nn.compact
+    def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
+        for width in self.hidden:
+            x = nn.tanh(_dense(width, _SQRT2)(x))
+        return _dense(self.out_dim, self.out_scale)(x)
+
+
+class PolicyNet(nn.Module):
+    """Diagonal Gaussian policy with a state-independent learned log standard deviation.
+
+    `__call__(obs [B, D]) -> (mean [B, A], log_std [B, A])`. Actions are not squashed:
+    the environment is responsible for clipping to its action bounds.
+    """
+
+    hidden: Sequence[int] = (64, 64)
+    action_dim: int = 2
+    init_log_std: float = -0.5
+
+    @nn.compact
+    def __call__(self, obs: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+        # Small head gain keeps the initial mean near zero, so early actions are pure exploration noise.
+        mean = MLP(self.hidden, self.action_dim, out_scale=0.01, name="mean")(obs)
+        log_std = self.param("log_std", nn.initializers.constant(self.init_log_std), (self.action_dim,))
+        return mean, jnp.broadcast_to(log_std, mean.shape)
+
+
+class ValueNet(nn.Module):
+    """State-value function. `__call__(obs [B, D]) -> [B]`."""
+
+    hidden: Sequence[int] = (64, 64)
+
+    @nn.compact
+    def __call__(self, obs: jnp.ndarray) -> jnp.ndarray:
+        return MLP(self.hidden, 1, out_scale=1.0, name="v")(obs)[..., 0]
+
+
+class Discriminator(nn.Module):
+    """AIRL discriminator term f(o, a, o') = g(o, a) + gamma * h(o') - h(o)  (paper eq. 2).
+
+    g is the reward estimator, h the potential-shaping term. With the default
+    `g_hidden=()` g is linear in concat(obs, act), as in the paper's appendix B.
+    `__call__` touches both g and h, so `init` through it creates every parameter and
+    `apply(params, obs, act, method=Discriminator.g)` works afterwards.
+    """
+
+    g_hidden: Sequence[int] = ()
+    h_hidden: Sequence[int] = (64, 64)
+
+    def setup(self) -> None:
+        self.g_net = MLP(self.g_hidden, 1, out_scale=1.0)
+        self.h_net = MLP(self.h_hidden, 1, out_scale=1.0)
+
+    def g(self, obs: jnp.ndarray, act: jnp.ndarray) -> jnp.ndarray:
+        """Reward estimator. obs [B, D], act [B, A] -> [B]."""
+        return self.g_net(jnp.concatenate([obs, act], axis=-1))[..., 0]
+
+    def h(self, obs: jnp.ndarray) -> jnp.ndarray:
+        """Shaping potential. obs [B, D] -> [B]."""
+        return self.h_net(obs)[..., 0]
+
+    def __call__(
+        self, obs: jnp.ndarray, act: jnp.ndarray, next_obs: jnp.ndarray, gamma: float | jnp.ndarray
+    ) -> jnp.ndarray:
+        """obs [B, D], act [B, A], next_obs [B, D], gamma scalar (may be traced) -> f [B]."""
+        return self.g(obs, act) + gamma * self.h(next_obs) - self.h(obs)
+
+
+def action_distribution(mean: jnp.ndarray, log_std: jnp.ndarray) -> distrax.MultivariateNormalDiag:
+    """Diagonal Gaussian over actions. mean [B, A], log_std [B, A]."""
+    return distrax.MultivariateNormalDiag(loc=mean, scale_diag=jnp.exp(log_std))
+
+
+def log_prob(mean: jnp.ndarray, log_std: jnp.ndarray, actions: jnp.ndarray) -> jnp.ndarray:
+    """log pi(a|o) summed over action dims. mean, log_std, actions [B, A] -> [B]."""
+    return action_distribution(mean, log_std).log_prob(actions)
+
+
+def entropy(log_std: jnp.ndarray) -> jnp.ndarray:
+    """Differential entropy of the diagonal Gaussian. log_std [B, A] -> [B].
+
+    Closed form sum_a (log_std_a + 0.5 * log(2 pi e)); it does not depend on the mean.
+    """
+    return jnp.sum(log_std + 0.5 * jnp.log(2.0 * jnp.pi * jnp.e), axis=-1)
