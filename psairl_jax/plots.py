@@ -47,7 +47,7 @@ def _pyplot():
 def _array(name: str, x, shape: tuple) -> np.ndarray:
     """x as float array; ``shape`` holds ints (exact) or None (any), e.g. (None, 2)."""
     a = np.asarray(x, dtype=np.float64)
-    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape, strict=True)):
         want = "[" + ", ".join("?" if s is None else str(s) for s in shape) + "]"
         raise ValueError(f"{name} must have shape {want}, got {a.shape}.")
     return a
@@ -167,21 +167,59 @@ def plot_swarm(
         fig, ax = plt.subplots(figsize=(5.2, 5.2))
     arrow = 0.05 * _extent(b)
     ax.scatter(p[:, 0], p[:, 1], s=18, color="tab:blue", zorder=2)
-    ax.quiver(p[:, 0], p[:, 1], arrow * np.cos(h), arrow * np.sin(h), angles="xy",
-              scale_units="xy", scale=1.0, color="tab:blue", width=0.004, zorder=2)
+    ax.quiver(
+        p[:, 0],
+        p[:, 1],
+        arrow * np.cos(h),
+        arrow * np.sin(h),
+        angles="xy",
+        scale_units="xy",
+        scale=1.0,
+        color="tab:blue",
+        width=0.004,
+        zorder=2,
+    )
     handles = []
     if focal is not None:
-        handles.append(ax.scatter(p[focal, 0], p[focal, 1], marker="*", s=420, color="yellow",
-                                  edgecolors="black", linewidths=1.0, zorder=4, label=f"focal agent {focal}"))
+        handles.append(
+            ax.scatter(
+                p[focal, 0],
+                p[focal, 1],
+                marker="*",
+                s=420,
+                color="yellow",
+                edgecolors="black",
+                linewidths=1.0,
+                zorder=4,
+                label=f"focal agent {focal}",
+            )
+        )
+        # the star hides the agent's own arrow: redraw it longer and on top
+        ax.quiver(
+            p[focal, 0],
+            p[focal, 1],
+            1.8 * arrow * np.cos(h[focal]),
+            1.8 * arrow * np.sin(h[focal]),
+            angles="xy",
+            scale_units="xy",
+            scale=1.0,
+            color="black",
+            width=0.006,
+            zorder=5,
+        )
     if mean_heading and n > 0:
         mx, my = np.cos(h).mean(), np.sin(h).mean()
         order = float(np.hypot(mx, my))
         angle = math.atan2(my, mx)
         cx, cy = p.mean(axis=0)
         length = 3.0 * arrow
-        ax.annotate("", xy=(cx + length * math.cos(angle), cy + length * math.sin(angle)), xytext=(cx, cy),
-                    arrowprops=dict(arrowstyle="-|>,head_width=0.45,head_length=0.9", color="red", lw=2.5),
-                    zorder=5)
+        ax.annotate(
+            "",
+            xy=(cx + length * math.cos(angle), cy + length * math.sin(angle)),
+            xytext=(cx, cy),
+            arrowprops=dict(arrowstyle="-|>,head_width=0.45,head_length=0.9", color="red", lw=2.5),
+            zorder=5,
+        )
         handles.append(Line2D([], [], color="red", lw=2.5, label=f"mean heading (order {order:.2f})"))
     ax.set_xlim(b[0], b[1])
     ax.set_ylim(b[2], b[3])
@@ -255,12 +293,30 @@ def animate_swarm(
     trails = LineCollection([], colors="tab:blue", linewidths=0.8, alpha=0.35, zorder=1)
     ax.add_collection(trails)
     dots = ax.scatter(p[0, :, 0], p[0, :, 1], s=16, color="tab:blue", zorder=2)
-    arrows = ax.quiver(p[0, :, 0], p[0, :, 1], arrow * np.cos(h[0]), arrow * np.sin(h[0]), angles="xy",
-                       scale_units="xy", scale=1.0, color="tab:blue", width=0.005, zorder=2)
+    arrows = ax.quiver(
+        p[0, :, 0],
+        p[0, :, 1],
+        arrow * np.cos(h[0]),
+        arrow * np.sin(h[0]),
+        angles="xy",
+        scale_units="xy",
+        scale=1.0,
+        color="tab:blue",
+        width=0.005,
+        zorder=2,
+    )
     star = None
     if focal is not None:
-        star = ax.scatter(p[0, focal, 0], p[0, focal, 1], marker="*", s=360, color="yellow",
-                          edgecolors="black", linewidths=1.0, zorder=4)
+        star = ax.scatter(
+            p[0, focal, 0],
+            p[0, focal, 1],
+            marker="*",
+            s=360,
+            color="yellow",
+            edgecolors="black",
+            linewidths=1.0,
+            zorder=1.5,
+        )  # under the arrows
     label = ax.set_title("")
 
     def draw(k):
@@ -314,8 +370,9 @@ def plot_learning_curves(path, curves, *, xlabel, ylabel, hlines=None, title=Non
         x = _array(f"x of curve {name!r}", xy[0], (None,))
         y = np.asarray(xy[1], dtype=np.float64)
         if y.ndim not in (1, 2) or y.shape[-1] != x.shape[0]:
-            raise ValueError(f"y of curve {name!r} must have shape [{x.shape[0]}] or "
-                             f"[seeds, {x.shape[0]}], got {y.shape}.")
+            raise ValueError(
+                f"y of curve {name!r} must have shape [{x.shape[0]}] or [seeds, {x.shape[0]}], got {y.shape}."
+            )
         data.append((str(name), x, y))
     refs = {}
     for name, v in (hlines or {}).items():
@@ -401,16 +458,33 @@ def plot_reward_map(
     bar = fig.colorbar(mesh, ax=ax_r)
     bar.set_label(label)
     bi, ai = np.unravel_index(np.nanargmax(z), z.shape)
-    ax_r.plot(v[ai], w[bi], marker="X", ms=13, color="gold", mec="black", mew=1.2, ls="none",
-              label=f"argmax (v={v[ai]:.3g}, ω={w[bi]:.3g})")
+    ax_r.plot(
+        v[ai],
+        w[bi],
+        marker="X",
+        ms=13,
+        color="white",
+        mec="black",
+        mew=1.2,
+        ls="none",
+        label=f"argmax (v={v[ai]:.3g}, ω={w[bi]:.3g})",
+    )
     if min(w[0], w[-1]) < 0 < max(w[0], w[-1]):
         ax_r.axhline(0.0, color="black", lw=0.8, ls=":", alpha=0.7)
     ax_r.set_xlabel("linear velocity v")
     ax_r.set_ylabel("angular velocity ω (> 0: anticlockwise)")
     ax_r.set_title(f"(a) {label} of the focal agent's actions")
     ax_r.legend(loc="upper right", fontsize="small", framealpha=0.85)
-    plot_swarm(None, p, heading, bounds, focal=focal, mean_heading=True, ax=ax_s,
-               title="(b) swarm, focal agent starred")
+    plot_swarm(
+        None,
+        p,
+        heading,
+        bounds,
+        focal=focal,
+        mean_heading=True,
+        ax=ax_s,
+        title="(b) swarm, focal agent starred",
+    )
     _finish(fig, None, title)
     return _save(fig, path, plt)
 
@@ -441,8 +515,17 @@ def plot_score_vs(path, x, series, *, xlabel, ylabel, title=None):
     markers = "osD^vP*X"
     for i, (name, mean, std) in enumerate(data):
         colour = f"C{i % 10}"
-        ax.errorbar(xs, mean, yerr=std, color=colour, marker=markers[i % len(markers)], ms=5, lw=1.6,
-                    capsize=4, label=name)
+        ax.errorbar(
+            xs,
+            mean,
+            yerr=std,
+            color=colour,
+            marker=markers[i % len(markers)],
+            ms=5,
+            lw=1.6,
+            capsize=4,
+            label=name,
+        )
         if std is not None:
             ax.fill_between(xs, mean - std, mean + std, color=colour, alpha=0.12, lw=0)
     if xs.size <= 12 and np.allclose(xs, np.round(xs)):
@@ -472,7 +555,9 @@ def plot_trajectories_side_by_side(path, real, simulated, bounds, *, title=None)
         panels.append((str(name), _array(f"simulated[{name!r}]", xy, (None, None, 2))))
     for name, xy in panels:
         if xy.shape[0] < 1 or xy.shape[1] < 1:
-            raise ValueError(f"{name} trajectories must hold at least one step and one agent, got {xy.shape}.")
+            raise ValueError(
+                f"{name} trajectories must hold at least one step and one agent, got {xy.shape}."
+            )
     b = _bounds(bounds)
     _need_path(path)
     plt = _pyplot()
@@ -480,13 +565,19 @@ def plot_trajectories_side_by_side(path, real, simulated, bounds, *, title=None)
     k = len(panels)
     fig, axes = plt.subplots(1, k, figsize=(4.2 * k, 4.4), squeeze=False)
     cmap = plt.get_cmap("tab20")
-    for ax, (name, xy) in zip(axes[0], panels):
+    for ax, (name, xy) in zip(axes[0], panels, strict=True):
         lines = _break_jumps(xy, b)
         for i in range(xy.shape[1]):
             colour = cmap(i % 20)
             ax.plot(lines[:, i, 0], lines[:, i, 1], color=colour, lw=0.9, alpha=0.8)
-        ax.scatter(xy[0, :, 0], xy[0, :, 1], s=22, facecolors="none",
-                   edgecolors=[cmap(i % 20) for i in range(xy.shape[1])], zorder=3)
+        ax.scatter(
+            xy[0, :, 0],
+            xy[0, :, 1],
+            s=22,
+            facecolors="none",
+            edgecolors=[cmap(i % 20) for i in range(xy.shape[1])],
+            zorder=3,
+        )
         ax.scatter(xy[-1, :, 0], xy[-1, :, 1], s=14, c=[cmap(i % 20) for i in range(xy.shape[1])], zorder=3)
         ax.set_xlim(b[0], b[1])
         ax.set_ylim(b[2], b[3])
@@ -494,6 +585,17 @@ def plot_trajectories_side_by_side(path, real, simulated, bounds, *, title=None)
         ax.set_title(f"{name} (T={xy.shape[0]}, N={xy.shape[1]})")
         ax.set_xlabel("x")
     axes[0, 0].set_ylabel("y")
+    from matplotlib.lines import Line2D
+
+    axes[0, 0].legend(
+        handles=[
+            Line2D([], [], marker="o", mfc="none", mec="gray", ls="none", label="start"),
+            Line2D([], [], marker="o", color="gray", ms=4, ls="none", label="end"),
+        ],
+        loc="lower right",
+        fontsize="x-small",
+        framealpha=0.8,
+    )
     _finish(fig, None, title)
     return _save(fig, path, plt)
 
@@ -527,10 +629,10 @@ def plot_histograms(path, data, *, title=None, bins=40):
 
     colours = {m: f"C{i % 10}" for i, m in enumerate(methods)}
     k = len(panels)
-    ncols = min(3, k)
+    ncols = 2 if k == 4 else min(3, k)
     nrows = math.ceil(k / ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.6 * nrows), squeeze=False)
-    for ax, (stat, samples) in zip(axes.flat, panels):
+    for ax, (stat, samples) in zip(axes.flat, panels, strict=False):
         pooled = np.concatenate([s for s in samples.values()] + [np.zeros(0)])
         if pooled.size:
             lo, hi = float(pooled.min()), float(pooled.max())
@@ -543,8 +645,15 @@ def plot_histograms(path, data, *, title=None, bins=40):
                 ax.plot([], [], color=colour, label=f"{method} (no data)")
                 continue
             ax.hist(s, bins=edges, density=True, histtype="stepfilled", color=colour, alpha=0.18)
-            ax.hist(s, bins=edges, density=True, histtype="step", color=colour, lw=1.6,
-                    label=f"{method} (n={s.size})")
+            ax.hist(
+                s,
+                bins=edges,
+                density=True,
+                histtype="step",
+                color=colour,
+                lw=1.6,
+                label=f"{method} (n={s.size})",
+            )
         ax.set_xlabel(stat.replace("_", " "))
         ax.set_ylabel("density")
         ax.grid(alpha=0.3)
@@ -552,6 +661,4 @@ def plot_histograms(path, data, *, title=None, bins=40):
     for ax in list(axes.flat)[k:]:
         ax.set_visible(False)
     _finish(fig, None, title)
-    if title:
-        fig.tight_layout()
     return _save(fig, path, plt)

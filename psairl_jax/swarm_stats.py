@@ -232,9 +232,7 @@ def compare(
         if missing:
             raise ValueError(f"method {method!r} lacks the statistics {missing}.")
 
-    distances = {
-        method: {s: wasserstein_1d(per[s], real[s]) for s in stats} for method, per in sims.items()
-    }
+    distances = {method: {s: wasserstein_1d(per[s], real[s]) for s in stats} for method, per in sims.items()}
     base = distances[baseline]
     normalised: dict[str, dict[str, float]] = {}
     for method, dist in distances.items():

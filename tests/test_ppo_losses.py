@@ -135,7 +135,7 @@ def test_ppo_loss_with_real_networks_is_finite_and_jit_agrees_with_eager():
     B, D, A = 32, 4, 2
     keys = jax.random.split(jax.random.key(0), 6)
     obs = jax.random.normal(keys[0], (B, D))
-    pnet, vnet = PolicyNet(hidden=(16, 16), action_dim=A), ValueNet(hidden=(16, 16))
+    pnet, vnet = PolicyNet(hidden=(8,), action_dim=A), ValueNet(hidden=(8,))
     params = {"policy": pnet.init(keys[1], obs), "value": vnet.init(keys[2], obs)}
     mean, log_std = pnet.apply(params["policy"], obs)
     actions = mean + jnp.exp(log_std) * jax.random.normal(keys[3], (B, A))

@@ -1,0 +1,438 @@
+"""Expert demonstrations: an immutable container and validated ``.npz`` I/O.
+
+Axes: M episodes, T time steps, N agents, D observation features.
+
+File format (version 1): an ``.npz`` archive (compressed or not) holding
+
+- ``obs`` [M,T,N,D] float32, ``actions`` [M,T,N,2] float32 (v, omega),
+  ``next_obs`` [M,T,N,D] float32, ``states`` [M,T,N,4] float32 (x, y, phi, v),
+  ``truncated`` [M,T] bool;
+- ``meta``: a 0-d unicode array holding a JSON object (see ``META_FIELDS``), so the
+  file loads with ``allow_pickle=False``.
+
+At a time-limit truncation (``truncated[m, t]``), ``next_obs[m, t]`` is the last
+observation of the episode before the reset, not the first one of the next episode.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import numbers
+import os
+import tempfile
+import zipfile
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+import psairl_jax
+
+FORMAT_VERSION = 1
+
+ARRAY_NAMES = ("obs", "actions", "next_obs", "states", "truncated")
+
+
+class DemosError(ValueError):
+    """A demonstrations file or container is invalid; the message is one sentence for people."""
+
+
+def _is_int(x: Any) -> bool:
+    return isinstance(x, numbers.Integral) and not isinstance(x, bool | np.bool_)
+
+
+def _is_real(x: Any) -> bool:
+    # Integers are finite by definition (and math.isfinite overflows on huge ones).
+    return _is_int(x) or (
+        isinstance(x, numbers.Real) and not isinstance(x, bool | np.bool_) and math.isfinite(x)
+    )
+
+
+def _is_str(x: Any) -> bool:
+    return isinstance(x, str)
+
+
+def _is_env_params(x: Any) -> bool:
+    # Booleans are allowed here: env params may carry flags (e.g. a torus boundary).
+    return isinstance(x, dict) and all(
+        isinstance(k, str) and (isinstance(v, bool) or _is_real(v)) for k, v in x.items()
+    )
+
+
+# Required meta fields: name -> (check, description used in error messages).
+META_FIELDS: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "format_version": (_is_int, "an integer"),
+    "scenario": (_is_str, "a string"),
+    "n_agents": (_is_int, "an integer"),
+    "n_neighbours": (_is_int, "an integer"),
+    "obs_size": (_is_int, "an integer"),
+    "env_params": (_is_env_params, "an object of finite numbers"),
+    "seed": (_is_int, "an integer"),
+    "expert_score": (lambda x: x is None or _is_real(x), "a finite number or null"),
+    "package_version": (_is_str, "a string"),
+    "source": (_is_str, "a string"),
+}
+
+
+def _check_arrays(arrays: dict[str, np.ndarray]) -> None:
+    """Raise DemosError (bare phrase, no file name) unless the five arrays are consistent.
+
+    Expects numpy arrays: obs/next_obs [M,T,N,D], actions [M,T,N,2], states [M,T,N,4] of
+    dtype float32 and truncated [M,T] bool, with M, T, N, D >= 1 and only finite values.
+    """
+    ndims = {"obs": 4, "actions": 4, "next_obs": 4, "states": 4, "truncated": 2}
+    for name, ndim in ndims.items():
+        if arrays[name].ndim != ndim:
+            raise DemosError(f"'{name}' has {arrays[name].ndim} dimensions but must have {ndim}")
+    for name in ("obs", "actions", "next_obs", "states"):
+        if arrays[name].dtype != np.float32:
+            raise DemosError(f"'{name}' has dtype {arrays[name].dtype} but must be float32")
+    if arrays["truncated"].dtype != np.bool_:
+        raise DemosError(f"'truncated' has dtype {arrays['truncated'].dtype} but must be bool")
+
+    obs_shape = arrays["obs"].shape
+    if min(obs_shape) < 1:
+        raise DemosError(f"'obs' has shape {obs_shape} with an empty axis")
+    m, t, n, _ = obs_shape
+    expected = {
+        "next_obs": obs_shape,
+        "actions": (m, t, n, 2),
+        "states": (m, t, n, 4),
+        "truncated": (m, t),
+    }
+    for name, shape in expected.items():
+        if arrays[name].shape != shape:
+            raise DemosError(
+                f"'{name}' has shape {arrays[name].shape}, inconsistent with 'obs' shape {obs_shape} "
+                f"(expected {shape})"
+            )
+    for name in ("obs", "actions", "next_obs", "states"):
+        if not np.isfinite(arrays[name]).all():
+            raise DemosError(f"'{name}' contains NaN or infinite values")
+
+
+def _check_version(meta: Any) -> None:
+    """Raise DemosError (bare phrase) if meta declares a format version other than ours."""
+    version = meta.get("format_version") if isinstance(meta, dict) else None
+    if _is_int(version) and version != FORMAT_VERSION:
+        raise DemosError(
+            f"format version is {version} but this version of psairl_jax reads version {FORMAT_VERSION}"
+        )
+
+
+def _check_meta(meta: Any, obs_shape: tuple[int, ...]) -> None:
+    """Raise DemosError (bare phrase) unless meta has every field, right types and matches obs [M,T,N,D]."""
+    if not isinstance(meta, dict):
+        raise DemosError(f"meta must be a JSON object, not {type(meta).__name__}")
+    _check_version(meta)
+    missing = [k for k in META_FIELDS if k not in meta]
+    if missing:
+        raise DemosError("meta is missing the fields " + ", ".join(f"'{k}'" for k in missing))
+    for key, (check, description) in META_FIELDS.items():
+        if not check(meta[key]):
+            raise DemosError(f"meta field '{key}' must be {description}, not {meta[key]!r}")
+    _, _, n, d = obs_shape
+    if meta["n_agents"] != n:
+        raise DemosError(f"meta says n_agents={meta['n_agents']} but the arrays hold {n} agents")
+    if meta["obs_size"] != d:
+        raise DemosError(f"meta says obs_size={meta['obs_size']} but the observations have {d} features")
+
+
+@dataclasses.dataclass(frozen=True, eq=False, repr=False)
+class Demonstrations:
+    """Expert transitions of a swarm, validated on construction.
+
+    Attributes:
+      obs: [M,T,N,D] float32 observations.
+      actions: [M,T,N,2] float32 actions (v, omega).
+      next_obs: [M,T,N,D] float32 next observations; at a truncation, the episode's final observation.
+      states: [M,T,N,4] float32 physical states (x, y, phi, v) at the time of ``obs``.
+      truncated: [M,T] bool, True where the episode was cut by its time limit after that step.
+      meta: provenance and shape information; see ``META_FIELDS`` and ``make_meta``.
+
+    Equality compares every array bitwise (dtype, shape and bytes) and meta with ``==``.
+    """
+
+    obs: np.ndarray
+    actions: np.ndarray
+    next_obs: np.ndarray
+    states: np.ndarray
+    truncated: np.ndarray
+    meta: dict
+
+    def __post_init__(self):
+        # Accept jax or numpy arrays; store numpy so the container is host data.
+        for name in ARRAY_NAMES:
+            object.__setattr__(self, name, np.asarray(getattr(self, name)))
+        object.__setattr__(self, "meta", dict(self.meta) if isinstance(self.meta, dict) else self.meta)
+        try:
+            validate(self)
+        except DemosError as e:
+            raise DemosError(f"Invalid demonstrations: {e}.") from None
+
+    @property
+    def n_episodes(self) -> int:
+        return self.obs.shape[0]
+
+    @property
+    def n_steps(self) -> int:
+        return self.obs.shape[1]
+
+    @property
+    def n_agents(self) -> int:
+        return self.obs.shape[2]
+
+    @property
+    def obs_size(self) -> int:
+        return self.obs.shape[3]
+
+    def flat(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """All agents' transitions as one batch (parameter sharing folds N into the batch).
+
+        Returns:
+          obs [M*T*N, D], actions [M*T*N, 2], next_obs [M*T*N, D] (numpy).
+        """
+        d = self.obs_size
+        return self.obs.reshape(-1, d), self.actions.reshape(-1, 2), self.next_obs.reshape(-1, d)
+
+    def subset(self, n_episodes: int) -> Demonstrations:
+        """The first ``n_episodes`` episodes (views, not copies); meta is unchanged."""
+        if not _is_int(n_episodes) or not 1 <= n_episodes <= self.n_episodes:
+            raise DemosError(
+                f"Cannot take {n_episodes!r} demonstration episodes: there are {self.n_episodes} "
+                f"(choose 1 to {self.n_episodes})."
+            )
+        return dataclasses.replace(self, **{name: getattr(self, name)[:n_episodes] for name in ARRAY_NAMES})
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Demonstrations):
+            return NotImplemented
+        return self.meta == other.meta and all(
+            _bitwise_equal(getattr(self, name), getattr(other, name)) for name in ARRAY_NAMES
+        )
+
+    __hash__ = None  # arrays are mutable, so instances are not hashable
+
+    def __repr__(self) -> str:
+        return (
+            f"Demonstrations(M={self.n_episodes}, T={self.n_steps}, N={self.n_agents}, D={self.obs_size}, "
+            f"scenario={self.meta.get('scenario')!r}, source={self.meta.get('source')!r})"
+        )
+
+
+def _bitwise_equal(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def validate(demos: Demonstrations) -> None:
+    """Raise DemosError (a bare phrase without file name) unless ``demos`` is consistent."""
+    arrays = {name: getattr(demos, name) for name in ARRAY_NAMES}
+    _check_arrays(arrays)
+    _check_meta(demos.meta, arrays["obs"].shape)
+
+
+def _json_number(name: str, value: Any) -> bool | int | float:
+    # Works for Python, numpy and 0-d jax scalars alike.
+    arr = np.asarray(value)
+    if arr.ndim != 0 or arr.dtype.kind not in "biuf":
+        raise DemosError(f"env_params['{name}'] must be a scalar number, not {value!r}.")
+    return arr.item()
+
+
+def make_meta(
+    scenario: str,
+    n_agents: int,
+    n_neighbours: int,
+    obs_size: int,
+    env_params: dict,
+    seed: int,
+    expert_score: float | None,
+    source: str,
+) -> dict:
+    """Meta dict for ``Demonstrations``, with format and package versions filled in.
+
+    Numbers are converted to plain Python types (numpy or jax scalars accepted) so the
+    dict is JSON-serialisable and round-trips through a file unchanged.
+    """
+    return {
+        "format_version": FORMAT_VERSION,
+        "scenario": str(scenario),
+        "n_agents": int(n_agents),
+        "n_neighbours": int(n_neighbours),
+        "obs_size": int(obs_size),
+        "env_params": {str(k): _json_number(str(k), v) for k, v in env_params.items()},
+        "seed": int(seed),
+        "expert_score": None if expert_score is None else float(expert_score),
+        "package_version": psairl_jax.__version__,
+        "source": str(source),
+    }
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
+def save_demos(path: str | os.PathLike, demos: Demonstrations) -> None:
+    """Validate ``demos`` and write it atomically to ``path`` (an uncompressed .npz; no suffix is added).
+
+    The archive is written to a temporary file in the same directory, flushed to disk and
+    then moved over ``path`` with ``os.replace``, so readers never see a partial file.
+    """
+    name = os.fspath(path)
+    if not isinstance(demos, Demonstrations):
+        raise DemosError(f"Cannot save {type(demos).__name__} to {name}: expected Demonstrations.")
+    try:
+        validate(demos)  # arrays are mutable, so check again what is actually written
+        meta_text = json.dumps(demos.meta, allow_nan=False, default=_json_default, sort_keys=True)
+    except DemosError as e:
+        raise DemosError(f"Refusing to write invalid demonstrations to {name}: {e}.") from None
+    except (TypeError, ValueError) as e:
+        raise DemosError(f"Refusing to write {name}: meta is not JSON-serialisable ({e}).") from None
+
+    directory = os.path.dirname(os.path.abspath(name))
+    if not os.path.isdir(directory):
+        raise DemosError(f"Cannot write demonstrations file {name}: directory {directory} does not exist.")
+    if os.path.isdir(name):
+        raise DemosError(f"Cannot write demonstrations file {name}: it is a directory.")
+    tmp = None
+    try:
+        fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{os.path.basename(name)}.", suffix=".tmp")
+        with os.fdopen(fd, "wb") as f:
+            arrays = {n: getattr(demos, n) for n in ARRAY_NAMES}
+            np.savez(f, **arrays, meta=np.array(meta_text))
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; demonstrations are meant to be shared
+        os.replace(tmp, name)
+        tmp = None
+    except OSError as e:
+        raise DemosError(f"Could not write demonstrations file {name}: {e.strerror or e}.") from None
+    finally:
+        if tmp is not None and os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _read_member(zf: zipfile.ZipFile, member: str, key: str) -> np.ndarray:
+    """Read one .npy member, refusing object arrays and checking the member's CRC."""
+    # The header is read first so that nothing is unpickled or allocated on a header's word alone.
+    with zf.open(member) as fp:
+        version = np.lib.format.read_magic(fp)
+        if version == (1, 0):
+            shape, _, dtype = np.lib.format.read_array_header_1_0(fp)
+        elif version == (2, 0):
+            shape, _, dtype = np.lib.format.read_array_header_2_0(fp)
+        else:
+            raise DemosError(f"'{key}' uses unsupported .npy format version {version[0]}.{version[1]}")
+        if dtype.hasobject:
+            raise DemosError(f"'{key}' is a pickled object array, which is never loaded for safety")
+        if math.prod(shape) * dtype.itemsize > zf.getinfo(member).file_size:
+            raise DemosError(f"'{key}' declares shape {shape} but holds fewer bytes than that needs")
+    with zf.open(member) as fp:
+        array = np.lib.format.read_array(fp, allow_pickle=False)
+        # A corrupt header can make numpy stop early; reading to the end makes zipfile check the CRC.
+        if fp.read(1):
+            raise DemosError(f"'{key}' holds more data than its header declares")
+    return array
+
+
+def _read_npz(f) -> tuple[dict[str, np.ndarray], str | None]:
+    """From an open binary file: the arrays of ``ARRAY_NAMES`` present and the meta text (None if absent)."""
+    if f.read(4) not in (b"PK\x03\x04", b"PK\x05\x06"):
+        raise DemosError("it is not an .npz archive")
+    f.seek(0)
+    with zipfile.ZipFile(f) as zf:
+        members = {m[: -len(".npy")]: m for m in zf.namelist() if m.endswith(".npy")}
+        arrays = {k: _read_member(zf, members[k], k) for k in ARRAY_NAMES if k in members}
+        meta = _read_member(zf, members["meta"], "meta") if "meta" in members else None
+    if meta is None:
+        return arrays, None
+    if meta.ndim != 0 or meta.dtype.kind != "U":
+        raise DemosError(
+            f"'meta' must be a 0-d unicode string, not a {meta.dtype} array of shape {meta.shape}"
+        )
+    return arrays, str(meta[()])
+
+
+def _reject_constant(token: str) -> None:
+    raise ValueError(f"{token} is not allowed")
+
+
+def load_demos(
+    path: str | os.PathLike,
+    *,
+    scenario: str | None = None,
+    n_agents: int | None = None,
+    n_neighbours: int | None = None,
+    obs_size: int | None = None,
+) -> Demonstrations:
+    """Load and validate demonstrations written by ``save_demos`` (or any tool following the format).
+
+    Floating arrays of another precision are converted to float32. When ``scenario``,
+    ``n_agents``, ``n_neighbours`` or ``obs_size`` is given, the file must match it.
+
+    Raises:
+      DemosError: with one sentence naming the file and the problem, for any bad file.
+    """
+    name = os.fspath(path)
+    if not os.path.exists(name):
+        raise DemosError(f"Demonstrations file {name} does not exist.")
+    if os.path.isdir(name):
+        raise DemosError(f"Demonstrations file {name} is a directory, not an .npz file.")
+    try:
+        # Opened apart from the parsing below so that only failures of open() read as I/O errors.
+        f = open(name, "rb")
+    except OSError as e:
+        raise DemosError(f"Demonstrations file {name} could not be read: {e.strerror or e}.") from None
+    try:
+        with f:
+            arrays, meta_text = _read_npz(f)
+    except DemosError as e:
+        raise DemosError(f"Demonstrations file {name} is unusable: {e}.") from None
+    except Exception as e:
+        # zipfile, zlib and numpy raise many exception types for corrupt or truncated bytes.
+        detail = " ".join(str(e).split())  # one line, whatever the library put in its message
+        raise DemosError(
+            f"Demonstrations file {name} is corrupt or truncated ({type(e).__name__}: {detail})."
+        ) from None
+
+    def invalid(problem: str) -> DemosError:
+        return DemosError(f"Demonstrations file {name} is invalid: {problem}.")
+
+    meta = None
+    if meta_text is not None:
+        try:
+            meta = json.loads(meta_text, parse_constant=_reject_constant)
+        except (ValueError, RecursionError) as e:
+            raise invalid(f"meta is not valid JSON ({e})") from None
+        try:
+            _check_version(meta)  # the version decides how the rest is read, so it comes first
+        except DemosError as e:
+            raise invalid(str(e)) from None
+    missing = [k for k in ARRAY_NAMES if k not in arrays] + (["meta"] if meta_text is None else [])
+    if missing:
+        raise invalid("missing " + ", ".join(f"'{k}'" for k in missing))
+
+    for key in ("obs", "actions", "next_obs", "states"):
+        if arrays[key].dtype.kind != "f":
+            raise invalid(f"'{key}' has dtype {arrays[key].dtype} but must be floating point")
+        arrays[key] = arrays[key].astype(np.float32, copy=False)
+    try:
+        _check_arrays(arrays)
+        _check_meta(meta, arrays["obs"].shape)
+    except DemosError as e:
+        raise invalid(str(e)) from None
+
+    expected = {
+        "scenario": scenario,
+        "n_agents": n_agents,
+        "n_neighbours": n_neighbours,
+        "obs_size": obs_size,
+    }
+    for key, want in expected.items():
+        if want is not None and meta[key] != want:
+            raise DemosError(f"Demonstrations file {name} has {key}={meta[key]!r} but {want!r} is expected.")
+    return Demonstrations(**arrays, meta=meta)

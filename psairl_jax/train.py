@@ -1,0 +1,445 @@
+"""PS-PPO and PS-AIRL as one pure, jittable training program (Algorithms 1 and 2).
+
+One iteration = rollout (scan over T, vmap over E envs, the agent axis folded into the batch so
+one shared network sees [E*N, D]) -> [PS-AIRL: discriminator update, reward relabelling
+r = f(o, a, o') - log pi(a|o)] -> truncation-aware GAE -> PPO epochs x minibatches.
+The whole training is a `lax.scan` of that iteration: `jax.jit(train)` compiles once, and
+`jax.vmap(train)` over keys and/or `HParams` trains many seeds / settings in one program.
+
+Static configuration (shapes, loop counts) lives in `TrainConfig`; everything a sweep may vary
+without recompiling lives in the `HParams` pytree.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from psairl_jax import airl, networks, normalizer, ppo
+from psairl_jax.envs import make
+from psairl_jax.rollout import from_env_action, to_env_action
+
+ALGOS = ("ppo", "airl")
+
+
+@struct.dataclass
+class HParams:
+    """Traced hyperparameters (every leaf may carry a leading sweep axis).
+
+    ent_coef defaults to 0: in PS-AIRL the reward f - log pi already contains the entropy term.
+    vf_clip <= 0 disables value clipping. reward_scale multiplies the reward PPO sees.
+    """
+
+    lr: Any = 3e-4
+    clip_eps: Any = 0.2
+    ent_coef: Any = 0.0
+    vf_coef: Any = 0.5
+    vf_clip: Any = 0.0
+    gamma: Any = 0.99
+    lam: Any = 0.95
+    max_grad_norm: Any = 0.5
+    disc_lr: Any = 3e-4
+    grad_penalty: Any = 0.0
+    reward_scale: Any = 1.0
+
+
+HPARAM_FIELDS = tuple(f.name for f in dataclasses.fields(HParams))
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Static training configuration. Batch per iteration: n_steps x n_envs x n_agents transitions."""
+
+    scenario: str = "rendezvous"
+    n_agents: int = 10
+    n_neighbours: int = 10
+    env_overrides: tuple = ()  # ((name, value), ...) passed to envs.make
+    algo: str = "ppo"
+    n_envs: int = 8
+    n_steps: int = 128
+    n_iterations: int = 100
+    n_epochs: int = 4
+    n_minibatches: int = 4
+    hidden: tuple = (64, 64)
+    init_log_std: float = -0.5
+    normalize_obs: bool = True
+    disc_steps: int = 4
+    disc_batch: int = 2048
+    g_hidden: tuple = ()
+    h_hidden: tuple = (64, 64)
+    normalize_reward: bool = True
+    hparams: HParams = dataclasses.field(default_factory=HParams)
+
+    @property
+    def batch_size(self) -> int:
+        return self.n_steps * self.n_envs * self.n_agents
+
+    @property
+    def agent_steps_per_iteration(self) -> int:
+        return self.batch_size
+
+    def to_dict(self) -> dict:
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "hparams"}
+        d["env_overrides"] = dict(self.env_overrides)
+        for k in ("hidden", "g_hidden", "h_hidden"):
+            d[k] = list(d[k])
+        d["hparams"] = {k: float(getattr(self.hparams, k)) for k in HPARAM_FIELDS}
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TrainConfig:
+        d = dict(d)
+        hp = HParams(**{k: float(v) for k, v in d.pop("hparams", {}).items()})
+        d["env_overrides"] = tuple(sorted(dict(d.get("env_overrides", {})).items()))
+        for k in ("hidden", "g_hidden", "h_hidden"):
+            if k in d:
+                d[k] = tuple(int(x) for x in d[k])
+        return cls(hparams=hp, **d)
+
+    def validate(self) -> None:
+        """Raise ValueError (one sentence) for a setting out of range."""
+        if self.algo not in ALGOS:
+            raise ValueError(f"unknown algorithm {self.algo!r}; choose one of {', '.join(ALGOS)}")
+        for k in ("n_envs", "n_steps", "n_iterations", "n_epochs", "n_minibatches", "disc_steps", "disc_batch"):
+            if getattr(self, k) < 1:
+                raise ValueError(f"{k} must be at least 1, got {getattr(self, k)}")
+        if self.batch_size % self.n_minibatches:
+            raise ValueError(
+                f"the batch of {self.batch_size} transitions does not split into {self.n_minibatches} minibatches"
+            )
+        if any(w < 1 for w in self.hidden + self.g_hidden + self.h_hidden):
+            raise ValueError("layer widths must be positive")
+        check_hparams(self.hparams)
+
+
+def check_hparams(hp: HParams) -> None:
+    """Range checks on concrete hyperparameters (skips traced / batched values)."""
+    import numpy as np
+
+    rules = {
+        "lr": (0, 1, False),
+        "disc_lr": (0, 1, False),
+        "clip_eps": (0, 1, False),
+        "gamma": (0, 1, True),
+        "lam": (0, 1, True),
+        "max_grad_norm": (0, None, False),
+    }
+    for k in HPARAM_FIELDS:
+        v = np.asarray(getattr(hp, k), dtype=float)
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"hyperparameter {k} must be finite, got {v}")
+        lo, hi, hi_inclusive = rules.get(k, (None, None, True))
+        if lo is not None and np.any(v <= lo):
+            raise ValueError(f"hyperparameter {k} must be > {lo}, got {v}")
+        if hi is not None and (np.any(v > hi) if hi_inclusive else np.any(v >= hi)):
+            raise ValueError(f"hyperparameter {k} must be {'<=' if hi_inclusive else '<'} {hi}, got {v}")
+        if k in ("ent_coef", "vf_coef", "grad_penalty", "reward_scale") and np.any(v < 0):
+            raise ValueError(f"hyperparameter {k} must be >= 0, got {v}")
+
+
+class Expert(NamedTuple):
+    """Expert transitions for the discriminator, agent axis folded in: obs [M, D],
+    actions [M, 2] normalised and clipped to [-1, 1], next_obs [M, D]."""
+
+    obs: jax.Array
+    actions: jax.Array
+    next_obs: jax.Array
+
+
+class Transition(NamedTuple):
+    """One rollout step for E envs x N agents (leading axes [E, N])."""
+
+    obs: jax.Array
+    u: jax.Array  # sampled normalised action (unclipped) [E, N, 2]
+    mean: jax.Array
+    log_prob: jax.Array
+    value: jax.Array
+    reward: jax.Array  # true environment reward [E, N]
+    truncated: jax.Array  # [E]
+    next_obs: jax.Array  # true next observation (final one at a time limit)
+
+
+@struct.dataclass
+class RunnerState:
+    params: dict  # {"policy": ..., "value": ...}
+    opt_state: Any
+    disc_params: Any
+    disc_opt_state: Any
+    norm: Any
+    env_state: Any
+    obs: jax.Array  # [E, N, D]
+    key: jax.Array
+    iteration: jax.Array
+    ep_return: jax.Array  # [E] running per-agent true return of the current episode
+    last_return: jax.Array  # [E] return of the last finished episode
+    episodes: jax.Array  # [] finished episodes so far (per env)
+
+
+def expert_from_demos(demos, env_params) -> Expert:
+    """Fold a Demonstrations object ([M, T, N, ...]) into discriminator inputs."""
+    obs, actions, next_obs = demos.flat()
+    u = jnp.clip(from_env_action(jnp.asarray(actions), env_params), -1.0, 1.0)
+    return Expert(jnp.asarray(obs), u, jnp.asarray(next_obs))
+
+
+def _optimizer(lr, max_grad_norm):
+    return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(lr, eps=1e-5))
+
+
+def _all_finite(tree) -> jax.Array:
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
+
+
+class Trainer:
+    """Builds the pure functions of one training configuration.
+
+    `init(key, hp, expert) -> RunnerState`, `iteration(runner, hp, expert) -> (runner, metrics)`,
+    `run(runner, hp, expert, length) -> (runner, metrics [length])` and
+    `train(key, hp, expert) -> (runner, metrics [n_iterations])` are all pure and jittable.
+    """
+
+    def __init__(self, config: TrainConfig):
+        config.validate()
+        self.config = config
+        self.env, self.env_params = make(
+            config.scenario, n_agents=config.n_agents, n_neighbours=config.n_neighbours, **dict(config.env_overrides)
+        )
+        self.policy = networks.PolicyNet(config.hidden, 2, config.init_log_std)
+        self.value = networks.ValueNet(config.hidden)
+        self.disc = networks.Discriminator(config.g_hidden, config.h_hidden)
+
+    # --- pieces -------------------------------------------------------------------------------
+    @property
+    def airl(self) -> bool:
+        return self.config.algo == "airl"
+
+    def policy_apply(self, params, obs):
+        return self.policy.apply(params, obs)
+
+    def value_apply(self, params, obs):
+        return self.value.apply(params, obs)
+
+    def disc_apply(self, params, obs, act, next_obs, gamma):
+        return self.disc.apply(params, obs, act, next_obs, gamma)
+
+    def reward_g(self, disc_params, obs, act):
+        """Learned reward estimator g(o, a) (normalised actions). obs [B, D], act [B, 2] -> [B]."""
+        return self.disc.apply(disc_params, obs, act, method=networks.Discriminator.g)
+
+    def init(self, key, hp: HParams | None = None, expert: Expert | None = None) -> RunnerState:
+        del expert
+        hp = self.config.hparams if hp is None else hp
+        cfg, env = self.config, self.env
+        k_pol, k_val, k_disc, k_env, k_run = jax.random.split(key, 5)
+        dummy = jnp.zeros((1, env.obs_size))
+        params = {"policy": self.policy.init(k_pol, dummy), "value": self.value.init(k_val, dummy)}
+        disc_params = self.disc.init(k_disc, dummy, jnp.zeros((1, 2)), dummy, 0.99)
+        opt_state = _optimizer(hp.lr, hp.max_grad_norm).init(params)
+        disc_opt_state = optax.adam(hp.disc_lr).init(disc_params)
+        obs, env_state = jax.vmap(env.reset, (0, None))(jax.random.split(k_env, cfg.n_envs), self.env_params)
+        e = cfg.n_envs
+        return RunnerState(
+            params=params,
+            opt_state=opt_state,
+            disc_params=disc_params,
+            disc_opt_state=disc_opt_state,
+            norm=normalizer.init(env.obs_size),
+            env_state=env_state,
+            obs=obs,
+            key=k_run,
+            iteration=jnp.zeros((), jnp.int32),
+            ep_return=jnp.zeros((e,)),
+            last_return=jnp.zeros((e,)),
+            episodes=jnp.zeros((), jnp.int32),
+        )
+
+    def normalize(self, norm, obs):
+        return normalizer.normalize(norm, obs, self.config.normalize_obs)
+
+    def _rollout(self, r: RunnerState, key):
+        cfg, env, ep = self.config, self.env, self.env_params
+        e, n, d = cfg.n_envs, cfg.n_agents, env.obs_size
+        step_envs = jax.vmap(env.step, (0, 0, 0, None))
+
+        def body(carry, k):
+            env_state, obs, ep_ret, last_ret, episodes = carry
+            k_act, k_env = jax.random.split(k)
+            flat = self.normalize(r.norm, obs).reshape(e * n, d)
+            mean, log_std = self.policy_apply(r.params["policy"], flat)
+            value = self.value_apply(r.params["value"], flat)
+            u = mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape)
+            logp = networks.log_prob(mean, log_std, u)
+            action = to_env_action(u.reshape(e, n, 2), ep)
+            next_obs, env_state, reward, _, trunc, info = step_envs(
+                jax.random.split(k_env, e), env_state, action, ep
+            )
+            ep_ret = ep_ret + jnp.mean(reward, axis=-1)
+            last_ret = jnp.where(trunc, ep_ret, last_ret)
+            ep_ret = jnp.where(trunc, 0.0, ep_ret)
+            episodes = episodes + jnp.any(trunc).astype(jnp.int32)
+            tr = Transition(
+                obs,
+                u.reshape(e, n, 2),
+                mean.reshape(e, n, 2),
+                logp.reshape(e, n),
+                value.reshape(e, n),
+                reward,
+                trunc,
+                info["final_obs"],
+            )
+            return (env_state, next_obs, ep_ret, last_ret, episodes), tr
+
+        carry = (r.env_state, r.obs, r.ep_return, r.last_return, r.episodes)
+        carry, traj = jax.lax.scan(body, carry, jax.random.split(key, cfg.n_steps))
+        env_state, obs, ep_ret, last_ret, episodes = carry
+        r = r.replace(env_state=env_state, obs=obs, ep_return=ep_ret, last_return=last_ret, episodes=episodes)
+        return r, traj
+
+    def _disc_update(self, r: RunnerState, hp: HParams, expert: Expert, policy_flat, key):
+        """`disc_steps` Adam steps of balanced logistic regression, expert vs policy samples."""
+        cfg = self.config
+        opt = optax.adam(hp.disc_lr)
+        n_policy = policy_flat[0].shape[0]
+        n_expert = expert.obs.shape[0]
+
+        def log_pi(obs, u):
+            mean, log_std = self.policy_apply(r.params["policy"], self.normalize(r.norm, obs))
+            return jax.lax.stop_gradient(networks.log_prob(mean, log_std, u))
+
+        def step(carry, k):
+            dp, ds = carry
+            k_p, k_e = jax.random.split(k)
+            ip = jax.random.randint(k_p, (cfg.disc_batch,), 0, n_policy)
+            ie = jax.random.randint(k_e, (cfg.disc_batch,), 0, n_expert)
+            po, pu, pno = (x[ip] for x in policy_flat)
+            eo, eu, eno = expert.obs[ie], expert.actions[ie], expert.next_obs[ie]
+            pb = airl.DiscBatch(po, pu, pno, log_pi(po, pu))
+            eb = airl.DiscBatch(eo, eu, eno, log_pi(eo, eu))
+            (_, m), g = jax.value_and_grad(airl.disc_loss, has_aux=True)(
+                dp, self.disc_apply, eb, pb, hp.gamma, hp.grad_penalty
+            )
+            upd, ds = opt.update(g, ds, dp)
+            return (optax.apply_updates(dp, upd), ds), m
+
+        (dp, ds), metrics = jax.lax.scan(
+            step, (r.disc_params, r.disc_opt_state), jax.random.split(key, cfg.disc_steps)
+        )
+        return dp, ds, jax.tree.map(lambda x: x[-1], metrics)
+
+    def _ppo_update(self, r: RunnerState, hp: HParams, batch: ppo.PPOBatch, key):
+        cfg = self.config
+        opt = _optimizer(hp.lr, hp.max_grad_norm)
+        b = cfg.batch_size
+        mb = b // cfg.n_minibatches
+
+        def minibatch(carry, data):
+            params, opt_state = carry
+            (_, m), g = jax.value_and_grad(ppo.ppo_loss, has_aux=True)(
+                params, self.policy_apply, self.value_apply, data,
+                hp.clip_eps, hp.vf_coef, hp.ent_coef, hp.vf_clip,
+            )  # fmt: skip
+            upd, opt_state = opt.update(g, opt_state, params)
+            return (optax.apply_updates(params, upd), opt_state), m
+
+        def epoch(carry, k):
+            perm = jax.random.permutation(k, b)
+            shuffled = jax.tree.map(lambda x: x[perm].reshape(cfg.n_minibatches, mb, *x.shape[1:]), batch)
+            return jax.lax.scan(minibatch, carry, shuffled)
+
+        (params, opt_state), metrics = jax.lax.scan(
+            epoch, (r.params, r.opt_state), jax.random.split(key, cfg.n_epochs)
+        )
+        return params, opt_state, jax.tree.map(jnp.mean, metrics)
+
+    def iteration(self, r: RunnerState, hp: HParams, expert: Expert | None = None):
+        """One PS-PPO / PS-AIRL iteration. Returns (runner, metrics dict of scalars)."""
+        cfg, env = self.config, self.env
+        t, e, n, d = cfg.n_steps, cfg.n_envs, cfg.n_agents, env.obs_size
+        key, k_roll, k_disc, k_ppo = jax.random.split(r.key, 4)
+        r, traj = self._rollout(r, k_roll)
+
+        obs_n = self.normalize(r.norm, traj.obs).reshape(-1, d)
+        next_values = self.value_apply(r.params["value"], self.normalize(r.norm, traj.next_obs).reshape(-1, d))
+        metrics = {}
+        if self.airl:
+            if expert is None:
+                raise ValueError("PS-AIRL needs expert transitions")
+            u_c = jnp.clip(traj.u, -1.0, 1.0).reshape(-1, 2)
+            raw_obs, raw_next = traj.obs.reshape(-1, d), traj.next_obs.reshape(-1, d)
+            dp, ds, dm = self._disc_update(r, hp, expert, (raw_obs, u_c, raw_next), k_disc)
+            r = r.replace(disc_params=dp, disc_opt_state=ds)
+            log_std = self.policy_apply(r.params["policy"], obs_n[:1])[1]
+            logp_c = networks.log_prob(traj.mean.reshape(-1, 2), jnp.broadcast_to(log_std, (t * e * n, 2)), u_c)
+            f = self.disc_apply(dp, raw_obs, u_c, raw_next, hp.gamma)
+            reward = airl.airl_reward(f, logp_c)
+            metrics.update({f"disc_{k}": v for k, v in dm.items()})
+            metrics["airl_reward"] = jnp.mean(reward)
+            if cfg.normalize_reward:
+                reward = reward / (jnp.std(reward) + 1e-8)
+            reward = reward.reshape(t, e * n)
+        else:
+            reward = traj.reward.reshape(t, e * n)
+        reward = reward * hp.reward_scale
+
+        trunc = jnp.broadcast_to(traj.truncated[:, :, None], (t, e, n)).reshape(t, e * n)
+        adv, ret = jax.vmap(ppo.gae, in_axes=(1, 1, 1, 1, 1, None, None), out_axes=1)(
+            reward,
+            traj.value.reshape(t, e * n),
+            next_values.reshape(t, e * n),
+            jnp.zeros_like(trunc),
+            trunc,
+            hp.gamma,
+            hp.lam,
+        )
+        batch = ppo.PPOBatch(
+            obs_n, traj.u.reshape(-1, 2), traj.log_prob.reshape(-1), adv.reshape(-1), ret.reshape(-1),
+            traj.value.reshape(-1),
+        )  # fmt: skip
+        params, opt_state, pm = self._ppo_update(r, hp, batch, k_ppo)
+        norm = normalizer.update(r.norm, traj.obs) if cfg.normalize_obs else r.norm
+        r = r.replace(params=params, opt_state=opt_state, norm=norm, key=key, iteration=r.iteration + 1)
+
+        metrics.update(pm)
+        metrics["mean_return"] = jnp.mean(r.last_return)
+        metrics["episodes"] = r.episodes
+        metrics["true_reward"] = jnp.mean(traj.reward)
+        metrics["finite"] = _all_finite(params) & _all_finite(r.disc_params) & jnp.all(jnp.isfinite(reward))
+        metrics["finite"] = metrics["finite"] & jnp.all(jnp.isfinite(jnp.stack([pm["policy_loss"], pm["value_loss"]])))
+        return r, metrics
+
+    def run(self, r: RunnerState, hp: HParams, expert: Expert | None, length: int):
+        """`length` iterations as one scan: (runner, metrics with a leading [length] axis)."""
+        return jax.lax.scan(lambda c, _: self.iteration(c, hp, expert), r, None, length=length)
+
+    def train(self, key, hp: HParams | None = None, expert: Expert | None = None):
+        """The whole training as one pure function: (final runner, metrics [n_iterations])."""
+        hp = self.config.hparams if hp is None else hp
+        return self.run(self.init(key, hp, expert), hp, expert, self.config.n_iterations)
+
+    # --- acting with a trained policy ---------------------------------------------------------
+    def act_fn(self, params, norm, deterministic: bool = False):
+        """act(key, obs [N, D], state) -> physical action [N, 2] for rollout.run_episodes."""
+
+        def act(key, obs, state):
+            del state
+            mean, log_std = self.policy_apply(params["policy"], self.normalize(norm, obs))
+            u = mean if deterministic else mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+            return to_env_action(u, self.env_params)
+
+        return act
+
+
+def make_train(config: TrainConfig, expert: Expert | None = None):
+    """`train(key, hparams=None) -> (runner, metrics)`: one pure function, jit- and vmap-able."""
+    trainer = Trainer(config)
+
+    def train(key, hparams: HParams | None = None):
+        return trainer.train(key, hparams, expert)
+
+    return train

@@ -1,0 +1,73 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from psairl_jax.bc import bc_loss, train_bc
+from psairl_jax.networks import PolicyNet
+
+W = jnp.array([[1.0, -0.5, 0.3], [0.2, 0.8, -1.0]])
+BIAS = jnp.array([0.5, -0.3])
+NOISE_STD = 0.1
+
+
+def test_bc_loss_is_the_negative_mean_gaussian_log_likelihood():
+    apply = lambda p, o: (jnp.zeros((o.shape[0], 1)), jnp.zeros((o.shape[0], 1)))
+    actions = jnp.array([[0.0], [2.0]])
+    # -mean(log N(a; 0, 1)) = 0.5 log(2 pi) + 0.5 * mean(a^2) = 0.5 log(2 pi) + 1.
+    np.testing.assert_allclose(
+        bc_loss({}, apply, jnp.zeros((2, 3)), actions), 0.5 * np.log(2 * np.pi) + 1.0, rtol=1e-6
+    )
+
+
+def test_bc_recovers_a_linear_gaussian_expert():
+    k = jax.random.split(jax.random.key(0), 4)
+    obs = jax.random.normal(k[0], (2000, 3))
+    actions = obs @ W.T + BIAS + NOISE_STD * jax.random.normal(k[1], (2000, 2))
+    params, info = train_bc(k[2], obs, actions, hidden=(32, 32), lr=3e-3, batch_size=64, max_epochs=60)
+
+    fresh = jax.random.normal(k[3], (500, 3))
+    target = fresh @ W.T + BIAS
+    mean, log_std = PolicyNet(hidden=(32, 32), action_dim=2).apply(params, fresh)
+    rmse = float(jnp.sqrt(jnp.mean(jnp.square(mean - target))))
+    assert rmse < 0.1 * float(jnp.std(target))  # action scale ~1.3
+    std = np.exp(np.asarray(log_std[0]))
+    assert np.all((std > NOISE_STD / 1.5) & (std < NOISE_STD * 1.5))
+    assert info["best_val_loss"] == min(info["val_losses"])
+    assert info["train_losses"][-1] < info["train_losses"][0] - 2.0
+
+
+def test_bc_stops_early_on_a_tiny_noisy_problem_and_keeps_the_best_epoch():
+    k = jax.random.split(jax.random.key(1), 3)
+    obs = jax.random.normal(k[0], (40, 2))
+    actions = 0.6 * jax.random.normal(k[1], (40, 1))  # pure noise: nothing to learn but its scale
+    _, info = train_bc(
+        k[2],
+        obs,
+        actions,
+        hidden=(64, 64),
+        lr=1e-2,
+        batch_size=16,
+        max_epochs=500,
+        patience=5,
+        val_fraction=0.25,
+    )
+    assert info["epochs_run"] < 500
+    best_epoch = int(np.argmin(info["val_losses"]))
+    assert info["epochs_run"] == best_epoch + 1 + 5
+    assert info["best_val_loss"] == info["val_losses"][best_epoch]
+    assert len(info["train_losses"]) == len(info["val_losses"]) == info["epochs_run"]
+
+
+@pytest.mark.parametrize(
+    "obs_shape, act_shape, kwargs",
+    [
+        ((10, 3), (9, 2), {}),
+        ((1, 3), (1, 2), {}),
+        ((10,), (10, 2), {}),
+        ((10, 3), (10, 2), {"val_fraction": 1.0}),
+    ],
+)
+def test_train_bc_rejects_bad_inputs_with_a_clear_value_error(obs_shape, act_shape, kwargs):
+    with pytest.raises(ValueError, match=r"\.$"):
+        train_bc(jax.random.key(0), jnp.zeros(obs_shape), jnp.zeros(act_shape), **kwargs)
