@@ -379,7 +379,7 @@ def test_long_gap_is_masked_and_low_coverage_individual_dropped():
     # ... and masked when it is not: frames 14 and 15 are then invalid, splitting the recording
     c = clean_tracks(tracks_of(pos), max_gap=1, min_valid_fraction=0.5)
     assert c.dropped == () and not c.valid[5:12].any() and not c.valid[14:16].any()
-    assert c.segments() == [(0, 3), (16, 20)]  # (12, 14) has only 2 frames; (3, 5) is 1-frame filled? no
+    assert c.segments() == [(0, 3), (16, 20)]  # frames 3-4, 5-11 and 14-15 are invalid; (12, 14) is short
     assert np.isnan(c.positions[14, 2]).all() and not np.isnan(c.positions[14, 1]).any()
 
 
@@ -578,7 +578,8 @@ def test_each_step_matches_the_environment_integrator():
 
 _HEADER = io.BytesIO()
 np.lib.format.write_array_header_1_0(_HEADER, {"descr": "|O", "fortran_order": False, "shape": ()})
-PREFIXES = [b"", b"\x93NUMPY", _HEADER.getvalue(), _npy_bytes({"trajectories": 1})[:70]]
+_DICT = _npy_bytes({"trajectories": np.zeros((3, 2, 2)), "frames_per_second": 3})
+PREFIXES = [b"", b"\x93NUMPY", _HEADER.getvalue(), _DICT[:70], _DICT[:200]]
 
 
 def _load_or_tracks_error(data: bytes, suffix: str, **kw):
