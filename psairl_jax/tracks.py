@@ -30,7 +30,9 @@ import math
 import numbers
 import os
 import pickle
+import pickletools
 import re
+import warnings
 from collections import OrderedDict
 from pathlib import Path, PurePosixPath, PureWindowsPath
 
@@ -198,18 +200,14 @@ def _as_setup_points(points, source) -> dict[str, np.ndarray] | None:
     if points is None:
         return None
     if not isinstance(points, dict):
-        raise _fail(
-            source, f"setup_points must be a dict of name -> [P, 2] points, got {type(points).__name__}"
-        )
+        raise _fail(source, f"setup_points must be a dict of name -> [P, 2] points, got {type(points).__name__}")
     out = {}
     for name, value in points.items():
         a = _numeric(value, f"setup point {str(name)!r}", source)
         if a.shape == (2,):
             a = a[None]
         if a.ndim != 2 or a.shape[1] != 2 or a.shape[0] == 0 or not np.isfinite(a).all():
-            raise _fail(
-                source, f"setup point {str(name)!r} must be finite [P, 2] points, got shape {a.shape}"
-            )
+            raise _fail(source, f"setup point {str(name)!r} must be finite [P, 2] points, got shape {a.shape}")
         out[str(name)] = a
     return out or None
 
@@ -301,15 +299,7 @@ def _read_npy(path: Path, src: str, fps, body_length) -> Tracks:
         except Exception:
             raise _fail(src, "the .npy header is damaged or of an unsupported version") from None
         if dtype.hasobject:
-            try:
-                obj = RestrictedUnpickler(f, encoding="latin1").load()
-            except _RefusedGlobal as e:
-                raise _fail(
-                    src, f"the pickle refers to {e}, which is not allowed in a tracking file"
-                ) from None
-            except Exception as e:
-                raise _fail(src, f"the pickled contents are damaged ({type(e).__name__})") from None
-            return _from_pickled(obj, src, fps, body_length)
+            return _from_pickled(_unpickle(f.read(), src), src, fps, body_length)
         count = math.prod(shape)
         if dtype.kind not in "iuf" or dtype.itemsize == 0:
             raise _fail(src, f"the array must hold numbers, got dtype {dtype}")
@@ -328,9 +318,31 @@ def _read_npy(path: Path, src: str, fps, body_length) -> Tracks:
     return Tracks(array, fps, body_length, None, PX, src)
 
 
+def _unpickle(data: bytes, src: str):
+    """Restricted unpickling of a .npy file's object payload, after a structural scan of its opcodes.
+
+    The scan (pickletools, pure Python, runs nothing) refuses truncated or malformed pickles, including
+    length fields larger than the file, before the unpickler would allocate for them.
+    """
+    try:
+        for _ in pickletools.genops(data):
+            pass
+    except Exception as e:
+        raise _fail(src, f"the pickled contents are damaged ({type(e).__name__})") from None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            obj = RestrictedUnpickler(io.BytesIO(data), encoding="latin1").load()
+            if isinstance(obj, np.ndarray) and obj.dtype == object and obj.shape == ():
+                obj = obj[()]
+    except _RefusedGlobal as e:
+        raise _fail(src, f"the pickle refers to {e}, which is not allowed in a tracking file") from None
+    except Exception as e:
+        raise _fail(src, f"the pickled contents are damaged ({type(e).__name__})") from None
+    return obj
+
+
 def _from_pickled(obj, src, fps, body_length) -> Tracks:
-    if isinstance(obj, np.ndarray) and obj.dtype == object and obj.shape == ():
-        obj = obj[()]
     if isinstance(obj, np.ndarray):  # an object array of numbers
         if fps is None:
             raise _fail(src, "a plain array carries no frame rate, pass fps=")
@@ -385,14 +397,12 @@ def _read_csv(path: Path, src: str, fps, body_length) -> Tracks:
     except UnicodeDecodeError:
         raise _fail(src, "it is neither a .npy file nor UTF-8 text") from None
     lines = text.splitlines()
-    first = next(
-        (i for i, line in enumerate(lines) if line.strip() and not line.lstrip().startswith("#")), None
-    )
+    first = next((i for i, line in enumerate(lines) if line.strip() and not line.lstrip().startswith("#")), None)
     if first is None:
         raise _fail(src, "the CSV file is empty")
     head = lines[first]
     delimiter = next((d for d in (",", "\t", ";") if d in head), ",")
-    reader = csv.reader(io.StringIO("\n".join(lines[first:])), delimiter=delimiter)
+    reader = csv.reader(io.StringIO("\n".join(lines[first:])), delimiter=delimiter, skipinitialspace=True)
     try:
         header = [c.strip().lower() for c in next(reader)]
         missing = [c for c in CSV_COLUMNS if c not in header]
@@ -414,9 +424,7 @@ def _read_csv(path: Path, src: str, fps, body_length) -> Tracks:
             try:
                 frames.append(_parse_frame(cf))
             except ValueError:
-                raise _fail(
-                    src, f"line {line} has frame {cf.strip()[:20]!r}, which is not an integer"
-                ) from None
+                raise _fail(src, f"line {line} has frame {cf.strip()[:20]!r}, which is not an integer") from None
             ident = ci.strip()
             if not ident:
                 raise _fail(src, f"line {line} has an empty id")
@@ -650,9 +658,7 @@ def tracks_to_kinematics(positions, dt: float, *, min_speed: float = 1e-9) -> tu
     if p.ndim != 3 or p.shape[-1] != 2 or p.shape[0] < 2:
         raise ValueError(f"positions must have shape [T >= 2, N, 2], got {p.shape}.")
     if not np.isfinite(p).all():
-        raise ValueError(
-            "positions contain NaN or inf; convert one valid segment (CleanTracks.segments()) at a time."
-        )
+        raise ValueError("positions contain NaN or inf; convert one valid segment (CleanTracks.segments()) at a time.")
     if not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be finite and positive, got {dt!r}.")
     d = p[1:] - p[:-1]  # [T-1, N, 2]

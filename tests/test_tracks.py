@@ -284,7 +284,8 @@ BAD = {
     "zero fps in file": ("d.npy", _dict_npy({"trajectories": two_fish(), "frames_per_second": 0}), {}, "positive"),
     "no fps in file": ("d.npy", _dict_npy({"trajectories": two_fish()}), {}, "frames_per_second"),
     "no trajectories": ("d.npy", _dict_npy({"frames_per_second": 3}), {}, "'trajectories'"),
-    "pickled list": ("d.npy", _dict_npy([1, 2]), {}, "list"),
+    "pickled text": ("d.npy", _dict_npy(np.array("hello", dtype=object)), {}, "pickled str"),
+    "pickled mixed list": ("d.npy", _dict_npy(np.array(["a", 1], dtype=object)), {"fps": 1}, "numeric"),
     "ragged": ("d.npy", _dict_npy({"trajectories": [[1], [1, 2]], "fps": 2}), {}, "numeric"),
     "bad setup points": (
         "d.npy",
@@ -294,7 +295,12 @@ BAD = {
     ),
     "garbage npy": ("g.npy", _text("hello"), {"fps": 1}, "NumPy"),
     "truncated npy": ("t.npy", lambda p: p.write_bytes(_npy_bytes(two_fish())[:-8]), {"fps": 1}, "truncated"),
-    "truncated pickle": ("t.npy", lambda p: p.write_bytes(_npy_bytes({"trajectories": two_fish()})[:-30]), {}, ""),
+    "truncated pickle": (
+        "t.npy",
+        lambda p: p.write_bytes(_npy_bytes({"trajectories": two_fish()})[:-30]),
+        {},
+        "damaged",
+    ),
     "empty csv": ("e.csv", _text(""), {"fps": 1}, "empty"),
     "csv missing columns": ("m.csv", _text("frame,id,x\n0,a,1\n"), {"fps": 1}, "lacks column"),
     "csv header only": ("h.csv", _text("frame,id,x,y\n"), {"fps": 1}, "no data rows"),

@@ -1,0 +1,258 @@
+"""Training checkpoints: a thin wrapper over orbax-checkpoint's ``CheckpointManager``.
+
+Each step directory holds three items: ``state`` (the pytree, via ``StandardSave``),
+``config`` and ``extra`` (JSON, e.g. metrics). Orbax writes a step into
+``<step>.orbax-checkpoint-tmp`` and renames it when complete, so a crash mid-save
+leaves only a temporary directory, which is never listed as a step.
+
+Typed PRNG keys (``jax.random.key``) are stored as their raw ``key_data`` and wrapped
+back on restore using the template's key implementation.
+
+orbax and absl are imported lazily: they add about half a second to the start-up of
+commands that never touch a checkpoint.
+"""
+
+from __future__ import annotations
+
+import numbers
+import os
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+STATE, CONFIG, EXTRA = "state", "config", "extra"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint directory or step cannot be used; the message is one sentence for people."""
+
+
+def _one_line(e: BaseException) -> str:
+    lines = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {lines[0] if lines else ''}"
+
+
+def _is_key(x: Any) -> bool:
+    dtype = getattr(x, "dtype", None)
+    return dtype is not None and jnp.issubdtype(dtype, jax.dtypes.prng_key)
+
+
+def _key_impl(x: Any):
+    # key_impl needs a concrete key array; an empty one of the same dtype serves abstract leaves too.
+    return jax.random.key_impl(x if isinstance(x, jax.Array) else jnp.zeros((0,), x.dtype))
+
+
+def _keys_to_data(tree: Any) -> Any:
+    """Replace typed key leaves [...] by their uint32 key data [..., k] (orbax stores plain arrays)."""
+    return jax.tree.map(lambda x: jax.random.key_data(x) if _is_key(x) else x, tree)
+
+
+def _abstract(template: Any) -> Any:
+    """ShapeDtypeStructs for array leaves of ``template`` (concrete or abstract); Python scalars kept."""
+    import orbax.checkpoint as ocp
+
+    def leaf(x):
+        if _is_key(x):
+            x = jax.random.key_data(x) if isinstance(x, jax.Array) else jax.eval_shape(jax.random.key_data, x)
+        if isinstance(x, jax.Array | np.ndarray | np.generic | jax.ShapeDtypeStruct):
+            return ocp.utils.to_shape_dtype_struct(x)
+        return x
+
+    return jax.tree.map(leaf, template)
+
+
+def _jsonable(obj: Any, what: str) -> Any:
+    """``obj`` with numpy/jax scalars and arrays turned into Python numbers and lists, tuples into lists."""
+    if isinstance(obj, dict):
+        if not all(isinstance(k, str) for k in obj):
+            raise TypeError(f"Checkpoint {what} must have string keys, got {list(obj)!r}.")
+        return {k: _jsonable(v, what) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v, what) for v in obj]
+    if isinstance(obj, jax.Array | np.ndarray | np.generic):
+        return np.asarray(obj).tolist()
+    if obj is None or isinstance(obj, str | bool | numbers.Real):
+        return obj
+    raise TypeError(f"Checkpoint {what} must be JSON-serialisable, but holds a {type(obj).__name__}.")
+
+
+class Checkpointer:
+    """Save and restore ``(state, config, extra)`` by integer step in one directory.
+
+    Every ``save`` blocks until the step is complete on disk. At most ``max_to_keep``
+    steps are kept (oldest deleted first; None keeps all). Instances are context managers.
+    """
+
+    def __init__(self, directory: str | os.PathLike, max_to_keep: int | None = 3):
+        import orbax.checkpoint as ocp
+        from absl import logging as absl_logging
+
+        # Orbax reports routine events (renames, skipped saves) through absl; keep CLI output clean.
+        absl_logging.set_verbosity(absl_logging.ERROR)
+        if max_to_keep is not None and (isinstance(max_to_keep, bool) or not isinstance(max_to_keep, int)):
+            raise TypeError(f"max_to_keep must be an int or None, not {max_to_keep!r}.")
+        if max_to_keep is not None and max_to_keep < 1:
+            raise ValueError(f"max_to_keep must be at least 1, not {max_to_keep}.")
+        self.directory = os.path.abspath(os.fspath(directory))
+        try:
+            os.makedirs(self.directory, exist_ok=True)
+        except FileExistsError:
+            raise CheckpointError(f"Checkpoint directory {self.directory} is a file, not a directory.") from None
+        except OSError as e:
+            raise CheckpointError(
+                f"Checkpoint directory {self.directory} could not be created: {e.strerror or e}."
+            ) from None
+        # No cleanup of temporary directories at start-up: another process may be saving into them.
+        # Handlers are registered up front so item metadata can be read before any restore.
+        self._manager = ocp.CheckpointManager(
+            self.directory,
+            options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True),
+            item_handlers={
+                STATE: ocp.StandardCheckpointHandler(),
+                CONFIG: ocp.JsonCheckpointHandler(),
+                EXTRA: ocp.JsonCheckpointHandler(),
+            },
+        )
+
+    def all_steps(self) -> list[int]:
+        """Finished steps on disk, ascending (re-read, so saves by other processes show up)."""
+        self._manager.reload()
+        return sorted(self._manager.all_steps())
+
+    def latest_step(self) -> int | None:
+        """The newest finished step, or None when there is none."""
+        steps = self.all_steps()
+        return steps[-1] if steps else None
+
+    def save(self, step: int, state: Any, config: dict, extra: dict | None = None) -> None:
+        """Save ``state`` (a pytree) with ``config`` and ``extra`` (JSON) as ``step`` and wait until done.
+
+        ``step`` must be newer than every saved step. Numpy/jax scalars and arrays in config
+        and extra are stored as numbers and lists; ``extra=None`` is stored as ``{}``.
+        """
+        import orbax.checkpoint as ocp
+
+        if isinstance(step, bool) or not isinstance(step, numbers.Integral) or step < 0:
+            raise ValueError(f"Checkpoint step must be a non-negative int, not {step!r}.")
+        step = int(step)
+        args = ocp.args.Composite(
+            **{
+                STATE: ocp.args.StandardSave(_keys_to_data(state)),
+                CONFIG: ocp.args.JsonSave(_jsonable(config, "config")),
+                EXTRA: ocp.args.JsonSave(_jsonable({} if extra is None else extra, "extra")),
+            }
+        )
+        latest = self.latest_step()
+        if latest is not None and step <= latest:
+            # Orbax would skip such a save silently (returning False); refuse loudly instead.
+            raise CheckpointError(
+                f"Cannot save checkpoint step {step} in {self.directory}: step {latest} is already saved there."
+            )
+        try:
+            saved = self._manager.save(step, args=args)
+            self._manager.wait_until_finished()
+        except OSError as e:
+            raise CheckpointError(
+                f"Could not write checkpoint step {step} in {self.directory}: {e.strerror or e}."
+            ) from None
+        if not saved:
+            raise CheckpointError(f"Orbax declined to save checkpoint step {step} in {self.directory}.")
+
+    def _step(self, step: int | None) -> int:
+        steps = self.all_steps()
+        if not steps:
+            raise CheckpointError(f"Checkpoint directory {self.directory} holds no finished checkpoint.")
+        if step is None:
+            return steps[-1]
+        if step not in steps:
+            raise CheckpointError(f"Checkpoint directory {self.directory} has no step {step} (available: {steps}).")
+        return step
+
+    def _check_template(self, step: int, abstract: Any) -> None:
+        """Compare leaf paths and shapes with the stored metadata before reading any array.
+
+        Orbax would find a mismatch only midway through reading, leaving pending reads that
+        later print tracebacks of their own; checking first gives one clean sentence.
+        """
+        import orbax.checkpoint as ocp
+
+        where = f"Checkpoint step {step} in {self.directory}"
+        try:
+            stored = ocp.tree.to_flat_dict(self._manager.item_metadata(step)[STATE].tree)
+        except Exception as e:
+            raise CheckpointError(f"{where} has unreadable state metadata ({_one_line(e)}).") from None
+        wanted = ocp.tree.to_flat_dict(abstract)
+        name = lambda path: "/".join(map(str, path))
+        only_stored = sorted(name(p) for p in set(stored) - set(wanted))
+        only_wanted = sorted(name(p) for p in set(wanted) - set(stored))
+        if only_stored or only_wanted:
+            raise CheckpointError(
+                f"{where} does not fit the state template: stored but not in the template "
+                f"{only_stored[:5] or 'none'}, in the template but not stored {only_wanted[:5] or 'none'}."
+            )
+        for path, want in wanted.items():
+            have_shape, want_shape = tuple(stored[path].shape), tuple(getattr(want, "shape", ()))
+            if have_shape != want_shape:
+                raise CheckpointError(
+                    f"{where} does not fit the state template: '{name(path)}' has shape {have_shape} "
+                    f"stored but {want_shape} in the template."
+                )
+
+    def restore(self, template: Any, step: int | None = None) -> tuple[Any, dict, dict]:
+        """Restore ``(state, config, extra)`` of ``step`` (default: the latest).
+
+        ``template`` gives the tree structure, dtypes, shapes and shardings of ``state``: a
+        concrete state (e.g. freshly initialised) or its ``jax.eval_shape``. Python scalar
+        leaves come back as Python scalars, typed PRNG keys as typed keys.
+        """
+        import orbax.checkpoint as ocp
+
+        step = self._step(step)
+        abstract = _abstract(template)
+        self._check_template(step, abstract)
+        args = ocp.args.Composite(
+            **{
+                STATE: ocp.args.StandardRestore(abstract),
+                CONFIG: ocp.args.JsonRestore(),
+                EXTRA: ocp.args.JsonRestore(),
+            }
+        )
+        try:
+            restored = self._manager.restore(step, args=args)
+        except Exception as e:
+            # Orbax and tensorstore raise many types for a state that does not fit the template.
+            raise CheckpointError(
+                f"Checkpoint step {step} in {self.directory} could not be restored into the given state "
+                f"template ({_one_line(e)})."
+            ) from None
+        state = jax.tree.map(
+            lambda x, t: jax.random.wrap_key_data(x, impl=_key_impl(t)) if _is_key(t) else x,
+            restored[STATE],
+            template,
+        )
+        return state, restored[CONFIG], restored[EXTRA]
+
+    def read_config(self, step: int | None = None) -> dict:
+        """The config saved with ``step`` (default: the latest), without needing a state template."""
+        import orbax.checkpoint as ocp
+
+        step = self._step(step)
+        args = ocp.args.Composite(**{CONFIG: ocp.args.JsonRestore()})
+        try:
+            return self._manager.restore(step, args=args)[CONFIG]
+        except Exception as e:
+            raise CheckpointError(
+                f"The config of checkpoint step {step} in {self.directory} could not be read ({_one_line(e)})."
+            ) from None
+
+    def close(self) -> None:
+        """Wait for pending work and release orbax's resources."""
+        self._manager.close()
+
+    def __enter__(self) -> Checkpointer:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()

@@ -1,0 +1,159 @@
+"""The thin host loop around the jitted training program: chunks, progress, logs, checkpoints.
+
+The program is compiled once for a fixed chunk length; between chunks the host shows progress,
+appends metrics, checks the divergence flag computed inside the jitted step, and checkpoints the
+whole runner state (so a resumed run continues bit for bit). Chunk boundaries depend only on the
+config, so an interrupted and resumed run follows the same sequence as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+
+import jax
+import numpy as np
+
+from psairl_jax.checkpoint import Checkpointer
+from psairl_jax.train import HParams, RunnerState, TrainConfig, Trainer
+
+HISTORY_KEYS = ("mean_return", "policy_loss", "value_loss", "entropy", "approx_kl", "disc_loss",
+                "disc_expert_accuracy", "disc_policy_accuracy", "airl_reward", "true_reward")  # fmt: skip
+
+
+class DivergenceError(RuntimeError):
+    """A non-finite loss, parameter or reward; the message names it and the iteration."""
+
+
+class ResumeError(ValueError):
+    """A checkpoint that cannot be resumed with the requested configuration."""
+
+
+def chunk_length(n_iterations: int, target_chunks: int = 20) -> int:
+    """Largest divisor of n_iterations not above n_iterations / target_chunks (at least 1)."""
+    cap = max(1, n_iterations // target_chunks)
+    return max(d for d in range(1, cap + 1) if n_iterations % d == 0)
+
+
+def write_jsonl(path: str, rows: list[dict]) -> None:
+    """Write rows as JSON lines atomically (temporary name, then rename)."""
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        for row in rows:
+            f.write(json.dumps(row) + "\n")
+    os.replace(tmp, path)
+
+
+def _first_bad(metrics: dict) -> tuple[int, str] | None:
+    finite = np.asarray(metrics["finite"], bool)
+    bad = np.flatnonzero(~finite)
+    for k, v in metrics.items():
+        v = np.asarray(v)
+        if k != "finite" and np.issubdtype(v.dtype, np.floating):
+            nonfinite = np.flatnonzero(~np.isfinite(v))
+            if nonfinite.size and (not bad.size or nonfinite[0] <= bad[0]):
+                return int(nonfinite[0]), k
+    if bad.size:
+        return int(bad[0]), "parameters or rewards"
+    return None
+
+
+def fit(
+    trainer: Trainer,
+    key,
+    hp: HParams | None = None,
+    expert=None,
+    *,
+    ckpt_dir: str | None = None,
+    resume: bool = False,
+    log_path: str | None = None,
+    progress: bool = True,
+    desc: str = "train",
+    checkpoint_every: int = 1,
+    chunk: int | None = None,
+) -> tuple[RunnerState, list[dict], dict]:
+    """Train to `config.n_iterations`; returns (runner, history rows, timings)."""
+    cfg: TrainConfig = trainer.config
+    hp = cfg.hparams if hp is None else hp
+    n_iter = cfg.n_iterations
+    chunk = chunk or chunk_length(n_iter)
+    if n_iter % chunk:
+        raise ValueError(f"chunk {chunk} does not divide {n_iter} iterations")
+    t0 = time.perf_counter()
+    runner = jax.jit(trainer.init)(key, hp, expert)
+    history: list[dict] = []
+    ckpt = Checkpointer(ckpt_dir, max_to_keep=2) if ckpt_dir else None
+    if ckpt is not None and resume and ckpt.latest_step() is not None:
+        saved = ckpt.read_config()
+        if saved.get("train") != cfg.to_dict():
+            raise ResumeError(f"the checkpoint in {ckpt_dir} was made with a different training configuration")
+        runner, _, extra = ckpt.restore(runner)
+        history = list(extra.get("history", []))
+    run = jax.jit(trainer.run, static_argnums=3).lower(runner, hp, expert, chunk).compile()
+    compile_s = time.perf_counter() - t0
+    if log_path:
+        write_jsonl(log_path, history)
+
+    bar = None
+    start_iter = int(runner.iteration)
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n_iter, initial=start_iter, desc=desc, unit="it", file=sys.stderr, dynamic_ncols=True)
+    t_run = time.perf_counter()
+    chunks_done = 0
+    while int(runner.iteration) < n_iter:
+        t_chunk = time.perf_counter()
+        new_runner, metrics = run(runner, hp, expert)
+        metrics = jax.device_get(metrics)
+        dt = time.perf_counter() - t_chunk
+        bad = _first_bad(metrics)
+        if bad is not None:
+            i, what = bad
+            where = f"; the last good checkpoint is kept in {ckpt_dir}" if ckpt else ""
+            at = int(runner.iteration) + i + 1
+            raise DivergenceError(f"training diverged: non-finite {what} at iteration {at}{where}")
+        runner = new_runner
+        first = int(runner.iteration) - chunk
+        for j in range(chunk):
+            row = {"iteration": first + j + 1, "agent_steps": (first + j + 1) * cfg.agent_steps_per_iteration}
+            row.update({k: float(metrics[k][j]) for k in HISTORY_KEYS if k in metrics})
+            history.append(row)
+        if log_path:
+            with open(log_path, "a") as f:
+                for row in history[-chunk:]:
+                    f.write(json.dumps(row) + "\n")
+        chunks_done += 1
+        if ckpt is not None and (chunks_done % checkpoint_every == 0 or int(runner.iteration) >= n_iter):
+            ckpt.save(int(runner.iteration), runner, {"train": cfg.to_dict()}, {"history": history})
+        if bar is not None:
+            rate = chunk * cfg.agent_steps_per_iteration / max(dt, 1e-9)
+            ret = history[-1].get("mean_return", math.nan)
+            bar.set_postfix_str(f"agent-steps/s {rate:,.0f} return {ret:.2f}")
+            bar.update(chunk)
+    if bar is not None:
+        bar.close()
+    if ckpt is not None:
+        ckpt.close()
+    run_s = time.perf_counter() - t_run
+    done = int(runner.iteration) - start_iter
+    timings = {
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "agent_steps_per_s": done * cfg.agent_steps_per_iteration / max(run_s, 1e-9),
+    }
+    return runner, history, timings
+
+
+def load_policy(ckpt_dir: str, deterministic: bool = False):
+    """Restore a trained policy: returns (act(key, obs [N, D], state=None) -> action [N, 2], trainer, runner)."""
+    with Checkpointer(ckpt_dir) as ckpt:
+        cfg = TrainConfig.from_dict(ckpt.read_config()["train"])
+        trainer = Trainer(cfg)
+        template = jax.eval_shape(lambda k: trainer.init(k), jax.random.key(0))
+        runner, _, _ = ckpt.restore(template)
+    act = trainer.act_fn(runner.params, runner.norm, deterministic)
+    return (lambda key, obs, state=None: act(key, obs, state)), trainer, runner

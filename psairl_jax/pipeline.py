@@ -1,0 +1,374 @@
+"""The whole job as one function of a config: expert -> demonstrations -> PS-AIRL / BC -> evaluation.
+
+Shared by `python -m psairl_jax.run`, the sweeps and the experiment scripts, so they cannot drift
+apart. Every stage writes its output under the run directory and is reused by `resume`, so a
+killed job loses at most the chunk in progress.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from psairl_jax import demos as demos_io
+from psairl_jax.checkpoint import Checkpointer
+from psairl_jax.envs import param_dict
+from psairl_jax.evaluate import METRICS, evaluate, expert_act, normalised, random_act, reward_map
+from psairl_jax.loop import fit
+from psairl_jax.rollout import from_env_action, run_episodes
+from psairl_jax.train import HParams, TrainConfig, Trainer, expert_from_demos
+
+ALGOS = ("ps-airl", "bc")
+RESULT_KEYS = {"ps-airl": "ps_airl", "bc": "bc"}
+
+
+def default_expert_config(agents: int, neighbours: int = 10, budget: int | None = None) -> TrainConfig:
+    """PS-PPO on the true rendezvous reward, sized to train on 2 CPU cores in a few minutes."""
+    cfg = TrainConfig(
+        scenario="rendezvous", n_agents=agents, n_neighbours=neighbours, algo="ppo",
+        n_envs=8, n_steps=100, n_epochs=4, n_minibatches=4,
+        hparams=HParams(lr=1e-3, reward_scale=0.1, ent_coef=0.0),
+    )  # fmt: skip
+    return _with_budget(cfg, budget or 3_000_000)
+
+
+def default_airl_config(scenario: str, agents: int, neighbours: int = 10, budget: int | None = None) -> TrainConfig:
+    """PS-AIRL defaults per scenario (budget in agent-steps)."""
+    cfg = TrainConfig(
+        scenario=scenario, n_agents=agents, n_neighbours=neighbours, algo="airl",
+        n_envs=8, n_steps=100, n_epochs=4, n_minibatches=4, disc_steps=4, disc_batch=2048,
+        hparams=HParams(lr=1e-3, disc_lr=3e-4, ent_coef=0.0),
+    )  # fmt: skip
+    return _with_budget(cfg, budget or (2_000_000 if scenario == "vicsek" else 3_000_000))
+
+
+def _with_budget(cfg: TrainConfig, budget: int) -> TrainConfig:
+    iters = max(1, math.ceil(budget / cfg.agent_steps_per_iteration))
+    return dataclasses.replace(cfg, n_iterations=iters)
+
+
+@dataclasses.dataclass(frozen=True)
+class JobConfig:
+    """Everything `run_job` needs; `algos` is a subset of ALGOS."""
+
+    scenario: str = "rendezvous"
+    agents: int = 10
+    neighbours: int = 10
+    demos: int = 100
+    seed: int = 0
+    algos: tuple = ALGOS
+    budget: int | None = None
+    expert_budget: int | None = None
+    demos_file: str | None = None
+    eval_seeds: int = 5
+    eval_episodes: int = 10
+    eval_deterministic: bool = False
+    airl_overrides: tuple = ()  # ((TrainConfig or HParams field, value), ...)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["algos"] = list(self.algos)
+        d["airl_overrides"] = dict(self.airl_overrides)
+        return d
+
+
+def apply_overrides(cfg: TrainConfig, overrides: dict) -> TrainConfig:
+    """Set TrainConfig or HParams fields by name (sweeps and --config files use this)."""
+    hp_fields = {f.name for f in dataclasses.fields(HParams)}
+    cfg_fields = {f.name for f in dataclasses.fields(TrainConfig)} - {"hparams", "scenario", "n_agents", "algo"}
+    hp = {k: float(v) for k, v in overrides.items() if k in hp_fields}
+    rest = {k: v for k, v in overrides.items() if k not in hp_fields}
+    unknown = sorted(set(rest) - cfg_fields)
+    if unknown:
+        raise ValueError(f"unknown training setting(s) {', '.join(unknown)}")
+    for k in ("hidden", "g_hidden", "h_hidden"):
+        if k in rest:
+            rest[k] = tuple(int(x) for x in rest[k])
+    return dataclasses.replace(cfg, hparams=dataclasses.replace(cfg.hparams, **hp), **rest)
+
+
+def airl_config(job: JobConfig) -> TrainConfig:
+    cfg = default_airl_config(job.scenario, job.agents, job.neighbours, job.budget)
+    cfg = apply_overrides(cfg, dict(job.airl_overrides))
+    if job.budget is not None or "n_iterations" not in dict(job.airl_overrides):
+        cfg = _with_budget(cfg, job.budget or cfg.n_iterations * cfg.agent_steps_per_iteration)
+    return cfg
+
+
+def collect_demos(env, params, act, key, n_episodes: int, *, seed: int, score: float | None, source: str):
+    """Run the expert for `n_episodes` full episodes and package them as Demonstrations."""
+    ep = jax.jit(lambda k: run_episodes(env, params, act, k, n_episodes))(key)
+    ep = jax.device_get(ep)
+    meta = demos_io.make_meta(
+        scenario=env.name, n_agents=env.n_agents, n_neighbours=env.n_neighbours, obs_size=env.obs_size,
+        env_params=param_dict(params), seed=seed, expert_score=score, source=source,
+    )  # fmt: skip
+    return demos_io.Demonstrations(
+        obs=np.asarray(ep.obs, np.float32),
+        actions=np.asarray(ep.actions, np.float32),
+        next_obs=np.asarray(ep.next_obs, np.float32),
+        states=np.asarray(ep.states, np.float32),
+        truncated=np.asarray(ep.truncated, bool),
+        meta=meta,
+    )
+
+
+def _atomic_json(path: str, obj) -> None:
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=2)
+    os.replace(tmp, path)
+
+
+def _atomic_text(path: str, text: str) -> None:
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def train_bc_policy(demos, env_params, key, out_dir: str | None, hidden=(64, 64), resume: bool = False):
+    """Behavioural cloning on the demonstrations; the parameters are checkpointed for reuse."""
+    from psairl_jax.bc import train_bc
+
+    ckpt_dir = os.path.join(out_dir, "ckpt") if out_dir else None
+    if ckpt_dir and resume and os.path.isdir(ckpt_dir):
+        with Checkpointer(ckpt_dir) as ck:
+            if ck.latest_step() is not None:
+                template = jax.eval_shape(lambda: _bc_template(hidden))
+                params, _, extra = ck.restore(template)
+                return params, extra
+    obs, actions, _ = demos.flat()
+    u = np.asarray(from_env_action(jnp.asarray(actions), env_params))
+    params, info = train_bc(key, obs, u, hidden=tuple(hidden))
+    info = {"best_val_loss": float(info["best_val_loss"]), "epochs_run": int(info["epochs_run"])}
+    if ckpt_dir:
+        with Checkpointer(ckpt_dir) as ck:
+            ck.save(0, params, {"bc": {"hidden": list(hidden)}}, info)
+    return params, info
+
+
+def _bc_template(hidden):
+    from psairl_jax.networks import PolicyNet
+
+    return PolicyNet(tuple(hidden)).init(jax.random.key(0), jnp.zeros((1, 1)))
+
+
+def default_expert_dir(out: str, job: JobConfig, cfg: TrainConfig) -> str:
+    """Experts are cached beside the run directory and shared by runs with the same settings."""
+    budget = cfg.n_iterations * cfg.agent_steps_per_iteration
+    name = f"rendezvous_N{job.agents}_K{job.neighbours}_seed{job.seed}_steps{budget}"
+    return os.path.join(os.path.dirname(os.path.abspath(out)), "experts", name)
+
+
+def get_expert(job: JobConfig, out: str, expert_dir: str | None, progress: bool, log):
+    """The expert's config (None for a rule expert) and its ActFn; a PS-PPO expert is trained once and cached."""
+    if job.scenario != "rendezvous":
+        trainer = Trainer(airl_config(job))
+        return None, expert_act(trainer.env, trainer.env_params)
+    cfg = default_expert_config(job.agents, job.neighbours, job.expert_budget)
+    trainer = Trainer(cfg)
+    where = expert_dir or default_expert_dir(out, job, cfg)
+    log(f"[expert] PS-PPO on the true reward: {cfg.n_iterations} iterations, cached in {where}")
+    runner, _, _ = fit(
+        trainer, jax.random.key(job.seed), ckpt_dir=os.path.join(where, "ckpt"), resume=True,
+        log_path=os.path.join(where, "metrics.jsonl"), progress=progress, desc="expert",
+    )  # fmt: skip
+    return cfg, trainer.act_fn(runner.params, runner.norm)
+
+
+def run_expert_job(job: JobConfig, out: str, *, resume: bool = False, progress: bool = True, log=print,
+                   expert_dir: str | None = None) -> dict:
+    """`--algo expert`: train (or reuse) the PS-PPO expert and score it against scripted and random."""
+    del resume  # the expert stage always resumes from its cache
+    os.makedirs(out, exist_ok=True)
+    t = time.perf_counter()
+    cfg, act = get_expert(job, out, expert_dir or os.path.join(out, "expert"), progress, log)
+    timings = {"expert_train": time.perf_counter() - t}
+    trainer = Trainer(cfg)
+    env, params = trainer.env, trainer.env_params
+    k_eval = jax.random.split(jax.random.key(job.seed), 6)[4]
+    t = time.perf_counter()
+    ev = lambda a: evaluate(env, params, a, k_eval, job.eval_seeds, job.eval_episodes)  # noqa: E731
+    results = {"scenario": job.scenario, "agents": job.agents, "seed": job.seed, "metric": METRICS[job.scenario]}
+    results.update(expert=ev(act), scripted=ev(expert_act(env, params)), random=ev(random_act(env, params)))
+    results["normalised"] = {"expert": normalised(results["expert"]["mean"], results["random"]["mean"],
+                                                  results["scripted"]["mean"])}  # fmt: skip
+    timings["evaluate"] = time.perf_counter() - t
+    results["timings_s"] = timings
+    results["config"] = {"job": job.to_dict(), "expert": cfg.to_dict()}
+    _atomic_text(os.path.join(out, "summary.md"), summary_markdown(dict(results, demos="-")))
+    _atomic_json(os.path.join(out, "results.json"), results)
+    return results
+
+
+def run_job(job: JobConfig, out: str, *, resume: bool = False, progress: bool = True, log=print,
+            expert_dir: str | None = None) -> dict:
+    """Run the whole job into directory `out` and return the results dict (also written to results.json)."""
+    os.makedirs(out, exist_ok=True)
+    timings: dict[str, float] = {}
+    key = jax.random.key(job.seed)
+    _, k_demo, k_airl, k_bc, k_eval, k_map = jax.random.split(key, 6)
+    cfg = airl_config(job)
+    trainer = Trainer(cfg)
+    env, env_params = trainer.env, trainer.env_params
+    _atomic_json(os.path.join(out, "config.json"), {"job": job.to_dict(), "ps_airl": cfg.to_dict()})
+
+    # 1. expert
+    t = time.perf_counter()
+    expert_config, expert_act_fn = None, None
+    if job.demos_file is None:
+        expert_config, expert_act_fn = get_expert(job, out, expert_dir, progress, log)
+    timings["expert"] = time.perf_counter() - t
+
+    # 2. evaluate the references (expert, random, scripted) before they are needed for scores
+    t = time.perf_counter()
+    ev = lambda act: evaluate(env, env_params, act, k_eval, job.eval_seeds, job.eval_episodes)  # noqa: E731
+    results: dict = {"scenario": job.scenario, "agents": job.agents, "demos": job.demos, "seed": job.seed,
+                     "metric": METRICS[job.scenario]}  # fmt: skip
+    results["random"] = ev(random_act(env, env_params))
+    if job.scenario == "rendezvous":
+        results["scripted"] = ev(expert_act(env, env_params))
+    if expert_act_fn is not None:
+        results["expert"] = ev(expert_act_fn)
+    timings["evaluate_references"] = time.perf_counter() - t
+
+    # 3. demonstrations
+    t = time.perf_counter()
+    demos_path = os.path.join(out, "demos.npz")
+    if job.demos_file:
+        demos = demos_io.load_demos(job.demos_file, scenario=job.scenario, n_agents=job.agents,
+                                    n_neighbours=job.neighbours, obs_size=env.obs_size)  # fmt: skip
+        if demos.n_episodes < job.demos:
+            raise demos_io.DemosError(
+                f"{job.demos_file} holds {demos.n_episodes} episodes but {job.demos} demonstrations were asked for"
+            )
+        demos = demos.subset(job.demos)
+        if "expert" not in results:
+            results["expert"] = _demo_score(job.scenario, demos)
+    elif resume and os.path.exists(demos_path):
+        demos = demos_io.load_demos(demos_path, scenario=job.scenario, n_agents=job.agents,
+                                    n_neighbours=job.neighbours, obs_size=env.obs_size)  # fmt: skip
+    else:
+        log(f"[demos] collecting {job.demos} expert episodes")
+        source = "expert" if expert_config else "rule"
+        demos = collect_demos(env, env_params, expert_act_fn, k_demo, job.demos, seed=job.seed,
+                              score=results["expert"]["mean"], source=source)  # fmt: skip
+        demos_io.save_demos(demos_path, demos)
+    timings["demos"] = time.perf_counter() - t
+
+    # 4. learners
+    histories = {}
+    if "ps-airl" in job.algos:
+        t = time.perf_counter()
+        expert = expert_from_demos(demos, env_params)
+        log(f"[ps-airl] {cfg.n_iterations} iterations of {cfg.agent_steps_per_iteration} agent-steps")
+        runner, hist, tm = fit(
+            trainer, k_airl, None, expert, ckpt_dir=os.path.join(out, "ps_airl", "ckpt"), resume=resume,
+            log_path=os.path.join(out, "ps_airl", "metrics.jsonl"), progress=progress, desc="ps-airl",
+        )  # fmt: skip
+        histories["ps_airl"] = hist
+        timings["ps_airl_train"] = time.perf_counter() - t
+        timings["ps_airl_compile"] = tm["compile_s"]
+        results["ps_airl_agent_steps_per_s"] = tm["agent_steps_per_s"]
+        t = time.perf_counter()
+        results["ps_airl"] = ev(trainer.act_fn(runner.params, runner.norm, job.eval_deterministic))
+        timings["ps_airl_evaluate"] = time.perf_counter() - t
+        _reward_maps(out, trainer, runner, demos, k_map)
+    if "bc" in job.algos:
+        t = time.perf_counter()
+        log("[bc] behavioural cloning")
+        bc_params, _ = train_bc_policy(demos, env_params, k_bc, os.path.join(out, "bc"), cfg.hidden, resume)
+        bc_trainer = Trainer(dataclasses.replace(cfg, normalize_obs=False))
+        results["bc"] = ev(bc_trainer.act_fn({"policy": bc_params}, None, job.eval_deterministic))
+        timings["bc"] = time.perf_counter() - t
+
+    lo, hi = results["random"]["mean"], results["expert"]["mean"]
+    results["normalised"] = {k: normalised(results[k]["mean"], lo, hi) for k in ("ps_airl", "bc") if k in results}
+    timings["total"] = sum(v for k, v in timings.items() if not k.endswith("compile"))
+    results["timings_s"] = timings
+    results["config"] = {"job": job.to_dict(), "ps_airl": cfg.to_dict(),
+                         "expert": expert_config.to_dict() if expert_config else None}  # fmt: skip
+    _learning_curve(out, histories, results)
+    _atomic_text(os.path.join(out, "summary.md"), summary_markdown(results))
+    _atomic_json(os.path.join(out, "results.json"), results)
+    return results
+
+
+def _demo_score(scenario: str, demos) -> dict:
+    """Expert score measured from the demonstrations themselves (for --demos-file)."""
+    from psairl_jax.envs.swarm import order_parameter
+
+    if scenario == "vicsek":
+        heading = jnp.asarray(demos.states[..., 2])  # [M, T, N]
+        scores = np.asarray(jnp.sum(jax.vmap(jax.vmap(order_parameter))(heading), axis=1))
+    else:
+        score = demos.meta.get("expert_score")
+        scores = np.array([score if score is not None else np.nan])
+    return {"mean": float(np.mean(scores)), "std": float(np.std(scores))}
+
+
+def _learning_curve(out: str, histories: dict, results: dict) -> None:
+    from psairl_jax.plots import plot_learning_curves
+
+    if not histories:
+        return
+    curves = {
+        name: (np.array([h["agent_steps"] for h in hist]), np.array([h["mean_return"] for h in hist]))
+        for name, hist in histories.items()
+    }
+    hlines = {k: results[k]["mean"] for k in ("expert", "random", "bc") if k in results}
+    plot_learning_curves(os.path.join(out, "learning_curve.png"), curves, xlabel="agent-steps",
+                         ylabel=results["metric"].replace("_", " "), hlines=hlines,
+                         title=f"{results['scenario']}, N = {results['agents']}")  # fmt: skip
+
+
+def _reward_maps(out: str, trainer: Trainer, runner, demos, key) -> None:
+    """Figures 3 / 5: learned g and f over the focal agent's (v, omega), beside the snapshot."""
+    from psairl_jax.envs.swarm import EnvState
+    from psairl_jax.plots import plot_reward_map
+
+    env, params = trainer.env, trainer.env_params
+    t = min(20, demos.n_steps - 1)
+    s = jnp.asarray(demos.states[0, t])
+    a = jnp.asarray(demos.actions[0, t])
+    state = EnvState(s[:, :2], s[:, 2], s[:, 3], a[:, 1] * 0.0, jnp.asarray(t, jnp.int32))
+    gamma = trainer.config.hparams.gamma
+    dp = runner.disc_params
+    others = trainer.act_fn(runner.params, runner.norm, deterministic=True)
+    g_fn = lambda o, u, o2: trainer.reward_g(dp, o, u)  # noqa: E731
+    f_fn = lambda o, u, o2: trainer.disc_apply(dp, o, u, o2, gamma)  # noqa: E731
+    bounds = (0.0, float(params.world_size), 0.0, float(params.world_size))
+    for name, fn in (("g", g_fn), ("f", f_fn)):
+        v, w, vals = reward_map(env, params, state, 0, fn, others, key)
+        plot_reward_map(os.path.join(out, f"reward_map_{name}.png"), v, w, vals, pos=np.asarray(state.pos),
+                        heading=np.asarray(state.heading), bounds=bounds, focal=0,
+                        title=f"learned reward {name} for the focal agent", label=f"learned {name}")  # fmt: skip
+
+
+def summary_markdown(results: dict) -> str:
+    """A table laid out like the paper's Tables I and II (one cell: this run's N and demonstrations)."""
+    fmt = lambda r: f"{r['mean']:.2f} ± {r['std']:.2f}"  # noqa: E731
+    rows = [("Expert", "expert"), ("PS-AIRL", "ps_airl"), ("Behavioral cloning", "bc"), ("Random", "random"),
+            ("Scripted centroid", "scripted")]  # fmt: skip
+    lines = [
+        f"# {results['scenario']}: {results['metric'].replace('_', ' ')}",
+        "",
+        f"| #Agents | Algorithm | {results['demos']} expert trajectories | normalised |",
+        "|---|---|---|---|",
+    ]
+    for label, k in rows:
+        if k in results:
+            norm = results.get("normalised", {}).get(k)
+            norm_s = f"{norm:.3f}" if norm is not None else ("1" if k == "expert" else ("0" if k == "random" else ""))
+            lines.append(f"| {results['agents']} | {label} | {fmt(results[k])} | {norm_s} |")
+    lines += ["", "Mean ± std over seeds × episodes; normalised: random 0, expert 1.", ""]
+    lines.append("Timings (s): " + ", ".join(f"{k} {v:.1f}" for k, v in results.get("timings_s", {}).items()))
+    return "\n".join(lines) + "\n"
