@@ -92,6 +92,12 @@ def fit(
             raise ResumeError(f"the checkpoint in {ckpt_dir} was made with a different training configuration")
         runner, _, extra = ckpt.restore(runner)
         history = list(extra.get("history", []))
+    if int(runner.iteration) >= n_iter:  # a finished run: nothing to compile or train
+        if ckpt is not None:
+            ckpt.close()
+        if log_path:
+            write_jsonl(log_path, history)
+        return runner, history, {"compile_s": 0.0, "run_s": 0.0, "agent_steps_per_s": float("nan")}
     run = jax.jit(trainer.run, static_argnums=3).lower(runner, hp, expert, chunk).compile()
     compile_s = time.perf_counter() - t0
     if log_path:

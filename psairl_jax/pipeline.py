@@ -33,20 +33,26 @@ def default_expert_config(agents: int, neighbours: int = 10, budget: int | None 
     """PS-PPO on the true rendezvous reward, sized to train on 2 CPU cores in a few minutes."""
     cfg = TrainConfig(
         scenario="rendezvous", n_agents=agents, n_neighbours=neighbours, algo="ppo",
-        n_envs=8, n_steps=100, n_epochs=4, n_minibatches=4,
-        hparams=HParams(lr=1e-3, reward_scale=0.1, ent_coef=0.0),
+        n_envs=8, n_steps=100, n_epochs=4, n_minibatches=4, init_log_std=-1.0,
+        hparams=HParams(lr=3e-4, ent_coef=0.0),
     )  # fmt: skip
-    return _with_budget(cfg, budget or 3_000_000)
+    return _with_budget(cfg, budget or 2_400_000)
 
 
 def default_airl_config(scenario: str, agents: int, neighbours: int = 10, budget: int | None = None) -> TrainConfig:
-    """PS-AIRL defaults per scenario (budget in agent-steps)."""
+    """PS-AIRL defaults per scenario (budget in agent-steps).
+
+    g is a 2 x 64 MLP here rather than the paper's linear g: a reward linear in the action cannot
+    prefer one turning rate in a given state, so r = g - log pi has no interior optimum and the
+    policy's entropy grows without bound (measured: linear g stays at the random score on Vicsek).
+    """
     cfg = TrainConfig(
         scenario=scenario, n_agents=agents, n_neighbours=neighbours, algo="airl",
-        n_envs=8, n_steps=100, n_epochs=4, n_minibatches=4, disc_steps=4, disc_batch=2048,
-        hparams=HParams(lr=1e-3, disc_lr=3e-4, ent_coef=0.0),
+        n_envs=8, n_steps=100, n_epochs=4, n_minibatches=4, disc_steps=16, disc_batch=2048,
+        g_hidden=(64, 64), init_log_std=-1.0,
+        hparams=HParams(lr=1e-3, disc_lr=1e-3, ent_coef=0.0),
     )  # fmt: skip
-    return _with_budget(cfg, budget or (2_000_000 if scenario == "vicsek" else 3_000_000))
+    return _with_budget(cfg, budget or (1_600_000 if scenario == "vicsek" else 2_400_000))
 
 
 def _with_budget(cfg: TrainConfig, budget: int) -> TrainConfig:
@@ -163,8 +169,10 @@ def _bc_template(hidden):
 
 def default_expert_dir(out: str, job: JobConfig, cfg: TrainConfig) -> str:
     """Experts are cached beside the run directory and shared by runs with the same settings."""
-    budget = cfg.n_iterations * cfg.agent_steps_per_iteration
-    name = f"rendezvous_N{job.agents}_K{job.neighbours}_seed{job.seed}_steps{budget}"
+    import hashlib
+
+    digest = hashlib.sha1(json.dumps(cfg.to_dict(), sort_keys=True).encode()).hexdigest()[:8]
+    name = f"rendezvous_N{job.agents}_K{job.neighbours}_seed{job.seed}_{digest}"
     return os.path.join(os.path.dirname(os.path.abspath(out)), "experts", name)
 
 

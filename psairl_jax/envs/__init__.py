@@ -46,9 +46,12 @@ def _check(name: str, static: dict, params: dict) -> None:
 
 
 def _default_capacity(n_agents: int, cells: int) -> int:
-    """Cell capacity with head-room for clustering: 6 x the mean occupancy, at least 16."""
-    mean = n_agents / max(cells * cells, 1)
-    return max(16, int(math.ceil(6 * mean)) + 8)
+    """Default bound on the agents in a run of three cells: N, so the cell list never truncates.
+
+    The work of the cell-list search follows the real occupancy, not this bound (see neighbours.py).
+    """
+    del cells
+    return n_agents
 
 
 def make(name: str, **overrides) -> tuple[SwarmEnv, EnvParams]:

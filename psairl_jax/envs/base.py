@@ -75,16 +75,18 @@ class SwarmEnv:
         raise NotImplementedError
 
     # --- shared pieces -----------------------------------------------------------------------
-    def candidates(self, state: EnvState, params: EnvParams) -> nb.Candidates:
-        return nb.find_candidates(
-            state.pos, params, self.boundary, self.neighbour_method, self.grid_cells, self.cell_capacity
-        )
-
-    def nearest(self, state: EnvState, params: EnvParams, cands: nb.Candidates | None = None):
+    def nearest(self, state: EnvState, params: EnvParams):
         """K nearest visible neighbours: (idx [N,K], disp [N,K,2], dist [N,K], valid [N,K], overflow)."""
-        cands = self.candidates(state, params) if cands is None else cands
-        idx, disp, dist, valid = nb.nearest(cands, params.radius, self.n_neighbours)
-        return idx, disp, dist, valid, cands.overflow
+        return nb.nearest_neighbours(
+            state.pos, params, self.boundary, self.neighbour_method, self.grid_cells, self.cell_capacity,
+            self.n_neighbours,
+        )  # fmt: skip
+
+    def neighbour_sums(self, state: EnvState, values: jax.Array, params: EnvParams):
+        """(sums [N, F], overflow []): values [N, F] summed over the agents within R, self included."""
+        return nb.neighbour_sums(
+            state.pos, values, params, self.boundary, self.neighbour_method, self.grid_cells, self.cell_capacity
+        )
 
     def observe(self, state: EnvState, params: EnvParams) -> jax.Array:
         """Observations [N, obs_size]: K neighbour rows of eq. 14 features, then own features."""

@@ -23,9 +23,12 @@ def mean_pair_distance(pos: jax.Array, radius, world_size, boundary: str) -> jax
     """Mean over pairs i<j of min(d_ij, R) / R, for pos [N, 2]; blocked for large N to bound memory."""
     n = pos.shape[0]
 
+    x, y = pos[:, 0], pos[:, 1]
+
     def row_sums(rows):  # rows [B, 2] -> [B]
-        d = jnp.linalg.norm(min_image(pos[None] - rows[:, None], world_size, boundary), axis=-1)
-        return jnp.sum(jnp.minimum(d, radius), axis=-1)
+        dx = min_image(x[None, :] - rows[:, :1], world_size, boundary)
+        dy = min_image(y[None, :] - rows[:, 1:], world_size, boundary)
+        return jnp.sum(jnp.minimum(jnp.sqrt(dx * dx + dy * dy), radius), axis=-1)
 
     if n <= PAIR_BLOCK:
         total = jnp.sum(row_sums(pos))

@@ -76,7 +76,8 @@ def clip_action(action: jax.Array, params: EnvParams) -> jax.Array:
 def confine(pos: jax.Array, world_size, boundary: str) -> jax.Array:
     """Apply the boundary to positions [N, 2]: clip to the walls or wrap around the torus."""
     if boundary == TORUS:
-        return jnp.mod(pos, world_size)
+        pos = jnp.mod(pos, world_size)
+        return jnp.where(pos >= world_size, pos - world_size, pos)  # mod can round up to L itself
     return jnp.clip(pos, 0.0, world_size)
 
 
@@ -86,21 +87,32 @@ def integrate(pos, heading, action, params: EnvParams, n_substeps: int, boundary
     Each sub-step of length h = dt / n_substeps first turns, then moves along the new heading:
         phi <- phi + omega h;  x <- x + v cos(phi) h;  y <- y + v sin(phi) h
     so with one sub-step a Vicsek update (new heading, then move) is reproduced exactly.
-    The boundary is applied after every sub-step.
+    Walls clip the position after every sub-step; the torus wraps once at the end (the same
+    point, as wrapping commutes with moving). The headings of the sub-steps are reached by
+    rotating (cos phi, sin phi) by omega h, so one step costs two sin/cos pairs.
 
     pos [N, 2], heading [N], action [N, 2] already clipped. Returns (pos [N, 2], heading [N]).
     """
     h = params.dt / n_substeps
-    v, w = action[:, 0], action[:, 1]
+    ds, turn = action[:, 0] * h, action[:, 1] * h  # [N] distance and turn per sub-step
+    first = heading + turn
+    c, s = jnp.cos(first), jnp.sin(first)
+    x, y = pos[:, 0], pos[:, 1]
+    if n_substeps == 1:
+        x, y = x + ds * c, y + ds * s
+    else:
+        cr, sr = jnp.cos(turn), jnp.sin(turn)
 
-    def sub(carry, _):
-        p, phi = carry
-        phi = phi + w * h
-        p = p + (v * h)[:, None] * jnp.stack([jnp.cos(phi), jnp.sin(phi)], axis=-1)
-        return (confine(p, params.world_size, boundary), phi), None
+        def sub(carry, _):
+            x, y, c, s = carry
+            x, y = x + ds * c, y + ds * s
+            if boundary != TORUS:
+                x, y = jnp.clip(x, 0.0, params.world_size), jnp.clip(y, 0.0, params.world_size)
+            return (x, y, c * cr - s * sr, s * cr + c * sr), None
 
-    (pos, heading), _ = jax.lax.scan(sub, (pos, heading), None, length=n_substeps)
-    return pos, wrap_angle(heading)
+        (x, y, _, _), _ = jax.lax.scan(sub, (x, y, c, s), None, length=n_substeps, unroll=True)
+    pos = confine(jnp.stack([x, y], axis=-1), params.world_size, boundary)
+    return pos, wrap_angle(heading + turn * n_substeps)
 
 
 def order_parameter(heading: jax.Array) -> jax.Array:

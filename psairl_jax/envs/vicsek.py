@@ -18,7 +18,6 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from psairl_jax.envs import neighbours as nb
 from psairl_jax.envs.base import SwarmEnv
 from psairl_jax.envs.swarm import TORUS, EnvParams, EnvState, order_parameter, wrap_angle
 
@@ -47,13 +46,9 @@ class Vicsek(SwarmEnv):
 
     def mean_neighbour_heading(self, state: EnvState, params: EnvParams) -> jax.Array:
         """[N] mean heading over the agents within the radius, self included (eq. 12)."""
-        c = self.candidates(state, params)
-        near = nb.within_radius(c, params.radius)
-        j = jnp.clip(c.idx, 0, self.n_agents - 1)
-        th = state.heading[j]
-        s = jnp.sum(jnp.where(near, jnp.sin(th), 0.0), axis=-1)
-        co = jnp.sum(jnp.where(near, jnp.cos(th), 0.0), axis=-1)
-        return jnp.arctan2(s, co)
+        unit = jnp.stack([jnp.cos(state.heading), jnp.sin(state.heading)], axis=-1)
+        sums, _ = self.neighbour_sums(state, unit, params)
+        return jnp.arctan2(sums[:, 1], sums[:, 0])
 
     def expert_action(self, key, state: EnvState, params: EnvParams) -> jax.Array:
         mean = self.mean_neighbour_heading(state, params)
