@@ -77,6 +77,7 @@ class JobConfig:
     eval_episodes: int = 10
     eval_deterministic: bool = False
     airl_overrides: tuple = ()  # ((TrainConfig or HParams field, value), ...)
+    checkpoint_every: int = 1  # checkpoint every this many chunks (a run has about 20 chunks)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -188,6 +189,7 @@ def get_expert(job: JobConfig, out: str, expert_dir: str | None, progress: bool,
     runner, _, _ = fit(
         trainer, jax.random.key(job.seed), ckpt_dir=os.path.join(where, "ckpt"), resume=True,
         log_path=os.path.join(where, "metrics.jsonl"), progress=progress, desc="expert",
+        checkpoint_every=job.checkpoint_every,
     )  # fmt: skip
     return cfg, trainer.act_fn(runner.params, runner.norm)
 
@@ -281,8 +283,9 @@ def run_job(job: JobConfig, out: str, *, resume: bool = False, progress: bool = 
         runner, hist, tm = fit(
             trainer, k_airl, None, expert, ckpt_dir=os.path.join(out, "ps_airl", "ckpt"), resume=resume,
             log_path=os.path.join(out, "ps_airl", "metrics.jsonl"), progress=progress, desc="ps-airl",
+            checkpoint_every=job.checkpoint_every,
         )  # fmt: skip
-        histories["ps_airl"] = hist
+        histories["ps_airl"] = (hist, math.ceil(env.max_steps / cfg.n_steps))
         timings["ps_airl_train"] = time.perf_counter() - t
         timings["ps_airl_compile"] = tm["compile_s"]
         results["ps_airl_agent_steps_per_s"] = tm["agent_steps_per_s"]
@@ -328,10 +331,10 @@ def _learning_curve(out: str, histories: dict, results: dict) -> None:
 
     if not histories:
         return
-    curves = {
-        name: (np.array([h["agent_steps"] for h in hist]), np.array([h["mean_return"] for h in hist]))
-        for name, hist in histories.items()
-    }
+    curves = {}
+    for name, (hist, first_done) in histories.items():
+        rows = hist[first_done - 1 :]  # before the first finished episode there is no return to show
+        curves[name] = (np.array([h["agent_steps"] for h in rows]), np.array([h["mean_return"] for h in rows]))
     hlines = {k: results[k]["mean"] for k in ("expert", "random", "bc") if k in results}
     plot_learning_curves(os.path.join(out, "learning_curve.png"), curves, xlabel="agent-steps",
                          ylabel=results["metric"].replace("_", " "), hlines=hlines,

@@ -10,7 +10,9 @@ Accepted files (the format is told by the content, not the name):
   ``frames_per_second``, ``body_length`` and optionally ``setup_points`` {name: [P, 2]}; other keys
   are ignored. The pickle is read by a restricted unpickler that admits only the few globals numpy
   arrays, numpy scalars and plain containers need; anything else (a pickled ``os.system``, say) is
-  refused before it is called.
+  refused before it is called. Even the admitted ones resolve to checking stand-ins that rebuild
+  arrays from validated (shape, dtype, bytes), because numpy's own dtype/array __setstate__ trusts
+  its input and a crafted state crashes the interpreter.
 - plain numeric ``.npy`` [T, N, 2], read without pickle support; ``fps`` must be passed.
 - CSV (comma, tab or semicolon separated, UTF-8) whose header names the columns ``frame, id, x, y``
   (any order, any case, extra columns ignored). Ids may be any strings; frames missing for an
@@ -31,6 +33,7 @@ import os
 import pickle
 import pickletools
 import re
+import warnings
 from collections import OrderedDict
 from pathlib import Path, PurePosixPath
 
@@ -282,7 +285,7 @@ def _build_array(shape, dtype: np.dtype, fortran, raw) -> np.ndarray:
         raise pickle.UnpicklingError("bad array data")
     if count == 0:
         return np.empty(shape, dtype=dtype)
-    return np.frombuffer(raw, dtype=dtype, count=count).reshape(shape, order="F" if fortran else "C").copy()
+    return np.frombuffer(raw, dtype=dtype, count=count).reshape(shape, order="F" if fortran else "C").copy(order="K")
 
 
 class _PickledArray:
@@ -448,6 +451,12 @@ def restricted_loads(data: bytes):
 
 
 def _read_npy(path: Path, src: str, fps, body_length) -> Tracks:
+    with warnings.catch_warnings():  # numpy's advice to re-save Python 2 files is noise here
+        warnings.simplefilter("ignore", UserWarning)
+        return _read_npy_quietly(path, src, fps, body_length)
+
+
+def _read_npy_quietly(path: Path, src: str, fps, body_length) -> Tracks:
     fmt = np.lib.format
     with open(path, "rb") as f:
         try:

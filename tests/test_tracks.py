@@ -6,6 +6,9 @@ import importlib.util
 import io
 import os
 import pickle
+import struct
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -26,6 +29,7 @@ from psairl_jax.tracks import (
     interpolate_gaps,
     load_tracks,
     moving_average,
+    restricted_loads,
     split_train_test,
     tracks_to_kinematics,
     wrap_angle,
@@ -243,6 +247,53 @@ def test_pickle_calling_open_is_refused_though_plain_pickle_would_run_it(tmp_pat
     assert not marker.exists()
     pickle.loads(payload)["evil"].close()  # control: the payload is live under an ordinary unpickler
     assert marker.exists()
+
+
+def test_crafted_dtype_state_is_refused_instead_of_crashing(tmp_path):
+    # An object dtype whose state drops numpy's reference-counting flags (63 -> 67) makes
+    # numpy's own unpickling read raw bytes as object pointers; run it in a child process so a
+    # regression shows up as a failed test, not a crashed test session.
+    payload = pickle.dumps(np.array({"trajectories": two_fish()}, dtype=object), protocol=3)
+    canonical = b"J\xff\xff\xff\xffJ\xff\xff\xff\xffK?t"  # elsize -1, alignment -1, flags 63
+    assert payload.count(canonical) == 1
+    path = write_object_npy(tmp_path / "flags.npy", payload.replace(canonical, canonical.replace(b"K?", b"KC")))
+    code = (
+        "import sys\nfrom psairl_jax.tracks import load_tracks, TracksError\n"
+        "try:\n    load_tracks(sys.argv[1])\nexcept TracksError as e:\n    print('refused', e)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.startswith("refused") and "dtype" in out.stdout, out
+
+
+def test_huge_memo_index_is_refused_before_allocating(tmp_path):
+    # LONG_BINPUT 2**31 - 1 would make the C unpickler grow its memo table to 16 GiB
+    payload = b"\x80\x02N" + b"r" + struct.pack("<I", 2**31 - 1) + b"."
+    with pytest.raises(TracksError, match="damaged"):
+        load_tracks(write_object_npy(tmp_path / "memo.npy", payload))
+
+
+@pytest.mark.parametrize("protocol", range(pickle.HIGHEST_PROTOCOL + 1))
+def test_restricted_loads_rebuilds_numpy_values_exactly(protocol):
+    value = {
+        "f8": np.linspace(0, 1, 6).reshape(2, 3),
+        "fortran": np.asfortranarray(np.arange(6.0).reshape(2, 3)),
+        "big_endian": np.arange(4, dtype=">i4"),
+        "text": np.array(["ab", "c"]),
+        "objects": np.array([np.zeros(2), "x", None], dtype=object),
+        "scalars": [np.float64(2.5), np.int64(-3), np.bool_(True), 1j, {1, 2}, frozenset({3})],
+        "empty": np.zeros((0, 2)),
+        "nested": {"border": np.array([[0, 0], [8, 8]], dtype=np.int64)},
+    }
+    out = restricted_loads(pickle.dumps(value, protocol=protocol))
+    assert set(out) == set(value)
+    for key in ("f8", "fortran", "big_endian", "text", "empty"):
+        assert out[key].dtype == value[key].dtype and out[key].shape == value[key].shape
+        np.testing.assert_array_equal(out[key], value[key])
+    assert out["fortran"].flags.f_contiguous
+    assert out["objects"][1] == "x" and out["objects"][2] is None
+    np.testing.assert_array_equal(out["objects"][0], np.zeros(2))
+    assert out["scalars"] == value["scalars"] and type(out["scalars"][0]) is np.float64
+    np.testing.assert_array_equal(out["nested"]["border"], [[0, 0], [8, 8]])
 
 
 def test_pickled_numpy_function_other_than_array_rebuilding_is_refused(tmp_path):

@@ -24,7 +24,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from psairl_jax.envs.swarm import TORUS, EnvParams, min_image
+from psairl_jax.envs.swarm import TORUS, EnvParams, materialise, min_image
 
 DENSE = "dense"
 GRID = "grid"
@@ -86,7 +86,7 @@ def _select_by_rank(d2, visible, k: int):
     bits = max(1, (m - 1).bit_length())
     col = jnp.arange(m, dtype=jnp.int32)
     raw = jax.lax.bitcast_convert_type(jnp.where(visible, d2, jnp.inf), jnp.int32)
-    key = (raw & ~((1 << bits) - 1)) | col
+    key = materialise((raw & ~((1 << bits) - 1)) | col)  # stored once, not recomputed per compare
     rank = jnp.sum(key[..., None, :] < key[..., :, None], axis=-1, dtype=jnp.int32)  # [B, M]
     hit = rank[..., None, :] == jnp.arange(k, dtype=jnp.int32)[:, None]  # [B, k, M]
     return jnp.sum(jnp.where(hit, col, 0), axis=-1)
@@ -289,6 +289,7 @@ def nearest_neighbours(pos, params: EnvParams, boundary: str, method: str, cells
     K > N - 1) are padding: idx = N, disp = 0, dist = inf, valid = False.
     """
     n = pos.shape[0]
+    pos = materialise(pos)
     if method == GRID:
         idx, overflow = grid_nearest(pos, params, boundary, cells, capacity, k)
     else:
@@ -306,6 +307,7 @@ def nearest_neighbours(pos, params: EnvParams, boundary: str, method: str, cells
 
 def neighbour_sums(pos, values, params: EnvParams, boundary: str, method: str, cells: int, capacity: int):
     """(sums [N, F], overflow []): values [N, F] summed over each agent's radius, itself included."""
+    pos, values = materialise(pos), materialise(values)
     if method == GRID:
         return grid_sums(pos, values, params, boundary, cells, capacity)
     return dense_sums(pos, values, params, boundary), jnp.zeros((), bool)
@@ -332,12 +334,13 @@ def neighbour_features(heading, speed, idx, disp, dist, valid, params: EnvParams
     n = heading.shape[0]
     j = jnp.clip(idx, 0, n - 1)
     c, s = jnp.cos(heading), jnp.sin(heading)
-    ci, si, cj, sj = c[:, None], s[:, None], c[j], s[j]
+    table = materialise(jnp.stack([c, s, speed * c, speed * s], axis=-1))  # [N, 4], stored once
+    mine, theirs = table[:, None, :], table[j]  # [N, 1, 4], [N, K, 4]
+    ci, si, cj, sj = mine[..., 0], mine[..., 1], theirs[..., 0], theirs[..., 1]
     some = dist > 0
     inv = jnp.where(some & valid, 1.0 / jnp.where(some, dist, 1.0), 0.0)
     ux = jnp.where(some, disp[..., 0] * inv, 1.0)
     uy = disp[..., 1] * inv
-    vx, vy = speed * c, speed * s
     scale = 1.0 / (2.0 * params.v_max)
     feats = [
         jnp.where(valid, dist, 0.0) / params.radius,
@@ -345,8 +348,8 @@ def neighbour_features(heading, speed, idx, disp, dist, valid, params: EnvParams
         uy * ci - ux * si,  # sin(phi_ij)
         -(ux * cj + uy * sj),  # cos(theta_ij): the direction -u relative to phi_j
         ux * sj - uy * cj,  # sin(theta_ij)
-        (vx[:, None] - vx[j]) * scale,
-        (vy[:, None] - vy[j]) * scale,
+        (mine[..., 2] - theirs[..., 2]) * scale,
+        (mine[..., 3] - theirs[..., 3]) * scale,
         jnp.ones_like(dist),
     ]
     return jnp.where(valid[..., None], jnp.stack(feats, axis=-1), 0.0)

@@ -54,6 +54,17 @@ class EnvParams:
     init_speed: jax.Array | float = 0.0
 
 
+def materialise(x: jax.Array) -> jax.Array:
+    """x itself, computed once into memory before the gathers and broadcasts that read it.
+
+    XLA on CPU fuses cheap elementwise producers (sin, cos, the kinematics) into every gather or
+    broadcast that reads them, so each gathered element or agent pair would recompute them. A
+    scatter is never fused into its consumers, so routing x through one stores it once.
+    x [N, ...].
+    """
+    return jnp.zeros_like(x).at[jnp.arange(x.shape[0])].set(x, indices_are_sorted=True, unique_indices=True)
+
+
 def wrap_angle(a: jax.Array) -> jax.Array:
     """Wrap angles to [-pi, pi)."""
     return jnp.mod(a + jnp.pi, 2.0 * jnp.pi) - jnp.pi
