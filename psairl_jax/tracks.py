@@ -218,13 +218,6 @@ def _as_setup_points(points, source) -> dict[str, np.ndarray] | None:
 # --------------------------------------------------------------------------------------------------
 
 
-def _latin1_encode(obj, encoding="utf-8", errors="strict"):
-    """Stand-in for _codecs.encode, which protocol-2 pickles use to rebuild bytes from latin-1 text."""
-    if not isinstance(obj, str) or encoding.lower().replace("_", "-") not in ("latin1", "latin-1"):
-        raise pickle.UnpicklingError("only _codecs.encode(str, 'latin1') is admitted")
-    return obj.encode("latin-1", errors)
-
-
 class _Ndarray:
     """Stands for numpy.ndarray in a pickle: accepted only as _reconstruct's first argument, never called."""
 
@@ -346,6 +339,11 @@ def _latin1_encode(obj, encoding="utf-8", errors="strict"):
     return obj.encode("latin-1", errors)
 
 
+def _empty_bytes():
+    """Stand-in for builtins.bytes, which protocol 0-2 pickles call with no argument for b""."""
+    return b""
+
+
 def _path_text(*parts):
     """Stand-in for pathlib paths (e.g. a video path): their text, never a filesystem object."""
     if not all(isinstance(p, str) for p in parts):
@@ -360,7 +358,7 @@ def _allowed_globals() -> dict[tuple[str, str], object]:
         allowed[(f"{core}.multiarray", "scalar")] = _scalar
         allowed[(f"{core}.numeric", "_frombuffer")] = _frombuffer
     for mod in ("builtins", "__builtin__"):
-        for name, obj in (("set", set), ("frozenset", frozenset), ("complex", complex)):
+        for name, obj in (("set", set), ("frozenset", frozenset), ("complex", complex), ("bytes", _empty_bytes)):
             allowed[(mod, name)] = obj
     allowed[("collections", "OrderedDict")] = OrderedDict
     allowed[("_codecs", "encode")] = _latin1_encode
@@ -381,7 +379,7 @@ class RestrictedUnpickler(pickle.Unpickler):
     """Unpickler that resolves only what numpy arrays, numpy scalars and plain containers need.
 
     Admitted: numpy.core/numpy._core.multiarray._reconstruct and .scalar, numpy._core.numeric._frombuffer,
-    numpy.ndarray, numpy.dtype, builtins set/frozenset/complex, collections.OrderedDict, _codecs.encode
+    numpy.ndarray, numpy.dtype, builtins set/frozenset/complex/bytes(), collections.OrderedDict, _codecs.encode
     (latin-1 only) and pathlib paths (as text). Each resolves to a checking stand-in, not to numpy's
     own constructors; any other global (os.system, builtins.eval, any class) raises before anything
     is called. load() returns a graph with stand-ins; use `restricted_loads` for the finished object.

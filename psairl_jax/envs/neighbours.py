@@ -335,15 +335,19 @@ def neighbour_features(heading, speed, idx, disp, dist, valid, params: EnvParams
     j = jnp.clip(idx, 0, n - 1)
     c, s = jnp.cos(heading), jnp.sin(heading)
     table = materialise(jnp.stack([c, s, speed * c, speed * s], axis=-1))  # [N, 4], stored once
-    mine, theirs = table[:, None, :], table[j]  # [N, 1, 4], [N, K, 4]
-    ci, si, cj, sj = mine[..., 0], mine[..., 1], theirs[..., 0], theirs[..., 1]
     some = dist > 0
     inv = jnp.where(some & valid, 1.0 / jnp.where(some, dist, 1.0), 0.0)
     ux = jnp.where(some, disp[..., 0] * inv, 1.0)
     uy = disp[..., 1] * inv
+    d = jnp.where(valid, dist, 0.0) / params.radius
+    # per neighbour inputs stored once, so the final (interleaving) fusion does not recompute them
+    theirs = materialise(jnp.concatenate([table[j], jnp.stack([ux, uy, d], -1)], axis=-1))  # [N, K, 7]
+    mine = table[:, None, :]  # [N, 1, 4]
+    ci, si, cj, sj = mine[..., 0], mine[..., 1], theirs[..., 0], theirs[..., 1]
+    ux, uy, d = theirs[..., 4], theirs[..., 5], theirs[..., 6]
     scale = 1.0 / (2.0 * params.v_max)
     feats = [
-        jnp.where(valid, dist, 0.0) / params.radius,
+        d,
         ux * ci + uy * si,  # cos(phi_ij)
         uy * ci - ux * si,  # sin(phi_ij)
         -(ux * cj + uy * sj),  # cos(theta_ij): the direction -u relative to phi_j

@@ -57,12 +57,15 @@ class EnvParams:
 def materialise(x: jax.Array) -> jax.Array:
     """x itself, computed once into memory before the gathers and broadcasts that read it.
 
-    XLA on CPU fuses cheap elementwise producers (sin, cos, the kinematics) into every gather or
-    broadcast that reads them, so each gathered element or agent pair would recompute them. A
-    scatter is never fused into its consumers, so routing x through one stores it once.
-    x [N, ...].
+    XLA on CPU fuses cheap elementwise producers (sin, cos, the kinematics, distance keys) into
+    every gather or broadcast that reads them, so each gathered element or agent pair would
+    recompute them (optimization_barrier is dropped before fusion on CPU). A dynamic slice at a
+    run-time offset (always 0: min(0, anything), clamped) out of a concatenation makes XLA store
+    x once. x [N, ...] with N >= 1.
     """
-    return jnp.zeros_like(x).at[jnp.arange(x.shape[0])].set(x, indices_are_sorted=True, unique_indices=True)
+    first = jax.lax.convert_element_type(x.reshape(-1)[0], jnp.int32)
+    zero = jnp.minimum(jnp.int32(0), first)  # <= 0, and dynamic_slice clamps it to 0
+    return jax.lax.dynamic_slice_in_dim(jnp.concatenate([x, x[:1]], axis=0), zero, x.shape[0], axis=0)
 
 
 def wrap_angle(a: jax.Array) -> jax.Array:
