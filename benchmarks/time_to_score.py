@@ -1,0 +1,84 @@
+"""Wall time for PS-AIRL to reach a normalised score on Vicsek (compile included).
+
+    python benchmarks/time_to_score.py [--quick] [--json PATH] [--agents 10] [--demos 100] [--target 0.9]
+
+Trains with the pipeline's default PS-AIRL config in chunks; after each chunk the current policy is
+scored (stochastic, 10 episodes, same key every time) and the clock is paused while scoring, so the
+reported time is training + compilation only. Records: benchmark, scenario, n_agents, demos, target,
+reached, train_wall_s (compile included) to the first chunk at or above the target, compile_s,
+agent_steps, normalised curve.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import jax
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--json", default=None)
+    p.add_argument("--agents", type=int, default=10)
+    p.add_argument("--demos", type=int, default=100)
+    p.add_argument("--target", type=float, default=0.9)
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+
+    from psairl_jax.evaluate import evaluate, expert_act, normalised, random_act
+    from psairl_jax.pipeline import collect_demos, default_airl_config
+    from psairl_jax.train import Trainer, expert_from_demos
+
+    demos_n = 5 if args.quick else args.demos
+    budget = 160_000 if args.quick else 2_400_000
+    cfg = default_airl_config("vicsek", args.agents, budget=budget)
+    trainer = Trainer(cfg)
+    env, params = trainer.env, trainer.env_params
+    key = jax.random.key(args.seed)
+    k_demo, k_train, k_eval = jax.random.split(key, 3)
+    n_eval = 4 if args.quick else 10
+    score = lambda act: evaluate(env, params, act, k_eval, 1, n_eval)["mean"]  # noqa: E731
+    expert_score, random_score = score(expert_act(env, params)), score(random_act(env, params))
+    demos = collect_demos(env, params, expert_act(env, params), k_demo, demos_n, seed=args.seed,
+                          score=expert_score, source="rule")  # fmt: skip
+    expert = expert_from_demos(demos, params)
+    chunk = 5
+
+    t0 = time.perf_counter()
+    runner = jax.jit(trainer.init)(k_train, cfg.hparams, expert)
+    run = jax.jit(trainer.run, static_argnums=3).lower(runner, cfg.hparams, expert, chunk).compile()
+    compile_s = time.perf_counter() - t0
+    train_s = compile_s
+    curve, reached_s, reached_steps = [], None, None
+    while int(runner.iteration) < cfg.n_iterations:
+        t = time.perf_counter()
+        runner, _ = run(runner, cfg.hparams, expert)
+        jax.block_until_ready(runner.params)
+        train_s += time.perf_counter() - t
+        steps = int(runner.iteration) * cfg.agent_steps_per_iteration
+        norm = normalised(score(trainer.act_fn(runner.params, runner.norm)), random_score, expert_score)
+        curve.append({"agent_steps": steps, "train_wall_s": round(train_s, 3), "normalised": round(norm, 4)})
+        print(f"{steps:>9} agent-steps  {train_s:6.1f} s  normalised {norm:.3f}", flush=True)
+        if norm >= args.target and reached_s is None:
+            reached_s, reached_steps = train_s, steps
+            break
+    record = {
+        "benchmark": "time_to_score", "scenario": "vicsek", "n_agents": args.agents, "demos": demos_n,
+        "target": args.target, "reached": reached_s is not None, "train_wall_s": reached_s,
+        "agent_steps": reached_steps, "compile_s": compile_s, "expert_score": expert_score,
+        "random_score": random_score, "curve": curve, "quick": args.quick,
+    }  # fmt: skip
+    print(json.dumps({k: v for k, v in record.items() if k != "curve"}, indent=2))
+    if args.json:
+        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+        with open(args.json, "w") as f:
+            json.dump([record], f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
