@@ -48,17 +48,22 @@ def write_jsonl(path: str, rows: list[dict]) -> None:
 
 
 def _first_bad(metrics: dict) -> tuple[int, str] | None:
-    finite = np.asarray(metrics["finite"], bool)
-    bad = np.flatnonzero(~finite)
+    """(index in the chunk, quantity) of the earliest non-finite iteration, or None if all are finite.
+
+    A non-finite metric (a loss, a reward mean) is named; where only the in-step `finite` flag is
+    False, the non-finite values are in the parameters or the rewards themselves.
+    """
+    found = []
     for k, v in metrics.items():
         v = np.asarray(v)
         if k != "finite" and np.issubdtype(v.dtype, np.floating):
             nonfinite = np.flatnonzero(~np.isfinite(v))
-            if nonfinite.size and (not bad.size or nonfinite[0] <= bad[0]):
-                return int(nonfinite[0]), k
+            if nonfinite.size:
+                found.append((int(nonfinite[0]), k))
+    bad = np.flatnonzero(~np.asarray(metrics["finite"], bool))
     if bad.size:
-        return int(bad[0]), "parameters or rewards"
-    return None
+        found.append((int(bad[0]), "parameters or rewards"))
+    return min(found, key=lambda f: f[0]) if found else None  # ties: the named metric first
 
 
 def fit(
@@ -75,13 +80,21 @@ def fit(
     checkpoint_every: int = 1,
     chunk: int | None = None,
 ) -> tuple[RunnerState, list[dict], dict]:
-    """Train to `config.n_iterations`; returns (runner, history rows, timings)."""
+    """Train to `config.n_iterations`; returns (runner, history rows, timings).
+
+    The runner is checkpointed after every `checkpoint_every`-th chunk (counted from iteration 0,
+    so a resumed run checkpoints at the same iterations) and after the last one. A non-finite
+    loss, parameter or reward raises DivergenceError naming it and its iteration; no checkpoint is
+    written for the diverged chunk, so the last good one is kept.
+    """
     cfg: TrainConfig = trainer.config
     hp = cfg.hparams if hp is None else hp
     n_iter = cfg.n_iterations
     chunk = chunk or chunk_length(n_iter)
     if n_iter % chunk:
         raise ValueError(f"chunk {chunk} does not divide {n_iter} iterations")
+    if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int) or checkpoint_every < 1:
+        raise ValueError(f"checkpoint_every must be an integer >= 1, got {checkpoint_every!r}")
     t0 = time.perf_counter()
     runner = jax.jit(trainer.init)(key, hp, expert)
     history: list[dict] = []
@@ -89,6 +102,7 @@ def fit(
     if ckpt is not None and resume and ckpt.latest_step() is not None:
         saved = ckpt.read_config()
         if saved.get("train") != cfg.to_dict():
+            ckpt.close()
             raise ResumeError(f"the checkpoint in {ckpt_dir} was made with a different training configuration")
         runner, _, extra = ckpt.restore(runner)
         history = list(extra.get("history", []))
@@ -101,7 +115,7 @@ def fit(
     run = jax.jit(trainer.run, static_argnums=3).lower(runner, hp, expert, chunk).compile()
     compile_s = time.perf_counter() - t0
     if log_path:
-        write_jsonl(log_path, history)
+        write_jsonl(log_path, history)  # drops rows a killed run logged after its last checkpoint
 
     bar = None
     start_iter = int(runner.iteration)
@@ -110,7 +124,6 @@ def fit(
 
         bar = tqdm(total=n_iter, initial=start_iter, desc=desc, unit="it", file=sys.stderr, dynamic_ncols=True)
     t_run = time.perf_counter()
-    chunks_done = 0
     while int(runner.iteration) < n_iter:
         t_chunk = time.perf_counter()
         new_runner, metrics = run(runner, hp, expert)
@@ -119,9 +132,16 @@ def fit(
         bad = _first_bad(metrics)
         if bad is not None:
             i, what = bad
-            where = f"; the last good checkpoint is kept in {ckpt_dir}" if ckpt else ""
+            where = ""
+            if ckpt is not None:
+                last = ckpt.latest_step()
+                ckpt.close()
+                where = (f"; the last good checkpoint (iteration {last}) is kept in {ckpt_dir}" if last is not None
+                         else "; no checkpoint had been written yet")  # fmt: skip
+            if bar is not None:
+                bar.close()
             at = int(runner.iteration) + i + 1
-            raise DivergenceError(f"training diverged: non-finite {what} at iteration {at}{where}")
+            raise DivergenceError(f"training diverged: non-finite {what} at iteration {at} of {n_iter}{where}")
         runner = new_runner
         first = int(runner.iteration) - chunk
         for j in range(chunk):
@@ -132,8 +152,9 @@ def fit(
             with open(log_path, "a") as f:
                 for row in history[-chunk:]:
                     f.write(json.dumps(row) + "\n")
-        chunks_done += 1
-        if ckpt is not None and (chunks_done % checkpoint_every == 0 or int(runner.iteration) >= n_iter):
+        # counted from iteration 0, so a resumed run checkpoints at the same iterations
+        if ckpt is not None and ((int(runner.iteration) // chunk) % checkpoint_every == 0
+                                 or int(runner.iteration) >= n_iter):  # fmt: skip
             ckpt.save(int(runner.iteration), runner, {"train": cfg.to_dict()}, {"history": history})
         if bar is not None:
             rate = chunk * cfg.agent_steps_per_iteration / max(dt, 1e-9)

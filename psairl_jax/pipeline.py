@@ -154,7 +154,8 @@ def train_bc_policy(demos, env_params, key, out_dir: str | None, hidden=(64, 64)
                 return params, extra
     obs, actions, _ = demos.flat()
     u = np.asarray(from_env_action(jnp.asarray(actions), env_params))
-    params, info = train_bc(key, obs, u, hidden=tuple(hidden))
+    # large demonstration sets: bigger minibatches and fewer epochs keep BC to seconds, not minutes
+    params, info = train_bc(key, obs, u, hidden=tuple(hidden), batch_size=1024, max_epochs=60, patience=5)
     info = {"best_val_loss": float(info["best_val_loss"]), "epochs_run": int(info["epochs_run"])}
     if ckpt_dir:
         with Checkpointer(ckpt_dir) as ck:

@@ -5,14 +5,20 @@
     python -m psairl_jax.run --scenario rendezvous --algo expert --agents 10 --out DIR
     python -m psairl_jax.run --scenario tracks --data trajectories.npy --out DIR
 
-Bad input gets one sentence on stderr and exit status 2; a diverging run exits with status 3.
+Every flag, config value and input file is checked before anything compiles: bad input gets one
+sentence on stderr and exit status 2, and nothing in --out is touched. A run that diverges (a
+non-finite loss, parameter or reward) stops with exit status 3 and keeps its last good checkpoint;
+a killed run continues bit for bit with --resume.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.util
 import json
+import math
+import numbers
 import os
 import shutil
 import sys
@@ -20,6 +26,11 @@ import sys
 SCENARIOS = ("rendezvous", "vicsek", "tracks")
 EXIT_BAD_INPUT = 2
 EXIT_DIVERGED = 3
+MAX_SEED = 2**32 - 1  # larger seeds alias smaller ones in a 32-bit PRNG key
+MAX_ITERATIONS = 2**31 - 1  # the iteration counter is int32
+FLOAT32_MAX = 3.4028234663852886e38
+# Job fields a run may change on --resume (they do not change any result).
+RESUMABLE_CHANGES = ("checkpoint_every",)
 
 
 class UsageError(ValueError):
@@ -35,9 +46,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="python -m psairl_jax.run", description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", required=True, help=f"one of {', '.join(SCENARIOS)}")
     p.add_argument("--agents", type=int, default=None, help="swarm size N (default 10)")
-    p.add_argument("--neighbours", type=int, default=None, help="neighbours K in each observation (default 10)")
+    p.add_argument("--neighbours", type=int, default=None,
+                   help="neighbours K in each observation (default 10; K > N - 1 pads with zero rows)")  # fmt: skip
     p.add_argument("--demos", type=int, default=None, help="expert episodes to learn from (default 100)")
-    p.add_argument("--seed", type=int, default=None, help="PRNG seed (default 0)")
+    p.add_argument("--seed", type=int, default=None, help=f"PRNG seed, 0 to {MAX_SEED} (default 0)")
     p.add_argument("--algos", default=None, help="comma-separated learners: ps-airl,bc (default both)")
     p.add_argument("--algo", default=None, help="'expert': only train and evaluate the expert")
     p.add_argument("--budget", type=int, default=None, help="PS-AIRL training agent-steps")
@@ -49,78 +61,214 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--expert-dir", default=None, help="where the trained expert is cached and reused")
     p.add_argument("--eval-seeds", type=int, default=None, help="evaluation seeds (default 5)")
     p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes per seed (default 10)")
+    p.add_argument("--checkpoint-every", type=int, default=None, metavar="CHUNKS",
+                   help="checkpoint every CHUNKS chunks of training (default 1; a run has ~20 chunks)")  # fmt: skip
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoints")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out directory")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
 
-def _positive(name: str, value, minimum: int = 1):
-    if value is not None and value < minimum:
-        raise UsageError(f"--{name} must be at least {minimum}, got {value}")
+# --- value checks ----------------------------------------------------------------------------------
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+
+def _is_real(v) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
+def _int_value(name: str, v, minimum: int, maximum: int | None = None) -> int:
+    """An integer in [minimum, maximum]; integral floats (1e6 in JSON) are accepted."""
+    if _is_real(v) and not _is_int(v) and math.isfinite(v) and float(v).is_integer():
+        v = int(v)
+    if not _is_int(v):
+        raise UsageError(f"{name} must be an integer, got {v!r}")
+    if v < minimum:
+        raise UsageError(f"{name} must be at least {minimum}, got {v}")
+    if maximum is not None and v > maximum:
+        raise UsageError(f"{name} must be at most {maximum}, got {v}")
+    return int(v)
+
+
+def _real_value(name: str, v) -> float:
+    if not _is_real(v) or not math.isfinite(v) or abs(v) > FLOAT32_MAX:
+        raise UsageError(f"{name} must be a finite number within float32 range, got {v!r}")
+    return float(v)
+
+
+def _bool_value(name: str, v) -> bool:
+    if not isinstance(v, bool):
+        raise UsageError(f"{name} must be true or false, got {v!r}")
+    return v
+
+
+def _widths(name: str, v) -> tuple:
+    if not isinstance(v, list | tuple):
+        raise UsageError(f"{name} must be a list of layer widths, got {v!r}")
+    return tuple(_int_value(f"{name}[{i}]", w, 1) for i, w in enumerate(v))
+
+
+def _algos(name: str, v) -> tuple:
+    from psairl_jax.pipeline import ALGOS
+
+    if isinstance(v, str):
+        v = [a.strip() for a in v.split(",") if a.strip()]
+    if not isinstance(v, list | tuple) or not all(isinstance(a, str) for a in v):
+        raise UsageError(f"{name} must be a list of algorithm names from {', '.join(ALGOS)}, got {v!r}")
+    bad = [a for a in v if a not in ALGOS]
+    if bad or not v:
+        raise UsageError(f"unknown algorithm(s) {', '.join(bad) or '(none)'} in {name}; choose from {', '.join(ALGOS)}")
+    return tuple(dict.fromkeys(v))
+
+
+# JobConfig field -> checker(name, value) returning the value to use.
+JOB_FIELDS = {
+    "scenario": lambda n, v: v if isinstance(v, str) else _raise(f"{n} must be a string, got {v!r}"),
+    "agents": lambda n, v: _int_value(n, v, 2),
+    "neighbours": lambda n, v: _int_value(n, v, 1),
+    "demos": lambda n, v: _int_value(n, v, 1),
+    "seed": lambda n, v: _int_value(n, v, 0, MAX_SEED),
+    "algos": _algos,
+    "budget": lambda n, v: None if v is None else _int_value(n, v, 1),
+    "expert_budget": lambda n, v: None if v is None else _int_value(n, v, 1),
+    "demos_file": lambda n, v: v if v is None or isinstance(v, str) else _raise(f"{n} must be a path, got {v!r}"),
+    "eval_seeds": lambda n, v: _int_value(n, v, 1),
+    "eval_episodes": lambda n, v: _int_value(n, v, 1),
+    "eval_deterministic": _bool_value,
+    "checkpoint_every": lambda n, v: _int_value(n, v, 1),
+}
+FLAG_FIELDS = ("agents", "neighbours", "demos", "seed", "budget", "expert_budget", "demos_file", "eval_seeds",
+               "eval_episodes", "checkpoint_every")  # fmt: skip
+
+
+def _raise(message: str):
+    raise UsageError(message)
+
+
+def _training_overrides(where: str, overrides: dict) -> dict:
+    """Check the types of PS-AIRL training overrides (TrainConfig / HParams fields); ranges come later."""
+    from psairl_jax.envs import PARAM_FIELDS, STATIC_FIELDS
+    from psairl_jax.train import HPARAM_FIELDS, TrainConfig
+
+    fixed = {"hparams", "scenario", "n_agents", "n_neighbours", "algo"}
+    settable = [f.name for f in dataclasses.fields(TrainConfig) if f.name not in fixed] + list(HPARAM_FIELDS)
+    unknown = sorted(set(overrides) - set(settable))
+    if unknown:
+        raise UsageError(f"{where} has unknown training setting(s) {', '.join(unknown)}; valid ones are "
+                         f"{', '.join(settable)} (set scenario, agents and neighbours with their flags)")  # fmt: skip
+    out = {}
+    for k, v in overrides.items():
+        name = f"{where} field {k}"
+        if k in HPARAM_FIELDS or k == "init_log_std":
+            out[k] = _real_value(name, v)
+        elif k in ("hidden", "g_hidden", "h_hidden"):
+            out[k] = _widths(name, v)
+        elif k in ("normalize_obs", "normalize_reward"):
+            out[k] = _bool_value(name, v)
+        elif k == "env_overrides":
+            if isinstance(v, list | tuple):  # the stored form: [[name, value], ...]
+                try:
+                    v = dict(v)
+                except (TypeError, ValueError):
+                    raise UsageError(f"{name} must be an object of environment settings, got {v!r}") from None
+            if not isinstance(v, dict):
+                raise UsageError(f"{name} must be an object of environment settings, got {v!r}")
+            unknown = sorted(set(v) - set(STATIC_FIELDS) - set(PARAM_FIELDS) - {"n_agents", "n_neighbours"})
+            if unknown or {"n_agents", "n_neighbours"} & set(v):
+                bad = unknown or sorted({"n_agents", "n_neighbours"} & set(v))
+                valid = [f for f in STATIC_FIELDS + PARAM_FIELDS if f not in ("n_agents", "n_neighbours")]
+                raise UsageError(f"{name} has unknown or fixed setting(s) {', '.join(bad)}; valid ones are "
+                                 f"{', '.join(valid)}")  # fmt: skip
+            env = {}
+            for ek, ev in v.items():
+                if ek == "neighbour_method":
+                    env[ek] = ev if isinstance(ev, str) else _raise(f"{name}.{ek} must be a string, got {ev!r}")
+                elif ek in STATIC_FIELDS:
+                    env[ek] = _int_value(f"{name}.{ek}", ev, 1)
+                else:
+                    env[ek] = _real_value(f"{name}.{ek}", ev)
+            out[k] = tuple(sorted(env.items()))
+        else:  # the integer counts of TrainConfig
+            out[k] = _int_value(name, v, 1)
+    return out
 
 
 def load_config_file(path: str) -> dict:
     """Read a --config JSON file: {"job": {JobConfig fields}, "ps_airl": {training overrides}}."""
-    if not os.path.isfile(path):
+    if not os.path.exists(path):
         raise UsageError(f"config file {path} does not exist")
+    if not os.path.isfile(path):
+        raise UsageError(f"config file {path} is not a regular file")
     try:
-        with open(path) as f:
+        with open(path, encoding="utf-8") as f:
             data = json.load(f)
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise UsageError(f"config file {path} is not valid JSON ({e})") from None
+    except OSError as e:
+        raise UsageError(f"config file {path} could not be read ({e.strerror or e})") from None
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
+        raise UsageError(f"config file {path} is not valid JSON ({' '.join(str(e).split())})") from None
     if not isinstance(data, dict) or not set(data) <= {"job", "ps_airl"}:
-        raise UsageError(f"config file {path} must be a JSON object with keys 'job' and/or 'ps_airl'")
+        extra = sorted(set(data) - {"job", "ps_airl"}) if isinstance(data, dict) else []
+        got = f"unknown key(s) {', '.join(map(repr, extra))}" if extra else f"a JSON {type(data).__name__}"
+        raise UsageError(f"config file {path} must be a JSON object with keys 'job' and/or 'ps_airl', got {got}")
+    for part in ("job", "ps_airl"):
+        if part in data and not isinstance(data[part], dict):
+            raise UsageError(f"config file {path}: '{part}' must be a JSON object, got {data[part]!r}")
     return data
 
 
 def job_from_args(args) -> tuple:
-    """Validate every flag before anything compiles; returns (JobConfig, out dir)."""
-    from psairl_jax.pipeline import ALGOS, JobConfig
+    """Check every flag and config value (types and ranges); returns (JobConfig, out dir)."""
+    from psairl_jax.pipeline import JobConfig
 
     if args.scenario not in SCENARIOS:
         raise UsageError(f"unknown scenario {args.scenario!r}; choose one of {', '.join(SCENARIOS)}")
+    env_scenario = args.scenario if args.scenario != "tracks" else "vicsek"
     fields = {f.name for f in dataclasses.fields(JobConfig)}
     base: dict = {}
     overrides: dict = {}
     if args.config:
         data = load_config_file(args.config)
-        job_part = data.get("job", {})
+        job_part = dict(data.get("job", {}))
         unknown = sorted(set(job_part) - fields)
         if unknown:
-            raise UsageError(f"config file {args.config} has unknown job field(s) {', '.join(unknown)}")
-        base.update(job_part)
-        overrides = dict(base.pop("airl_overrides", {}) or {})
-        overrides.update(data.get("ps_airl", {}))
-        if "algos" in base:
-            base["algos"] = tuple(base["algos"])
-    for flag, field in (("agents", "agents"), ("neighbours", "neighbours"), ("demos", "demos"), ("seed", "seed"),
-                        ("budget", "budget"), ("expert_budget", "expert_budget"), ("demos_file", "demos_file"),
-                        ("eval_seeds", "eval_seeds"), ("eval_episodes", "eval_episodes")):  # fmt: skip
-        v = getattr(args, flag)
+            raise UsageError(f"config file {args.config} has unknown job field(s) {', '.join(unknown)}; "
+                             f"valid ones are {', '.join(sorted(fields))}")  # fmt: skip
+        airl = job_part.pop("airl_overrides", None) or {}
+        if not isinstance(airl, dict | list):
+            raise UsageError(f"config file {args.config}: job.airl_overrides must be an object, got {airl!r}")
+        try:
+            airl = dict(airl)
+        except (TypeError, ValueError):
+            raise UsageError(f"config file {args.config}: job.airl_overrides must be an object") from None
+        for k, v in job_part.items():
+            base[k] = JOB_FIELDS[k](f"job.{k} in config file {args.config}", v)
+        if base.get("scenario", env_scenario) not in (env_scenario, args.scenario):
+            raise UsageError(f"config file {args.config} is for scenario {base['scenario']!r} "
+                             f"but --scenario is {args.scenario!r}")  # fmt: skip
+        overrides.update(_training_overrides(f"job.airl_overrides in config file {args.config}", airl))
+        overrides.update(_training_overrides(f"ps_airl in config file {args.config}", data.get("ps_airl", {})))
+    for field in FLAG_FIELDS:
+        v = getattr(args, field)
         if v is not None:
-            base[field] = v
-    base["scenario"] = args.scenario if args.scenario != "tracks" else "vicsek"
-    _positive("agents", base.get("agents"), 2)
-    _positive("neighbours", base.get("neighbours"), 1)
-    _positive("demos", base.get("demos"), 1)
-    _positive("seed", base.get("seed"), 0)
-    _positive("budget", base.get("budget"), 1)
-    _positive("expert-budget", base.get("expert_budget"), 1)
-    _positive("eval-seeds", base.get("eval_seeds"), 1)
-    _positive("eval-episodes", base.get("eval_episodes"), 1)
+            base[field] = JOB_FIELDS[field]("--" + field.replace("_", "-"), v)
     if args.algos is not None:
-        algos = tuple(a.strip() for a in args.algos.split(",") if a.strip())
-        bad = [a for a in algos if a not in ALGOS]
-        if bad or not algos:
-            raise UsageError(f"unknown algorithm(s) {', '.join(bad) or '(none)'}; choose from {', '.join(ALGOS)}")
-        base["algos"] = algos
+        base["algos"] = _algos("--algos", args.algos)
+    base["scenario"] = env_scenario
     if args.algo is not None and args.algo != "expert":
+        from psairl_jax.pipeline import ALGOS
+
         raise UsageError(f"--algo accepts only 'expert' (use --algos for {', '.join(ALGOS)}), got {args.algo!r}")
     if args.algo == "expert" and args.scenario != "rendezvous":
         raise UsageError("--algo expert trains the PS-PPO expert, which only the rendezvous scenario has")
-    if base.get("demos_file") and not os.path.isfile(base["demos_file"]):
-        raise UsageError(f"demonstrations file {base['demos_file']} does not exist")
+    if args.algo == "expert" and base.get("demos_file"):
+        raise UsageError("--demos-file is not used by --algo expert, which trains the expert on the true reward")
+    if args.data is not None and args.scenario != "tracks":
+        raise UsageError(f"--data is read only by --scenario tracks, not by --scenario {args.scenario}")
+    if base.get("demos_file") and args.scenario == "tracks":
+        raise UsageError("--scenario tracks learns from --data, so --demos-file cannot be used with it")
     if overrides:
         base["airl_overrides"] = tuple(sorted(overrides.items()))
     job = JobConfig(**base)
@@ -128,33 +276,107 @@ def job_from_args(args) -> tuple:
     return job, out
 
 
-def prepare_out(out: str, resume: bool, force: bool) -> None:
-    """Refuse to overwrite an existing run unless --resume or --force."""
-    if os.path.exists(out) and not os.path.isdir(out):
-        raise UsageError(f"output path {out} exists and is not a directory")
-    if os.path.isdir(out) and os.listdir(out) and not resume:
-        if not force:
-            raise UsageError(
-                f"output directory {out} already exists; pass --resume to continue it or --force to overwrite it"
-            )
-        shutil.rmtree(out)
+def check_job(job, args, out: str) -> None:
+    """Build (without compiling) every training config and environment and read every input file.
+
+    Range errors of the configs (gamma 1.5, a negative rate, minibatches that do not split the
+    batch, a non-positive radius) and every problem with --demos-file or --data are found here,
+    before the output directory is touched and before anything is trained.
+    """
+    from psairl_jax.envs import make
+    from psairl_jax.pipeline import airl_config, default_expert_config
+
+    try:
+        cfg = airl_config(job)
+        cfg.validate()
+        env, _ = make(cfg.scenario, n_agents=cfg.n_agents, n_neighbours=cfg.n_neighbours, **dict(cfg.env_overrides))
+        configs = [cfg]
+        if job.scenario == "rendezvous" and (args.algo == "expert" or not job.demos_file):
+            expert = default_expert_config(job.agents, job.neighbours, job.expert_budget)
+            expert.validate()
+            configs.append(expert)
+    except (TypeError, ValueError) as e:
+        where = f" (check {args.config})" if args.config else ""
+        raise UsageError(f"invalid training settings: {e}{where}") from None
+    for c in configs:
+        if c.n_iterations > MAX_ITERATIONS:
+            raise UsageError(f"the budget asks for {c.n_iterations} iterations, more than {MAX_ITERATIONS}")
+
+    if job.demos_file and args.algo != "expert":
+        from psairl_jax import demos as demos_io
+
+        demos = demos_io.load_demos(job.demos_file, scenario=job.scenario, n_agents=job.agents,
+                                    n_neighbours=job.neighbours, obs_size=env.obs_size)  # fmt: skip
+        if demos.n_episodes < job.demos:
+            raise UsageError(f"demonstrations file {job.demos_file} holds {demos.n_episodes} episodes "
+                             f"but --demos asks for {job.demos}")  # fmt: skip
+    if args.scenario == "tracks":
+        if not args.data:
+            raise UsageError("--scenario tracks needs --data PATH (idtracker.ai .npy, [T, N, 2] .npy or CSV)")
+        from psairl_jax.tracks import load_tracks
+
+        load_tracks(args.data, fps=1.0)  # the format and contents only; the frame rate does not matter here
+        if importlib.util.find_spec("psairl_jax.tracks_pipeline") is None:
+            raise UsageError("--scenario tracks is not available in this installation (no psairl_jax.tracks_pipeline)")
+    if args.expert_dir and os.path.exists(args.expert_dir) and not os.path.isdir(args.expert_dir):
+        raise UsageError(f"--expert-dir {args.expert_dir} exists and is not a directory")
+    if args.resume:
+        _check_resumable(job, out)
+
+
+def _check_resumable(job, out: str) -> None:
+    """--resume must continue the same job: compare with the config.json the run wrote when it started."""
+    path = os.path.join(out, "config.json")
+    if not os.path.isfile(path):
+        return  # nothing written yet (or --algo expert, whose checkpoints carry their own config)
+    try:
+        with open(path, encoding="utf-8") as f:
+            saved = json.load(f)["job"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise UsageError(f"cannot resume {out}: its config.json is unreadable ({type(e).__name__})") from None
+    now = json.loads(json.dumps(job.to_dict()))
+    differ = sorted(k for k in set(saved) | set(now) if k not in RESUMABLE_CHANGES and saved.get(k) != now.get(k))
+    if differ:
+        detail = ", ".join(f"{k} {saved.get(k)!r} -> {now.get(k)!r}" for k in differ[:4])
+        raise UsageError(f"cannot resume {out} with different settings ({detail}); "
+                         "rerun with the original flags, or use --force to start over")  # fmt: skip
+
+
+def check_out(out: str, resume: bool, force: bool) -> None:
+    """Refuse to overwrite an existing run unless --resume or --force (writes nothing)."""
     if resume and force:
         raise UsageError("--resume and --force contradict each other; pass one of them")
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise UsageError(f"output path {out} exists and is not a directory")
+    if resume and not os.path.isdir(out):
+        raise UsageError(f"nothing to resume: output directory {out} does not exist (drop --resume to start a run)")
+    if os.path.isdir(out) and os.listdir(out) and not resume and not force:
+        raise UsageError(
+            f"output directory {out} already exists; pass --resume to continue it or --force to overwrite it"
+        )
+
+
+def prepare_out(out: str, resume: bool, force: bool) -> None:
+    """check_out, then empty the directory for --force."""
+    check_out(out, resume, force)
+    if force and os.path.isdir(out) and os.listdir(out):
+        shutil.rmtree(out)
 
 
 def main(argv=None) -> int:
     from psairl_jax.errors import BAD_INPUT_ERRORS
+    from psairl_jax.loop import DivergenceError
 
     try:
         args = build_parser().parse_args(argv)
         job, out = job_from_args(args)
-        prepare_out(out, args.resume, args.force)
+        check_out(out, args.resume, args.force)
+        check_job(job, args, out)
+        prepare_out(out, args.resume, args.force)  # the only step before training that writes anything
         log = (lambda *a, **k: None) if args.no_progress else (lambda m: print(m, file=sys.stderr))
         if args.scenario == "tracks":
             from psairl_jax.tracks_pipeline import run_tracks
 
-            if not args.data:
-                raise UsageError("--scenario tracks needs --data PATH (idtracker.ai .npy, [T, N, 2] .npy or CSV)")
             results = run_tracks(args.data, out, job, resume=args.resume, progress=not args.no_progress, log=log)
         elif args.algo == "expert":
             from psairl_jax.pipeline import run_expert_job
@@ -167,21 +389,21 @@ def main(argv=None) -> int:
             results = run_job(job, out, resume=args.resume, progress=not args.no_progress, log=log,
                               expert_dir=args.expert_dir)  # fmt: skip
     except BAD_INPUT_ERRORS as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {_one_line(e)}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except DivergenceError as e:
+        print(f"error: {_one_line(e)}", file=sys.stderr)
+        return EXIT_DIVERGED
     except KeyboardInterrupt:
         print("interrupted; continue with --resume", file=sys.stderr)
         return 130
-    except Exception as e:
-        from psairl_jax.loop import DivergenceError
-
-        if isinstance(e, DivergenceError):
-            print(f"error: {e}", file=sys.stderr)
-            return EXIT_DIVERGED
-        raise
     print(json.dumps({k: results[k] for k in results if k not in ("config", "distances")}, indent=2))
     print(f"results written to {os.path.join(out, 'results.json')}", file=sys.stderr)
     return 0
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split()) or type(e).__name__
 
 
 if __name__ == "__main__":
