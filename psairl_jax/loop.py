@@ -15,6 +15,7 @@ import sys
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from psairl_jax.checkpoint import Checkpointer
@@ -66,6 +67,12 @@ def _first_bad(metrics: dict) -> tuple[int, str] | None:
     return min(found, key=lambda f: f[0]) if found else None  # ties: the named metric first
 
 
+def _strong_types(tree):
+    """The tree with weak-typed arrays made strong: a restored checkpoint has no weak types, and with
+    none in a fresh runner either, a fresh and a resumed run compile exactly the same program."""
+    return jax.tree.map(lambda x: jnp.asarray(x, x.dtype) if getattr(x, "weak_type", False) else x, tree)
+
+
 def fit(
     trainer: Trainer,
     key,
@@ -96,7 +103,7 @@ def fit(
     if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int) or checkpoint_every < 1:
         raise ValueError(f"checkpoint_every must be an integer >= 1, got {checkpoint_every!r}")
     t0 = time.perf_counter()
-    runner = jax.jit(trainer.init)(key, hp, expert)
+    runner = _strong_types(jax.jit(trainer.init)(key, hp, expert))
     history: list[dict] = []
     ckpt = Checkpointer(ckpt_dir, max_to_keep=2) if ckpt_dir else None
     if ckpt is not None and resume and ckpt.latest_step() is not None:

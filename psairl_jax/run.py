@@ -313,11 +313,18 @@ def check_job(job, args, out: str) -> None:
     if args.scenario == "tracks":
         if not args.data:
             raise UsageError("--scenario tracks needs --data PATH (idtracker.ai .npy, [T, N, 2] .npy or CSV)")
-        from psairl_jax.tracks import load_tracks
-
-        load_tracks(args.data, fps=1.0)  # the format and contents only; the frame rate does not matter here
         if importlib.util.find_spec("psairl_jax.tracks_pipeline") is None:
+            from psairl_jax.tracks import load_tracks
+
+            load_tracks(args.data, fps=1.0)  # the file's format and contents; the frame rate does not matter
             raise UsageError("--scenario tracks is not available in this installation (no psairl_jax.tracks_pipeline)")
+        from psairl_jax import tracks_pipeline
+
+        data = tracks_pipeline.prepare_tracks(args.data)  # the same checks the tracks job makes, minus training
+        try:
+            tracks_pipeline.airl_config_for(job, data.n_agents, job.neighbours).validate()
+        except (TypeError, ValueError) as e:
+            raise UsageError(f"invalid training settings for the tracks: {e}") from None
     if args.expert_dir and os.path.exists(args.expert_dir) and not os.path.isdir(args.expert_dir):
         raise UsageError(f"--expert-dir {args.expert_dir} exists and is not a directory")
     if args.resume:

@@ -24,8 +24,10 @@ kinematics), so rollouts begin in real configurations; swap ``starts`` (e.g. tra
 training, held-out frames for evaluation) without rebuilding the env.
 
 The expert is a Vicsek-style rule with fitted parameters (tracks_pipeline.fit_vicsek): speed
-``expert_speed``; heading toward the mean heading of the agents within ``align_radius`` (self
-included) plus noise xi ~ U[-noise/2, noise/2], reached in one step (omega clipped to omega_max).
+``expert_speed``; the desired direction is the mean heading of the agents within ``align_radius``
+(self included), reflected off the border when the agent is closer to it than ``wall_range`` and
+heading outward; each step the heading turns ``align_rate`` of the way to it (1: the classic Vicsek
+update, eq. 12) plus noise xi ~ U[-noise/2, noise/2] (omega then clipped to omega_max).
 There is no true reward: `reward` gives every agent the order parameter (eq. 13), for diagnostics.
 
 Units are those of the data (body lengths and seconds after tracks.clean_tracks); dt is the time
@@ -55,19 +57,21 @@ class ArenaParams(EnvParams):
 
     border [P, 2]: convex polygon, counter-clockwise, P >= 3. starts [F, N, 5]: start frames
     (x, y, phi, v, omega). wall_scale: divides the wall distance (the centroid's distance to the
-    border, about the tank's radius). align_radius, expert_speed (and EnvParams.noise): the fitted
-    Vicsek rule. Of the inherited fields: radius = observation radius R, v_max and omega_max the
-    action box, dt the step; world_size holds the polygon's diameter (informative only).
+    border, about the tank's radius). align_radius, align_rate, wall_range, expert_speed (and
+    EnvParams.noise): the fitted Vicsek rule. Of the inherited fields: radius = observation radius
+    R, v_max and omega_max the action box, dt the step; world_size holds the polygon's diameter.
     """
 
     border: jax.Array | None = None
     starts: jax.Array | None = None
     wall_scale: jax.Array | float = 1.0
     align_radius: jax.Array | float = 1.0
+    align_rate: jax.Array | float = 1.0
+    wall_range: jax.Array | float = 0.0
     expert_speed: jax.Array | float = 1.0
 
 
-ARENA_SCALARS = ("wall_scale", "align_radius", "expert_speed")
+ARENA_SCALARS = ("wall_scale", "align_radius", "align_rate", "wall_range", "expert_speed")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -265,14 +269,20 @@ class Arena(SwarmEnv):
         return jnp.full((self.n_agents,), order_parameter(state.heading))
 
     def expert_action(self, key, state: EnvState, params: ArenaParams) -> jax.Array:
-        """Fitted Vicsek rule [N, 2]: speed expert_speed; turn to the mean heading within align_radius + noise."""
+        """Fitted Vicsek rule [N, 2] (module docstring): align within align_radius, reflect off near walls."""
         unit = jnp.stack([jnp.cos(state.heading), jnp.sin(state.heading)], axis=-1)
         d = state.pos[:, None, :] - state.pos[None, :, :]
         near = jnp.sum(d * d, axis=-1) <= params.align_radius**2  # [N, N], self included
         sums = near.astype(unit.dtype) @ unit
-        mean = jnp.arctan2(sums[:, 1], sums[:, 0])
+        u = sums / jnp.maximum(jnp.linalg.norm(sums, axis=-1, keepdims=True), 1e-12)
+        q, dist, _ = nearest_border_point(state.pos, params.border)
+        out = (q - state.pos) / jnp.maximum(dist, 1e-12)[:, None]  # toward the nearest border point
+        toward = jnp.sum(u * out, axis=-1)
+        reflect = (dist < params.wall_range) & (toward > 0)
+        u = jnp.where(reflect[:, None], u - 2.0 * toward[:, None] * out, u)
+        turn = wrap_angle(jnp.arctan2(u[:, 1], u[:, 0]) - state.heading)
         xi = jax.random.uniform(key, (self.n_agents,), minval=-0.5, maxval=0.5) * params.noise
-        w = wrap_angle(mean + xi - state.heading) / params.dt
+        w = (params.align_rate * turn + xi) / params.dt
         v = jnp.full((self.n_agents,), params.expert_speed)
         return jnp.stack([v, w], axis=-1)
 
@@ -289,6 +299,8 @@ def make_arena(
     n_substeps: int = 1,
     radius: float | None = None,
     align_radius: float | None = None,
+    align_rate: float = 1.0,
+    wall_range: float = 0.0,
     noise: float = 0.5,
     expert_speed: float | None = None,
 ) -> tuple[Arena, ArenaParams]:
@@ -334,6 +346,8 @@ def make_arena(
         starts=jnp.asarray(s),
         wall_scale=max(wall_scale, 1e-6),
         align_radius=r if align_radius is None else float(align_radius),
+        align_rate=float(align_rate),
+        wall_range=float(wall_range),
         expert_speed=0.5 * float(v_max) if expert_speed is None else float(expert_speed),
     )
     return env, params

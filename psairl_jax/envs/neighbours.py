@@ -24,7 +24,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from psairl_jax.envs.swarm import TORUS, EnvParams, materialise, min_image
+from psairl_jax.envs.swarm import TORUS, EnvParams, materialise
 
 DENSE = "dense"
 GRID = "grid"
@@ -34,6 +34,7 @@ DENSE_MAX_AGENTS = 256  # above this, auto picks the cell list (when the world i
 DENSE_BLOCK = 1024  # rows per block of the dense search for larger swarms
 RANK_MAX_CANDIDATES = 32  # up to this many candidates, K-nearest selection by ranks instead of top_k
 GRID_SLOTS = 16  # candidates of each run looked at per pass of the cell-list search
+GRID_BLOCK = 32  # consecutive (sorted) agents that share a pass count in the cell-list sums
 
 NEIGHBOUR_FEATURES = 8  # [d/R, cos phi_ij, sin phi_ij, cos theta_ij, sin theta_ij, dvx, dvy, valid]
 
@@ -56,10 +57,18 @@ def choose_method(method: str, n_agents: int, cells: int) -> str:
     return method
 
 
+def _wrap_once(d, world_size, boundary: str):
+    """Minimum image of differences d in (-L, L) (positions inside the world): at most one shift."""
+    if boundary != TORUS:
+        return d
+    half = 0.5 * world_size
+    return jnp.where(d > half, d - world_size, jnp.where(d < -half, d + world_size, d))
+
+
 def _pair_disp(xi, yi, xj, yj, world_size, boundary: str):
     """Displacement p_j - p_i (minimum image on the torus) and its squared length, broadcast."""
-    dx = min_image(xj - xi, world_size, boundary)
-    dy = min_image(yj - yi, world_size, boundary)
+    dx = _wrap_once(xj - xi, world_size, boundary)
+    dy = _wrap_once(yj - yi, world_size, boundary)
     return dx, dy, dx * dx + dy * dy
 
 
@@ -138,26 +147,25 @@ def dense_sums(pos, values, params: EnvParams, boundary: str):
 
 # --- cell list ------------------------------------------------------------------------------
 class CellList(NamedTuple):
-    """Agents binned into G x G cells and laid out, sorted by cell, in an extended array.
+    """Agents binned into G x G cells, sorted by cell and laid out in an extended array.
 
-    runs_lo [N, 3] and runs_len [N, 3]: start (in the extended layout) and length of the run of
-    candidates in each of the three columns around every agent; ext_pos [N] and copy_pos [N]:
-    where each agent sits in the extended layout (copy_pos = size for "no copy"); size: static
-    length of the extended layout (padded so every window of GRID_SLOTS fits); overflow [] bool.
+    All per-agent arrays are in sorted order (row p is agent order[p]). order [N] int32;
+    runs_lo [N, 3], runs_len [N, 3]: start, in the extended layout, and length of the run of
+    candidates in each of the three columns x - 1, x, x + 1 around the agent's cell (rows
+    y - 1 .. y + 1); ext_src [X] int32: the agent at each slot of the extended layout (N marks
+    an empty slot; X leaves GRID_SLOTS of padding after the last run); overflow [] bool.
     """
 
+    order: jax.Array
     runs_lo: jax.Array
     runs_len: jax.Array
-    ext_pos: jax.Array
-    copy_pos: jax.Array
-    size: int
+    ext_src: jax.Array
     overflow: jax.Array
 
     def layout(self, values, fill=0):
-        """values [N, ...] in the extended layout [size, ...]; empty slots hold `fill`."""
-        out = jnp.full((self.size,) + values.shape[1:], fill, values.dtype)
-        out = out.at[self.ext_pos].set(values, unique_indices=True)
-        return out.at[self.copy_pos].set(values, mode="drop")
+        """values [N] in the extended layout [X]; empty slots hold `fill`."""
+        padded = jnp.concatenate([values, jnp.full((1,), fill, values.dtype)])
+        return padded[self.ext_src]
 
 
 def _sort_by_cell(cell_id, n_cells: int):
@@ -176,7 +184,13 @@ def _sort_by_cell(cell_id, n_cells: int):
 
 
 def build_cells(pos, params: EnvParams, boundary: str, cells: int, capacity: int) -> CellList:
-    """Bin pos [N, 2] into cells x cells cells of side L / cells and find every agent's runs."""
+    """Bin pos [N, 2] into cells x cells cells of side L / cells and find every agent's runs.
+
+    Cells are numbered column-major (id = x * G + y), so the three cells y - 1 .. y + 1 of a
+    column are consecutive in the sorted order. On the torus each column is laid out as its cells
+    0 .. G-1 followed by a copy of its cells 0 and 1, so the run of cells G-1, 0, 1 (or G-2, G-1,
+    0) is contiguous too.
+    """
     n = pos.shape[0]
     g = cells
     side = params.world_size / g
@@ -184,100 +198,128 @@ def build_cells(pos, params: EnvParams, boundary: str, cells: int, capacity: int
     order, sorted_id = _sort_by_cell(cxy[:, 0] * g + cxy[:, 1], g * g)
     counts = jnp.zeros((g * g,), jnp.int32).at[sorted_id].add(1, indices_are_sorted=True)
     start = jnp.concatenate([jnp.zeros((1,), jnp.int32), jnp.cumsum(counts, dtype=jnp.int32)])
-    cols = cxy[:, :1] + jnp.arange(-1, 2, dtype=jnp.int32)[None, :]  # [N, 3] neighbouring columns
-    cy = cxy[:, 1:]
-    rank = jnp.arange(n, dtype=jnp.int32)  # position in the sorted order
-    col_sorted = sorted_id // g
+    cx, cy = sorted_id // g, sorted_id % g  # [N] cell of each sorted agent
+    cols = cx[:, None] + jnp.arange(-1, 2, dtype=jnp.int32)[None, :]  # [N, 3] neighbouring columns
+    rows_y = cy[:, None]
     if boundary == TORUS:
-        # column c is laid out as its cells 0 .. G-1 followed by a copy of its cells 0 and 1
         grid_counts = counts.reshape(g, g)
         extra = grid_counts[:, 0] + grid_counts[:, 1]
         col_base = jnp.concatenate([jnp.zeros((1,), jnp.int32), jnp.cumsum(extra, dtype=jnp.int32)[:-1]])
         col_len = start[g :: g] - start[: g * g : g]
         size = 2 * n + GRID_SLOTS
-        ext_sorted = rank + col_base[col_sorted]
-        copy_sorted = jnp.where(sorted_id % g < 2, ext_sorted + col_len[col_sorted], size)
+        ext_sorted = jnp.arange(n, dtype=jnp.int32) + col_base[cx]
+        copy_sorted = jnp.where(cy < 2, ext_sorted + col_len[cx], size)
+        ext_src = jnp.full((size,), n, jnp.int32).at[ext_sorted].set(order, unique_indices=True)
+        ext_src = ext_src.at[copy_sorted].set(order, mode="drop")
         cols = jnp.mod(cols, g)
         base = cols * g
-        y_lo = jnp.mod(cy - 1, g)
-        runs_len = counts[base + y_lo] + counts[base + cy] + counts[base + jnp.mod(cy + 1, g)]
+        y_lo = jnp.mod(rows_y - 1, g)
+        runs_len = counts[base + y_lo] + counts[base + rows_y] + counts[base + jnp.mod(rows_y + 1, g)]
         runs_lo = start[base + y_lo] + col_base[cols]
     else:
-        size = n + GRID_SLOTS
-        ext_sorted = rank
-        copy_sorted = jnp.full((n,), size, jnp.int32)
+        ext_src = jnp.concatenate([order, jnp.full((GRID_SLOTS,), n, jnp.int32)])
         inside = (cols >= 0) & (cols < g)
         base = jnp.clip(cols, 0, g - 1) * g
-        y_lo = jnp.maximum(cy - 1, 0)
+        y_lo = jnp.maximum(rows_y - 1, 0)
         runs_lo = start[base + y_lo]
-        runs_len = jnp.where(inside, start[base + jnp.minimum(cy + 1, g - 1) + 1] - runs_lo, 0)
-    # back to agent order (order is a permutation, so these scatters are exact)
-    ext_pos = jnp.zeros((n,), jnp.int32).at[order].set(ext_sorted, unique_indices=True)
-    copy_pos = jnp.zeros((n,), jnp.int32).at[order].set(copy_sorted, unique_indices=True)
+        runs_len = jnp.where(inside, start[base + jnp.minimum(rows_y + 1, g - 1) + 1] - runs_lo, 0)
     overflow = (side < params.radius) | (jnp.max(runs_len) > capacity)
-    return CellList(runs_lo, runs_len, ext_pos, copy_pos, size, overflow)
+    return CellList(order, runs_lo, jnp.minimum(runs_len, capacity), ext_src, overflow)
 
 
 def _windows(ext, lo):
-    """ext [X, ...], lo [N, 3] -> [N, 3, GRID_SLOTS, ...]: the slices ext[lo : lo + GRID_SLOTS]."""
-    take = lambda start: jax.lax.dynamic_slice_in_dim(ext, start, GRID_SLOTS, axis=0)
-    return jax.vmap(jax.vmap(take))(lo)
+    """ext [X], lo [...] -> [..., GRID_SLOTS]: the contiguous slices ext[lo : lo + GRID_SLOTS]."""
+    take = lambda start: jax.lax.dynamic_slice_in_dim(ext, start, GRID_SLOTS)
+    for _ in range(lo.ndim):
+        take = jax.vmap(take)
+    return take(lo)
 
 
-def _grid_passes(cl: CellList, capacity: int, init, update):
-    """Run update(carry, k, in_run [N, 3, S]) over passes k until every run (<= capacity) is seen."""
-    limit = jnp.minimum(jnp.max(cl.runs_len), capacity)
-    span = jnp.minimum(cl.runs_len, capacity)[..., None]  # [N, 3, 1]
-    slots = jnp.arange(GRID_SLOTS, dtype=jnp.int32)
-
-    def body(c):
-        k, carry = c
-        offset = k * GRID_SLOTS
-        return k + 1, update(carry, cl.runs_lo + offset, offset + slots < span)
-
-    _, out = jax.lax.while_loop(lambda c: c[0] * GRID_SLOTS < limit, body, (jnp.int32(0), init))
-    return out
+def _unsort(cl: CellList, values):
+    """values [N, ...] in sorted order -> agent order."""
+    return jnp.zeros_like(values).at[cl.order].set(values, unique_indices=True)
 
 
 def grid_sums(pos, values, params: EnvParams, boundary: str, cells: int, capacity: int):
-    """(sums [N, F], overflow []): like `dense_sums`, with the cell list."""
+    """(sums [N, F], overflow []): like `dense_sums`, with the cell list.
+
+    Work is split into blocks of GRID_BLOCK consecutive sorted agents (neighbours in space, so of
+    similar density); a block needs as many passes of GRID_SLOTS candidates per run as its longest
+    run. The (block, pass) items are enumerated and processed a chunk of n_blocks at a time, so the
+    work follows the swarm's real occupancy rather than its densest cell.
+    """
+    n, f = values.shape
     cl = build_cells(pos, params, boundary, cells, capacity)
     r2 = params.radius * params.radius
-    ext = cl.layout(jnp.concatenate([pos, values], axis=-1))  # [X, 2 + F]
-    x, y = pos[:, 0, None, None], pos[:, 1, None, None]
+    ext_x, ext_y = cl.layout(pos[:, 0]), cl.layout(pos[:, 1])
+    ext_v = [cl.layout(v) for v in values.T]
+    n_blocks = -(-n // GRID_BLOCK)
+    pad = n_blocks * GRID_BLOCK - n
+    srt = lambda a: jnp.pad(a[cl.order], ((0, pad),) + ((0, 0),) * (a.ndim - 1))
+    own_x, own_y = srt(pos[:, 0]), srt(pos[:, 1])  # [Np]
+    runs_lo = jnp.pad(cl.runs_lo, ((0, pad), (0, 0)))
+    runs_len = jnp.pad(cl.runs_len, ((0, pad), (0, 0)))  # padding agents have empty runs
+    need = -(-jnp.max(runs_len.reshape(n_blocks, -1), axis=1) // GRID_SLOTS)  # [n_blocks] passes
+    item_end = jnp.cumsum(need)
+    total = item_end[-1]
+    lane = jnp.arange(GRID_BLOCK, dtype=jnp.int32)
+    slots = jnp.arange(GRID_SLOTS, dtype=jnp.int32)
 
-    def update(acc, lo, in_run):
-        w = _windows(ext, lo)  # [N, 3, S, 2 + F]
-        _, _, d2 = _pair_disp(x, y, w[..., 0], w[..., 1], params.world_size, boundary)
-        near = in_run & (d2 <= r2)
-        return acc + jnp.sum(jnp.where(near[..., None], w[..., 2:], 0.0), axis=(1, 2))
+    def body(c):
+        t, acc = c
+        w = t * n_blocks + jnp.arange(n_blocks, dtype=jnp.int32)  # [C] work items
+        b = jnp.searchsorted(item_end, w, side="right").astype(jnp.int32)
+        live = b < n_blocks
+        b = jnp.minimum(b, n_blocks - 1)
+        offset = (w - (item_end[b] - need[b])) * GRID_SLOTS  # [C] first slot of this pass
+        rows = b[:, None] * GRID_BLOCK + lane[None, :]  # [C, B] sorted agents
+        lo = runs_lo[rows] + offset[:, None, None]  # [C, B, 3]
+        span = runs_len[rows][..., None]  # [C, B, 3, 1]
+        xi, yi = own_x[rows][..., None, None], own_y[rows][..., None, None]
+        _, _, d2 = _pair_disp(xi, yi, _windows(ext_x, lo), _windows(ext_y, lo), params.world_size, boundary)
+        near = ((offset[:, None, None, None] + slots) < span) & (d2 <= r2) & live[:, None, None, None]
+        parts = [jnp.where(near, _windows(e, lo), 0.0) for e in ext_v]
+        sums = jax.lax.reduce(parts, [jnp.zeros((), values.dtype)] * f,
+                              lambda a, z: [u + v for u, v in zip(a, z)], (2, 3))  # fmt: skip
+        return t + 1, acc.at[rows].add(jnp.stack(sums, -1), mode="drop")
 
-    return _grid_passes(cl, capacity, jnp.zeros_like(values), update), cl.overflow
+    init = (jnp.int32(0), jnp.zeros((n_blocks * GRID_BLOCK, f), values.dtype))
+    _, acc = jax.lax.while_loop(lambda c: c[0] * n_blocks < total, body, init)
+    return _unsort(cl, acc[:n]), cl.overflow
 
 
 def grid_nearest(pos, params: EnvParams, boundary: str, cells: int, capacity: int, k: int):
-    """(idx [N, k], overflow []): like `dense_nearest`, with the cell list (ties: scan order)."""
+    """(idx [N, k], overflow []): like `dense_nearest`, with the cell list (ties: scan order).
+
+    Every agent scans its three runs GRID_SLOTS candidates per pass, keeping its k best so far,
+    until the longest run is done.
+    """
     n = pos.shape[0]
     cl = build_cells(pos, params, boundary, cells, capacity)
     r2 = params.radius * params.radius
-    ext = cl.layout(pos)
+    ext_x, ext_y = cl.layout(pos[:, 0]), cl.layout(pos[:, 1])
     ext_idx = cl.layout(jnp.arange(n, dtype=jnp.int32), fill=n)
-    x, y = pos[:, 0, None, None], pos[:, 1, None, None]
-    me = jnp.arange(n, dtype=jnp.int32)[:, None, None]
+    xi, yi = pos[cl.order, 0][:, None, None], pos[cl.order, 1][:, None, None]
+    me = cl.order[:, None, None]
+    span = cl.runs_len[..., None]
+    slots = jnp.arange(GRID_SLOTS, dtype=jnp.int32)
 
-    def update(carry, lo, in_run):
-        best_d2, best_idx = carry
-        w, j = _windows(ext, lo), _windows(ext_idx, lo)
-        _, _, d2 = _pair_disp(x, y, w[..., 0], w[..., 1], params.world_size, boundary)
-        d2 = jnp.where(in_run & (d2 <= r2) & (j != me), d2, jnp.inf).reshape(n, -1)
+    def body(c):
+        t, best_d2, best_idx = c
+        offset = t * GRID_SLOTS
+        lo = cl.runs_lo + offset
+        j = _windows(ext_idx, lo)
+        _, _, d2 = _pair_disp(xi, yi, _windows(ext_x, lo), _windows(ext_y, lo), params.world_size, boundary)
+        d2 = jnp.where((offset + slots < span) & (d2 <= r2) & (j != me), d2, jnp.inf).reshape(n, -1)
         all_d2 = jnp.concatenate([best_d2, d2], axis=-1)
         all_idx = jnp.concatenate([best_idx, j.reshape(n, -1)], axis=-1)
         neg, slot = jax.lax.top_k(-all_d2, k)
-        return -neg, jnp.take_along_axis(all_idx, slot, axis=-1)
+        return t + 1, -neg, jnp.take_along_axis(all_idx, slot, axis=-1)
 
-    init = (jnp.full((n, k), jnp.inf, pos.dtype), jnp.full((n, k), n, jnp.int32))
-    best_d2, best_idx = _grid_passes(cl, capacity, init, update)
-    return jnp.where(jnp.isfinite(best_d2), best_idx, n), cl.overflow
+    init = (jnp.int32(0), jnp.full((n, k), jnp.inf, pos.dtype), jnp.full((n, k), n, jnp.int32))
+    limit = jnp.max(cl.runs_len)
+    _, best_d2, best_idx = jax.lax.while_loop(lambda c: c[0] * GRID_SLOTS < limit, body, init)
+    return _unsort(cl, jnp.where(jnp.isfinite(best_d2), best_idx, n)), cl.overflow
 
 
 # --- dispatch -------------------------------------------------------------------------------

@@ -1,0 +1,224 @@
+"""Shared pieces of the experiment scripts: batched training, batched scoring, result files.
+
+Batched training. `train_many` trains B runs of one static configuration in one compiled
+program: the runners are initialised with `lax.map` over the keys and trained with `vmap` of
+`Trainer.run`. (`jax.jit(jax.vmap(Trainer.init))` deadlocks on a 2-core CPU with jax 0.10: the
+orthogonal initialisers become batched LAPACK QR custom calls, which wait on the same 2-thread
+pool they run in. `lax.map` keeps each QR unbatched.)
+
+Demonstrations of different sizes share one program: `PrefixTrainer` draws the expert rows of
+each discriminator step from the first `n_valid` rows of one shared expert array, `n_valid`
+being a per-run (vmapped) count. Demonstrations are collected once with the largest M and the
+smaller sets are the first episodes, so the first M * T * N rows of the flattened array are
+exactly the flattened first M episodes.
+
+Axes: B runs, M episodes, T time, N agents, D observation features, J episodes per evaluation.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from psairl_jax.loop import chunk_length
+from psairl_jax.rollout import from_env_action, score_episodes
+from psairl_jax.train import Expert, Trainer
+
+
+# --------------------------------------------------------------------------- training
+class PrefixExpert(NamedTuple):
+    """Expert transitions shared by several runs; each run uses the first n_valid rows.
+
+    obs [R, D], actions [R, 2] (normalised, clipped), next_obs [R, D]; n_valid [] int32.
+    """
+
+    obs: jax.Array
+    actions: jax.Array
+    next_obs: jax.Array
+    n_valid: jax.Array
+
+
+def prefix_expert(demos, env_params) -> PrefixExpert:
+    obs, actions, next_obs = demos.flat()
+    u = jnp.clip(from_env_action(jnp.asarray(actions), env_params), -1.0, 1.0)
+    return PrefixExpert(jnp.asarray(obs), u, jnp.asarray(next_obs), jnp.asarray(obs.shape[0], jnp.int32))
+
+
+def rows_of(n_episodes: int, n_steps: int, n_agents: int) -> int:
+    return n_episodes * n_steps * n_agents
+
+
+class PrefixTrainer(Trainer):
+    """A Trainer whose discriminator sees only the first `expert.n_valid` expert rows.
+
+    Per iteration it draws disc_steps x disc_batch row indices uniformly from [0, n_valid) and
+    hands that sample to the unchanged discriminator update, which resamples from it: every
+    expert sample is still a uniform draw from the run's own demonstrations.
+    """
+
+    def _disc_update(self, r, hp, expert, policy_flat, key):
+        if isinstance(expert, PrefixExpert):
+            k_pre, key = jax.random.split(key)
+            size = self.config.disc_steps * self.config.disc_batch
+            idx = jax.random.randint(k_pre, (size,), 0, expert.n_valid)
+            expert = Expert(expert.obs[idx], expert.actions[idx], expert.next_obs[idx])
+        return super()._disc_update(r, hp, expert, policy_flat, key)
+
+
+def log_to_stderr(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def stack_trees(trees):
+    return jax.tree.map(lambda *x: jnp.stack(x), *trees)
+
+
+def index_tree(tree, i: int):
+    return jax.tree.map(lambda x: x[i], tree)
+
+
+def train_many(trainer: Trainer, keys, expert=None, n_valid=None, *, log=log_to_stderr, desc="train",
+               target_chunks: int = 5):  # fmt: skip
+    """Train B = len(keys) runs of trainer.config in one compiled program.
+
+    keys [B] typed keys; expert: PrefixExpert (shared by all runs; n_valid [B] int32 per run) or
+    None for PPO on the environment's reward. Returns (runners with a leading [B] axis, metrics
+    {name: numpy [B, n_iterations]}, timings {compile_s, run_s, cpu_s}).
+    """
+    cfg = trainer.config
+    hp = cfg.hparams
+    n_iter = cfg.n_iterations
+    chunk = chunk_length(n_iter, target_chunks)
+    b = len(keys)
+    if expert is not None and n_valid is None:
+        n_valid = jnp.full((b,), expert.n_valid, jnp.int32)
+    nv = None if expert is None else jnp.asarray(n_valid, jnp.int32)
+
+    def with_count(ex, count):
+        return None if ex is None else ex._replace(n_valid=count)
+
+    init = jax.jit(lambda ks: jax.lax.map(lambda k: trainer.init(k, hp, None), ks))
+    run = jax.jit(jax.vmap(lambda r, count, ex: trainer.run(r, hp, with_count(ex, count), chunk),
+                           in_axes=(0, 0 if nv is not None else None, None)))  # fmt: skip
+    t0, c0 = time.perf_counter(), time.process_time()
+    runners = init(keys)
+    compiled = run.lower(runners, nv, expert).compile()
+    compile_s = time.perf_counter() - t0
+    log(f"[{desc}] {b} runs x {n_iter} iterations of {cfg.agent_steps_per_iteration} agent-steps; "
+        f"compiled in {compile_s:.1f} s")  # fmt: skip
+    t1 = time.perf_counter()
+    history = []
+    for i in range(n_iter // chunk):
+        runners, metrics = compiled(runners, nv, expert)
+        history.append(jax.device_get(metrics))
+        done = (i + 1) * chunk
+        ret = np.asarray(history[-1]["mean_return"])[:, -1]
+        log(f"[{desc}]   {done}/{n_iter} iterations, {time.perf_counter() - t1:.0f} s, "
+            f"mean training return {np.mean(ret):.2f}")  # fmt: skip
+    metrics = {k: np.concatenate([np.asarray(h[k]) for h in history], axis=1) for k in history[0]}
+    if not np.all(metrics["finite"]):
+        raise FloatingPointError(f"[{desc}] training diverged: a non-finite loss, parameter or reward")
+    timings = {"compile_s": compile_s, "run_s": time.perf_counter() - t1, "cpu_s": time.process_time() - c0}
+    return runners, metrics, timings
+
+
+# --------------------------------------------------------------------------- scoring
+def score_many(env, env_params, act_of, params_batch, keys, n_episodes: int):
+    """Scores [B, J] of B policies: act_of(params) -> ActFn, params_batch with a leading [B] axis."""
+
+    def one(p, k):
+        return score_episodes(env, env_params, act_of(p), k, n_episodes)
+
+    return np.asarray(jax.jit(jax.vmap(one))(params_batch, keys), dtype=np.float64)
+
+
+def score_runners(trainer: Trainer, runners, keys, n_episodes: int, env=None, env_params=None,
+                  deterministic: bool = False):  # fmt: skip
+    """Scores [B, J] of the trained policies in `runners` (leading [B] axis) on env (default: the trainer's)."""
+    env = trainer.env if env is None else env
+    env_params = trainer.env_params if env_params is None else env_params
+    act_of = lambda pn: trainer.act_fn(pn[0], pn[1], deterministic)  # noqa: E731
+    return score_many(env, env_params, act_of, (runners.params, runners.norm), keys, n_episodes)
+
+
+def score_fn(env, env_params, act, keys, n_episodes: int):
+    """Scores [S, J] of one ActFn over S seeds of J episodes."""
+    f = jax.jit(jax.vmap(lambda k: score_episodes(env, env_params, act, k, n_episodes)))
+    return np.asarray(f(keys), dtype=np.float64)
+
+
+def summarise(scores) -> dict:
+    """scores [S, J] -> mean and std over the S seed means, episode-level std, seed means."""
+    s = np.asarray(scores, dtype=np.float64)
+    seed_means = s.mean(axis=1)
+    return {
+        "mean": float(seed_means.mean()),
+        "std": float(seed_means.std()),
+        "std_episodes": float(s.std()),
+        "seed_means": [float(x) for x in seed_means],
+    }
+
+
+def normalised(score: float, random: float, expert: float) -> float:
+    gap = expert - random
+    return float((score - random) / gap) if abs(gap) > 1e-12 else float("nan")
+
+
+# --------------------------------------------------------------------------- files
+def atomic_json(path: str, obj) -> None:
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=1, allow_nan=True)
+        f.write("\n")
+    os.replace(tmp, path)
+
+
+def atomic_text(path: str, text: str) -> None:
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def read_json(path: str, default):
+    if not os.path.exists(path):
+        return default
+    with open(path) as f:
+        return json.load(f)
+
+
+def fmt_pm(mean: float, std: float, digits: int = 2) -> str:
+    return f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+class Clock:
+    """Wall and process CPU time since creation (CPU time sums every thread)."""
+
+    def __init__(self):
+        self.t0, self.c0 = time.perf_counter(), time.process_time()
+
+    def wall(self) -> float:
+        return time.perf_counter() - self.t0
+
+    def cpu(self) -> float:
+        return time.process_time() - self.c0
+
+    def as_dict(self) -> dict:
+        return {"wall_s": round(self.wall(), 1), "cpu_s": round(self.cpu(), 1)}
+
+
+def parse_int_list(name: str, text: str, minimum: int = 1) -> list[int]:
+    try:
+        vals = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"--{name} must be a comma-separated list of integers, got {text!r}") from None
+    if not vals or any(v < minimum for v in vals):
+        raise ValueError(f"--{name} needs integers >= {minimum}, got {text!r}")
+    return sorted(set(vals))
