@@ -59,23 +59,16 @@ def main(argv=None) -> int:
     print(f"{len(cfgs)} configs, N = {a.agents}, {a.iterations} iterations of {base.agent_steps_per_iteration} "
           f"agent-steps each, {jax.device_count()} {jax.devices()[0].platform} device(s)", file=sys.stderr)  # fmt: skip
 
-    # vmapped: compile once, then best of repeats (run_group compiles each call; time it ourselves)
+    # vmapped: sweep.run_group on one device (it reports compile and run time apart); best of repeats
     dev = jax.devices()[:1]
-    t = time.perf_counter()
-    res_v, info = sweep.run_group(trainer, hp, keys, expert, eval_modes=modes, eval_episodes=a.eval_episodes,
-                                  devices=dev, log=log)  # fmt: skip
-    vm_first = time.perf_counter() - t
-    vm_compile = info["compile_s"]
-    vm_runs = [info["run_s"]]
-    program = sweep.make_program(trainer, modes, a.eval_episodes)
-    vfn = jax.jit(jax.vmap(program, in_axes=(0, 0, None)))
-    hp_dev = HParams(**{k: jax.numpy.asarray(v) for k, v in hp.items()})
-    vcomp = vfn.lower(keys, hp_dev, expert).compile()
-    for _ in range(a.repeats - 1):
-        t = time.perf_counter()
-        jax.block_until_ready(vcomp(keys, hp_dev, expert))
-        vm_runs.append(time.perf_counter() - t)
+    vm_runs, vm_compile = [], None
+    for _ in range(a.repeats):
+        res_v, info = sweep.run_group(trainer, hp, keys, expert, eval_modes=modes, eval_episodes=a.eval_episodes,
+                                      devices=dev, log=log)  # fmt: skip
+        vm_compile = info["compile_s"] if vm_compile is None else vm_compile
+        vm_runs.append(info["run_s"])
     vmapped_s = min(vm_runs)
+    program = sweep.make_program(trainer, modes, a.eval_episodes)
 
     # sequential: one jitted single-config program, compiled once, called for each configuration
     sfn = jax.jit(program)
@@ -107,7 +100,6 @@ def main(argv=None) -> int:
         "vmapped_with_compile_s": vm_compile + vmapped_s,
         "sequential_with_compile_s": seq_compile + sequential_s,
         "speedup_with_compile": (seq_compile + sequential_s) / (vm_compile + vmapped_s),
-        "vmapped_first_call_s": vm_first,
         "max_score_difference": max_diff,
         "repeats": a.repeats,
         "quick": a.quick,

@@ -85,11 +85,12 @@ def index_tree(tree, i: int):
 
 
 def train_many(trainer: Trainer, keys, expert=None, n_valid=None, *, log=log_to_stderr, desc="train",
-               target_chunks: int = 5):  # fmt: skip
+               target_chunks: int = 5, disc_params=None):  # fmt: skip
     """Train B = len(keys) runs of trainer.config in one compiled program.
 
     keys [B] typed keys; expert: PrefixExpert (shared by all runs; n_valid [B] int32 per run) or
-    None for PPO on the environment's reward. Returns (runners with a leading [B] axis, metrics
+    None for PPO on the environment's reward. disc_params (leading [B] axis), when given, replace
+    the initial discriminator parameters (LearnedRewardTrainer keeps its reward there). Returns (runners with a leading [B] axis, metrics
     {name: numpy [B, n_iterations]}, timings {compile_s, run_s, cpu_s}).
     """
     cfg = trainer.config
@@ -109,6 +110,8 @@ def train_many(trainer: Trainer, keys, expert=None, n_valid=None, *, log=log_to_
                            in_axes=(0, 0 if nv is not None else None, None)))  # fmt: skip
     t0, c0 = time.perf_counter(), time.process_time()
     runners = init(keys)
+    if disc_params is not None:
+        runners = runners.replace(disc_params=disc_params)
     compiled = run.lower(runners, nv, expert).compile()
     compile_s = time.perf_counter() - t0
     log(f"[{desc}] {b} runs x {n_iter} iterations of {cfg.agent_steps_per_iteration} agent-steps; "
@@ -222,3 +225,171 @@ def parse_int_list(name: str, text: str, minimum: int = 1) -> list[int]:
     if not vals or any(v < minimum for v in vals):
         raise ValueError(f"--{name} needs integers >= {minimum}, got {text!r}")
     return sorted(set(vals))
+
+
+# --------------------------------------------------------------------------- trained models
+class Models(NamedTuple):
+    """What acting and the learned reward need from trained runners (leading [B] axis)."""
+
+    params: dict
+    norm: object
+    disc_params: object
+
+
+def models_of(runners) -> Models:
+    return Models(runners.params, runners.norm, runners.disc_params)
+
+
+def save_models(path: str, models: Models) -> None:
+    """Write the leaves of `models` to an .npz file atomically (a few hundred kB per run)."""
+    leaves = jax.tree.leaves(models)
+    tmp = f"{path}.tmp.npz"
+    np.savez(tmp, *[np.asarray(x) for x in leaves])
+    os.replace(tmp, path)
+
+
+def load_models(path: str, trainer: Trainer, n_runs: int) -> Models | None:
+    """Models saved by `save_models` for `n_runs` runs of `trainer`'s config, or None if absent/mismatched."""
+    if not os.path.exists(path):
+        return None
+    template = jax.eval_shape(trainer.init, jax.random.key(0))
+    tmpl = Models(template.params, template.norm, template.disc_params)
+    leaves, treedef = jax.tree.flatten(tmpl)
+    with np.load(path) as z:
+        arrays = [z[f"arr_{i}"] for i in range(len(z.files))]
+    if len(arrays) != len(leaves) or any(a.shape != (n_runs, *t.shape) for a, t in zip(arrays, leaves, strict=True)):
+        return None
+    return jax.tree.unflatten(treedef, [jnp.asarray(a) for a in arrays])
+
+
+# --------------------------------------------------------------------------- PPO on a learned reward
+class LearnedRewardEnv:
+    """An env whose `step` returns a learned reward instead of the true one (everything else delegated).
+
+    reward_fn(obs [N, D], u [N, 2] normalised clipped action, next_obs [N, D]) -> [N]; obs is the
+    observation the action was chosen on and next_obs the true next observation (the last one of
+    the episode at a time limit). The true reward is kept in info["true_reward"].
+    """
+
+    def __init__(self, base, reward_fn):
+        self.base = base
+        self.reward_fn = reward_fn
+
+    def __getattr__(self, name):
+        return getattr(self.base, name)
+
+    def step(self, key, state, action, params):
+        from psairl_jax.envs.swarm import clip_action
+
+        obs = self.base.observe(state, params)
+        out_obs, out_state, reward, term, trunc, info = self.base.step(key, state, action, params)
+        u = from_env_action(clip_action(action, params), params)
+        learned = self.reward_fn(obs, u, info["final_obs"])
+        return out_obs, out_state, learned, term, trunc, dict(info, true_reward=reward)
+
+
+class LearnedRewardTrainer(Trainer):
+    """PS-PPO (config.algo "ppo") on a frozen learned reward; only the reward of the rollouts changes.
+
+    The reward's parameters ride in `RunnerState.disc_params`, which PS-PPO never updates, as
+    {"disc": discriminator params of `airl_trainer`, "scale": [], "shaping": []}:
+        r = scale * (g(o, a) + shaping * (gamma h(o') - h(o)))
+    so shaping 0 trains on g alone and 1 on f, and runs with different learned rewards (seeds, g or
+    f) share one vmapped program. `true_env` is the original scenario, for scoring. Training
+    metrics (mean_return) are in units of the learned reward.
+    """
+
+    def __init__(self, config, airl_trainer: Trainer):
+        if config.algo != "ppo":
+            raise ValueError("a learned-reward trainer runs PS-PPO (algo='ppo')")
+        super().__init__(config)
+        self.airl_trainer = airl_trainer
+        self.true_env = self.env
+
+    def reward(self, rp, obs, u, next_obs):
+        """Learned reward [B] for obs [B, D], u [B, 2], next_obs [B, D] under reward params rp."""
+        return learned_reward(self.airl_trainer, rp, obs, u, next_obs)
+
+    def _rollout(self, r, key):
+        # the learned reward reads this run's (possibly vmapped) reward parameters
+        self.env = LearnedRewardEnv(self.true_env, lambda o, u, o2: self.reward(r.disc_params, o, u, o2))
+        try:
+            return super()._rollout(r, key)
+        finally:
+            self.env = self.true_env
+
+
+def reward_params(disc_params, scale, shaping) -> dict:
+    return {"disc": disc_params, "scale": jnp.asarray(scale, jnp.float32), "shaping": jnp.asarray(shaping, jnp.float32)}
+
+
+def learned_reward(airl_trainer: Trainer, rp: dict, obs, u, next_obs):
+    """scale * (g(o, a) + shaping * (gamma h(o') - h(o))) for obs [B, D], u [B, 2], next_obs [B, D] -> [B]."""
+    gamma = airl_trainer.config.hparams.gamma
+    g = airl_trainer.reward_g(rp["disc"], obs, u)
+    f = airl_trainer.disc_apply(rp["disc"], obs, u, next_obs, gamma)
+    return rp["scale"] * (g + rp["shaping"] * (f - g))
+
+
+# --------------------------------------------------------------------------- experts, demonstrations, PS-AIRL models
+def expert_for(scenario: str, n: int, cache: str, expert_budget: int | None, env, env_params, log=log_to_stderr):
+    """(ActFn, source): the Vicsek rule expert, or the rendezvous PS-PPO expert trained once per N and
+    cached in `cache` by pipeline.get_expert (its directory name carries N and the iteration count)."""
+    from psairl_jax.evaluate import expert_act
+    from psairl_jax.pipeline import JobConfig, default_expert_config, get_expert
+
+    if scenario != "rendezvous":
+        return expert_act(env, env_params), "rule"
+    job = JobConfig(scenario="rendezvous", agents=n, seed=0, expert_budget=expert_budget)
+    ecfg = default_expert_config(n, budget=expert_budget)
+    where = os.path.join(cache, f"expert_rendezvous_N{n}_it{ecfg.n_iterations}")
+    _, act = get_expert(job, cache, where, False, log)
+    return act, "expert"
+
+
+def demos_for(env, env_params, act, n_episodes: int, *, expert_score=None, source="expert"):
+    """The expert's demonstrations for this N: always the same key, so the first M episodes of
+    any longer collection are the same M episodes."""
+    from psairl_jax.pipeline import collect_demos
+
+    key = jax.random.key(1000 + env.n_agents)
+    return collect_demos(env, env_params, act, key, n_episodes, seed=0, score=expert_score, source=source)
+
+
+def model_path(cache: str, scenario: str, n: int, m: int, cfg, seeds: int) -> str:
+    return os.path.join(cache, f"airl_{scenario}_N{n}_M{m}_it{cfg.n_iterations}_seeds{seeds}.npz")
+
+
+def train_key(seed: int):
+    return jax.random.fold_in(jax.random.key(seed), 1)
+
+
+def airl_models(trainer: PrefixTrainer, demos, ms: list[int], seeds: int, cache: str | None, *,
+                log=log_to_stderr, desc="ps-airl") -> tuple[dict, dict]:  # fmt: skip
+    """{M: Models [seeds]} of PS-AIRL trained on the first M episodes of `demos`, seeds 0..seeds-1.
+
+    Models found in `cache` (same scenario, N, M, iteration count and seeds) are loaded; the rest are
+    trained in one program (every M x seed) and saved there. Returns (models, timings).
+    """
+    cfg, n = trainer.config, trainer.config.n_agents
+    out, todo = {}, []
+    for m in ms:
+        got = load_models(model_path(cache, cfg.scenario, n, m, cfg, seeds), trainer, seeds) if cache else None
+        if got is not None:
+            out[m] = got
+        else:
+            todo.append(m)
+    timings = {"loaded": sorted(out), "trained": todo}
+    if todo:
+        runs = [(m, s) for m in todo for s in range(seeds)]
+        expert = prefix_expert(demos, trainer.env_params)
+        keys = jnp.stack([train_key(s) for _, s in runs])
+        n_valid = np.array([rows_of(m, demos.n_steps, n) for m, _ in runs], np.int32)
+        runners, _, tm = train_many(trainer, keys, expert, n_valid, log=log, desc=desc)
+        timings.update(tm)
+        models = models_of(runners)
+        for i, m in enumerate(todo):
+            out[m] = jax.tree.map(lambda x, i=i: x[i * seeds:(i + 1) * seeds], models)
+            if cache:
+                save_models(model_path(cache, cfg.scenario, n, m, cfg, seeds), out[m])
+    return out, timings

@@ -231,34 +231,67 @@ def stack_hparams(cfgs: list[TrainConfig]) -> dict:
 # --------------------------------------------------------------------------- the program
 
 
-def make_program(trainer, eval_modes: tuple = ("stochastic",), eval_episodes: int = 10):
-    """`program(key_data [2] uint32, hp: HParams, expert) -> dict of arrays` for one run.
+class Pieces:
+    """The pure functions of one run, for one static config (each is vmapped by `run_group`).
 
-    Trains with `trainer.train(k_train, hp, expert)` (k_train, k_eval = split(wrap_key_data(key)))
-    and scores the final policy on `eval_episodes` fresh episodes per mode. Outputs: curve
-    [n_iterations] (mean true episode return during training), score_<mode> [], finite [],
-    policy_norm [] (global norm of the final policy parameters), policy_loss [] (last iteration).
+    start(key_data [2] uint32, hp) -> (runner, k_eval_data [2]); k_train, k_eval = split(key).
+    run(runner, hp, expert) -> (runner, metrics [length]): `length` iterations (Trainer.run).
+    finish(runner, k_eval_data) -> {score_<mode> [], policy_norm []}: the final policy scored on
+    `eval_episodes` fresh episodes per evaluation mode (deterministic: the mean action).
     """
-    import jax
-    import jax.numpy as jnp
-    import optax
 
-    from psairl_jax.rollout import score_episodes
+    def __init__(self, trainer, eval_modes: tuple = ("stochastic",), eval_episodes: int = 10):
+        self.trainer, self.eval_modes, self.eval_episodes = trainer, tuple(eval_modes), eval_episodes
+
+    def start(self, key_data, hp):
+        import jax
+
+        k_train, k_eval = jax.random.split(jax.random.wrap_key_data(key_data))
+        return self.trainer.init(k_train, hp), jax.random.key_data(k_eval)
+
+    def run(self, runner, hp, expert, length: int):
+        return self.trainer.run(runner, hp, expert, length)
+
+    def finish(self, runner, k_eval_data):
+        import jax
+        import jax.numpy as jnp
+        import optax
+
+        from psairl_jax.rollout import score_episodes
+
+        tr = self.trainer
+        k_eval = jax.random.wrap_key_data(k_eval_data)
+        out = {"policy_norm": optax.global_norm(runner.params["policy"])}
+        for mode in self.eval_modes:
+            act = tr.act_fn(runner.params, runner.norm, deterministic=mode == "deterministic")
+            out[f"score_{mode}"] = jnp.mean(score_episodes(tr.env, tr.env_params, act, k_eval, self.eval_episodes))
+        return out
+
+
+def summarise_metrics(metrics: dict) -> dict:
+    """Per-run outputs from training metrics [..., I]: curve, finite, policy_loss (last iteration)."""
+    import jax.numpy as jnp
+
+    return {
+        "curve": metrics["mean_return"],
+        "finite": jnp.all(metrics["finite"], axis=-1),
+        "policy_loss": metrics["policy_loss"][..., -1],
+    }
+
+
+def make_program(trainer, eval_modes: tuple = ("stochastic",), eval_episodes: int = 10):
+    """`program(key_data [2] uint32, hp: HParams, expert) -> dict` for one whole run (train + score).
+
+    The reference a sweep's batched result must equal: `trainer.train` with k_train, then
+    `Pieces.finish`. Outputs: curve [n_iterations] (mean true episode return during training),
+    finite [], policy_loss [] (last iteration), policy_norm [] (final policy), score_<mode> [].
+    """
+    pieces = Pieces(trainer, eval_modes, eval_episodes)
 
     def program(key_data, hp, expert):
-        key = jax.random.wrap_key_data(key_data)
-        k_train, k_eval = jax.random.split(key)
-        runner, metrics = trainer.train(k_train, hp, expert)
-        out = {
-            "curve": metrics["mean_return"],
-            "finite": jnp.all(metrics["finite"]),
-            "policy_norm": optax.global_norm(runner.params["policy"]),
-            "policy_loss": metrics["policy_loss"][-1],
-        }
-        for mode in eval_modes:
-            act = trainer.act_fn(runner.params, runner.norm, deterministic=mode == "deterministic")
-            out[f"score_{mode}"] = jnp.mean(score_episodes(trainer.env, trainer.env_params, act, k_eval, eval_episodes))
-        return out
+        runner, k_eval = pieces.start(key_data, hp)
+        runner, metrics = pieces.run(runner, hp, expert, trainer.config.n_iterations)
+        return {**summarise_metrics(metrics), **pieces.finish(runner, k_eval)}
 
     return program
 
@@ -339,13 +372,16 @@ def run_group(
     eval_episodes: int = 10,
     devices=None,
     max_memory_bytes: int | None = None,
+    iterations_per_call: int | None = None,
     log=None,
 ) -> tuple[dict, dict]:
-    """Train and evaluate B runs of one static config in chunks of one sharded, vmapped program.
+    """Train and evaluate B runs of one static config, vmapped and sharded, in memory-sized chunks.
 
     hp: {HParams field: float32 [B]}; keys: uint32 [B, 2] (see run_keys); expert: Expert or None.
-    Returns ({output: numpy [B, ...]}, info with chunk size, chunks, compile and run seconds and
-    memory figures).
+    Each chunk runs start (initialisation) -> run -> finish (evaluation): the whole training is one
+    `jit(vmap(Trainer.run))` call whose batch axis is sharded over `devices`, or a host loop of
+    calls of `iterations_per_call` iterations each (progress lines); chunks reuse the programs.
+    Returns ({output: numpy [B, ...]}, info: chunk size, chunks, compile and run seconds, memory).
     """
     import jax
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
@@ -354,45 +390,73 @@ def run_group(
     devices = list(devices if devices is not None else jax.devices())
     n_dev = len(devices)
     n_runs = keys.shape[0]
+    cfg = trainer.config
+    per_call = iterations_per_call or cfg.n_iterations
+    per_call = max(d for d in range(1, min(per_call, cfg.n_iterations) + 1) if cfg.n_iterations % d == 0)
+    n_calls = cfg.n_iterations // per_call
     mesh = Mesh(np.asarray(devices), ("batch",))
-    batch_sh = NamedSharding(mesh, PartitionSpec("batch"))
+    batch = NamedSharding(mesh, PartitionSpec("batch"))
     repl = NamedSharding(mesh, PartitionSpec())
-    program = make_program(trainer, eval_modes, eval_episodes)
-    fn = jax.jit(
-        jax.vmap(program, in_axes=(0, 0, None)), in_shardings=(batch_sh, batch_sh, repl), out_shardings=batch_sh
+    pieces = Pieces(trainer, eval_modes, eval_episodes)
+    # Network initialisation runs run by run (lax.map on each device's shard), not vmapped: a
+    # vmapped orthogonal init is a batched LAPACK QR (geqrf), whose ParallelBatchMap blocks
+    # XLA:CPU's intra-op threads waiting on work queued behind them; with 2 threads two concurrent
+    # QRs deadlocked for good (seen with jaxlib 0.10.2). Per run it is cheap and identical.
+    start_local = jax.shard_map(
+        lambda k, h: jax.lax.map(lambda a: pieces.start(*a), (k, h)),
+        mesh=mesh,
+        in_specs=(PartitionSpec("batch"), PartitionSpec("batch")),
+        out_specs=PartitionSpec("batch"),
     )
+    start = jax.jit(start_local, in_shardings=(batch, batch), out_shardings=batch)
+    step = jax.jit(
+        jax.vmap(lambda r, h, e: pieces.run(r, h, e, per_call), in_axes=(0, 0, None)),
+        in_shardings=(batch, batch, repl),
+        out_shardings=batch,
+        donate_argnums=0,
+    )
+    finish = jax.jit(jax.vmap(pieces.finish), in_shardings=(batch, batch), out_shardings=batch)
 
     n_local = sum(1 for d in devices if d.process_index == jax.process_index())
     budget = max_memory_bytes if max_memory_bytes is not None else default_memory_budget(devices)
-    per_run = estimate_run_bytes(trainer.config, trainer.env.obs_size, eval_episodes)
-    per_device = max(1, int(budget // max(n_local, 1) // per_run))
-    size, n_chunks = _chunking(n_runs, per_device, n_dev)
+    per_device_budget = budget / max(n_local, 1)
+    per_run = estimate_run_bytes(cfg, trainer.env.obs_size, eval_episodes)
+    size, n_chunks = _chunking(n_runs, max(1, int(per_device_budget // per_run)), n_dev)
     if expert is not None:
         expert = jax.tree.map(lambda x: _global_array(np.asarray(x), repl), expert)
 
-    def abstract(size):
-        k = jax.ShapeDtypeStruct((size, keys.shape[1]), keys.dtype, sharding=batch_sh)
-        h = HParams(**{f: jax.ShapeDtypeStruct((size,), np.float32, sharding=batch_sh) for f in HPARAM_FIELDS})
-        return k, h
+    def compile_all(size):
+        k = jax.ShapeDtypeStruct((size, keys.shape[1]), keys.dtype, sharding=batch)
+        h = HParams(**{f: jax.ShapeDtypeStruct((size,), np.float32, sharding=batch) for f in HPARAM_FIELDS})
+        c_start = start.lower(k, h).compile()
+        r_shape, k_shape = jax.eval_shape(start, k, h)
+        r_abs = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=batch), r_shape)
+        c_step = step.lower(r_abs, h, expert).compile()
+        k_abs = jax.ShapeDtypeStruct(k_shape.shape, k_shape.dtype, sharding=batch)
+        c_finish = finish.lower(r_abs, k_abs).compile()
+        sizes = [_compiled_bytes(c) for c in (c_step, c_finish)]
+        measured = None if None in sizes else max(sizes)
+        return (c_start, c_step, c_finish), measured
 
     t0 = time.perf_counter()
-    compiled = fn.lower(*abstract(size), expert).compile()
-    measured = _compiled_bytes(compiled)
-    for _ in range(4):  # XLA's figure overrides the estimate when the chunk does not fit
+    programs, measured = compile_all(size)
+    for _ in range(4):  # XLA's figure overrides the estimate when a chunk does not fit
         per_dev_runs = size // n_dev
-        if measured is None or measured <= budget / max(n_local, 1) or per_dev_runs <= 1:
+        if measured is None or measured <= per_device_budget or per_dev_runs <= 1:
             break
-        new_per_device = max(1, int(per_dev_runs * (budget / max(n_local, 1)) / measured))
-        new_per_device = min(new_per_device, per_dev_runs - 1)
-        log(f"[sweep] {measured / 2**20:.0f} MiB per device exceeds the budget; chunks of {new_per_device * n_dev}")
-        size, n_chunks = _chunking(n_runs, new_per_device, n_dev)
-        compiled = fn.lower(*abstract(size), expert).compile()
-        measured = _compiled_bytes(compiled)
-    if measured is not None and measured > budget / max(n_local, 1):
-        log(f"[sweep] warning: one run per device needs ~{measured / 2**20:.0f} MiB, above the memory budget")
+        new = min(per_dev_runs - 1, max(1, int(per_dev_runs * per_device_budget / measured)))
+        log(f"[sweep]   {measured / 2**20:.0f} MiB per device exceeds the budget; chunks of {new * n_dev} runs")
+        size, n_chunks = _chunking(n_runs, new, n_dev)
+        programs, measured = compile_all(size)
+    if measured is not None and measured > per_device_budget:
+        log(f"[sweep]   warning: one run per device needs ~{measured / 2**20:.0f} MiB, above the memory budget")
     compile_s = time.perf_counter() - t0
     mem = f"{measured / 2**20:.0f} MiB per device (XLA)" if measured is not None else "memory unknown"
-    log(f"[sweep]   compiled in {compile_s:.1f} s; {n_chunks} chunk(s) of {size} runs on {n_dev} device(s), {mem}")
+    log(
+        f"[sweep]   compiled in {compile_s:.1f} s; {n_chunks} chunk(s) of {size} runs on {n_dev} device(s), "
+        f"{n_calls} call(s) of {per_call} iteration(s) each; {mem}"
+    )
+    c_start, c_step, c_finish = programs
 
     pad = size * n_chunks - n_runs
     keys_p = np.concatenate([keys, np.repeat(keys[-1:], pad, 0)]) if pad else keys
@@ -402,9 +466,20 @@ def run_group(
     for c in range(n_chunks):
         t = time.perf_counter()
         sl = slice(c * size, (c + 1) * size)
-        k = _global_array(np.ascontiguousarray(keys_p[sl]), batch_sh)
-        h = HParams(**{f: _global_array(np.ascontiguousarray(hp_p[f][sl]), batch_sh) for f in HPARAM_FIELDS})
-        outs.append(_fetch(compiled(k, h, expert)))
+        k = _global_array(np.ascontiguousarray(keys_p[sl]), batch)
+        h = HParams(**{f: _global_array(np.ascontiguousarray(hp_p[f][sl]), batch) for f in HPARAM_FIELDS})
+        runner, k_eval = c_start(k, h)
+        metrics = []
+        for i in range(n_calls):
+            runner, m = c_step(runner, h, expert)
+            metrics.append(_fetch(summarise_metrics(m)))
+            if n_calls > 1 and (i + 1) % max(1, n_calls // 4) == 0 and i + 1 < n_calls:
+                log(f"[sweep]   chunk {c + 1}/{n_chunks}: iteration {(i + 1) * per_call}/{cfg.n_iterations}")
+        out = _fetch(c_finish(runner, k_eval))
+        out["curve"] = np.concatenate([m["curve"] for m in metrics], axis=-1)
+        out["finite"] = np.all(np.stack([m["finite"] for m in metrics]), axis=0)
+        out["policy_loss"] = metrics[-1]["policy_loss"]
+        outs.append(out)
         log(f"[sweep]   chunk {c + 1}/{n_chunks} ({size} runs) in {time.perf_counter() - t:.1f} s")
     run_s = time.perf_counter() - t_run
     result = {k: np.concatenate([o[k] for o in outs])[:n_runs] for k in outs[0]}
@@ -412,6 +487,7 @@ def run_group(
         "chunk_size": size,
         "chunks": n_chunks,
         "devices": n_dev,
+        "iterations_per_call": per_call,
         "compile_s": compile_s,
         "run_s": run_s,
         "estimated_run_mib": per_run / 2**20,
@@ -451,6 +527,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval", default="both", help="final-policy evaluation: stochastic, deterministic or both")
     p.add_argument("--eval-episodes", type=int, default=10, help="evaluation episodes per run (default 10)")
     p.add_argument("--max-memory-gb", type=float, default=None, help="memory one chunk may use (default from RAM)")
+    p.add_argument(
+        "--iterations-per-call",
+        type=int,
+        default=None,
+        metavar="K",
+        help="train K iterations per compiled call, with a progress line between calls (default: all)",
+    )
     p.add_argument("--top", type=int, default=5, help="configurations drawn in sweep.png (default 5)")
     p.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() (multi-host)")
     p.add_argument("--out", required=True, help="output directory")
@@ -495,6 +578,7 @@ def plan_from_args(args) -> Plan:
         ("eval-episodes", args.eval_episodes, 1),
         ("top", args.top, 1),
         ("seed", args.seed, 0),
+        ("iterations-per-call", args.iterations_per_call, 1),
     ):
         if v is not None and v < lo:
             raise SweepError(f"--{flag} must be at least {lo}, got {v}")
@@ -654,12 +738,16 @@ def leaderboard_rows(rows: list[dict], configs: list[dict], modes: tuple) -> lis
             }
         table.append(entry)
     primary = modes[0]
-    table.sort(
-        key=lambda e: (
-            -e[primary]["normalised"][0] if math.isfinite(e[primary]["normalised"][0]) else math.inf,
+
+    def rank(e):
+        norm, score = e[primary]["normalised"][0], e[primary]["score"][0]
+        return (
+            -norm if math.isfinite(norm) else math.inf,
+            -score if math.isfinite(score) else math.inf,
             e["config_id"],
         )
-    )
+
+    table.sort(key=rank)
     return table
 
 
@@ -806,6 +894,7 @@ def run_plan(plan: Plan, log) -> dict:
             eval_episodes=args.eval_episodes,
             devices=devices,
             max_memory_bytes=budget,
+            iterations_per_call=args.iterations_per_call,
             log=log,
         )
         groups_info.append(dict(info, configs=len(idx), static=statics, n_iterations=gcfg.n_iterations))
@@ -828,6 +917,7 @@ def run_plan(plan: Plan, log) -> dict:
                 row["score"] = row[f"score_{plan.eval_modes[0]}"]
                 row["normalised"] = row[f"normalised_{plan.eval_modes[0]}"]
                 row["eval"] = plan.eval_modes[0]
+                row["policy_norm"] = float(res["policy_norm"][b])  # fingerprint of the final parameters
                 row["curve_agent_steps"] = [int(x) for x in steps]
                 row["curve"] = [_num(x) for x in res["curve"][b]]
                 rows[ci * len(plan.seeds) + si] = row
@@ -867,15 +957,16 @@ def run_plan(plan: Plan, log) -> dict:
 def main(argv=None) -> int:
     try:
         args = build_parser().parse_args(argv)
-        plan = plan_from_args(args)
-        log = (lambda m: None) if args.no_progress else (lambda m: print(m, file=sys.stderr, flush=True))
-        if args.distributed:
+        if args.distributed:  # before anything touches a backend
             import jax
 
             jax.distributed.initialize()
-        if os.path.isdir(args.out) and args.force:
-            shutil.rmtree(args.out)
-        os.makedirs(args.out, exist_ok=True)
+        plan = plan_from_args(args)
+        log = (lambda m: None) if args.no_progress else (lambda m: print(m, file=sys.stderr, flush=True))
+        if not args.distributed or jax.process_index() == 0:
+            if os.path.isdir(args.out) and args.force:
+                shutil.rmtree(args.out)
+            os.makedirs(args.out, exist_ok=True)
     except (SweepError, ValueError, OSError) as e:
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return EXIT_BAD_INPUT

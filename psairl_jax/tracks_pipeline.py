@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from psairl_jax import demos as demos_io
-from psairl_jax import networks, swarm_stats
+from psairl_jax import networks, normalizer, swarm_stats
 from psairl_jax.envs.arena import Arena, ArenaParams, arena_polygon, make_arena, scalar_params
 from psairl_jax.evaluate import expert_act, random_act
 from psairl_jax.loop import fit
@@ -461,7 +461,8 @@ def summary_markdown(results: dict) -> str:
 def _plots(out: str, data: TracksData, env: Arena, test_params: ArenaParams, first: dict, stats: dict,
            real_stats: dict, reward: tuple | None, key) -> None:  # fmt: skip
     """trajectories.png (held-out data vs each method from its first start frame), histograms.png,
-    reward_map_{g,f}.png (learned reward over the focal agent's actions on that frame)."""
+    reward_map_g.png (the learned reward g over the focal agent's actions on that frame; the
+    others act by the deterministic PS-AIRL policy)."""
     from psairl_jax.plots import plot_histograms, plot_reward_map, plot_trajectories_side_by_side
 
     seg_i, t0 = data.test_start_index[0]
@@ -481,14 +482,12 @@ def _plots(out: str, data: TracksData, env: Arena, test_params: ArenaParams, fir
         from psairl_jax.evaluate import reward_map
 
         state = env.state_from_array(test_params.starts[0])
-        dp, gamma = runner.disc_params, trainer.config.hparams.gamma
+        dp = runner.disc_params
         others = trainer.act_fn(runner.params, runner.norm, deterministic=True)
-        for name, fn in (("g", lambda o, u, o2: trainer.reward_g(dp, o, u)),
-                         ("f", lambda o, u, o2: trainer.disc_apply(dp, o, u, o2, gamma))):  # fmt: skip
-            v, w, vals = reward_map(env, test_params, state, 0, fn, others, key)
-            plot_reward_map(os.path.join(out, f"reward_map_{name}.png"), v, w, vals, pos=np.asarray(state.pos),
-                            heading=np.asarray(state.heading), bounds=bounds, focal=0,
-                            title=f"learned reward {name} on a held-out frame", label=f"learned {name}")  # fmt: skip
+        v, w, vals = reward_map(env, test_params, state, 0, lambda o, u, o2: trainer.reward_g(dp, o, u), others, key)
+        plot_reward_map(os.path.join(out, "reward_map_g.png"), v, w, vals, pos=np.asarray(state.pos),
+                        heading=np.asarray(state.heading), bounds=bounds, focal=0,
+                        title="learned reward g on a held-out frame", label="learned g")  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------------
@@ -527,9 +526,10 @@ def run_tracks(data_path, out: str, job, *, resume: bool = False, progress: bool
     dt = data.clean.dt
     eval_steps = options.eval_steps or options.episode_steps
     n_eval = job.eval_seeds * job.eval_episodes
-    acts: dict = {}
+    policies: dict = {}  # name -> (policy params, observation normaliser state), one compiled rollout for all
     reward = None
     extra: dict = {}
+    pol_trainer = ArenaTrainer(cfg, env, params)
 
     if "ps-airl" in job.algos:
         t = time.perf_counter()
@@ -543,14 +543,14 @@ def run_tracks(data_path, out: str, job, *, resume: bool = False, progress: bool
         timings["ps_airl_train"] = time.perf_counter() - t
         timings["ps_airl_compile"] = tm["compile_s"]
         extra["ps_airl_agent_steps_per_s"] = tm["agent_steps_per_s"]
-        acts["ps_airl"] = trainer.act_fn(runner.params, runner.norm, job.eval_deterministic)
+        policies["ps_airl"] = ({"policy": runner.params["policy"]}, runner.norm)
         reward = (trainer, runner)
     if "bc" in job.algos:
         t = time.perf_counter()
         log("[bc] behavioural cloning")
         bc_params, extra["bc_fit"] = train_bc_tracks(demos, params, k_bc, cfg.hidden)
-        bc_trainer = ArenaTrainer(dataclasses.replace(cfg, normalize_obs=False), env, params)
-        acts["bc"] = bc_trainer.act_fn({"policy": bc_params}, None, job.eval_deterministic)
+        # BC learns on raw observations: the untouched normaliser state (mean 0, std 1) is the identity
+        policies["bc"] = ({"policy": bc_params}, normalizer.init(env.obs_size) if cfg.normalize_obs else None)
         timings["bc"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -559,8 +559,8 @@ def run_tracks(data_path, out: str, job, *, resume: bool = False, progress: bool
     median_nn = float(np.median(train_stats["nn_distance"])) if train_stats["nn_distance"].size else 1.0
     vicsek = fit_vicsek(env, params, train_stats, dt, median_nn, k_vic, options, options.episode_steps)
     vic_params = test_params.replace(**{k: vicsek[k] for k in ("align_radius", "noise", "align_rate", "wall_range")})
-    acts["vicsek"] = expert_act(env, vic_params)
-    acts["random"] = random_act(env, test_params)
+    rules = {"vicsek": (expert_act(env, vic_params), vic_params), "random": (random_act(env, test_params), test_params)}
+    _atomic_json(os.path.join(out, "vicsek_grid.json"), vicsek.pop("grid"))
     timings["vicsek_fit"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -571,10 +571,13 @@ def run_tracks(data_path, out: str, job, *, resume: bool = False, progress: bool
     k_starts, k_roll = jax.random.split(k_eval)
     # episode 0 starts at the first held-out start frame (plotted); the others at random ones (scored)
     starts = jnp.concatenate([jnp.zeros((1,), jnp.int32), random_starts(k_starts, test_params, n_eval)])
-    for name, act in acts.items():
-        p = vic_params if name == "vicsek" else test_params
-        pos = jax.jit(lambda kk, a=act, p=p: rollout_positions(env, p, a, kk, starts, eval_steps))(k_roll)
-        pos = np.asarray(pos, np.float64)
+    policy_rollout = jax.jit(lambda pol, norm, kk: rollout_positions(
+        env, test_params, pol_trainer.act_fn(pol, norm, job.eval_deterministic), kk, starts, eval_steps))  # fmt: skip
+    runs = {name: lambda pn=pn: policy_rollout(*pn, k_roll) for name, pn in policies.items()}
+    for name, (act, p) in rules.items():
+        runs[name] = lambda a=act, p=p: jax.jit(lambda kk: rollout_positions(env, p, a, kk, starts, eval_steps))(k_roll)
+    for name, run in runs.items():
+        pos = np.asarray(run(), np.float64)
         first[name] = pos[0]
         stats[name] = statistics(list(pos[1:]), dt)
     distances, normalised, mean_norm, dropped = _compare(real_stats, stats)
@@ -615,7 +618,6 @@ def run_tracks(data_path, out: str, job, *, resume: bool = False, progress: bool
             "train_segments": len(data.train),
             "test_segments": len(data.test),
             "arena": data.arena_source,
-            "arena_polygon": data.polygon.tolist(),
             "v_max": data.v_max,
             "omega_max": data.omega_max,
             "speed_percentile": options.speed_percentile,
@@ -631,6 +633,7 @@ def run_tracks(data_path, out: str, job, *, resume: bool = False, progress: bool
             "tracks": options.to_dict(),
             "ps_airl": cfg.to_dict(),
             "arena": scalar_params(params),
+            "arena_polygon": data.polygon.tolist(),
         },
     }
     _atomic_text(os.path.join(out, "summary.md"), summary_markdown(results))

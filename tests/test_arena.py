@@ -87,23 +87,24 @@ def test_arena_polygon_falls_back_to_the_bounding_box_with_a_margin():
 def test_nearest_border_point_and_wall_features_by_hand_in_a_square():
     square = jnp.array([[0, 0], [10, 0], [10, 10], [0, 10]], jnp.float32)
     pos = jnp.array([[1.0, 2.0], [5.0, 9.5], [12.0, 5.0]])
-    q, dist, edge = nearest_border_point(pos, square)
+    q, dist, edge = jax.jit(nearest_border_point)(pos, square)
     np.testing.assert_allclose(q, [[0, 2], [5, 10], [10, 5]], atol=1e-6)
     np.testing.assert_allclose(dist, [1.0, 0.5, 2.0], atol=1e-6)
     np.testing.assert_array_equal(edge, [3, 2, 1])
     # heading east: the left wall is behind (bearing pi), the top wall to the left (bearing +pi/2)
-    f = border_features(pos[:2], jnp.zeros(2), square, 5.0)
+    f = jax.jit(border_features)(pos[:2], jnp.zeros(2), square, 5.0)
     np.testing.assert_allclose(f, [[0.2, -1.0, 0.0], [0.1, 0.0, 1.0]], atol=1e-6)
 
 
 def test_project_inside_moves_only_outside_points_just_inside():
     poly = jnp.asarray(convex_hull(_hexagon()), jnp.float32)
     pos = jnp.array([[20.0, 5.0], [45.0, 5.0], [20.0, -30.0], [22.0, 7.0]])
-    out = project_inside(pos, poly)
-    np.testing.assert_array_equal(out[jnp.array([0, 3])], pos[jnp.array([0, 3])])
-    assert bool(jnp.all(inside(out, poly)))
-    _, dist, _ = nearest_border_point(out[1:3], poly)
-    assert float(jnp.max(dist)) < 2e-3  # on the border, pulled EDGE_MARGIN inward
+    out, ok, (_, dist, _) = jax.jit(lambda p: (project_inside(p, poly), inside(project_inside(p, poly), poly),
+                                               nearest_border_point(project_inside(p, poly), poly)))(pos)  # fmt: skip
+    out, pos = np.asarray(out), np.asarray(pos)
+    np.testing.assert_array_equal(out[[0, 3]], pos[[0, 3]])
+    assert bool(jnp.all(ok))
+    assert float(jnp.max(dist[1:3])) < 2e-3  # on the border, pulled EDGE_MARGIN inward
 
 
 # --------------------------------------------------------------------------------------------------
@@ -169,24 +170,34 @@ def test_random_actions_never_leave_the_arena_in_a_long_rollout(n_substeps):
 
 def test_step_env_observe_and_dynamics_agree(hex_arena):
     env, params = hex_arena
-    _, state = env.reset(jax.random.key(0), params)
-    a = env.random_action(jax.random.key(1), params)
-    obs, new, reward, info = env.step_env(jax.random.key(2), state, a, params)
-    ref = env.dynamics(state, a, params)
+
+    @jax.jit
+    def run(p):
+        _, state = env.reset(jax.random.key(0), p)
+        a = env.random_action(jax.random.key(1), p)
+        ref = env.dynamics(state, a, p)
+        return env.step_env(jax.random.key(2), state, a, p), ref, env.observe(ref, p)
+
+    (obs, new, reward, info), ref, ref_obs = run(params)
     np.testing.assert_allclose(new.pos, ref.pos)
-    np.testing.assert_allclose(obs, env.observe(ref, params), atol=1e-6)
+    np.testing.assert_allclose(obs, ref_obs, atol=1e-6)
     assert reward.shape == (6,) and 0.0 <= float(info["order"]) <= 1.0 + 1e-6
 
 
 def test_expert_action_is_the_vicsek_update_with_full_alignment_and_no_noise(hex_arena):
     env, params = hex_arena
     p = params.replace(align_radius=1e3, noise=0.0, align_rate=1.0, wall_range=0.0, expert_speed=0.7)
-    _, state = env.reset(jax.random.key(5), p)
-    a = env.expert_action(jax.random.key(0), state, p)
+    wide = p.replace(omega_max=1e3)  # no clipping: every agent turns onto the mean heading in one step
+
+    @jax.jit
+    def run(p, wide):
+        _, state = env.reset(jax.random.key(5), p)
+        a = env.expert_action(jax.random.key(0), state, p)
+        return state, a, env.dynamics(state, a, wide)
+
+    state, a, new = run(p, wide)
     np.testing.assert_allclose(a[:, 0], 0.7)
     mean = math.atan2(float(jnp.sum(jnp.sin(state.heading))), float(jnp.sum(jnp.cos(state.heading))))
-    wide = p.replace(omega_max=1e3)  # no clipping: every agent turns onto the mean heading in one step
-    new = env.dynamics(state, a, wide)
     np.testing.assert_allclose(np.cos(new.heading - mean), 1.0, atol=1e-5)
 
 
@@ -237,16 +248,16 @@ def test_data_actions_reproduce_the_next_frame_in_the_arena(fish8):
     data, env, params, _ = fish8
     seg = data.train[0]
     wide = params.replace(v_max=1e3, omega_max=1e3)  # no clipping
+    step = jax.jit(lambda f, a: env.dynamics(env.state_from_array(f), a, wide))
     for t in (2, 10, seg.actions.shape[0] - 1):
-        state = env.state_from_array(jnp.asarray(seg.frames[t], jnp.float32))
-        new = env.dynamics(state, jnp.asarray(seg.actions[t], jnp.float32), wide)
+        new = step(jnp.asarray(seg.frames[t], jnp.float32), jnp.asarray(seg.actions[t], jnp.float32))
         np.testing.assert_allclose(new.pos, seg.frames[t + 1, :, :2], atol=1e-4)
         np.testing.assert_allclose(np.cos(new.heading - seg.frames[t + 1, :, 2]), 1.0, atol=1e-5)
 
 
 def test_reset_from_held_out_frames_uses_real_configurations(fish8):
     data, env, _, test_params = fish8
-    obs, state = jax.vmap(env.reset, (0, None))(jax.random.split(jax.random.key(0), 8), test_params)
+    obs, state = jax.jit(jax.vmap(env.reset, (0, None)))(jax.random.split(jax.random.key(0), 8), test_params)
     assert obs.shape == (8, 8, env.obs_size)
     test_pos = np.concatenate([s.positions for s in data.test])
     for p in np.asarray(state.pos):

@@ -90,6 +90,13 @@ def test_the_command_reports_a_bad_data_file_with_exit_status_2(tmp_path, capsys
     assert err.startswith("error: Cannot load tracks from") and "Traceback" not in err
 
 
+def test_a_fresh_normaliser_is_the_identity_so_bc_can_share_the_policy_rollout():
+    from psairl_jax import normalizer
+
+    obs = np.random.default_rng(0).uniform(-2, 2, size=(5, 13)).astype(np.float32)
+    np.testing.assert_allclose(normalizer.normalize(normalizer.init(13), obs), obs, rtol=1e-6, atol=1e-6)
+
+
 @needs_data
 def test_tracks_become_demonstrations_in_the_simulated_schema():
     data = prepare_tracks(_data_file("test_trajectories_idtrackerai.npy"))
@@ -136,8 +143,9 @@ def test_a_tiny_end_to_end_run_writes_the_comparison(tmp_path):
     summary = (out / "summary.md").read_text()
     for label in ("PS-AIRL", "Behavioral cloning", "Vicsek (fitted)", "Random", "| **mean** |"):
         assert label in summary
-    for png in ("trajectories.png", "histograms.png", "reward_map_g.png"):
-        assert (out / png).stat().st_size > 0
+    for name in ("trajectories.png", "histograms.png", "reward_map_g.png", "vicsek_grid.json", "demos.npz"):
+        assert (out / name).stat().st_size > 0
+    assert len(json.loads((out / "vicsek_grid.json").read_text())) == 4  # the 2 x 1 x 1 x 2 grid
     if os.path.exists(CHECKER):
         check = subprocess.run([sys.executable, CHECKER, "tracks", str(out / "results.json")], capture_output=True)
         assert check.returncode == 0, check.stdout.decode()

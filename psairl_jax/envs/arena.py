@@ -287,6 +287,13 @@ class Arena(SwarmEnv):
         return jnp.stack([v, w], axis=-1)
 
 
+@jax.jit
+def _prepare_starts(pos, border):
+    """(start positions [F, N, 2] moved inside, the centroid's distance to the border)."""
+    centre = jnp.mean(border, axis=0, keepdims=True)
+    return jax.vmap(project_inside, (0, None))(pos, border), nearest_border_point(centre, border)[1][0]
+
+
 def make_arena(
     border,
     starts,
@@ -325,10 +332,9 @@ def make_arena(
             raise ValueError(f"{name} must be at least 1, got {value}")
     diameter = float(np.max(np.linalg.norm(poly[:, None] - poly[None], axis=-1)))
     border_j = jnp.asarray(poly, jnp.float32)
-    pos = np.asarray(jax.vmap(project_inside, (0, None))(jnp.asarray(s[..., :2]), border_j))
-    s = np.concatenate([pos, s[..., 2:]], axis=-1).astype(np.float32)
-    centre = jnp.mean(border_j, axis=0, keepdims=True)
-    wall_scale = float(nearest_border_point(centre, border_j)[1][0])
+    pos, wall_scale = _prepare_starts(jnp.asarray(s[..., :2]), border_j)
+    s = np.concatenate([np.asarray(pos), s[..., 2:]], axis=-1).astype(np.float32)
+    wall_scale = float(wall_scale)
     r = diameter if radius is None else float(radius)
     env = Arena(n_agents=int(s.shape[1]), n_neighbours=int(n_neighbours), max_steps=int(max_steps),
                 n_substeps=int(n_substeps), cell_capacity=int(s.shape[1]))  # fmt: skip

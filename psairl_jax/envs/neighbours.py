@@ -35,6 +35,7 @@ DENSE_BLOCK = 1024  # rows per block of the dense search for larger swarms
 RANK_MAX_CANDIDATES = 32  # up to this many candidates, K-nearest selection by ranks instead of top_k
 GRID_SLOTS = 16  # candidates of each run looked at per pass of the cell-list search
 GRID_BLOCK = 32  # consecutive (sorted) agents that share a pass count in the cell-list sums
+GRID_CHUNKS = 4  # the (block, pass) work items of the cell-list sums are run in chunks of n_blocks / 4
 
 NEIGHBOUR_FEATURES = 8  # [d/R, cos phi_ij, sin phi_ij, cos theta_ij, sin theta_ij, dvx, dvy, valid]
 
@@ -243,48 +244,58 @@ def _unsort(cl: CellList, values):
 def grid_sums(pos, values, params: EnvParams, boundary: str, cells: int, capacity: int):
     """(sums [N, F], overflow []): like `dense_sums`, with the cell list.
 
-    Work is split into blocks of GRID_BLOCK consecutive sorted agents (neighbours in space, so of
-    similar density); a block needs as many passes of GRID_SLOTS candidates per run as its longest
-    run. The (block, pass) items are enumerated and processed a chunk of n_blocks at a time, so the
-    work follows the swarm's real occupancy rather than its densest cell.
+    Each agent's three runs are read as one list of candidates, GRID_SLOTS at a time. Work is
+    split into blocks of GRID_BLOCK consecutive sorted agents (neighbours in space, so of similar
+    density); a block needs as many passes as its longest list. The (block, pass) items are
+    enumerated and processed n_blocks at a time, so the work follows the swarm's real occupancy
+    rather than its densest cell.
     """
     n, f = values.shape
     cl = build_cells(pos, params, boundary, cells, capacity)
     r2 = params.radius * params.radius
     ext_x, ext_y = cl.layout(pos[:, 0]), cl.layout(pos[:, 1])
     ext_v = [cl.layout(v) for v in values.T]
+    top = ext_x.shape[0] - 1
     n_blocks = -(-n // GRID_BLOCK)
     pad = n_blocks * GRID_BLOCK - n
     srt = lambda a: jnp.pad(a[cl.order], ((0, pad),) + ((0, 0),) * (a.ndim - 1))
     own_x, own_y = srt(pos[:, 0]), srt(pos[:, 1])  # [Np]
-    runs_lo = jnp.pad(cl.runs_lo, ((0, pad), (0, 0)))
-    runs_len = jnp.pad(cl.runs_len, ((0, pad), (0, 0)))  # padding agents have empty runs
-    need = -(-jnp.max(runs_len.reshape(n_blocks, -1), axis=1) // GRID_SLOTS)  # [n_blocks] passes
+    lo = jnp.pad(cl.runs_lo, ((0, pad), (0, 0)))
+    length = jnp.pad(cl.runs_len, ((0, pad), (0, 0)))  # padding agents have empty runs
+    end0, end1 = length[:, 0], length[:, 0] + length[:, 1]
+    total_i = end1 + length[:, 2]  # [Np] candidates of each agent
+    # slot q of agent i is ext[shift_r + q] in run r: shift_0 = lo_0, shift_1 = lo_1 - end0, ...
+    shift = jnp.stack([lo[:, 0], lo[:, 1] - end0, lo[:, 2] - end1], -1)
+    need = -(-jnp.max(total_i.reshape(n_blocks, -1), axis=1) // GRID_SLOTS)  # [n_blocks] passes
     item_end = jnp.cumsum(need)
     total = item_end[-1]
     lane = jnp.arange(GRID_BLOCK, dtype=jnp.int32)
     slots = jnp.arange(GRID_SLOTS, dtype=jnp.int32)
+    chunk = -(-n_blocks // GRID_CHUNKS)  # work items per iteration
+    search = "compare_all" if n_blocks <= 1024 else "scan"  # one vectorised compare beats a loop
 
     def body(c):
         t, acc = c
-        w = t * n_blocks + jnp.arange(n_blocks, dtype=jnp.int32)  # [C] work items
-        b = jnp.searchsorted(item_end, w, side="right").astype(jnp.int32)
+        w = t * chunk + jnp.arange(chunk, dtype=jnp.int32)  # [C] work items
+        b = jnp.searchsorted(item_end, w, side="right", method=search).astype(jnp.int32)
         live = b < n_blocks
         b = jnp.minimum(b, n_blocks - 1)
-        offset = (w - (item_end[b] - need[b])) * GRID_SLOTS  # [C] first slot of this pass
         rows = b[:, None] * GRID_BLOCK + lane[None, :]  # [C, B] sorted agents
-        lo = runs_lo[rows] + offset[:, None, None]  # [C, B, 3]
-        span = runs_len[rows][..., None]  # [C, B, 3, 1]
-        xi, yi = own_x[rows][..., None, None], own_y[rows][..., None, None]
-        _, _, d2 = _pair_disp(xi, yi, _windows(ext_x, lo), _windows(ext_y, lo), params.world_size, boundary)
-        near = ((offset[:, None, None, None] + slots) < span) & (d2 <= r2) & live[:, None, None, None]
-        parts = [jnp.where(near, _windows(e, lo), 0.0) for e in ext_v]
+        q = ((w - (item_end[b] - need[b])) * GRID_SLOTS)[:, None, None] + slots  # [C, 1, S]
+        e0, e1, tot = end0[rows][..., None], end1[rows][..., None], total_i[rows][..., None]
+        sh = shift[rows]  # [C, B, 3]
+        src = q + jnp.where(q < e0, sh[..., :1], jnp.where(q < e1, sh[..., 1:2], sh[..., 2:]))
+        src = jnp.clip(src, 0, top)  # [C, B, S]
+        xi, yi = own_x[rows][..., None], own_y[rows][..., None]
+        _, _, d2 = _pair_disp(xi, yi, ext_x[src], ext_y[src], params.world_size, boundary)
+        near = (q < tot) & (d2 <= r2) & live[:, None, None]
+        parts = [jnp.where(near, e[src], 0.0) for e in ext_v]
         sums = jax.lax.reduce(parts, [jnp.zeros((), values.dtype)] * f,
-                              lambda a, z: [u + v for u, v in zip(a, z)], (2, 3))  # fmt: skip
+                              lambda a, z: [u + v for u, v in zip(a, z)], (2,))  # fmt: skip
         return t + 1, acc.at[rows].add(jnp.stack(sums, -1), mode="drop")
 
     init = (jnp.int32(0), jnp.zeros((n_blocks * GRID_BLOCK, f), values.dtype))
-    _, acc = jax.lax.while_loop(lambda c: c[0] * n_blocks < total, body, init)
+    _, acc = jax.lax.while_loop(lambda c: c[0] * chunk < total, body, init)
     return _unsort(cl, acc[:n]), cl.overflow
 
 

@@ -68,9 +68,16 @@ def materialise(x: jax.Array) -> jax.Array:
     return jax.lax.dynamic_slice_in_dim(jnp.concatenate([x, x[:1]], axis=0), zero, x.shape[0], axis=0)
 
 
+def _floor_mod(x: jax.Array, period) -> jax.Array:
+    """x mod period in [0, period), via floor (cheaper than fmod on CPU), rounding-safe."""
+    r = x - period * jnp.floor(x / period)
+    r = jnp.where(r >= period, r - period, r)
+    return jnp.where(r < 0, r + period, r)
+
+
 def wrap_angle(a: jax.Array) -> jax.Array:
     """Wrap angles to [-pi, pi)."""
-    return jnp.mod(a + jnp.pi, 2.0 * jnp.pi) - jnp.pi
+    return _floor_mod(a + jnp.pi, 2.0 * jnp.pi) - jnp.pi
 
 
 def min_image(d: jax.Array, world_size, boundary: str) -> jax.Array:
@@ -90,8 +97,7 @@ def clip_action(action: jax.Array, params: EnvParams) -> jax.Array:
 def confine(pos: jax.Array, world_size, boundary: str) -> jax.Array:
     """Apply the boundary to positions [N, 2]: clip to the walls or wrap around the torus."""
     if boundary == TORUS:
-        pos = jnp.mod(pos, world_size)
-        return jnp.where(pos >= world_size, pos - world_size, pos)  # mod can round up to L itself
+        return _floor_mod(pos, world_size)
     return jnp.clip(pos, 0.0, world_size)
 
 
