@@ -127,18 +127,25 @@ def collect_demos(env, params, act, key, n_episodes: int, *, seed: int, score: f
     )
 
 
-def _atomic_json(path: str, obj) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=2)
-    os.replace(tmp, path)
-
-
 def _atomic_text(path: str, text: str) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    """Write to a temporary file in the same directory, sync, then rename: never a partial file."""
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), prefix=".tmp-")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _atomic_json(path: str, obj) -> None:
+    _atomic_text(path, json.dumps(obj, indent=2))
 
 
 def train_bc_policy(demos, env_params, key, out_dir: str | None, hidden=(64, 64), resume: bool = False):
@@ -200,6 +207,9 @@ def run_expert_job(job: JobConfig, out: str, *, resume: bool = False, progress: 
     """`--algo expert`: train (or reuse) the PS-PPO expert and score it against scripted and random."""
     del resume  # the expert stage always resumes from its cache
     os.makedirs(out, exist_ok=True)
+    _atomic_json(os.path.join(out, "config.json"),
+                 {"job": job.to_dict(), "expert": default_expert_config(job.agents, job.neighbours,
+                                                                        job.expert_budget).to_dict()})  # fmt: skip
     t = time.perf_counter()
     cfg, act = get_expert(job, out, expert_dir or os.path.join(out, "expert"), progress, log)
     timings = {"expert_train": time.perf_counter() - t}

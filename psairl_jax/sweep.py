@@ -1,4 +1,4 @@
-"""`python -m psairl_jax.sweep`: hyperparameter sweeps as one jitted, vmapped, sharded program.
+"""`python -m psairl_jax.sweep`: hyperparameter sweeps as jitted, vmapped, sharded programs.
 
     python -m psairl_jax.sweep --scenario vicsek --agents 10 \\
         --grid ppo.lr=1e-4,3e-4,1e-3 --grid airl.disc_lr=1e-4,3e-4 --seeds 8 --out runs/sweep
@@ -9,10 +9,12 @@
 Every combination of the `--grid` values (or `--random K` samples, log-uniform between the smallest
 and largest value given for each field) is trained for every seed. Traced fields (the `HParams`
 leaves: lr, clip_eps, ent_coef, vf_coef, vf_clip, gamma, lam, max_grad_norm, disc_lr,
-grad_penalty, reward_scale; prefixes `ppo.` and `airl.` are accepted and dropped) become a batch
-axis of one `jax.jit(jax.vmap(train_and_evaluate))` program over configurations x seeds. Fields
-that change shapes or loop counts (n_envs, n_steps, n_epochs, n_minibatches, disc_steps,
-disc_batch, hidden, g_hidden, h_hidden, agents, neighbours) are grouped: one compiled program per
+grad_penalty, reward_scale; prefixes `ppo.` and `airl.` are accepted and dropped) become the batch
+axis over configurations x seeds: the whole training is one `jax.jit(jax.vmap(Trainer.run))`
+program, followed by a vmapped evaluation of the final policies. Network initialisation runs run
+by run (`lax.map`, see `run_group`: a vmapped orthogonal init deadlocked XLA:CPU). Fields that
+change shapes or loop counts (n_envs, n_steps, n_epochs, n_minibatches, disc_steps, disc_batch,
+hidden, g_hidden, h_hidden, agents, neighbours) are grouped: one compiled set of programs per
 distinct combination. Widths are written `64x64` (`linear` for an empty g_hidden).
 
 Devices: the batch axis is sharded over `jax.devices()` with a one-axis `Mesh` and
@@ -20,14 +22,15 @@ Devices: the batch axis is sharded over `jax.devices()` with a one-axis `Mesh` a
 count (the padding runs are dropped) and the expert data is replicated. Results do not depend on
 the device count. Memory: the memory of one run is estimated from the batch sizes, checked against
 XLA's `compiled.memory_analysis()`, and the batch is split into chunks that fit `--max-memory-gb`
-(default: half the available RAM, or 80 % of the accelerators' memory); chunks reuse one program.
+(default: half the available RAM, or 80 % of the accelerators' memory); chunks reuse the programs.
 
-Multi-host: start the same command on every host with `--distributed` (which calls
-`jax.distributed.initialize()`; the coordinator address, process count and id come from the
-usual JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID variables or the cluster's
-auto-detection). `jax.devices()` then lists every host's devices, the mesh spans them all, each
-process supplies only its own shards (`jax.make_array_from_callback`), results are gathered with
-`multihost_utils.process_allgather`, and only process 0 writes the output directory.
+Multi-host: start the same command on every host with `--distributed`, which calls
+`jax.distributed.initialize(...)` before any backend starts, with `--coordinator HOST:PORT
+--num-processes P --process-id I` when given (else JAX's cluster auto-detection: SLURM, Open MPI,
+Kubernetes, Cloud TPU). `jax.devices()` then lists every host's devices and the mesh spans them
+all; each process supplies only its own shards (`jax.make_array_from_callback`), results are
+gathered with `multihost_utils.process_allgather`, and only process 0 writes the output directory.
+`--max-memory-gb` is then per host.
 
 Output in --out: results.jsonl (one line per configuration x seed: config, seed, score,
 normalised, curve), leaderboard.md (mean ± std over seeds, best first), sweep.png (learning
@@ -536,6 +539,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--top", type=int, default=5, help="configurations drawn in sweep.png (default 5)")
     p.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() (multi-host)")
+    p.add_argument("--coordinator", default=None, help="with --distributed: coordinator HOST:PORT")
+    p.add_argument("--num-processes", type=int, default=None, help="with --distributed: number of processes")
+    p.add_argument("--process-id", type=int, default=None, help="with --distributed: this process's id")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out directory")
     p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
@@ -960,7 +966,7 @@ def main(argv=None) -> int:
         if args.distributed:  # before anything touches a backend
             import jax
 
-            jax.distributed.initialize()
+            jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
         plan = plan_from_args(args)
         log = (lambda m: None) if args.no_progress else (lambda m: print(m, file=sys.stderr, flush=True))
         if not args.distributed or jax.process_index() == 0:

@@ -266,6 +266,8 @@ def grid_sums(pos, values, params: EnvParams, boundary: str, cells: int, capacit
     total_i = end1 + length[:, 2]  # [Np] candidates of each agent
     # slot q of agent i is ext[shift_r + q] in run r: shift_0 = lo_0, shift_1 = lo_1 - end0, ...
     shift = jnp.stack([lo[:, 0], lo[:, 1] - end0, lo[:, 2] - end1], -1)
+    agent_ints = jnp.stack([end0, end1, total_i, shift[:, 0], shift[:, 1], shift[:, 2]], -1)  # [Np, 6]
+    own_xy = jnp.stack([own_x, own_y], -1)  # [Np, 2]
     need = -(-jnp.max(total_i.reshape(n_blocks, -1), axis=1) // GRID_SLOTS)  # [n_blocks] passes
     item_end = jnp.cumsum(need)
     total = item_end[-1]
@@ -282,11 +284,13 @@ def grid_sums(pos, values, params: EnvParams, boundary: str, cells: int, capacit
         b = jnp.minimum(b, n_blocks - 1)
         rows = b[:, None] * GRID_BLOCK + lane[None, :]  # [C, B] sorted agents
         q = ((w - (item_end[b] - need[b])) * GRID_SLOTS)[:, None, None] + slots  # [C, 1, S]
-        e0, e1, tot = end0[rows][..., None], end1[rows][..., None], total_i[rows][..., None]
-        sh = shift[rows]  # [C, B, 3]
-        src = q + jnp.where(q < e0, sh[..., :1], jnp.where(q < e1, sh[..., 1:2], sh[..., 2:]))
+        # per-agent data gathered once per item, not once per slot
+        ints = materialise(agent_ints[rows])  # [C, B, 6]
+        e0, e1, tot = ints[..., 0:1], ints[..., 1:2], ints[..., 2:3]
+        src = q + jnp.where(q < e0, ints[..., 3:4], jnp.where(q < e1, ints[..., 4:5], ints[..., 5:6]))
         src = jnp.clip(src, 0, top)  # [C, B, S]
-        xi, yi = own_x[rows][..., None], own_y[rows][..., None]
+        own = materialise(own_xy[rows])  # [C, B, 2]
+        xi, yi = own[..., 0:1], own[..., 1:2]
         _, _, d2 = _pair_disp(xi, yi, ext_x[src], ext_y[src], params.world_size, boundary)
         near = (q < tot) & (d2 <= r2) & live[:, None, None]
         parts = [jnp.where(near, e[src], 0.0) for e in ext_v]
@@ -310,7 +314,8 @@ def grid_nearest(pos, params: EnvParams, boundary: str, cells: int, capacity: in
     r2 = params.radius * params.radius
     ext_x, ext_y = cl.layout(pos[:, 0]), cl.layout(pos[:, 1])
     ext_idx = cl.layout(jnp.arange(n, dtype=jnp.int32), fill=n)
-    xi, yi = pos[cl.order, 0][:, None, None], pos[cl.order, 1][:, None, None]
+    own = materialise(pos[cl.order])  # [N, 2] sorted, stored once rather than gathered per slot
+    xi, yi = own[:, 0, None, None], own[:, 1, None, None]
     me = cl.order[:, None, None]
     span = cl.runs_len[..., None]
     slots = jnp.arange(GRID_SLOTS, dtype=jnp.int32)
