@@ -357,7 +357,45 @@ def demos_for(env, env_params, act, n_episodes: int, *, expert_score=None, sourc
 
 
 def model_path(cache: str, scenario: str, n: int, m: int, cfg, seeds: int) -> str:
-    return os.path.join(cache, f"airl_{scenario}_N{n}_M{m}_it{cfg.n_iterations}_seeds{seeds}.npz")
+    """Cache file of the PS-AIRL models of one (scenario, N, M, seeds) and training config."""
+    import hashlib
+
+    digest = hashlib.sha1(json.dumps(cfg.to_dict(), sort_keys=True).encode()).hexdigest()[:8]
+    return os.path.join(cache, f"airl_{scenario}_N{n}_M{m}_it{cfg.n_iterations}_seeds{seeds}_{digest}.npz")
+
+
+# --------------------------------------------------------------------------- the experiments' PS-AIRL config
+PROFILES = ("grid", "pipeline")
+GRID_BUDGET = 400_000  # agent-steps per PS-AIRL training in the "grid" profile (README: how it was chosen)
+GRID_BATCH = 2_000  # agent-steps per iteration the grid profile aims at, whatever N
+GRID_DISC_BATCH = 512
+
+
+def airl_config(scenario: str, n: int, budget: int | None = None, profile: str = "grid"):
+    """PS-AIRL TrainConfig of the experiments.
+
+    "pipeline": pipeline.default_airl_config unchanged (8 envs x 100 steps, discriminator batches
+    of 2048; default budget 1.6M agent-steps Vicsek, 2.4M rendezvous).
+    "grid": the same networks and optimiser settings with ~2,000 agent-steps per iteration
+    (n_envs = max(1, round(2000 / (100 N)))) and discriminator batches of 512, default budget
+    400k agent-steps: about the same number of iterations as the pipeline default, at a third
+    of the cost per iteration (measured: the discriminator update dominates an iteration, and
+    learning progresses with iterations rather than agent-steps).
+    """
+    import dataclasses
+    import math
+
+    from psairl_jax.pipeline import default_airl_config
+
+    if profile not in PROFILES:
+        raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
+    if profile == "pipeline":
+        return default_airl_config(scenario, n, budget=budget)
+    cfg = default_airl_config(scenario, n)
+    n_envs = max(1, round(GRID_BATCH / (cfg.n_steps * n)))
+    cfg = dataclasses.replace(cfg, n_envs=n_envs, disc_batch=GRID_DISC_BATCH)
+    iters = max(1, math.ceil((budget or GRID_BUDGET) / cfg.agent_steps_per_iteration))
+    return dataclasses.replace(cfg, n_iterations=iters)
 
 
 def train_key(seed: int):

@@ -126,7 +126,7 @@ def main(argv=None) -> int:
     try:
         st = parse(argv)
         os.makedirs(st["out"], exist_ok=True)
-    except (UsageError, OSError) as e:
+    except (ValueError, OSError) as e:
         print(f"large_swarm: {e}", file=sys.stderr)
         return 2
     r = run(st, common.log_to_stderr)

@@ -37,12 +37,10 @@ import numpy as np  # noqa: E402
 
 from psairl_jax.envs.swarm import EnvState  # noqa: E402
 from psairl_jax.evaluate import METRICS, random_act, reward_map  # noqa: E402
-from psairl_jax.pipeline import default_airl_config, train_bc_policy  # noqa: E402
+from psairl_jax.pipeline import train_bc_policy  # noqa: E402
 
 ALGOS = ("expert", "ps-airl", "bc", "random")
 LABELS = {"expert": "Expert", "ps-airl": "PS-AIRL", "bc": "Behavioral cloning", "random": "Random"}
-# Default PS-AIRL budget per training (agent-steps), chosen from measured learning curves: see README.
-DEFAULT_BUDGET = 400_000
 QUICK = {"agents": [5], "demos": [3], "seeds": 2, "budget": 8_000, "expert_budget": 8_000, "eval_episodes": 2}
 PAPER = {
     "rendezvous": {"title": "Table I: policy imitating performance in rendezvous tasks", "fig": (2, 3)},
@@ -68,7 +66,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agents", default=None, help="comma-separated N (default 5,10,15,20)")
     p.add_argument("--demos", default=None, help="comma-separated M (default 50,80,100,150)")
     p.add_argument("--budget", type=int, default=None,
-                   help=f"PS-AIRL agent-steps per training (default {DEFAULT_BUDGET:,})")  # fmt: skip
+                   help="PS-AIRL agent-steps per training (default: 400k with --profile grid, the pipeline's "
+                        "1.6M Vicsek / 2.4M rendezvous with --profile pipeline)")
+    p.add_argument("--profile", default="grid", choices=common.PROFILES,
+                   help="PS-AIRL settings: grid (cheaper iterations, see common.airl_config) or pipeline")
     p.add_argument("--expert-budget", type=int, default=None,
                    help="agent-steps of the rendezvous PS-PPO expert (default: the pipeline's, 2.4M)")  # fmt: skip
     p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes per seed (default 10)")
@@ -86,7 +87,8 @@ class Settings:
     agents: list
     demos: list
     seeds: int
-    budget: int
+    budget: int | None
+    profile: str
     expert_budget: int | None
     eval_episodes: int
     algos: tuple
@@ -107,16 +109,16 @@ def parse(argv) -> Settings:
     agents = common.parse_int_list("agents", a.agents, 2) if a.agents else q.get("agents", [5, 10, 15, 20])
     demos = common.parse_int_list("demos", a.demos, 1) if a.demos else q.get("demos", [50, 80, 100, 150])
     seeds = a.seeds if a.seeds is not None else q.get("seeds", 5)
-    budget = a.budget if a.budget is not None else q.get("budget", DEFAULT_BUDGET)
+    budget = a.budget if a.budget is not None else q.get("budget")
     expert_budget = a.expert_budget if a.expert_budget is not None else q.get("expert_budget")
     episodes = a.eval_episodes if a.eval_episodes is not None else q.get("eval_episodes", 10)
     for name, v in (("seeds", seeds), ("budget", budget), ("eval-episodes", episodes)):
-        if v < 1:
+        if v is not None and v < 1:
             raise UsageError(f"--{name} must be at least 1, got {v}")
     if expert_budget is not None and expert_budget < 1:
         raise UsageError(f"--expert-budget must be at least 1, got {expert_budget}")
     cache = a.cache or os.path.join(a.out, "cache")
-    return Settings(a.out, cache, scen, agents, demos, seeds, budget, expert_budget, episodes, algos,
+    return Settings(a.out, cache, scen, agents, demos, seeds, budget, a.profile, expert_budget, episodes, algos,
                     a.figure_agents, a.quick)  # fmt: skip
 
 
@@ -164,11 +166,12 @@ def eval_keys(seeds: int):
 
 
 def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: dict, log) -> None:
-    cfg = default_airl_config(scenario, n, budget=st.budget)
+    cfg = common.airl_config(scenario, n, st.budget, st.profile)
     trainer = common.PrefixTrainer(cfg)
     env, ep = trainer.env, trainer.env_params
     metric = METRICS[scenario]
-    settings = {"budget": st.budget, "iterations": cfg.n_iterations, "eval_episodes": st.eval_episodes,
+    budget = cfg.n_iterations * cfg.agent_steps_per_iteration
+    settings = {"profile": st.profile, "budget": budget, "iterations": cfg.n_iterations, "eval_episodes": st.eval_episodes,
                 "expert_budget": st.expert_budget if scenario == "rendezvous" else None}  # fmt: skip
     todo_refs = [a for a in ("expert", "random") if store.get(scenario, n, None, a, settings) is None]
     todo = {m: [a for a in st.algos if store.get(scenario, n, m, a, settings) is None] for m in st.demos}
@@ -366,7 +369,7 @@ def main(argv=None) -> int:
         st = parse(argv)
         os.makedirs(st.out, exist_ok=True)
         os.makedirs(st.cache, exist_ok=True)
-    except (UsageError, OSError) as e:
+    except (ValueError, OSError) as e:
         print(f"paper_tables: {e}", file=sys.stderr)
         return 2
     log = common.log_to_stderr

@@ -41,7 +41,7 @@ import numpy as np  # noqa: E402
 
 from psairl_jax.envs.rendezvous import mean_pair_distance  # noqa: E402
 from psairl_jax.evaluate import random_act  # noqa: E402
-from psairl_jax.pipeline import default_airl_config, default_expert_config  # noqa: E402
+from psairl_jax.pipeline import default_expert_config  # noqa: E402
 from psairl_jax.rollout import from_env_action, run_episodes  # noqa: E402
 
 QUICK = {"agents": 5, "demos": 3, "seeds": 1, "budget": 8_000, "retrain_budget": 8_000, "expert_budget": 8_000,
@@ -65,13 +65,14 @@ def build_parser():
     p.add_argument("--quick", action="store_true", help="a tiny run (for tests)")
     p.add_argument("--scenarios", default="rendezvous,vicsek")
     for k, h in (("agents", "N"), ("demos", "M demonstrations"), ("seeds", "PS-AIRL seeds (one re-training each)"),
-                 ("budget", "PS-AIRL agent-steps (default: the pipeline's)"),
-                 ("retrain-budget", "PS-PPO agent-steps on the learned reward (default: the PS-AIRL default)"),
+                 ("budget", "PS-AIRL agent-steps (default: the profile's)"),
+                 ("retrain-budget", "PS-PPO agent-steps on the learned reward (default: the expert's, 2.4M)"),
                  ("expert-budget", "rendezvous expert agent-steps (default: the pipeline's)"),
                  ("eval-episodes", "episodes per seed"), ("rollouts", "held-out episodes per policy for (b)"),
                  ("epic-transitions", "coverage transitions for EPIC"),
                  ("epic-samples", "samples per canonicalisation expectation")):  # fmt: skip
         p.add_argument(f"--{k}", type=int, default=None, help=h)
+    p.add_argument("--profile", default="grid", choices=common.PROFILES, help="PS-AIRL settings (common.airl_config)")
     p.add_argument("--cache", default=None, help="experts and PS-AIRL models (default DIR/cache; share it with "
                    "paper_tables.py to reuse its N = 10 models)")  # fmt: skip
     return p
@@ -88,6 +89,7 @@ def parse(argv):
     if not st["scenarios"] or any(s not in ("rendezvous", "vicsek") for s in st["scenarios"]):
         raise UsageError(f"--scenarios must name rendezvous and/or vicsek, got {a.scenarios!r}")
     st["out"], st["cache"], st["quick"] = a.out, a.cache or os.path.join(a.out, "cache"), a.quick
+    st["profile"] = a.profile
     return st
 
 
@@ -270,7 +272,7 @@ def epic(env, ep, coverage, airl_trainer, disc_params_list, key, n_transitions: 
 def run_scenario(st: dict, scenario: str, log) -> dict:
     clock = common.Clock()
     n, seeds = st["agents"], st["seeds"]
-    cfg = default_airl_config(scenario, n, budget=st["budget"])
+    cfg = common.airl_config(scenario, n, st["budget"], st["profile"])
     trainer = common.PrefixTrainer(cfg)
     env, ep = trainer.env, trainer.env_params
     k_eval = jax.random.split(jax.random.key(12345), seeds)
@@ -292,8 +294,7 @@ def run_scenario(st: dict, scenario: str, log) -> dict:
     log(f"[{scenario}] expert {hi:.2f}, random {lo:.2f}, PS-AIRL {airl_scores['mean']:.2f}")
 
     # (a) re-train PS-PPO on the frozen g and f
-    retrain_budget = st["retrain_budget"] or cfg.n_iterations * cfg.agent_steps_per_iteration
-    pcfg = dataclasses.replace(default_expert_config(n, budget=retrain_budget), scenario=scenario)
+    pcfg = dataclasses.replace(default_expert_config(n, budget=st["retrain_budget"]), scenario=scenario)
     rtrainer = common.LearnedRewardTrainer(pcfg, trainer)
     obs, actions, _ = demos.flat()
     u = jnp.clip(from_env_action(jnp.asarray(actions), ep), -1.0, 1.0)
@@ -382,7 +383,7 @@ def main(argv=None) -> int:
         st = parse(argv)
         os.makedirs(st["out"], exist_ok=True)
         os.makedirs(st["cache"], exist_ok=True)
-    except (UsageError, OSError) as e:
+    except (ValueError, OSError) as e:
         print(f"reward_recovery: {e}", file=sys.stderr)
         return 2
     log = common.log_to_stderr

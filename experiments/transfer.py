@@ -41,7 +41,6 @@ import reward_recovery as rr  # noqa: E402
 
 from psairl_jax.envs.swarm import wrap_angle  # noqa: E402
 from psairl_jax.evaluate import expert_act, random_act  # noqa: E402
-from psairl_jax.pipeline import default_airl_config  # noqa: E402
 from psairl_jax.rollout import run_episodes  # noqa: E402
 
 QUICK = {"train_agents": 5, "eval_agents": [8], "demos": 3, "seeds": 1, "budget": 8_000, "expert_budget": 8_000,
@@ -69,6 +68,7 @@ def build_parser():
     for k in ("demos", "seeds", "budget", "expert-budget", "eval-episodes", "rollouts"):
         p.add_argument(f"--{k}", type=int, default=None)
     p.add_argument("--keep-density", action="store_true", help="scale the world side with sqrt(N)")
+    p.add_argument("--profile", default="grid", choices=common.PROFILES, help="PS-AIRL settings (common.airl_config)")
     p.add_argument("--cache", default=None, help="experts and PS-AIRL models (default DIR/cache)")
     return p
 
@@ -86,13 +86,14 @@ def parse(argv):
     st["scenarios"] = [s.strip() for s in a.scenarios.split(",") if s.strip()]
     if not st["scenarios"] or any(s not in ("rendezvous", "vicsek") for s in st["scenarios"]):
         raise UsageError(f"--scenarios must name rendezvous and/or vicsek, got {a.scenarios!r}")
-    st.update(out=a.out, cache=a.cache or os.path.join(a.out, "cache"), keep_density=a.keep_density, quick=a.quick)
+    st.update(out=a.out, cache=a.cache or os.path.join(a.out, "cache"), keep_density=a.keep_density, quick=a.quick,
+              profile=a.profile)
     return st
 
 
 def greedy_turn_error(env, ep, airl_trainer, disc_params, key, n_episodes: int, n_grid: int = 61) -> float:
     """Mean |argmax_omega g(o, (v_max, omega)) - noise-free Vicsek turn| over expert rollouts (radians)."""
-    noiseless = dataclasses.replace(ep, noise=0.0)
+    noiseless = ep.replace(noise=0.0)
     episodes = jax.jit(lambda k: run_episodes(env, ep, expert_act(env, ep), k, n_episodes))(key)
     d = env.obs_size
     w_grid = jnp.linspace(-1.0, 1.0, n_grid)  # normalised omega
@@ -118,7 +119,7 @@ def greedy_turn_error(env, ep, airl_trainer, disc_params, key, n_episodes: int, 
 def run_scenario(st: dict, scenario: str, log) -> dict:
     clock = common.Clock()
     n0, seeds = st["train_agents"], st["seeds"]
-    cfg = default_airl_config(scenario, n0, budget=st["budget"])
+    cfg = common.airl_config(scenario, n0, st["budget"], st["profile"])
     trainer = common.PrefixTrainer(cfg)
     env0, ep0 = trainer.env, trainer.env_params
     act0, source = common.expert_for(scenario, n0, st["cache"], st["expert_budget"], env0, ep0, log)
@@ -206,7 +207,7 @@ def main(argv=None) -> int:
         st = parse(argv)
         os.makedirs(st["out"], exist_ok=True)
         os.makedirs(st["cache"], exist_ok=True)
-    except (UsageError, OSError) as e:
+    except (ValueError, OSError) as e:
         print(f"transfer: {e}", file=sys.stderr)
         return 2
     log = common.log_to_stderr

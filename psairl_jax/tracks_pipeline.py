@@ -13,14 +13,16 @@ Stages (all in the data's units: body lengths and seconds):
 3. Action box from the training part: v_max = the `speed_percentile` (99th) percentile of the
    speeds, omega_max = the `omega_percentile` (99th) percentile of |omega|; actions are clipped
    to it, and v, omega in the observations too (as the env clips them).
-4. Arena (envs/arena.py): the convex hull of setup_points['border'] or the data's bounding box +
-   5 %; its observation model turns data frames into obs (state t) and next_obs (state t + 1).
-   Transitions are cut into episodes of `episode_steps` steps (truncated at each end): windows
-   spread evenly over a segment so they cover it (overlapping when its length is not a multiple);
-   shorter segments give no episode. Demonstrations meta: scenario "arena", source "tracks".
+4. Arena (envs/arena.py): the convex hull of setup_points['border'], else the bounding box + 5 %
+   of every position of the recording (both parts: the tank is the same). Its observation model
+   turns data frames into obs (state t) and next_obs (state t + 1). Transitions are cut into
+   episodes of `episode_steps` steps (truncated at each end): windows spread evenly over a
+   segment so they cover it (overlapping when its length is not a multiple); shorter segments
+   give no episode. Demonstrations meta: scenario "arena", source "tracks".
 5. Learners: PS-AIRL (pipeline.default_airl_config; budget `job.budget` agent-steps, default
-   DEFAULT_ITERATIONS iterations), BC (bc.train_bc, see train_bc_tracks), both trained in the arena reset from training
-   frames; a Vicsek-style baseline fitted to the training part (`fit_vicsek`); random actions.
+   DEFAULT_ITERATIONS iterations) and BC (bc.train_bc, see train_bc_tracks), trained in the arena
+   reset from training frames; a Vicsek-style baseline fitted to the training part
+   (`fit_vicsek`); random actions.
 6. Every method is rolled out for `eval_steps` steps from held-out start frames
    (job.eval_seeds x job.eval_episodes episodes); speed, turning rate, nearest-neighbour distance,
    polarisation and milling (swarm_stats.all_statistics, NaN dropped) are compared with the
@@ -34,6 +36,7 @@ import dataclasses
 import json
 import math
 import os
+import tempfile
 import time
 
 import jax
@@ -66,6 +69,8 @@ DEFAULT_ITERATIONS = 160
 class TracksOptions:
     """Settings of the tracks job that JobConfig does not carry (see the module docstring)."""
 
+    fps: float | None = None  # override the file's frame rate (needed for CSV and plain arrays)
+    body_length: float | None = None  # override the file's body length
     subsample: int = 2
     max_gap: int = 5
     smooth: int = 1
@@ -171,7 +176,7 @@ def _starts(segments: list[Segment], skip: int):
 
 def prepare_tracks(data_path, options: TracksOptions = TracksOptions()) -> TracksData:
     """Load, clean and split the recording; kinematics, action box and arena. Raises TracksError."""
-    tracks = load_tracks(data_path)
+    tracks = load_tracks(data_path, fps=options.fps, body_length=options.body_length)
     clean = clean_tracks(tracks, max_gap=options.max_gap, smooth=options.smooth, subsample=options.subsample,
                          min_valid_fraction=options.min_valid_fraction)  # fmt: skip
     src = tracks.source
@@ -396,18 +401,23 @@ def train_bc_tracks(demos, env_params, key, hidden) -> tuple[dict, dict]:
 # --------------------------------------------------------------------------------------------------
 
 
-def _atomic_json(path: str, obj) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=2, allow_nan=False)
-    os.replace(tmp, path)
-
-
 def _atomic_text(path: str, text: str) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    """Write a temporary file beside `path`, sync it, then rename it over `path`: never a partial file."""
+    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), prefix=".tmp-")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _atomic_json(path: str, obj) -> None:
+    _atomic_text(path, json.dumps(obj, indent=2, allow_nan=False))
 
 
 def _summaries(stats: dict) -> dict:

@@ -295,7 +295,7 @@ def grid_sums(pos, values, params: EnvParams, boundary: str, cells: int, capacit
         near = (q < tot) & (d2 <= r2) & live[:, None, None]
         parts = [jnp.where(near, e[src], 0.0) for e in ext_v]
         sums = jax.lax.reduce(parts, [jnp.zeros((), values.dtype)] * f,
-                              lambda a, z: [u + v for u, v in zip(a, z)], (2,))  # fmt: skip
+                              lambda a, z: [u + v for u, v in zip(a, z, strict=True)], (2,))  # fmt: skip
         return t + 1, acc.at[rows].add(jnp.stack(sums, -1), mode="drop")
 
     init = (jnp.int32(0), jnp.zeros((n_blocks * GRID_BLOCK, f), values.dtype))

@@ -1,0 +1,427 @@
+"""Swarm environments (psairl_jax.envs): hand-computed kinematics, boundaries, eq. 11/13/14 features,
+dense vs cell-list neighbour search, scripted experts and the env API contract."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from psairl_jax.envs import EnvState, make, order_parameter
+from psairl_jax.envs import neighbours as nb
+from psairl_jax.envs.rendezvous import mean_pair_distance
+from psairl_jax.envs.swarm import confine, materialise, wrap_angle
+
+SCENARIOS = ("vicsek", "rendezvous")
+
+
+def state_of(pos, heading, speed=None, omega=None, t=0):
+    pos = jnp.asarray(pos, jnp.float32)
+    n = pos.shape[0]
+    speed = jnp.zeros(n) if speed is None else jnp.asarray(speed, jnp.float32)
+    omega = jnp.zeros(n) if omega is None else jnp.asarray(omega, jnp.float32)
+    return EnvState(pos, jnp.asarray(heading, jnp.float32), speed, omega, jnp.asarray(t, jnp.int32))
+
+
+def random_state(env, params, seed=0):
+    return env.reset(jax.random.key(seed), params)[1]
+
+
+def permute(state, perm):
+    return state.replace(pos=state.pos[perm], heading=state.heading[perm], speed=state.speed[perm],
+                         omega=state.omega[perm])  # fmt: skip
+
+
+# --- kinematics and boundaries ----------------------------------------------------------------
+def test_one_vicsek_step_turns_first_then_moves_along_the_new_heading():
+    env, p = make("vicsek", n_agents=2, world_size=2.0)
+    s = state_of([[0.5, 0.5], [1.0, 1.2]], [0.0, np.pi / 2])
+    new = env.dynamics(s, jnp.array([[0.03, np.pi / 2], [0.02, -np.pi / 4]]), p)
+    np.testing.assert_allclose(new.heading, [np.pi / 2, np.pi / 4], atol=1e-6)
+    np.testing.assert_allclose(new.pos, [[0.5, 0.53], [1.0 + 0.02 / np.sqrt(2), 1.2 + 0.02 / np.sqrt(2)]], atol=1e-6)
+    np.testing.assert_allclose(new.speed, [0.03, 0.02])
+    np.testing.assert_allclose(new.omega, [np.pi / 2, -np.pi / 4])
+    assert int(new.t) == 1
+
+
+def test_ten_rendezvous_sub_steps_follow_the_semi_implicit_euler_sum():
+    env, p = make("rendezvous", n_agents=2)
+    s = state_of([[50.0, 50.0], [20.0, 70.0]], [0.3, -2.0])
+    v, w = np.array([7.0, 10.0]), np.array([1.5, -np.pi])
+    new = env.dynamics(s, jnp.asarray(np.stack([v, w], -1), jnp.float32), p)
+    h = 0.1 / 10
+    k = np.arange(1, 11)[:, None]
+    phi = np.array([0.3, -2.0]) + k * w * h  # heading after each turn, [10, N]
+    expect = np.array([[50.0, 50.0], [20.0, 70.0]]) + np.stack(
+        [(v * h * np.cos(phi)).sum(0), (v * h * np.sin(phi)).sum(0)], -1
+    )
+    np.testing.assert_allclose(new.pos, expect, atol=2e-4)
+    np.testing.assert_allclose(new.heading, np.mod(np.array([0.3, -2.0]) + w * 0.1 + np.pi, 2 * np.pi) - np.pi, atol=1e-5)
+
+
+def test_actions_are_clipped_to_the_action_box():
+    env, p = make("rendezvous", n_agents=2)
+    s = state_of([[50.0, 50.0], [60.0, 50.0]], [0.0, 0.0])
+    new = env.dynamics(s, jnp.array([[25.0, 9.0], [-3.0, -9.0]]), p)
+    np.testing.assert_allclose(new.speed, [10.0, 0.0])
+    np.testing.assert_allclose(new.omega, [np.pi, -np.pi], rtol=1e-6)
+    np.testing.assert_allclose(new.pos[1], [60.0, 50.0])  # v clipped to 0: it only turns
+
+
+def test_walls_clip_positions_inside_the_square():
+    env, p = make("rendezvous", n_agents=3)
+    s = state_of([[99.5, 50.0], [0.3, 0.4], [50.0, 99.9]], [0.0, -3 * np.pi / 4, np.pi / 2])
+    new = env.dynamics(s, jnp.array([[10.0, 0.0], [10.0, 0.0], [10.0, 0.0]]), p)
+    np.testing.assert_allclose(new.pos, [[100.0, 50.0], [0.0, 0.0], [50.0, 100.0]], atol=1e-4)
+
+
+def test_walls_clip_every_sub_step_so_an_agent_slides_along_the_wall():
+    env, p = make("rendezvous", n_agents=2)
+    # heading into the right wall at 45 degrees: x stops at the wall, y keeps going
+    s = state_of([[99.9, 50.0], [10.0, 10.0]], [np.pi / 4, 0.0])
+    new = env.dynamics(s, jnp.array([[10.0, 0.0], [0.0, 0.0]]), p)
+    np.testing.assert_allclose(new.pos[0], [100.0, 50.0 + np.sin(np.pi / 4)], atol=1e-4)
+
+
+def test_the_torus_wraps_positions_across_both_seams():
+    env, p = make("vicsek", n_agents=3)
+    s = state_of([[0.99, 0.5], [0.01, 0.02], [0.5, 0.985]], [0.0, -3 * np.pi / 4, np.pi / 2])
+    new = env.dynamics(s, jnp.array([[0.03, 0.0], [0.03, 0.0], [0.03, 0.0]]), p)
+    d = 0.03 / np.sqrt(2)
+    np.testing.assert_allclose(new.pos, [[0.02, 0.5], [1.0 + 0.01 - d, 1.0 + 0.02 - d], [0.5, 0.015]], atol=1e-5)
+    assert bool(jnp.all((new.pos >= 0) & (new.pos < 1.0)))
+
+
+def test_confine_and_wrap_angle_stay_in_their_half_open_ranges():
+    x = jnp.array([-1e-9, 1.0, 2.5, -0.3, 0.99999994, -7.0], jnp.float32)
+    c = confine(jnp.stack([x, x], -1), 1.0, "torus")
+    assert bool(jnp.all((c >= 0) & (c < 1.0)))
+    np.testing.assert_allclose(c[:, 0], [0.0, 0.0, 0.5, 0.7, 0.99999994, 0.0], atol=1e-6)
+    a = jnp.array([-10.0, -np.pi, np.pi, 7.0, 3 * np.pi], jnp.float32)
+    w = wrap_angle(a)
+    assert bool(jnp.all((w >= -np.pi) & (w < np.pi)))
+    np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-5)
+    np.testing.assert_array_equal(materialise(a), a)
+
+
+def test_minimum_image_displacements_cross_the_seams_of_the_torus():
+    env, p = make("vicsek", n_agents=3, n_neighbours=2)
+    s = state_of([[0.02, 0.5], [0.98, 0.5], [0.97, 0.6]], [0.0, 0.0, 0.0])
+    idx, disp, dist, valid, _ = env.nearest(s, p)
+    np.testing.assert_array_equal(idx[0], [1, 2])
+    np.testing.assert_allclose(disp[0], [[-0.04, 0.0], [-0.05, 0.1]], atol=1e-6)
+    np.testing.assert_allclose(dist[1, 0], 0.04, atol=1e-6)
+    # a corner: (0.01, 0.01) and (0.99, 0.99) are 0.02 * sqrt(2) apart
+    s = state_of([[0.01, 0.01], [0.99, 0.99], [0.5, 0.5]], [0.0, 0.0, 0.0])
+    idx, disp, dist, valid, _ = env.nearest(s, p)
+    np.testing.assert_allclose(disp[0, 0], [-0.02, -0.02], atol=1e-6)
+    np.testing.assert_array_equal(valid[0], [True, False])  # the centre is 0.69 > R = 0.3 away
+
+
+# --- eq. 14 observation features --------------------------------------------------------------
+def test_eq14_features_of_hand_placed_agents_with_their_signs():
+    # agent 0 at the centre heading east; agent 1 one unit north of it heading west;
+    # agent 2 two units east of agent 0 heading north, out of nobody's radius but agent 0's
+    env, p = make("vicsek", n_agents=3, world_size=10.0, radius=2.5, v_max=1.0, n_neighbours=2)
+    s = state_of([[5.0, 5.0], [5.0, 6.0], [7.0, 5.0]], [0.0, np.pi, np.pi / 2], speed=[1.0, 0.5, 0.25],
+                 omega=[0.0, np.pi / 2, -np.pi])  # fmt: skip
+    obs = env.observe(s, p).reshape(3, -1)
+    assert obs.shape == (3, env.obs_size) and env.obs_size == 2 * 8 + 2
+    f = obs[0, :16].reshape(2, 8)
+    # nearest first: agent 1 (d = 1) at bearing +90 deg (counter-clockwise of the heading: sin > 0)
+    np.testing.assert_allclose(f[0, :5], [1 / 2.5, 0.0, 1.0, 0.0, 1.0], atol=1e-6)
+    # theta_01: agent 0 seen from agent 1 lies south, agent 1 heads west: -90 - 180 = 90 deg (left)
+    np.testing.assert_allclose(f[0, 5:], [(1.0 + 0.5) / 2, 0.0, 1.0], atol=1e-6)
+    # agent 2 (d = 2) dead ahead; agent 0 seen from agent 2 (heading north) lies west: +90 deg
+    np.testing.assert_allclose(f[1], [2 / 2.5, 1.0, 0.0, 0.0, 1.0, 1.0 / 2, -0.25 / 2, 1.0], atol=1e-6)
+    g = obs[1, :16].reshape(2, 8)
+    # from agent 1 (heading west) agent 0 lies south: bearing -90 - 180 = +90 deg; agent 2 is out of range
+    np.testing.assert_allclose(g[0, :5], [1 / 2.5, 0.0, 1.0, 0.0, 1.0], atol=1e-6)
+    np.testing.assert_allclose(g[1], 0.0)
+    h = obs[2, :16].reshape(2, 8)
+    # from agent 2 (heading north) agent 0 lies west: +90 deg; agent 0 sees agent 2 dead ahead
+    np.testing.assert_allclose(h[0, :5], [2 / 2.5, 0.0, 1.0, 1.0, 0.0], atol=1e-6)
+    # own features: v / v_max and omega / omega_max
+    np.testing.assert_allclose(obs[:, 16:], [[1.0, 0.0], [0.5, 0.5], [0.25, -1.0]], atol=1e-6)
+
+
+def test_a_neighbour_on_the_right_has_negative_bearing_sine():
+    env, p = make("vicsek", n_agents=2, world_size=10.0, radius=2.0, n_neighbours=1)
+    s = state_of([[5.0, 5.0], [6.0, 5.0]], [np.pi / 2, np.pi / 2])
+    f = env.observe(s, p)[:, :8]
+    # agent 0 heads north; agent 1 is east of it: bearing -90 deg; agent 0 is west of agent 1: +90 deg
+    np.testing.assert_allclose(f[0, 1:5], [0.0, -1.0, 0.0, 1.0], atol=1e-6)
+    np.testing.assert_allclose(f[1, 1:5], [0.0, 1.0, 0.0, -1.0], atol=1e-6)
+
+
+def test_rendezvous_observations_end_with_wall_features():
+    env, p = make("rendezvous", n_agents=2, n_neighbours=1)
+    s = state_of([[10.0, 40.0], [60.0, 95.0]], [0.0, np.pi / 2])
+    own = env.observe(s, p)[:, 8:]
+    assert env.obs_size == 8 + 5
+    # nearest wall of agent 0: left (x = 10), normal pointing west, seen from an east heading: 180 deg
+    np.testing.assert_allclose(own[0, 2:], [10 / 50, -1.0, 0.0], atol=1e-6)
+    # agent 1: top wall 5 away, straight ahead
+    np.testing.assert_allclose(own[1, 2:], [5 / 50, 1.0, 0.0], atol=1e-6)
+
+
+def test_agents_beyond_the_radius_and_missing_neighbours_are_zero_padded_rows():
+    env, p = make("vicsek", n_agents=3, world_size=10.0, radius=1.0, n_neighbours=4)
+    s = state_of([[1.0, 1.0], [1.5, 1.0], [8.0, 8.0]], [0.0, 0.0, 0.0])
+    f = env.observe(s, p)[:, :32].reshape(3, 4, 8)
+    np.testing.assert_array_equal(f[:, :, 7], [[1, 0, 0, 0], [1, 0, 0, 0], [0, 0, 0, 0]])
+    np.testing.assert_array_equal(f[0, 1:], 0.0)
+    np.testing.assert_array_equal(f[2], 0.0)
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_permuting_agents_permutes_observation_rows_and_rewards(name):
+    env, p = make(name, n_agents=12)
+    s = random_state(env, p, 3)
+    a = env.random_action(jax.random.key(4), p)
+    perm = np.random.default_rng(0).permutation(12)
+    obs, _, reward, _ = env.step_env(jax.random.key(5), s, a, p)
+    obs_p, _, reward_p, _ = env.step_env(jax.random.key(5), permute(s, perm), a[perm], p)
+    np.testing.assert_allclose(obs_p, obs[perm], atol=1e-5)
+    np.testing.assert_allclose(reward_p, reward[perm], atol=1e-6)
+
+
+# --- dense vs cell-list search ----------------------------------------------------------------
+def seam_swarm(n, world, seed):
+    """Random positions with a third of the agents within 0.3 of an edge or corner."""
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(0, world, (n, 2))
+    edge = rng.uniform(0, 0.3, (n // 3, 2)) * rng.choice([-1, 1], (n // 3, 2))
+    pos[: n // 3] = np.mod(edge, world)
+    return pos, rng.uniform(-np.pi, np.pi, n)
+
+
+@pytest.mark.parametrize("name,extra", [("vicsek", {}), ("rendezvous", {"world_size": 30.0, "radius": 2.5})])
+def test_dense_and_cell_list_searches_agree_on_random_swarms_across_seams_and_walls(name, extra):
+    n = 400
+    world = extra.get("world_size", math.sqrt(n / 10))
+    kw = dict(n_agents=n, world_size=world, **{k: v for k, v in extra.items() if k != "world_size"})
+    dense, p = make(name, neighbour_method="dense", **kw)
+    grid, _ = make(name, neighbour_method="grid", **kw)
+    assert grid.grid_cells >= 10
+    pos, heading = seam_swarm(n, world, 1)
+    s = state_of(pos, heading, speed=np.full(n, float(p.v_max)))
+    d, g = dense.nearest(s, p), grid.nearest(s, p)
+    np.testing.assert_array_equal(g[0], d[0])
+    np.testing.assert_allclose(g[1], d[1], atol=1e-6)
+    np.testing.assert_array_equal(g[3], d[3])
+    assert 3 < float(jnp.mean(jnp.sum(d[3], -1))) < 10  # most agents see several, not all, neighbours
+    np.testing.assert_allclose(grid.observe(s, p), dense.observe(s, p), atol=1e-5)
+    unit = jnp.stack([jnp.cos(s.heading), jnp.sin(s.heading)], -1)
+    np.testing.assert_allclose(grid.neighbour_sums(s, unit, p)[0], dense.neighbour_sums(s, unit, p)[0], atol=1e-4)
+    assert not bool(grid.nearest(s, p)[4]) and not bool(grid.neighbour_sums(s, unit, p)[1])
+
+
+def test_cell_list_handles_clustered_swarms_that_need_many_passes():
+    n = 600
+    dense, p = make("vicsek", n_agents=n, world_size=6.0, neighbour_method="dense")
+    grid, _ = make("vicsek", n_agents=n, world_size=6.0, neighbour_method="grid")
+    rng = np.random.default_rng(2)
+    pos = np.concatenate([rng.normal(3.0, 0.25, (n // 2, 2)), rng.uniform(0, 6, (n - n // 2, 2))]) % 6.0
+    s = state_of(pos, rng.uniform(-np.pi, np.pi, n))
+    cells = jax.jit(lambda q: nb.build_cells(q, p, grid.boundary, grid.grid_cells, n))(s.pos)
+    assert int(cells.runs_len.max()) > 4 * nb.GRID_SLOTS  # runs much longer than one pass
+    unit = jnp.stack([jnp.cos(s.heading), jnp.sin(s.heading)], -1)
+    sums = jax.jit(lambda st: (grid.neighbour_sums(st, unit, p), dense.neighbour_sums(st, unit, p)))(s)
+    np.testing.assert_allclose(sums[0][0], sums[1][0], atol=1e-4)
+    near = jax.jit(lambda st: (grid.nearest(st, p), dense.nearest(st, p)))(s)
+    np.testing.assert_array_equal(near[0][0], near[1][0])
+    np.testing.assert_allclose(grid.expert_action(jax.random.key(0), s, p),
+                               dense.expert_action(jax.random.key(0), s, p), atol=1e-4)  # fmt: skip
+
+
+def test_overflow_is_flagged_for_a_tiny_cell_capacity_with_clustered_agents():
+    n = 300
+    kw = dict(n_agents=n, world_size=math.sqrt(n / 10), neighbour_method="grid")
+    tiny, p = make("vicsek", cell_capacity=4, **kw)
+    roomy, _ = make("vicsek", **kw)
+    rng = np.random.default_rng(0)
+    s = state_of(rng.normal(2.0, 0.1, (n, 2)), rng.uniform(-np.pi, np.pi, n), speed=np.full(n, 0.03))
+    a = tiny.random_action(jax.random.key(0), p)
+    assert bool(tiny.step_env(jax.random.key(1), s, a, p)[3]["overflow"])
+    assert bool(tiny.neighbour_sums(s, jnp.ones((n, 1)), p)[1])
+    assert not bool(roomy.step_env(jax.random.key(1), s, a, p)[3]["overflow"])
+    # a world vmapped smaller than the grid was built for gives cells narrower than R
+    small = p.replace(world_size=p.world_size * 0.5)
+    assert bool(roomy.nearest(state_of(np.asarray(s.pos) * 0.5, s.heading), small)[4])
+
+
+def test_rank_selection_orders_neighbours_like_a_stable_sort():
+    rng = np.random.default_rng(5)
+    for n, k in [(7, 10), (20, 10), (32, 5)]:
+        pos = rng.uniform(0, 1, (n, 2)).astype(np.float32)
+        p = make("vicsek", n_agents=n)[1].replace(radius=0.45)
+        idx = np.asarray(nb.dense_nearest(jnp.asarray(pos), p, "torus", k))
+        d = pos[None, :, :] - pos[:, None, :]
+        d -= np.round(d)
+        d2 = (d**2).sum(-1)
+        np.fill_diagonal(d2, np.inf)
+        d2[d2 > 0.45**2] = np.inf
+        ref = np.argsort(d2, axis=1, kind="stable")[:, : min(k, n)]
+        ref = np.where(np.take_along_axis(d2, ref, 1) < np.inf, ref, n)
+        np.testing.assert_array_equal(idx, ref)
+
+
+# --- eq. 11, eq. 13 and the scripted experts ---------------------------------------------------
+def test_order_parameter_is_one_when_aligned_and_zero_for_opposite_pairs():
+    assert float(order_parameter(jnp.full((7,), 1.3))) == pytest.approx(1.0, abs=1e-6)
+    assert float(order_parameter(jnp.array([0.4, 0.4 + np.pi]))) == pytest.approx(0.0, abs=1e-6)
+    assert float(order_parameter(jnp.array([0.0, np.pi / 2]))) == pytest.approx(np.sqrt(0.5), abs=1e-6)
+
+
+def test_rendezvous_reward_is_eq11_mean_pair_distance_capped_at_the_radius():
+    env, p = make("rendezvous", n_agents=3)
+    s = state_of([[0.0, 0.0], [30.0, 40.0], [90.0, 0.0]], [0.0, 0.0, 0.0])
+    # pair distances 50, 90 -> capped at R = 70, and sqrt(60^2 + 40^2)
+    expect = (50 + 70 + np.hypot(60, 40)) / 3 / 70
+    assert float(mean_pair_distance(s.pos, 70.0, 100.0, "walls")) == pytest.approx(expect, rel=1e-6)
+    a = jnp.array([[10.0, np.pi], [0.0, 0.0], [5.0, -np.pi / 2]])
+    penalty = 0.001 * np.mean([1, 1, 0, 0, 0.25, 0.25])
+    np.testing.assert_allclose(env.reward(s, a, p), np.full(3, -expect - penalty), rtol=1e-6)
+
+
+def test_mean_pair_distance_blocks_large_swarms_exactly():
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(0, 100, (1500, 2)).astype(np.float32)
+    d = np.sqrt(((pos[None] - pos[:, None]) ** 2).sum(-1))
+    expect = np.minimum(d, 30).sum() / (1500 * 1499) / 30
+    assert float(mean_pair_distance(jnp.asarray(pos), 30.0, 100.0, "walls")) == pytest.approx(expect, rel=1e-4)
+
+
+def run_episode(env, p, policy, key, steps):
+    """Scores [steps] of one episode: Vicsek order or rendezvous mean pair distance after each step."""
+    k0, k1 = jax.random.split(key)
+    _, s = env.reset(k0, p)
+
+    def body(s, k):
+        a = env.expert_action(k, s, p) if policy == "expert" else env.random_action(k, p)
+        _, s, _, info = env.step_env(k, s, a, p)
+        score = info["order"] if env.name == "vicsek" else mean_pair_distance(s.pos, 1e6, p.world_size, "walls")
+        return s, score
+
+    first = mean_pair_distance(s.pos, 1e6, p.world_size, "walls")
+    return first, jax.lax.scan(body, s, jax.random.split(k1, steps))[1]
+
+
+def test_vicsek_expert_orders_the_swarm_and_random_actions_do_not():
+    env, p = make("vicsek", n_agents=20)
+    keys = jax.random.split(jax.random.key(0), 4)
+    episodes = jax.jit(jax.vmap(lambda k, pol: run_episode(env, p, "expert" if pol else "random", k, 300)[1],
+                                (0, None)), static_argnums=1)  # fmt: skip
+    expert, random = episodes(keys, True), episodes(keys, False)
+    assert float(jnp.mean(expert)) > 0.9
+    assert 0.5 / np.sqrt(20) < float(jnp.mean(random)) < 1.6 / np.sqrt(20)
+
+
+def test_scripted_rendezvous_controller_more_than_halves_the_mean_pair_distance():
+    env, p = make("rendezvous", n_agents=10)
+    first, dist = jax.jit(lambda k: run_episode(env, p, "expert", k, env.max_steps))(jax.random.key(1))
+    assert float(dist[-1]) < 0.5 * float(first)
+    assert float(dist[49]) < float(first)
+
+
+# --- API contract -------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_jit_and_no_jit_give_the_same_step(name):
+    env, p = make(name, n_agents=8)
+    s = random_state(env, p, 1)
+    a = env.expert_action(jax.random.key(2), s, p)
+    eager = env.step(jax.random.key(3), s, a, p)
+    jitted = jax.jit(env.step)(jax.random.key(3), s, a, p)
+    for x, y in zip(jax.tree.leaves(eager), jax.tree.leaves(jitted), strict=True):
+        np.testing.assert_allclose(x, y, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_vmap_over_environments_gives_batched_shapes_and_independent_swarms(name):
+    env, p = make(name, n_agents=6)
+    obs, s = jax.vmap(env.reset, (0, None))(jax.random.split(jax.random.key(0), 3), p)
+    assert obs.shape == (3, 6, env.obs_size) and s.pos.shape == (3, 6, 2)
+    a = jax.vmap(env.random_action, (0, None))(jax.random.split(jax.random.key(1), 3), p)
+    out = jax.jit(jax.vmap(env.step, (0, 0, 0, None)))(jax.random.split(jax.random.key(2), 3), s, a, p)
+    assert out[0].shape == (3, 6, env.obs_size) and out[2].shape == (3, 6) and out[4].shape == (3,)
+    assert not np.allclose(out[0][0], out[0][1])
+    one = jax.tree.map(lambda x: x[1], s)
+    single = env.step(jax.random.split(jax.random.key(2), 3)[1], one, a[1], p)
+    np.testing.assert_allclose(out[0][1], single[0], atol=1e-5)
+    np.testing.assert_allclose(out[2][1], single[2], atol=1e-6)
+
+
+def test_vmap_over_env_params_two_vicsek_noise_levels_give_different_order():
+    env, p = make("vicsek", n_agents=20)
+    both = jax.tree.map(lambda x: jnp.stack([jnp.asarray(x, jnp.float32)] * 2), p).replace(noise=jnp.array([0.1, 6.0]))
+    order = jax.jit(jax.vmap(lambda q: run_episode(env, q, "expert", jax.random.key(0), 150)[1]))(both)
+    calm, noisy = float(order[0, 50:].mean()), float(order[1, 50:].mean())
+    assert calm > 0.9 and noisy < 0.5
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_observation_size_does_not_depend_on_the_number_of_agents(name):
+    sizes = set()
+    for n in (5, 50):
+        env, p = make(name, n_agents=n)
+        obs, _ = env.reset(jax.random.key(0), p)
+        assert obs.shape == (n, env.obs_size)
+        sizes.add(env.obs_size)
+    assert len(sizes) == 1
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_auto_reset_at_the_time_limit_keeps_the_final_observation(name):
+    env, p = make(name, n_agents=5, max_steps=3)
+    obs, s = env.reset(jax.random.key(0), p)
+    step = jax.jit(env.step)
+    for t in range(3):
+        a = env.random_action(jax.random.key(10 + t), p)
+        prev = s
+        obs, s, reward, terminated, truncated, info = step(jax.random.key(t), s, a, p)
+        assert not bool(terminated)
+        assert bool(truncated) == (t == 2)
+    assert int(s.t) == 0
+    _, last, _, _ = env.step_env(jax.random.key(2), prev, a, p)
+    np.testing.assert_allclose(info["final_obs"], env.observe(last, p), atol=1e-5)
+    np.testing.assert_allclose(obs, env.observe(s, p), atol=1e-5)
+    assert not np.allclose(obs, info["final_obs"])
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_reset_places_agents_inside_the_start_box(name):
+    env, p = make(name, n_agents=50)
+    obs, s = env.reset(jax.random.key(0), p)
+    assert bool(jnp.all((s.pos >= p.init_margin) & (s.pos <= p.world_size - p.init_margin)))
+    assert bool(jnp.all(jnp.isfinite(obs))) and int(s.t) == 0
+    np.testing.assert_allclose(s.speed, p.init_speed)
+
+
+@pytest.mark.parametrize(
+    "name,kwargs,match",
+    [
+        ("boids", {}, "unknown scenario"),
+        ("vicsek", {"n_agent": 5}, "unknown environment setting"),
+        ("vicsek", {"n_agents": 1}, "n_agents"),
+        ("rendezvous", {"n_neighbours": 0}, "n_neighbours"),
+        ("vicsek", {"radius": -0.1}, "radius"),
+        ("vicsek", {"noise": float("nan")}, "noise"),
+        ("rendezvous", {"dt": 0.0}, "dt"),
+        ("rendezvous", {"init_margin": 60.0}, "init_margin"),
+        ("vicsek", {"neighbour_method": "octree"}, "neighbour method"),
+        ("rendezvous", {"neighbour_method": "grid"}, "at least 3 cells"),
+        ("vicsek", {"cell_capacity": 0}, "cell_capacity"),
+    ],
+)
+def test_make_rejects_unknown_names_and_out_of_range_values(name, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        make(name, **kwargs)
+
+
+def test_make_resolves_the_search_method_from_the_swarm_size():
+    assert make("vicsek", n_agents=20)[0].neighbour_method == "dense"
+    big, p = make("vicsek", n_agents=1000, world_size=10.0)
+    assert big.neighbour_method == "grid" and big.grid_cells == 33 and big.cell_capacity == 1000
+    assert make("rendezvous", n_agents=1000)[0].neighbour_method == "dense"  # R = 70: one cell

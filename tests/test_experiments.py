@@ -1,0 +1,143 @@
+"""Reduced runs of the experiment scripts (in-process `main(argv)`) and what they write."""
+
+import importlib
+import json
+import math
+import os
+import sys
+
+import numpy as np
+import pytest
+
+EXPERIMENTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "experiments")
+sys.path.insert(0, EXPERIMENTS)
+
+PNG = b"\x89PNG"
+CELL_KEYS = {"scenario", "agents", "demos", "algo", "mean", "std", "normalised", "seeds"}
+
+
+def script(name):
+    return importlib.import_module(name)
+
+
+def is_png(path) -> bool:
+    with open(path, "rb") as f:
+        return f.read(4) == PNG
+
+
+def test_the_paper_grid_writes_cells_tables_and_figures_and_resumes(tmp_path):
+    pt = script("paper_tables")
+    out = tmp_path / "grid"
+    argv = ["--out", str(out), "--quick", "--scenarios", "vicsek", "--demos", "2,3"]
+    assert pt.main(argv) == 0
+    cells = json.loads((out / "cells.json").read_text())
+    assert {(c["algo"], c["demos"]) for c in cells} == {("expert", None), ("random", None), ("ps-airl", 2),
+                                                        ("ps-airl", 3), ("bc", 2), ("bc", 3)}  # fmt: skip
+    for c in cells:
+        assert CELL_KEYS <= set(c), c
+        assert c["scenario"] == "vicsek" and c["agents"] == 5 and c["seeds"] == 2
+        assert math.isfinite(c["mean"]) and math.isfinite(c["std"]) and c["std"] >= 0
+        assert 0.0 <= c["mean"] <= 300.0  # a sum of 300 order parameters in [0, 1]
+        assert math.isfinite(c["normalised"])
+    by = {c["algo"]: c for c in cells if c["demos"] in (None, 3)}
+    assert by["expert"]["normalised"] == 1.0 and by["random"]["normalised"] == 0.0
+    assert by["expert"]["mean"] > by["random"]["mean"] + 100  # the rule expert aligns the swarm
+    tables = (out / "tables.md").read_text()
+    assert "Table II" in tables and "| 5 | PS-AIRL |" in tables and "| 5 | Expert |" in tables
+    for name in ("fig4_vicsek_vs_demos.png", "fig5_vicsek_reward_map_g.png", "fig5_vicsek_reward_map_f.png"):
+        assert is_png(out / name), name
+    # a second run with the same directory and settings finds every cell finished
+    before = (out / "cells.json").read_bytes()
+    assert pt.main(argv) == 0
+    assert (out / "cells.json").read_bytes() == before
+
+
+def test_bad_flags_exit_with_status_2_and_write_nothing(tmp_path, capsys):
+    pt = script("paper_tables")
+    assert pt.main(["--out", str(tmp_path / "x"), "--agents", "1"]) == 2
+    assert pt.main(["--out", str(tmp_path / "x"), "--scenarios", "flocking"]) == 2
+    assert "Traceback" not in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+def test_the_prefix_trainer_never_samples_expert_rows_beyond_its_count():
+    import dataclasses
+
+    import common
+    import jax
+    import jax.numpy as jnp
+
+    cfg = common.airl_config("vicsek", 3, budget=48, profile="pipeline")
+    cfg = dataclasses.replace(cfg, n_envs=2, n_steps=8, n_iterations=2, disc_steps=2, disc_batch=64,
+                              hidden=(8,), g_hidden=(8,), h_hidden=(8,))  # fmt: skip
+    trainer = common.PrefixTrainer(cfg)
+    d = trainer.env.obs_size
+    rows, valid = 200, 50
+    bad = jnp.arange(rows)[:, None] >= valid  # rows past the count are NaN: sampling one poisons the run
+    obs = jnp.where(bad, jnp.nan, jnp.zeros((rows, d)))
+    expert = common.PrefixExpert(obs, jnp.where(bad, jnp.nan, 0.0) * jnp.ones((rows, 2)), obs,
+                                 jnp.asarray(rows, jnp.int32))  # fmt: skip
+    keys = jnp.stack([jax.random.key(0), jax.random.key(1)])
+    _, metrics, _ = common.train_many(trainer, keys, expert, np.array([valid, valid]), log=lambda m: None)
+    assert np.all(metrics["finite"])
+    with pytest.raises(FloatingPointError):
+        common.train_many(trainer, keys, expert, np.array([valid, rows]), log=lambda m: None)
+
+
+def test_rank_correlations_match_scipy():
+    stats = pytest.importorskip("scipy.stats")
+    rr = script("reward_recovery")
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=200)
+    b = np.round(a + rng.normal(size=200), 1)  # ties
+    assert rr.pearson(a, b) == pytest.approx(stats.pearsonr(a, b)[0], abs=1e-10)
+    assert rr.spearman(a, b) == pytest.approx(stats.spearmanr(a, b)[0], abs=1e-10)
+    np.testing.assert_allclose(rr.rankdata(b), stats.rankdata(b))
+
+
+def test_reward_recovery_retrains_on_the_learned_reward_and_scores_agreement(tmp_path):
+    rr = script("reward_recovery")
+    out = tmp_path / "rr"
+    assert rr.main(["--out", str(out), "--quick", "--scenarios", "rendezvous"]) == 0
+    (res,) = json.loads((out / "reward_recovery.json").read_text())
+    assert res["scenario"] == "rendezvous"
+    for kind in ("g", "f"):
+        r = res["retrain"][kind]
+        assert r["mean"] < 0 and math.isfinite(r["normalised"])
+    for group in ("expert", "random", "mixed", "pooled"):
+        for kind in ("g", "f"):
+            for level in ("agent_step", "swarm_step", "return"):
+                for m in ("pearson", "spearman"):
+                    v = res["correlations"][0][group][kind][level][m]
+                    assert -1.0 - 1e-9 <= v <= 1.0 + 1e-9, (group, kind, level, m)
+    e = res["epic"]
+    for k in ("true_vs_g", "true_vs_f"):
+        assert 0.0 <= e[k][0]["epic"] <= 1.0
+    # potential shaping cancels exactly in the sample-based canonicalisation
+    assert e["g_vs_f"][0]["epic"] < 1e-3
+    assert "EPIC" in (out / "reward_recovery.md").read_text()
+
+
+def test_transfer_scores_the_learned_policy_at_other_swarm_sizes(tmp_path):
+    tr = script("transfer")
+    out = tmp_path / "tr"
+    assert tr.main(["--out", str(out), "--quick", "--scenarios", "vicsek"]) == 0
+    (res,) = json.loads((out / "transfer.json").read_text())
+    assert [row["agents"] for row in res["rows"]] == [5, 8]
+    for row in res["rows"]:
+        assert 0.0 <= row["ps_airl"]["mean"] <= 300.0 and math.isfinite(row["ps_airl"]["normalised"])
+        assert 0.0 <= row["greedy_turn_error_rad"] <= math.pi
+    assert "| 8 |" in (out / "transfer.md").read_text()
+
+
+def test_a_large_swarm_uses_the_grid_search_and_reports_its_wall_time(tmp_path):
+    ls = script("large_swarm")
+    out = tmp_path / "ls"
+    assert ls.main(["--out", str(out), "--quick"]) == 0
+    res = json.loads((out / "large_swarm.json").read_text())
+    assert res["agents"] == 300 and res["neighbour_method"] == "grid"
+    assert res["world_size"] == pytest.approx(math.sqrt(30.0))
+    for k in ("expert", "ps_airl", "random"):
+        assert 0.0 <= res["scores"][k]["mean"] <= 300.0
+    assert math.isfinite(res["normalised"]) and res["total"]["wall_s"] > 0
+    assert "N = 300" in (out / "large_swarm.md").read_text()
