@@ -85,12 +85,13 @@ def index_tree(tree, i: int):
 
 
 def train_many(trainer: Trainer, keys, expert=None, n_valid=None, *, log=log_to_stderr, desc="train",
-               target_chunks: int = 5, disc_params=None):  # fmt: skip
+               target_chunks: int = 5, disc_params=None, check_finite: bool = True):  # fmt: skip
     """Train B = len(keys) runs of trainer.config in one compiled program.
 
     keys [B] typed keys; expert: PrefixExpert (shared by all runs; n_valid [B] int32 per run) or
     None for PPO on the environment's reward. disc_params (leading [B] axis), when given, replace
-    the initial discriminator parameters (LearnedRewardTrainer keeps its reward there). Returns (runners with a leading [B] axis, metrics
+    the initial discriminator parameters (LearnedRewardTrainer keeps its reward there).
+    Returns (runners with a leading [B] axis, metrics
     {name: numpy [B, n_iterations]}, timings {compile_s, run_s, cpu_s}).
     """
     cfg = trainer.config
@@ -126,7 +127,7 @@ def train_many(trainer: Trainer, keys, expert=None, n_valid=None, *, log=log_to_
         log(f"[{desc}]   {done}/{n_iter} iterations, {time.perf_counter() - t1:.0f} s, "
             f"mean training return {np.mean(ret):.2f}")  # fmt: skip
     metrics = {k: np.concatenate([np.asarray(h[k]) for h in history], axis=1) for k in history[0]}
-    if not np.all(metrics["finite"]):
+    if check_finite and not np.all(metrics["finite"]):
         raise FloatingPointError(f"[{desc}] training diverged: a non-finite loss, parameter or reward")
     timings = {"compile_s": compile_s, "run_s": time.perf_counter() - t1, "cpu_s": time.process_time() - c0}
     return runners, metrics, timings
@@ -431,3 +432,55 @@ def airl_models(trainer: PrefixTrainer, demos, ms: list[int], seeds: int, cache:
             if cache:
                 save_models(model_path(cache, cfg.scenario, n, m, cfg, seeds), out[m])
     return out, timings
+
+
+# --------------------------------------------------------------------------- behavioural cloning, batched
+BC_STEPS = 4000
+BC_BATCH = 256
+
+
+def bc_many(keys, demos, env_params, n_valid, hidden=(64, 64), *, steps: int = BC_STEPS, batch: int = BC_BATCH,
+            lr: float = 1e-3, init_log_std: float = -0.5, log=log_to_stderr, desc="bc"):  # fmt: skip
+    """Behavioural cloning of B runs in one program: policy params with a leading [B] axis.
+
+    The loss, network and optimiser of psairl_jax.bc.train_bc (maximum likelihood of the expert's
+    normalised actions under the Gaussian PolicyNet, Adam 1e-3, minibatches of 256), but a fixed
+    number of steps instead of early stopping, so runs on different amounts of data (run b uses
+    the first n_valid[b] rows of the flattened demonstrations) share one vmapped program.
+    """
+    import optax
+
+    from psairl_jax.bc import bc_loss
+    from psairl_jax.networks import PolicyNet
+
+    obs, actions, _ = demos.flat()
+    obs = jnp.asarray(obs)
+    u = from_env_action(jnp.asarray(actions), env_params)
+    policy = PolicyNet(tuple(hidden), 2, init_log_std)
+    tx = optax.adam(lr)
+
+    def one(params, key, count, obs, u):
+        opt_state = tx.init(params)
+
+        def step(carry, k):
+            p, s = carry
+            idx = jax.random.randint(k, (batch,), 0, count)
+            loss, g = jax.value_and_grad(bc_loss)(p, policy.apply, obs[idx], u[idx])
+            upd, s = tx.update(g, s, p)
+            return (optax.apply_updates(p, upd), s), loss
+
+        (params, _), losses = jax.lax.scan(step, (params, opt_state), jax.random.split(key, steps))
+        return params, losses[-100:].mean()
+
+    @jax.jit
+    def run(keys, counts, obs, u):  # the data are arguments, not constants baked into the program
+        k_init = jax.vmap(lambda k: jax.random.fold_in(k, 0))(keys)
+        params = jax.lax.map(lambda k: policy.init(k, obs[:1]), k_init)  # unbatched QR (see module doc)
+        return jax.vmap(one, in_axes=(0, 0, 0, None, None))(params, keys, counts, obs, u)
+
+    clock = Clock()
+    params, final_loss = run(keys, jnp.asarray(n_valid, jnp.int32), obs, u)
+    jax.block_until_ready(final_loss)
+    loss = np.asarray(final_loss).round(3)
+    log(f"[{desc}] {len(keys)} runs x {steps} steps in {clock.wall():.0f} s; final loss {loss}")
+    return params, np.asarray(final_loss)

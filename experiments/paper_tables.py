@@ -8,7 +8,8 @@ Per (scenario, N): the expert (Vicsek: the rule expert; rendezvous: a PS-PPO exp
 per N on the true reward by `pipeline.get_expert`, cached under --cache) records max(M) episodes
 once; the smaller sets are its first M episodes. All PS-AIRL trainings of one (scenario, N) -
 every M x every seed - are one compiled program (see common.py), each with its own seed and its
-own M; BC is trained per (M, seed) with `pipeline.train_bc_policy`. Every policy is scored on
+own M; BC (common.bc_many: bc.train_bc's loss and optimiser for a fixed number of steps) is one
+program per (scenario, N) too. Every policy is scored on
 --eval-episodes episodes per seed (the same episodes for every algorithm of a seed).
 
 Scores: rendezvous, the true episode return (per agent); Vicsek, the sum over 300 steps of the
@@ -37,11 +38,11 @@ import numpy as np  # noqa: E402
 
 from psairl_jax.envs.swarm import EnvState  # noqa: E402
 from psairl_jax.evaluate import METRICS, random_act, reward_map  # noqa: E402
-from psairl_jax.pipeline import train_bc_policy  # noqa: E402
 
 ALGOS = ("expert", "ps-airl", "bc", "random")
 LABELS = {"expert": "Expert", "ps-airl": "PS-AIRL", "bc": "Behavioral cloning", "random": "Random"}
-QUICK = {"agents": [5], "demos": [3], "seeds": 2, "budget": 8_000, "expert_budget": 8_000, "eval_episodes": 2}
+QUICK = {"agents": [5], "demos": [3], "seeds": 2, "budget": 8_000, "expert_budget": 8_000, "eval_episodes": 2,
+         "bc_steps": 200}
 PAPER = {
     "rendezvous": {"title": "Table I: policy imitating performance in rendezvous tasks", "fig": (2, 3)},
     "vicsek": {"title": "Table II: policy imitating performance for the Vicsek model", "fig": (4, 5)},
@@ -73,6 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--expert-budget", type=int, default=None,
                    help="agent-steps of the rendezvous PS-PPO expert (default: the pipeline's, 2.4M)")  # fmt: skip
     p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes per seed (default 10)")
+    p.add_argument("--bc-steps", type=int, default=None, help=f"BC Adam steps (default {common.BC_STEPS})")
     p.add_argument("--algos", default="ps-airl,bc", help="learners to run (ps-airl,bc)")
     p.add_argument("--cache", default=None, help="where rendezvous experts are cached (default DIR/cache)")
     p.add_argument("--figure-agents", type=int, default=10, help="N of the vs-demonstrations figures and maps")
@@ -92,6 +94,7 @@ class Settings:
     expert_budget: int | None
     eval_episodes: int
     algos: tuple
+    bc_steps: int
     figure_agents: int
     quick: bool
 
@@ -118,8 +121,11 @@ def parse(argv) -> Settings:
     if expert_budget is not None and expert_budget < 1:
         raise UsageError(f"--expert-budget must be at least 1, got {expert_budget}")
     cache = a.cache or os.path.join(a.out, "cache")
+    bc_steps = a.bc_steps if a.bc_steps is not None else q.get("bc_steps", common.BC_STEPS)
+    if bc_steps < 1:
+        raise UsageError(f"--bc-steps must be at least 1, got {bc_steps}")
     return Settings(a.out, cache, scen, agents, demos, seeds, budget, a.profile, expert_budget, episodes, algos,
-                    a.figure_agents, a.quick)  # fmt: skip
+                    bc_steps, a.figure_agents, a.quick)  # fmt: skip
 
 
 # --------------------------------------------------------------------------- the cell store
@@ -171,7 +177,8 @@ def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: di
     env, ep = trainer.env, trainer.env_params
     metric = METRICS[scenario]
     budget = cfg.n_iterations * cfg.agent_steps_per_iteration
-    settings = {"profile": st.profile, "budget": budget, "iterations": cfg.n_iterations, "eval_episodes": st.eval_episodes,
+    settings = {"profile": st.profile, "budget": budget, "iterations": cfg.n_iterations,
+                "eval_episodes": st.eval_episodes, "bc_steps": st.bc_steps,
                 "expert_budget": st.expert_budget if scenario == "rendezvous" else None}  # fmt: skip
     todo_refs = [a for a in ("expert", "random") if store.get(scenario, n, None, a, settings) is None]
     todo = {m: [a for a in st.algos if store.get(scenario, n, m, a, settings) is None] for m in st.demos}
@@ -191,7 +198,8 @@ def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: di
     for algo, a in (("expert", act), ("random", random_act(env, ep))):
         rec = store.get(scenario, n, None, algo, settings)
         if rec is None:
-            rec = record(scenario, n, None, algo, common.score_fn(env, ep, a, k_eval, st.eval_episodes), settings, metric)
+            scores = common.score_fn(env, ep, a, k_eval, st.eval_episodes)
+            rec = record(scenario, n, None, algo, scores, settings, metric)
             new.append(rec)
         refs[algo] = rec["mean"]
     if new:
@@ -222,19 +230,22 @@ def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: di
             fig_models = common.index_tree(models[max(airl_ms)], 0)
         del models
 
-    # 4. behavioural cloning, per (M, seed)
+    # 4. behavioural cloning: every (M, seed) in one program
     bc_ms = [m for m, algos in todo.items() if "bc" in algos]
     if bc_ms:
         bc_trainer = common.PrefixTrainer(dataclasses.replace(cfg, normalize_obs=False))
+        runs = [(m, s) for m in bc_ms for s in range(st.seeds)]
+        keys = jax.numpy.stack([jax.random.fold_in(jax.random.key(s), 2) for _, s in runs])
+        n_valid = np.array([common.rows_of(m, demos.n_steps, n) for m, _ in runs], np.int32)
+        params, _ = common.bc_many(keys, demos, ep, n_valid, cfg.hidden, steps=st.bc_steps, log=log,
+                                   desc=f"{scenario} N={n} bc")  # fmt: skip
+        act_of = lambda p: bc_trainer.act_fn({"policy": p}, None)  # noqa: E731
+        scores = common.score_many(env, ep, act_of, params, jax.numpy.concatenate([k_eval] * len(bc_ms)),
+                                   st.eval_episodes)  # fmt: skip
         recs = []
-        for m in bc_ms:
-            sub = demos.subset(m)
-            params = [train_bc_policy(sub, ep, jax.random.fold_in(jax.random.key(s), 2), None, cfg.hidden)[0]
-                      for s in range(st.seeds)]  # fmt: skip
-            act_of = lambda p: bc_trainer.act_fn({"policy": p}, None)  # noqa: E731
-            scores = common.score_many(env, ep, act_of, common.stack_trees(params), k_eval, st.eval_episodes)
-            recs.append(record(scenario, n, m, "bc", scores, settings, metric, refs))
-            log(f"[{scenario} N={n}] bc M={m}: {recs[-1]['mean']:.2f}")
+        for i, m in enumerate(bc_ms):
+            recs.append(record(scenario, n, m, "bc", scores[i * st.seeds:(i + 1) * st.seeds], settings, metric, refs))
+            log(f"[{scenario} N={n}] bc M={m}: {recs[-1]['mean']:.2f} (normalised {recs[-1]['normalised']:.2f})")
         store.put(recs)
         t["bc"] = clock.as_dict()
 
@@ -303,7 +314,10 @@ def tables_markdown(records: list[dict], st: Settings) -> str:
                         r = _find(recs, scenario, n, None, algo)
                         if r is None:
                             continue
-                        cell = "1" if normed and algo == "expert" else ("0" if normed else common.fmt_pm(r["mean"], r["std"]))
+                        if normed:
+                            cell = "1" if algo == "expert" else "0"
+                        else:
+                            cell = common.fmt_pm(r["mean"], r["std"])
                         cells = [cell] + [""] * (len(demos) - 1)
                     else:
                         cells = []
@@ -320,9 +334,23 @@ def tables_markdown(records: list[dict], st: Settings) -> str:
                     lines.append(f"| {n} | {LABELS[algo]} | " + " | ".join(cells) + " |")
             lines.append("")
         s = next(r["settings"] for r in recs)
-        lines += [f"Seeds per cell: {max(r['seeds'] for r in recs)}; PS-AIRL budget {s['budget']:,} agent-steps per "
-                  f"training; {s['eval_episodes']} evaluation episodes per seed; mean ± std over seed means.", ""]  # fmt: skip
+        budgets = sorted({r["settings"]["budget"] for r in recs})
+        budget = f"{budgets[0]:,}" if len(budgets) == 1 else f"{budgets[0]:,} to {budgets[-1]:,}"
+        lines += [f"Seeds per cell: {max(r['seeds'] for r in recs)}; PS-AIRL profile {s['profile']}, "
+                  f"{budget} agent-steps per training; {s['eval_episodes']} evaluation episodes per seed; "
+                  "mean ± std over the seeds' mean scores.", ""]  # fmt: skip
     return "\n".join(lines)
+
+
+def _series(recs, scenario, agents, demos) -> dict:
+    """{label: (mean [X], std [X])} along the points (agents[i], demos[i]); references ignore demos."""
+    out = {}
+    for algo in ALGOS:
+        refs = algo in ("expert", "random")
+        rows = [_find(recs, scenario, n, None if refs else m, algo) for n, m in zip(agents, demos, strict=True)]
+        if all(r is not None for r in rows):
+            out[LABELS[algo]] = (np.array([r["mean"] for r in rows]), np.array([r["std"] for r in rows]))
+    return out
 
 
 def figures(records: list[dict], st: Settings) -> list[str]:
@@ -341,21 +369,13 @@ def figures(records: list[dict], st: Settings) -> list[str]:
             continue
         m_max = demos[-1]
 
-        def series(xs, pick):
-            out = {}
-            for algo in ALGOS:
-                rows = [pick(x, algo) for x in xs]
-                if all(r is not None for r in rows):
-                    out[LABELS[algo]] = (np.array([r["mean"] for r in rows]), np.array([r["std"] for r in rows]))
-            return out
-
-        ser = series(agents, lambda n, a: _find(recs, scenario, n, None if a in ("expert", "random") else m_max, a))
+        ser = _series(recs, scenario, agents, [m_max] * len(agents))
         if ser and len(agents) > 1:
             p = os.path.join(st.out, f"fig{fig}_{scenario}_vs_agents.png")
             paths.append(plot_score_vs(p, agents, ser, xlabel="number of agents N", ylabel=ylabel,
                                        title=f"{scenario}: {m_max} demonstrations"))  # fmt: skip
         n_fig = st.figure_agents if st.figure_agents in agents else agents[len(agents) // 2]
-        ser = series(demos, lambda m, a: _find(recs, scenario, n_fig, None if a in ("expert", "random") else m, a))
+        ser = _series(recs, scenario, [n_fig] * len(demos), demos)
         if ser and len(demos) > 1:
             p = os.path.join(st.out, f"fig{fig}_{scenario}_vs_demos.png")
             paths.append(plot_score_vs(p, demos, ser, xlabel="number of expert demonstrations M", ylabel=ylabel,

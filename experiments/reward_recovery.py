@@ -289,7 +289,8 @@ def run_scenario(st: dict, scenario: str, log) -> dict:
     airl_scores = common.summarise(common.score_runners(trainer, models, k_eval, st["eval_episodes"]))
     result = {"scenario": scenario, "agents": n, "demos": st["demos"], "seeds": seeds, "expert_source": source,
               "airl_iterations": cfg.n_iterations, "airl_budget": cfg.n_iterations * cfg.agent_steps_per_iteration,
-              "references": refs, "ps_airl": dict(airl_scores, normalised=common.normalised(airl_scores["mean"], lo, hi)),
+              "references": refs,
+              "ps_airl": dict(airl_scores, normalised=common.normalised(airl_scores["mean"], lo, hi)),
               "airl_timings": tm}  # fmt: skip
     log(f"[{scenario}] expert {hi:.2f}, random {lo:.2f}, PS-AIRL {airl_scores['mean']:.2f}")
 
@@ -311,7 +312,8 @@ def run_scenario(st: dict, scenario: str, log) -> dict:
     scores = common.score_runners(rtrainer, runners, jnp.concatenate([k_eval] * len(kinds)), st["eval_episodes"],
                                   env=rtrainer.true_env)  # fmt: skip
     retrain = {"budget": pcfg.n_iterations * pcfg.agent_steps_per_iteration, "iterations": pcfg.n_iterations,
-               "timings": rtm, "reward_scale_1_over_std_g": [float(1.0 / (x + 1e-8)) for x in np.asarray(g_std)]}  # fmt: skip
+               "timings": rtm,
+               "reward_scale_1_over_std_g": [float(1.0 / (x + 1e-8)) for x in np.asarray(g_std)]}  # fmt: skip
     for i, (kind, _) in enumerate(kinds):
         s = common.summarise(scores[i * seeds:(i + 1) * seeds])
         retrain[kind] = dict(s, normalised=common.normalised(s["mean"], lo, hi))
@@ -343,7 +345,8 @@ def run_scenario(st: dict, scenario: str, log) -> dict:
 def markdown(results: list[dict]) -> str:
     pm = common.fmt_pm
     lines = ["# Reward recovery", "", "## (a) PS-PPO re-trained from scratch on the frozen learned reward", "",
-             "| scenario | N | M | expert | random | PS-AIRL policy | PPO on g | PPO on f | normalised: PS-AIRL / g / f |",
+             "| scenario | N | M | expert | random | PS-AIRL policy | PPO on g | PPO on f "
+             "| normalised: PS-AIRL / g / f |",
              "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in results:
         rf, rt = r["references"], r["retrain"]
@@ -365,12 +368,18 @@ def markdown(results: list[dict]) -> str:
         for group in ("expert", "random", "mixed", "pooled"):
             for k in ("g", "f"):
                 rows = [c[group][k] for c in r["correlations"]]
-                v = lambda a, b: np.mean([x[a][b] for x in rows])  # noqa: E731
+
+                def v(a, b, rows=rows):
+                    return np.mean([x[a][b] for x in rows])
+
                 lines.append(f"| {group} | {k} | {v('agent_step', 'pearson'):.3f} | {v('agent_step', 'spearman'):.3f} "
                              f"| {v('swarm_step', 'pearson'):.3f} | {v('return', 'pearson'):.3f} | "
                              f"{v('return', 'spearman'):.3f} |")  # fmt: skip
         e = r["epic"]
-        mean = lambda k: np.mean([x["epic"] for x in e[k]])  # noqa: E731
+
+        def mean(k, e=e):
+            return np.mean([x["epic"] for x in e[k]])
+
         lines += ["", f"EPIC distance (0 = equivalent, 1 = opposite; {e['convention']}; {e['n_transitions']} "
                   f"transitions, {e['n_samples']} samples per expectation): true vs g {mean('true_vs_g'):.3f}, "
                   f"true vs f {mean('true_vs_f'):.3f}, g vs f {mean('g_vs_f'):.3f}; baseline true vs an untrained g "

@@ -136,8 +136,8 @@ def run_scenario(st: dict, scenario: str, log) -> dict:
         tr = common.PrefixTrainer(c)
         env, ep = tr.env, tr.env_params
         ref_name = "rule expert" if scenario == "vicsek" else "scripted centroid controller"
-        refs = {"expert": common.summarise(common.score_fn(env, ep, expert_act(env, ep), k_eval, st["eval_episodes"])),
-                "random": common.summarise(common.score_fn(env, ep, random_act(env, ep), k_eval, st["eval_episodes"]))}  # fmt: skip
+        refs = {name: common.summarise(common.score_fn(env, ep, a, k_eval, st["eval_episodes"]))
+                for name, a in (("expert", expert_act(env, ep)), ("random", random_act(env, ep)))}
         lo, hi = refs["random"]["mean"], refs["expert"]["mean"]
         scores = common.summarise(common.score_runners(tr, models, k_eval, st["eval_episodes"]))
         row = {"agents": n, "world_size": world, "reference_expert": ref_name, "references": refs,
@@ -185,8 +185,8 @@ def markdown(results) -> str:
                   "|---|---|---|---|---|---|" + ("---|" if extra else "")]  # fmt: skip
         for row in r["rows"]:
             rf = row["references"]
-            cells = [str(row["agents"]), pm(rf["expert"]["mean"], rf["expert"]["std"]),
-                     pm(rf["random"]["mean"], rf["random"]["std"]), pm(row["ps_airl"]["mean"], row["ps_airl"]["std"])]  # fmt: skip
+            shown = (rf["expert"], rf["random"], row["ps_airl"])
+            cells = [str(row["agents"])] + [pm(x["mean"], x["std"]) for x in shown]
             if extra:
                 e = row["ppo_expert_from_train_n"]
                 cells.append(f"{pm(e['mean'], e['std'])} ({e['normalised']:.2f})")

@@ -11,15 +11,41 @@ from collections.abc import Sequence
 
 import distrax
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 _SQRT2 = float(np.sqrt(2.0))
 
 
+def orthogonal(scale: float = 1.0, iterations: int = 40):
+    """Orthogonal initializer (gain `scale`) computed with matmuls only.
+
+    The kernel is the orthogonal polar factor of a Gaussian matrix, which is Haar distributed like
+    the QR-based initializer, found by Newton-Schulz iteration X <- 1.5 X - 0.5 X X^T X. Unlike
+    `nn.initializers.orthogonal` it needs no LAPACK QR: under `jax.vmap` (many seeds in one
+    program) the batched QR kernel deadlocks XLA:CPU on two threads.
+    """
+
+    def init(key, shape, dtype=jnp.float32):
+        rows, cols = int(np.prod(shape[:-1])), shape[-1]
+        tall = rows >= cols
+        a = jax.random.normal(key, (rows, cols) if tall else (cols, rows), jnp.float32)
+        x = a / jnp.linalg.norm(a)  # every singular value now in (0, 1]: inside the basin (0, sqrt 3)
+
+        def step(x, _):
+            return 1.5 * x - 0.5 * x @ (x.T @ x), None
+
+        x, _ = jax.lax.scan(step, x, None, length=iterations)
+        x = x if tall else x.T
+        return (scale * x).reshape(shape).astype(dtype)
+
+    return init
+
+
 def _dense(features: int, scale: float) -> nn.Dense:
     """Dense layer with orthogonal kernel of gain `scale` and zero bias (PPO-style init)."""
-    return nn.Dense(features, kernel_init=nn.initializers.orthogonal(scale), bias_init=nn.initializers.zeros)
+    return nn.Dense(features, kernel_init=orthogonal(scale), bias_init=nn.initializers.zeros)
 
 
 class MLP(nn.Module):

@@ -1,6 +1,7 @@
 """Swarm environments (psairl_jax.envs): hand-computed kinematics, boundaries, eq. 11/13/14 features,
 dense vs cell-list neighbour search, scripted experts and the env API contract."""
 
+import functools
 import math
 
 import jax
@@ -14,6 +15,12 @@ from psairl_jax.envs.rendezvous import mean_pair_distance
 from psairl_jax.envs.swarm import confine, materialise, wrap_angle
 
 SCENARIOS = ("vicsek", "rendezvous")
+
+
+@functools.lru_cache(maxsize=None)
+def jitted(env, method: str):
+    """jax.jit of an env method, shared by every test that uses an equal (static) env."""
+    return jax.jit(getattr(env, method))
 
 
 def state_of(pos, heading, speed=None, omega=None, t=0):
@@ -121,27 +128,27 @@ def test_minimum_image_displacements_cross_the_seams_of_the_torus():
 
 # --- eq. 14 observation features --------------------------------------------------------------
 def test_eq14_features_of_hand_placed_agents_with_their_signs():
-    # agent 0 at the centre heading east; agent 1 one unit north of it heading west;
-    # agent 2 two units east of agent 0 heading north, out of nobody's radius but agent 0's
-    env, p = make("vicsek", n_agents=3, world_size=10.0, radius=2.5, v_max=1.0, n_neighbours=2)
+    # agent 0 at the centre heading east; agent 1 one unit north of it heading west; agent 2 two
+    # units east of agent 0 heading north: within R = 2.1 of agent 0 only (2.24 from agent 1)
+    env, p = make("vicsek", n_agents=3, n_neighbours=2)
+    p = p.replace(world_size=10.0, radius=2.1, v_max=1.0)
     s = state_of([[5.0, 5.0], [5.0, 6.0], [7.0, 5.0]], [0.0, np.pi, np.pi / 2], speed=[1.0, 0.5, 0.25],
                  omega=[0.0, np.pi / 2, -np.pi])  # fmt: skip
-    obs = env.observe(s, p).reshape(3, -1)
+    obs = jitted(env, "observe")(s, p)
     assert obs.shape == (3, env.obs_size) and env.obs_size == 2 * 8 + 2
-    f = obs[0, :16].reshape(2, 8)
-    # nearest first: agent 1 (d = 1) at bearing +90 deg (counter-clockwise of the heading: sin > 0)
-    np.testing.assert_allclose(f[0, :5], [1 / 2.5, 0.0, 1.0, 0.0, 1.0], atol=1e-6)
-    # theta_01: agent 0 seen from agent 1 lies south, agent 1 heads west: -90 - 180 = 90 deg (left)
-    np.testing.assert_allclose(f[0, 5:], [(1.0 + 0.5) / 2, 0.0, 1.0], atol=1e-6)
+    f, g, h = (obs[i, :16].reshape(2, 8) for i in range(3))
+    # agent 0: nearest first is agent 1 (d = 1) at bearing +90 deg (counter-clockwise: sin > 0);
+    # theta_01: agent 0 seen from agent 1 lies south, agent 1 heads west: -90 - 180 = +90 deg;
+    # dv = 1 (1, 0) - 0.5 (-1, 0), / (2 v_max)
+    np.testing.assert_allclose(f[0], [1 / 2.1, 0.0, 1.0, 0.0, 1.0, 0.75, 0.0, 1.0], atol=1e-6)
     # agent 2 (d = 2) dead ahead; agent 0 seen from agent 2 (heading north) lies west: +90 deg
-    np.testing.assert_allclose(f[1], [2 / 2.5, 1.0, 0.0, 0.0, 1.0, 1.0 / 2, -0.25 / 2, 1.0], atol=1e-6)
-    g = obs[1, :16].reshape(2, 8)
-    # from agent 1 (heading west) agent 0 lies south: bearing -90 - 180 = +90 deg; agent 2 is out of range
-    np.testing.assert_allclose(g[0, :5], [1 / 2.5, 0.0, 1.0, 0.0, 1.0], atol=1e-6)
-    np.testing.assert_allclose(g[1], 0.0)
-    h = obs[2, :16].reshape(2, 8)
-    # from agent 2 (heading north) agent 0 lies west: +90 deg; agent 0 sees agent 2 dead ahead
-    np.testing.assert_allclose(h[0, :5], [2 / 2.5, 0.0, 1.0, 1.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(f[1], [2 / 2.1, 1.0, 0.0, 0.0, 1.0, 0.5, -0.125, 1.0], atol=1e-6)
+    # agent 1 (heading west) sees agent 0 south: +90 deg; from agent 0 (heading east) it lies north
+    np.testing.assert_allclose(g[0], [1 / 2.1, 0.0, 1.0, 0.0, 1.0, -0.75, 0.0, 1.0], atol=1e-6)
+    np.testing.assert_array_equal(g[1], 0.0)  # agent 2 is beyond R: a padded row
+    # agent 2 (heading north) sees agent 0 west: +90 deg; agent 0 sees agent 2 dead ahead: 0 deg
+    np.testing.assert_allclose(h[0], [2 / 2.1, 0.0, 1.0, 1.0, 0.0, -0.5, 0.125, 1.0], atol=1e-6)
+    np.testing.assert_array_equal(h[1], 0.0)
     # own features: v / v_max and omega / omega_max
     np.testing.assert_allclose(obs[:, 16:], [[1.0, 0.0], [0.5, 0.5], [0.25, -1.0]], atol=1e-6)
 
@@ -278,8 +285,8 @@ def test_order_parameter_is_one_when_aligned_and_zero_for_opposite_pairs():
 def test_rendezvous_reward_is_eq11_mean_pair_distance_capped_at_the_radius():
     env, p = make("rendezvous", n_agents=3)
     s = state_of([[0.0, 0.0], [30.0, 40.0], [90.0, 0.0]], [0.0, 0.0, 0.0])
-    # pair distances 50, 90 -> capped at R = 70, and sqrt(60^2 + 40^2)
-    expect = (50 + 70 + np.hypot(60, 40)) / 3 / 70
+    # pair distances 50, 90 and sqrt(60^2 + 40^2) = 72.1, the last two capped at R = 70
+    expect = (50 + 70 + 70) / 3 / 70
     assert float(mean_pair_distance(s.pos, 70.0, 100.0, "walls")) == pytest.approx(expect, rel=1e-6)
     a = jnp.array([[10.0, np.pi], [0.0, 0.0], [5.0, -np.pi / 2]])
     penalty = 0.001 * np.mean([1, 1, 0, 0, 0.25, 0.25])

@@ -78,10 +78,10 @@ def test_the_prefix_trainer_never_samples_expert_rows_beyond_its_count():
     expert = common.PrefixExpert(obs, jnp.where(bad, jnp.nan, 0.0) * jnp.ones((rows, 2)), obs,
                                  jnp.asarray(rows, jnp.int32))  # fmt: skip
     keys = jnp.stack([jax.random.key(0), jax.random.key(1)])
-    _, metrics, _ = common.train_many(trainer, keys, expert, np.array([valid, valid]), log=lambda m: None)
-    assert np.all(metrics["finite"])
-    with pytest.raises(FloatingPointError):
-        common.train_many(trainer, keys, expert, np.array([valid, rows]), log=lambda m: None)
+    _, metrics, _ = common.train_many(trainer, keys, expert, np.array([valid, rows]), log=lambda m: None,
+                                      check_finite=False)  # fmt: skip
+    assert np.all(metrics["finite"][0])  # drew only from the first 50 rows
+    assert not np.all(metrics["finite"][1])  # drew from all 200
 
 
 def test_rank_correlations_match_scipy():

@@ -105,3 +105,12 @@ def test_discriminator_with_g_hidden_is_nonlinear(obs):
     g = lambda a: disc.apply(params, obs, a, method=Discriminator.g)
     gap = jnp.abs((g(3 * act) - g(act)) - 2 * (g(act) - g(jnp.zeros_like(act))))
     assert float(jnp.max(gap)) > 1e-3
+
+
+@pytest.mark.parametrize("shape", [(82, 64), (64, 64), (64, 2), (2, 64)])
+def test_orthogonal_init_gives_orthonormal_columns_or_rows_with_the_requested_gain(shape):
+    from psairl_jax.networks import orthogonal
+
+    w = orthogonal(2.0)(jax.random.key(3), shape)
+    gram = w.T @ w if shape[0] >= shape[1] else w @ w.T
+    np.testing.assert_allclose(np.asarray(gram), 4.0 * np.eye(gram.shape[0]), atol=1e-5)

@@ -60,11 +60,11 @@ def materialise(x: jax.Array) -> jax.Array:
     XLA on CPU fuses cheap elementwise producers (sin, cos, the kinematics, distance keys) into
     every gather or broadcast that reads them, so each gathered element or agent pair would
     recompute them (optimization_barrier is dropped before fusion on CPU). A dynamic slice at a
-    run-time offset (always 0: min(0, anything), clamped) out of a concatenation makes XLA store
-    x once. x [N, ...] with N >= 1.
+    run-time offset that is always 0 (max(min(0, anything), 0), which XLA does not fold) out of
+    a concatenation makes XLA store x once. x [N, ...] with N >= 1.
     """
     first = jax.lax.convert_element_type(x.reshape(-1)[0], jnp.int32)
-    zero = jnp.minimum(jnp.int32(0), first)  # <= 0, and dynamic_slice clamps it to 0
+    zero = jnp.maximum(jnp.minimum(jnp.int32(0), first), 0)
     return jax.lax.dynamic_slice_in_dim(jnp.concatenate([x, x[:1]], axis=0), zero, x.shape[0], axis=0)
 
 
