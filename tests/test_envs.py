@@ -32,7 +32,16 @@ def state_of(pos, heading, speed=None, omega=None, t=0):
 
 
 def random_state(env, params, seed=0):
-    return env.reset(jax.random.key(seed), params)[1]
+    return jitted(env, "reset")(jax.random.key(seed), params)[1]
+
+
+def vicsek3():
+    """The small torus env most hand-made checks share (so its functions compile once)."""
+    return make("vicsek", n_agents=3, n_neighbours=2)
+
+
+def rendezvous3():
+    return make("rendezvous", n_agents=3, n_neighbours=2)
 
 
 def permute(state, perm):
@@ -42,61 +51,60 @@ def permute(state, perm):
 
 # --- kinematics and boundaries ----------------------------------------------------------------
 def test_one_vicsek_step_turns_first_then_moves_along_the_new_heading():
-    env, p = make("vicsek", n_agents=2, world_size=2.0)
-    s = state_of([[0.5, 0.5], [1.0, 1.2]], [0.0, np.pi / 2])
-    new = env.dynamics(s, jnp.array([[0.03, np.pi / 2], [0.02, -np.pi / 4]]), p)
-    np.testing.assert_allclose(new.heading, [np.pi / 2, np.pi / 4], atol=1e-6)
-    np.testing.assert_allclose(new.pos, [[0.5, 0.53], [1.0 + 0.02 / np.sqrt(2), 1.2 + 0.02 / np.sqrt(2)]], atol=1e-6)
-    np.testing.assert_allclose(new.speed, [0.03, 0.02])
-    np.testing.assert_allclose(new.omega, [np.pi / 2, -np.pi / 4])
+    env, p = vicsek3()
+    p = p.replace(world_size=2.0)
+    s = state_of([[0.5, 0.5], [1.0, 1.2], [1.5, 1.5]], [0.0, np.pi / 2, 3.0])
+    new = jitted(env, "dynamics")(s, jnp.array([[0.03, np.pi / 2], [0.02, -np.pi / 4], [0.0, 0.5]]), p)
+    np.testing.assert_allclose(new.heading, [np.pi / 2, np.pi / 4, 3.5 - 2 * np.pi], atol=1e-6)
+    r = 0.02 / np.sqrt(2)
+    np.testing.assert_allclose(new.pos, [[0.5, 0.53], [1.0 + r, 1.2 + r], [1.5, 1.5]], atol=1e-6)
+    np.testing.assert_allclose(new.speed, [0.03, 0.02, 0.0])
+    np.testing.assert_allclose(new.omega, [np.pi / 2, -np.pi / 4, 0.5])
     assert int(new.t) == 1
 
 
 def test_ten_rendezvous_sub_steps_follow_the_semi_implicit_euler_sum():
-    env, p = make("rendezvous", n_agents=2)
-    s = state_of([[50.0, 50.0], [20.0, 70.0]], [0.3, -2.0])
-    v, w = np.array([7.0, 10.0]), np.array([1.5, -np.pi])
-    new = env.dynamics(s, jnp.asarray(np.stack([v, w], -1), jnp.float32), p)
+    env, p = rendezvous3()
+    x0, phi0 = np.array([[50.0, 50.0], [20.0, 70.0], [40.0, 30.0]]), np.array([0.3, -2.0, 3.0])
+    v, w = np.array([7.0, 10.0, 2.0]), np.array([1.5, -np.pi, 2.0])
+    new = jitted(env, "dynamics")(state_of(x0, phi0), jnp.asarray(np.stack([v, w], -1), jnp.float32), p)
     h = 0.1 / 10
-    k = np.arange(1, 11)[:, None]
-    phi = np.array([0.3, -2.0]) + k * w * h  # heading after each turn, [10, N]
-    expect = np.array([[50.0, 50.0], [20.0, 70.0]]) + np.stack(
-        [(v * h * np.cos(phi)).sum(0), (v * h * np.sin(phi)).sum(0)], -1
-    )
+    phi = phi0 + np.arange(1, 11)[:, None] * w * h  # heading after each sub-step's turn, [10, N]
+    expect = x0 + np.stack([(v * h * np.cos(phi)).sum(0), (v * h * np.sin(phi)).sum(0)], -1)
     np.testing.assert_allclose(new.pos, expect, atol=2e-4)
-    np.testing.assert_allclose(new.heading, np.mod(np.array([0.3, -2.0]) + w * 0.1 + np.pi, 2 * np.pi) - np.pi, atol=1e-5)
+    np.testing.assert_allclose(new.heading, np.mod(phi0 + w * 0.1 + np.pi, 2 * np.pi) - np.pi, atol=1e-5)
 
 
 def test_actions_are_clipped_to_the_action_box():
-    env, p = make("rendezvous", n_agents=2)
-    s = state_of([[50.0, 50.0], [60.0, 50.0]], [0.0, 0.0])
-    new = env.dynamics(s, jnp.array([[25.0, 9.0], [-3.0, -9.0]]), p)
-    np.testing.assert_allclose(new.speed, [10.0, 0.0])
-    np.testing.assert_allclose(new.omega, [np.pi, -np.pi], rtol=1e-6)
+    env, p = rendezvous3()
+    s = state_of([[50.0, 50.0], [60.0, 50.0], [70.0, 50.0]], [0.0, 0.0, 0.0])
+    new = jitted(env, "dynamics")(s, jnp.array([[25.0, 9.0], [-3.0, -9.0], [5.0, 1.0]]), p)
+    np.testing.assert_allclose(new.speed, [10.0, 0.0, 5.0])
+    np.testing.assert_allclose(new.omega, [np.pi, -np.pi, 1.0], rtol=1e-6)
     np.testing.assert_allclose(new.pos[1], [60.0, 50.0])  # v clipped to 0: it only turns
 
 
 def test_walls_clip_positions_inside_the_square():
-    env, p = make("rendezvous", n_agents=3)
+    env, p = rendezvous3()
     s = state_of([[99.5, 50.0], [0.3, 0.4], [50.0, 99.9]], [0.0, -3 * np.pi / 4, np.pi / 2])
-    new = env.dynamics(s, jnp.array([[10.0, 0.0], [10.0, 0.0], [10.0, 0.0]]), p)
+    new = jitted(env, "dynamics")(s, jnp.array([[10.0, 0.0], [10.0, 0.0], [10.0, 0.0]]), p)
     np.testing.assert_allclose(new.pos, [[100.0, 50.0], [0.0, 0.0], [50.0, 100.0]], atol=1e-4)
 
 
 def test_walls_clip_every_sub_step_so_an_agent_slides_along_the_wall():
-    env, p = make("rendezvous", n_agents=2)
+    env, p = rendezvous3()
     # heading into the right wall at 45 degrees: x stops at the wall, y keeps going
-    s = state_of([[99.9, 50.0], [10.0, 10.0]], [np.pi / 4, 0.0])
-    new = env.dynamics(s, jnp.array([[10.0, 0.0], [0.0, 0.0]]), p)
+    s = state_of([[99.9, 50.0], [10.0, 10.0], [20.0, 20.0]], [np.pi / 4, 0.0, 0.0])
+    new = jitted(env, "dynamics")(s, jnp.array([[10.0, 0.0], [0.0, 0.0], [0.0, 0.0]]), p)
     np.testing.assert_allclose(new.pos[0], [100.0, 50.0 + np.sin(np.pi / 4)], atol=1e-4)
 
 
 def test_the_torus_wraps_positions_across_both_seams():
-    env, p = make("vicsek", n_agents=3)
+    env, p = vicsek3()
     s = state_of([[0.99, 0.5], [0.01, 0.02], [0.5, 0.985]], [0.0, -3 * np.pi / 4, np.pi / 2])
-    new = env.dynamics(s, jnp.array([[0.03, 0.0], [0.03, 0.0], [0.03, 0.0]]), p)
+    new = jitted(env, "dynamics")(s, jnp.array([[0.03, 0.0], [0.03, 0.0], [0.03, 0.0]]), p)
     d = 0.03 / np.sqrt(2)
-    np.testing.assert_allclose(new.pos, [[0.02, 0.5], [1.0 + 0.01 - d, 1.0 + 0.02 - d], [0.5, 0.015]], atol=1e-5)
+    np.testing.assert_allclose(new.pos, [[0.02, 0.5], [1.01 - d, 1.02 - d], [0.5, 0.015]], atol=1e-5)
     assert bool(jnp.all((new.pos >= 0) & (new.pos < 1.0)))
 
 
@@ -109,21 +117,24 @@ def test_confine_and_wrap_angle_stay_in_their_half_open_ranges():
     w = wrap_angle(a)
     assert bool(jnp.all((w >= -np.pi) & (w < np.pi)))
     np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-5)
-    np.testing.assert_array_equal(materialise(a), a)
+    for v in (a, -a, jnp.array([[-1.0, 2.0], [3.0, 4.0]])):  # any first element: still the identity
+        np.testing.assert_array_equal(materialise(v), v)
 
 
 def test_minimum_image_displacements_cross_the_seams_of_the_torus():
-    env, p = make("vicsek", n_agents=3, n_neighbours=2)
+    env, p = vicsek3()
+    nearest = jitted(env, "nearest")
     s = state_of([[0.02, 0.5], [0.98, 0.5], [0.97, 0.6]], [0.0, 0.0, 0.0])
-    idx, disp, dist, valid, _ = env.nearest(s, p)
+    idx, disp, dist, valid, _ = nearest(s, p)
     np.testing.assert_array_equal(idx[0], [1, 2])
     np.testing.assert_allclose(disp[0], [[-0.04, 0.0], [-0.05, 0.1]], atol=1e-6)
     np.testing.assert_allclose(dist[1, 0], 0.04, atol=1e-6)
     # a corner: (0.01, 0.01) and (0.99, 0.99) are 0.02 * sqrt(2) apart
     s = state_of([[0.01, 0.01], [0.99, 0.99], [0.5, 0.5]], [0.0, 0.0, 0.0])
-    idx, disp, dist, valid, _ = env.nearest(s, p)
+    idx, disp, dist, valid, _ = nearest(s, p)
     np.testing.assert_allclose(disp[0, 0], [-0.02, -0.02], atol=1e-6)
     np.testing.assert_array_equal(valid[0], [True, False])  # the centre is 0.69 > R = 0.3 away
+    assert int(idx[0, 1]) == 3  # a padded row points at N
 
 
 # --- eq. 14 observation features --------------------------------------------------------------
@@ -154,32 +165,26 @@ def test_eq14_features_of_hand_placed_agents_with_their_signs():
 
 
 def test_a_neighbour_on_the_right_has_negative_bearing_sine():
-    env, p = make("vicsek", n_agents=2, world_size=10.0, radius=2.0, n_neighbours=1)
-    s = state_of([[5.0, 5.0], [6.0, 5.0]], [np.pi / 2, np.pi / 2])
-    f = env.observe(s, p)[:, :8]
+    env, p = vicsek3()
+    p = p.replace(world_size=10.0, radius=2.0)
+    s = state_of([[5.0, 5.0], [6.0, 5.0], [1.0, 1.0]], [np.pi / 2, np.pi / 2, 0.0])
+    f = jitted(env, "observe")(s, p)[:, :8]
     # agent 0 heads north; agent 1 is east of it: bearing -90 deg; agent 0 is west of agent 1: +90 deg
     np.testing.assert_allclose(f[0, 1:5], [0.0, -1.0, 0.0, 1.0], atol=1e-6)
     np.testing.assert_allclose(f[1, 1:5], [0.0, 1.0, 0.0, -1.0], atol=1e-6)
+    np.testing.assert_array_equal(f[2], 0.0)  # nobody within R: an all-zero (invalid) row
 
 
 def test_rendezvous_observations_end_with_wall_features():
-    env, p = make("rendezvous", n_agents=2, n_neighbours=1)
-    s = state_of([[10.0, 40.0], [60.0, 95.0]], [0.0, np.pi / 2])
-    own = env.observe(s, p)[:, 8:]
-    assert env.obs_size == 8 + 5
+    env, p = rendezvous3()
+    s = state_of([[10.0, 40.0], [60.0, 95.0], [70.0, 60.0]], [0.0, np.pi / 2, np.pi])
+    own = jitted(env, "observe")(s, p)[:, 16:]
+    assert env.obs_size == 2 * 8 + 5
     # nearest wall of agent 0: left (x = 10), normal pointing west, seen from an east heading: 180 deg
     np.testing.assert_allclose(own[0, 2:], [10 / 50, -1.0, 0.0], atol=1e-6)
-    # agent 1: top wall 5 away, straight ahead
+    # agent 1: top wall 5 away, straight ahead; agent 2 (heading west): right wall 30 away, behind
     np.testing.assert_allclose(own[1, 2:], [5 / 50, 1.0, 0.0], atol=1e-6)
-
-
-def test_agents_beyond_the_radius_and_missing_neighbours_are_zero_padded_rows():
-    env, p = make("vicsek", n_agents=3, world_size=10.0, radius=1.0, n_neighbours=4)
-    s = state_of([[1.0, 1.0], [1.5, 1.0], [8.0, 8.0]], [0.0, 0.0, 0.0])
-    f = env.observe(s, p)[:, :32].reshape(3, 4, 8)
-    np.testing.assert_array_equal(f[:, :, 7], [[1, 0, 0, 0], [1, 0, 0, 0], [0, 0, 0, 0]])
-    np.testing.assert_array_equal(f[0, 1:], 0.0)
-    np.testing.assert_array_equal(f[2], 0.0)
+    np.testing.assert_allclose(own[2, 2:], [30 / 50, -1.0, 0.0], atol=1e-6)
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
@@ -188,8 +193,9 @@ def test_permuting_agents_permutes_observation_rows_and_rewards(name):
     s = random_state(env, p, 3)
     a = env.random_action(jax.random.key(4), p)
     perm = np.random.default_rng(0).permutation(12)
-    obs, _, reward, _ = env.step_env(jax.random.key(5), s, a, p)
-    obs_p, _, reward_p, _ = env.step_env(jax.random.key(5), permute(s, perm), a[perm], p)
+    step = jitted(env, "step")
+    obs, _, reward, *_ = step(jax.random.key(5), s, a, p)
+    obs_p, _, reward_p, *_ = step(jax.random.key(5), permute(s, perm), a[perm], p)
     np.testing.assert_allclose(obs_p, obs[perm], atol=1e-5)
     np.testing.assert_allclose(reward_p, reward[perm], atol=1e-6)
 
