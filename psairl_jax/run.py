@@ -56,6 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--expert-budget", type=int, default=None, help="PS-PPO expert training agent-steps")
     p.add_argument("--demos-file", default=None, help="learn from this demonstrations .npz instead of an expert")
     p.add_argument("--data", default=None, help="tracking data for --scenario tracks (.npy or .csv)")
+    p.add_argument("--fps", type=float, default=None,
+                   help="frame rate of --data (needed for CSV and plain [T, N, 2] arrays; overrides the file's)")
     p.add_argument("--config", default=None, help="JSON config file (e.g. the best config of a sweep)")
     p.add_argument("--out", default=None, help="output directory (default runs/<scenario>_N<agents>_seed<seed>)")
     p.add_argument("--expert-dir", default=None, help="where the trained expert is cached and reused")
@@ -320,7 +322,10 @@ def check_job(job, args, out: str) -> None:
             raise UsageError("--scenario tracks is not available in this installation (no psairl_jax.tracks_pipeline)")
         from psairl_jax import tracks_pipeline
 
-        data = tracks_pipeline.prepare_tracks(args.data)  # the same checks the tracks job makes, minus training
+        if args.fps is not None and not (math.isfinite(args.fps) and args.fps > 0):
+            raise UsageError(f"--fps must be a finite number > 0, got {args.fps}")
+        options = tracks_pipeline.TracksOptions(fps=args.fps)
+        data = tracks_pipeline.prepare_tracks(args.data, options)  # the job's own checks, minus training
         try:
             tracks_pipeline.airl_config_for(job, data.n_agents, job.neighbours).validate()
         except (TypeError, ValueError) as e:
@@ -382,9 +387,11 @@ def main(argv=None) -> int:
         prepare_out(out, args.resume, args.force)  # the only step before training that writes anything
         log = (lambda *a, **k: None) if args.no_progress else (lambda m: print(m, file=sys.stderr))
         if args.scenario == "tracks":
-            from psairl_jax.tracks_pipeline import run_tracks
+            from psairl_jax.tracks_pipeline import TracksOptions, run_tracks
 
-            results = run_tracks(args.data, out, job, resume=args.resume, progress=not args.no_progress, log=log)
+            options = TracksOptions(fps=args.fps)
+            results = run_tracks(args.data, out, job, resume=args.resume, progress=not args.no_progress, log=log,
+                                 options=options)  # fmt: skip
         elif args.algo == "expert":
             from psairl_jax.pipeline import run_expert_job
 

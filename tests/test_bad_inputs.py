@@ -209,6 +209,8 @@ CASES = [
     ("tracks-data-csv-columns", ["--scenario", "tracks", "--data", "{tracks_bad}"], "lacks column"),
     ("tracks-data-csv-cell", ["--scenario", "tracks", "--data", "{tracks_nan}"], "Cannot load tracks"),
     ("tracks-data-csv-without-frame-rate", ["--scenario", "tracks", "--data", "{tracks_no_fps}"], "frame rate"),
+    ("tracks-fps-zero", ["--scenario", "tracks", "--data", "{tracks_no_fps}", "--fps", "0"], "--fps"),
+    ("tracks-fps-nan", ["--scenario", "tracks", "--data", "{tracks_no_fps}", "--fps", "nan"], "--fps"),
 ]
 BAD_INPUT_COUNT = len(CASES) + 3  # + the three cases of the tests below the parametrised one
 
@@ -332,4 +334,4 @@ def test_the_command_itself_prints_one_sentence_and_no_traceback(extra, fragment
 
 def test_the_count_of_distinct_bad_inputs_is_what_the_readme_reports():
     assert len({c[0] for c in CASES}) == len(CASES)
-    assert BAD_INPUT_COUNT == 101
+    assert BAD_INPUT_COUNT == 103

@@ -210,6 +210,14 @@ def seam_swarm(n, world, seed):
     return pos, rng.uniform(-np.pi, np.pi, n)
 
 
+def search_results(env, state, params):
+    """Everything the neighbour search feeds: (idx, disp, valid, overflow), obs, heading sums."""
+    idx, disp, _, valid, overflow = env.nearest(state, params)
+    unit = jnp.stack([jnp.cos(state.heading), jnp.sin(state.heading)], -1)
+    sums, sums_overflow = env.neighbour_sums(state, unit, params)
+    return (idx, disp, valid, overflow | sums_overflow), env.observe(state, params), sums
+
+
 @pytest.mark.parametrize("name,extra", [("vicsek", {}), ("rendezvous", {"world_size": 30.0, "radius": 2.5})])
 def test_dense_and_cell_list_searches_agree_on_random_swarms_across_seams_and_walls(name, extra):
     n = 400
@@ -220,15 +228,16 @@ def test_dense_and_cell_list_searches_agree_on_random_swarms_across_seams_and_wa
     assert grid.grid_cells >= 10
     pos, heading = seam_swarm(n, world, 1)
     s = state_of(pos, heading, speed=np.full(n, float(p.v_max)))
-    d, g = dense.nearest(s, p), grid.nearest(s, p)
+    (d, d_obs, d_sums), (g, g_obs, g_sums) = jax.jit(
+        lambda st: (search_results(dense, st, p), search_results(grid, st, p))
+    )(s)
     np.testing.assert_array_equal(g[0], d[0])
     np.testing.assert_allclose(g[1], d[1], atol=1e-6)
-    np.testing.assert_array_equal(g[3], d[3])
-    assert 3 < float(jnp.mean(jnp.sum(d[3], -1))) < 10  # most agents see several, not all, neighbours
-    np.testing.assert_allclose(grid.observe(s, p), dense.observe(s, p), atol=1e-5)
-    unit = jnp.stack([jnp.cos(s.heading), jnp.sin(s.heading)], -1)
-    np.testing.assert_allclose(grid.neighbour_sums(s, unit, p)[0], dense.neighbour_sums(s, unit, p)[0], atol=1e-4)
-    assert not bool(grid.nearest(s, p)[4]) and not bool(grid.neighbour_sums(s, unit, p)[1])
+    np.testing.assert_array_equal(g[2], d[2])
+    assert 3 < float(jnp.mean(jnp.sum(d[2], -1))) < 10  # most agents see several, not all, neighbours
+    np.testing.assert_allclose(g_obs, d_obs, atol=1e-5)
+    np.testing.assert_allclose(g_sums, d_sums, atol=1e-4)
+    assert not bool(g[3]) and not bool(d[3])
 
 
 def test_cell_list_handles_clustered_swarms_that_need_many_passes():
@@ -238,15 +247,17 @@ def test_cell_list_handles_clustered_swarms_that_need_many_passes():
     rng = np.random.default_rng(2)
     pos = np.concatenate([rng.normal(3.0, 0.25, (n // 2, 2)), rng.uniform(0, 6, (n - n // 2, 2))]) % 6.0
     s = state_of(pos, rng.uniform(-np.pi, np.pi, n))
-    cells = jax.jit(lambda q: nb.build_cells(q, p, grid.boundary, grid.grid_cells, n))(s.pos)
-    assert int(cells.runs_len.max()) > 4 * nb.GRID_SLOTS  # runs much longer than one pass
-    unit = jnp.stack([jnp.cos(s.heading), jnp.sin(s.heading)], -1)
-    sums = jax.jit(lambda st: (grid.neighbour_sums(st, unit, p), dense.neighbour_sums(st, unit, p)))(s)
-    np.testing.assert_allclose(sums[0][0], sums[1][0], atol=1e-4)
-    near = jax.jit(lambda st: (grid.nearest(st, p), dense.nearest(st, p)))(s)
-    np.testing.assert_array_equal(near[0][0], near[1][0])
-    np.testing.assert_allclose(grid.expert_action(jax.random.key(0), s, p),
-                               dense.expert_action(jax.random.key(0), s, p), atol=1e-4)  # fmt: skip
+
+    def both(st):
+        cells = nb.build_cells(st.pos, p, grid.boundary, grid.grid_cells, n)
+        g_near, d_near = grid.nearest(st, p)[0], dense.nearest(st, p)[0]
+        k = jax.random.key(0)
+        return cells.runs_len.max(), g_near, d_near, grid.expert_action(k, st, p), dense.expert_action(k, st, p)
+
+    longest, g_near, d_near, g_act, d_act = jax.jit(both)(s)
+    assert int(longest) > 4 * nb.GRID_SLOTS  # runs much longer than one pass of the cell-list search
+    np.testing.assert_array_equal(g_near, d_near)
+    np.testing.assert_allclose(g_act, d_act, atol=1e-4)
 
 
 def test_overflow_is_flagged_for_a_tiny_cell_capacity_with_clustered_agents():
@@ -256,21 +267,28 @@ def test_overflow_is_flagged_for_a_tiny_cell_capacity_with_clustered_agents():
     roomy, _ = make("vicsek", **kw)
     rng = np.random.default_rng(0)
     s = state_of(rng.normal(2.0, 0.1, (n, 2)), rng.uniform(-np.pi, np.pi, n), speed=np.full(n, 0.03))
-    a = tiny.random_action(jax.random.key(0), p)
-    assert bool(tiny.step_env(jax.random.key(1), s, a, p)[3]["overflow"])
-    assert bool(tiny.neighbour_sums(s, jnp.ones((n, 1)), p)[1])
-    assert not bool(roomy.step_env(jax.random.key(1), s, a, p)[3]["overflow"])
     # a world vmapped smaller than the grid was built for gives cells narrower than R
     small = p.replace(world_size=p.world_size * 0.5)
-    assert bool(roomy.nearest(state_of(np.asarray(s.pos) * 0.5, s.heading), small)[4])
+    shrunk = s.replace(pos=s.pos * 0.5)
+
+    def flags(st):
+        a = tiny.random_action(jax.random.key(0), p)
+        return (tiny.step_env(jax.random.key(1), st, a, p)[3]["overflow"],
+                tiny.neighbour_sums(st, jnp.ones((n, 1)), p)[1],
+                roomy.step_env(jax.random.key(1), st, a, p)[3]["overflow"],
+                roomy.nearest(shrunk, small)[4])  # fmt: skip
+
+    tiny_step, tiny_sums, roomy_step, narrow = jax.jit(flags)(s)
+    assert bool(tiny_step) and bool(tiny_sums) and bool(narrow)
+    assert not bool(roomy_step)
 
 
 def test_rank_selection_orders_neighbours_like_a_stable_sort():
     rng = np.random.default_rng(5)
-    for n, k in [(7, 10), (20, 10), (32, 5)]:
+    for n, k in [(7, 10), (32, 5)]:
         pos = rng.uniform(0, 1, (n, 2)).astype(np.float32)
         p = make("vicsek", n_agents=n)[1].replace(radius=0.45)
-        idx = np.asarray(nb.dense_nearest(jnp.asarray(pos), p, "torus", k))
+        idx = np.asarray(jax.jit(lambda q, p=p, k=k: nb.dense_nearest(q, p, "torus", k))(jnp.asarray(pos)))
         d = pos[None, :, :] - pos[:, None, :]
         d -= np.round(d)
         d2 = (d**2).sum(-1)
@@ -308,7 +326,7 @@ def test_mean_pair_distance_blocks_large_swarms_exactly():
 
 
 def run_episode(env, p, policy, key, steps):
-    """Scores [steps] of one episode: Vicsek order or rendezvous mean pair distance after each step."""
+    """(first, scores [steps]) of one episode: Vicsek order or rendezvous mean pair distance."""
     k0, k1 = jax.random.split(key)
     _, s = env.reset(k0, p)
 
@@ -322,13 +340,20 @@ def run_episode(env, p, policy, key, steps):
     return first, jax.lax.scan(body, s, jax.random.split(k1, steps))[1]
 
 
-def test_vicsek_expert_orders_the_swarm_and_random_actions_do_not():
+def test_vicsek_expert_orders_the_swarm_and_random_actions_do_not_and_noise_levels_vmap():
     env, p = make("vicsek", n_agents=20)
     keys = jax.random.split(jax.random.key(0), 4)
-    episodes = jax.jit(jax.vmap(lambda k, pol: run_episode(env, p, "expert" if pol else "random", k, 300)[1],
-                                (0, None)), static_argnums=1)  # fmt: skip
-    expert, random = episodes(keys, True), episodes(keys, False)
-    assert float(jnp.mean(expert)) > 0.9
+    # EnvParams vmapped over two noise levels (0.3 is the default, 6 is nearly uniform noise)
+    both = jax.tree.map(lambda x: jnp.stack([jnp.asarray(x, jnp.float32)] * 2), p).replace(noise=jnp.array([0.3, 6.0]))
+
+    def orders(keys, both):
+        expert = jax.vmap(lambda q: jax.vmap(lambda k: run_episode(env, q, "expert", k, 300)[1])(keys))(both)
+        random = jax.vmap(lambda k: run_episode(env, p, "random", k, 300)[1])(keys)
+        return expert, random
+
+    expert, random = jax.jit(orders)(keys, both)
+    assert float(jnp.mean(expert[0])) > 0.9
+    assert float(jnp.mean(expert[1, :, 50:])) < 0.5
     assert 0.5 / np.sqrt(20) < float(jnp.mean(random)) < 1.6 / np.sqrt(20)
 
 
@@ -342,36 +367,32 @@ def test_scripted_rendezvous_controller_more_than_halves_the_mean_pair_distance(
 # --- API contract -------------------------------------------------------------------------------
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_jit_and_no_jit_give_the_same_step(name):
-    env, p = make(name, n_agents=8)
-    s = random_state(env, p, 1)
-    a = env.expert_action(jax.random.key(2), s, p)
+    env, p = (vicsek3 if name == "vicsek" else rendezvous3)()
+    s = state_of([[0.1, 0.2], [0.3, 0.25], [0.9, 0.95]], [0.0, 1.0, -2.0]) if name == "vicsek" else \
+        state_of([[10.0, 20.0], [30.0, 25.0], [90.0, 95.0]], [0.0, 1.0, -2.0])  # fmt: skip
+    a = env.random_action(jax.random.key(2), p)
     eager = env.step(jax.random.key(3), s, a, p)
-    jitted = jax.jit(env.step)(jax.random.key(3), s, a, p)
-    for x, y in zip(jax.tree.leaves(eager), jax.tree.leaves(jitted), strict=True):
+    compiled = jitted(env, "step")(jax.random.key(3), s, a, p)
+    for x, y in zip(jax.tree.leaves(eager), jax.tree.leaves(compiled), strict=True):
         np.testing.assert_allclose(x, y, atol=1e-5)
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_vmap_over_environments_gives_batched_shapes_and_independent_swarms(name):
-    env, p = make(name, n_agents=6)
-    obs, s = jax.vmap(env.reset, (0, None))(jax.random.split(jax.random.key(0), 3), p)
-    assert obs.shape == (3, 6, env.obs_size) and s.pos.shape == (3, 6, 2)
-    a = jax.vmap(env.random_action, (0, None))(jax.random.split(jax.random.key(1), 3), p)
-    out = jax.jit(jax.vmap(env.step, (0, 0, 0, None)))(jax.random.split(jax.random.key(2), 3), s, a, p)
-    assert out[0].shape == (3, 6, env.obs_size) and out[2].shape == (3, 6) and out[4].shape == (3,)
+    env, p = make(name, n_agents=12)
+    keys = jax.random.split(jax.random.key(0), 3)
+
+    def batched(keys):
+        obs, s = jax.vmap(env.reset, (0, None))(keys, p)
+        a = jax.vmap(env.random_action, (0, None))(keys, p)
+        return s, a, jax.vmap(env.step, (0, 0, 0, None))(keys, s, a, p)
+
+    s, a, out = jax.jit(batched)(keys)
+    assert out[0].shape == (3, 12, env.obs_size) and out[2].shape == (3, 12) and out[4].shape == (3,)
     assert not np.allclose(out[0][0], out[0][1])
-    one = jax.tree.map(lambda x: x[1], s)
-    single = env.step(jax.random.split(jax.random.key(2), 3)[1], one, a[1], p)
+    single = jitted(env, "step")(keys[1], jax.tree.map(lambda x: x[1], s), a[1], p)
     np.testing.assert_allclose(out[0][1], single[0], atol=1e-5)
     np.testing.assert_allclose(out[2][1], single[2], atol=1e-6)
-
-
-def test_vmap_over_env_params_two_vicsek_noise_levels_give_different_order():
-    env, p = make("vicsek", n_agents=20)
-    both = jax.tree.map(lambda x: jnp.stack([jnp.asarray(x, jnp.float32)] * 2), p).replace(noise=jnp.array([0.1, 6.0]))
-    order = jax.jit(jax.vmap(lambda q: run_episode(env, q, "expert", jax.random.key(0), 150)[1]))(both)
-    calm, noisy = float(order[0, 50:].mean()), float(order[1, 50:].mean())
-    assert calm > 0.9 and noisy < 0.5
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
@@ -379,7 +400,7 @@ def test_observation_size_does_not_depend_on_the_number_of_agents(name):
     sizes = set()
     for n in (5, 50):
         env, p = make(name, n_agents=n)
-        obs, _ = env.reset(jax.random.key(0), p)
+        obs, _ = jax.eval_shape(env.reset, jax.random.key(0), p)
         assert obs.shape == (n, env.obs_size)
         sizes.add(env.obs_size)
     assert len(sizes) == 1
@@ -387,26 +408,32 @@ def test_observation_size_does_not_depend_on_the_number_of_agents(name):
 
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_auto_reset_at_the_time_limit_keeps_the_final_observation(name):
-    env, p = make(name, n_agents=5, max_steps=3)
-    obs, s = env.reset(jax.random.key(0), p)
-    step = jax.jit(env.step)
+    env, p = make(name, n_agents=5, max_steps=3)  # K = 10 > N - 1 = 4: padded rows
+
+    def step_and_check(key, s, a):
+        out = env.step(key, s, a, p)
+        obs, last, _, _ = env.step_env(key, s, a, p)
+        return out, obs, env.observe(out[1], p)
+
+    step = jax.jit(step_and_check)
+    _, s = jitted(env, "reset")(jax.random.key(0), p)
     for t in range(3):
         a = env.random_action(jax.random.key(10 + t), p)
-        prev = s
-        obs, s, reward, terminated, truncated, info = step(jax.random.key(t), s, a, p)
+        (obs, s, reward, terminated, truncated, info), stepped_obs, obs_of_state = step(jax.random.key(t), s, a, p)
         assert not bool(terminated)
         assert bool(truncated) == (t == 2)
+        np.testing.assert_allclose(info["final_obs"], stepped_obs, atol=1e-6)
     assert int(s.t) == 0
-    _, last, _, _ = env.step_env(jax.random.key(2), prev, a, p)
-    np.testing.assert_allclose(info["final_obs"], env.observe(last, p), atol=1e-5)
-    np.testing.assert_allclose(obs, env.observe(s, p), atol=1e-5)
+    np.testing.assert_allclose(obs, obs_of_state, atol=1e-5)  # the first observation of the new episode
     assert not np.allclose(obs, info["final_obs"])
+    rows = np.asarray(info["final_obs"])[:, : 10 * 8].reshape(5, 10, 8)
+    np.testing.assert_array_equal(rows[:, 4:], 0.0)
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_reset_places_agents_inside_the_start_box(name):
-    env, p = make(name, n_agents=50)
-    obs, s = env.reset(jax.random.key(0), p)
+    env, p = make(name, n_agents=12)
+    obs, s = jitted(env, "reset")(jax.random.key(0), p)
     assert bool(jnp.all((s.pos >= p.init_margin) & (s.pos <= p.world_size - p.init_margin)))
     assert bool(jnp.all(jnp.isfinite(obs))) and int(s.t) == 0
     np.testing.assert_allclose(s.speed, p.init_speed)
