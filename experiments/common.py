@@ -399,6 +399,24 @@ def airl_config(scenario: str, n: int, budget: int | None = None, profile: str =
     return dataclasses.replace(cfg, n_iterations=iters)
 
 
+def _load_any(cache: str, cfg, n: int, m: int, seeds: int, trainer):
+    """Cached models of seeds 0..seeds-1: from a file of exactly that many seeds or of more (sliced)."""
+    import glob
+
+    exact = model_path(cache, cfg.scenario, n, m, cfg, seeds)
+    got = load_models(exact, trainer, seeds)
+    if got is not None:
+        return got
+    head, tail = exact.split(f"_seeds{seeds}_")
+    for path in sorted(glob.glob(f"{head}_seeds*_{tail}")):
+        more = int(path[len(head) + len("_seeds"):].split("_")[0])
+        if more > seeds:
+            got = load_models(path, trainer, more)
+            if got is not None:
+                return jax.tree.map(lambda x: x[:seeds], got)
+    return None
+
+
 def train_key(seed: int):
     return jax.random.fold_in(jax.random.key(seed), 1)
 
@@ -413,7 +431,7 @@ def airl_models(trainer: PrefixTrainer, demos, ms: list[int], seeds: int, cache:
     cfg, n = trainer.config, trainer.config.n_agents
     out, todo = {}, []
     for m in ms:
-        got = load_models(model_path(cache, cfg.scenario, n, m, cfg, seeds), trainer, seeds) if cache else None
+        got = _load_any(cache, cfg, n, m, seeds, trainer) if cache else None
         if got is not None:
             out[m] = got
         else:

@@ -1,15 +1,17 @@
 """PS-AIRL on Vicsek demonstrations of a large swarm (default N = 1,000), end to end on CPU.
 
     python experiments/large_swarm.py --out DIR [--quick] [--agents 1000] [--demos 2]
-        [--n-steps 32] [--budget STEPS] [--eval-episodes 2]
+        [--n-steps 16] [--budget 3200000] [--disc-batch 512] [--eval-episodes 2]
 
 The world keeps the default density of 10 agents per unit area: world_size = sqrt(N / 10)
 (1.0 at N = 10, 10.0 at N = 1,000; radius 0.3, speed 0.03, noise 0.3 unchanged). Above 256
 agents the environment picks the cell-list neighbour search by itself. One env (n_envs = 1)
-of N agents gives n_steps x N transitions per iteration; everything else is the pipeline's
-PS-AIRL default for Vicsek (MLP g, 4 PPO epochs x 4 minibatches, 16 discriminator steps of
-2048 + 2048 samples). Stages are timed apart (expert demonstrations, compile, training,
-evaluation) and written with the scores to DIR/large_swarm.json and DIR/large_swarm.md.
+of N agents gives n_steps x N transitions per iteration (16,000 at the defaults, 200 iterations
+for the default 3.2M agent-steps); the discriminator takes 16 steps of 512 + 512 samples per
+iteration (as in the experiments' grid profile, common.airl_config); everything else is the
+pipeline's PS-AIRL default for Vicsek (MLP g, 4 PPO epochs x 4 minibatches). Stages are
+timed apart (expert demonstrations, compile, training, evaluation) and written with the scores
+to DIR/large_swarm.json and DIR/large_swarm.md.
 """
 
 from __future__ import annotations
@@ -30,8 +32,8 @@ from psairl_jax.loop import fit  # noqa: E402
 from psairl_jax.pipeline import collect_demos, default_airl_config  # noqa: E402
 from psairl_jax.train import Trainer, expert_from_demos  # noqa: E402
 
-DEFAULTS = {"agents": 1000, "demos": 2, "n_steps": 32, "budget": 3_200_000, "eval_episodes": 2}
-QUICK = {"agents": 300, "demos": 1, "n_steps": 4, "budget": 2_400, "eval_episodes": 1}
+DEFAULTS = {"agents": 1000, "demos": 2, "n_steps": 16, "budget": 3_200_000, "eval_episodes": 2, "disc_batch": 512}
+QUICK = {"agents": 300, "demos": 1, "n_steps": 4, "budget": 2_400, "eval_episodes": 1, "disc_batch": 512}
 
 
 class UsageError(ValueError):
@@ -47,7 +49,7 @@ def build_parser():
     p = _Parser(prog="python experiments/large_swarm.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", required=True)
     p.add_argument("--quick", action="store_true", help="N = 300 and a few iterations (for tests)")
-    for k in ("agents", "demos", "n-steps", "budget", "eval-episodes"):
+    for k in ("agents", "demos", "n-steps", "budget", "eval-episodes", "disc-batch"):
         p.add_argument(f"--{k}", type=int, default=None)
     return p
 
@@ -70,7 +72,8 @@ def run(st: dict, log) -> dict:
     n = st["agents"]
     world = math.sqrt(n / 10.0)
     cfg = default_airl_config("vicsek", n)
-    cfg = dataclasses.replace(cfg, n_envs=1, n_steps=st["n_steps"], env_overrides=(("world_size", world),))
+    cfg = dataclasses.replace(cfg, n_envs=1, n_steps=st["n_steps"], disc_batch=st["disc_batch"],
+                              env_overrides=(("world_size", world),))  # fmt: skip
     iters = max(1, math.ceil(st["budget"] / cfg.agent_steps_per_iteration))
     cfg = dataclasses.replace(cfg, n_iterations=iters)
     trainer = Trainer(cfg)
@@ -97,7 +100,7 @@ def run(st: dict, log) -> dict:
     norm = common.normalised(scores["ps_airl"]["mean"], scores["random"]["mean"], scores["expert"]["mean"])
     curve = [(h["agent_steps"], h["mean_return"]) for h in history]
     return {"agents": n, "world_size": world, "neighbour_method": env.neighbour_method, "demos": st["demos"],
-            "n_envs": 1, "n_steps": st["n_steps"], "iterations": iters,
+            "n_envs": 1, "n_steps": st["n_steps"], "disc_batch": st["disc_batch"], "iterations": iters,
             "budget": iters * cfg.agent_steps_per_iteration, "scores": scores, "normalised": norm,
             "agent_steps_per_s": tm["agent_steps_per_s"], "timings": times, "total": clock.as_dict(),
             "training_curve": curve[:: max(1, len(curve) // 20)]}  # fmt: skip
@@ -110,6 +113,7 @@ def markdown(r: dict) -> str:
         f"# Large swarm: PS-AIRL on Vicsek demonstrations, N = {r['agents']:,}", "",
         f"World {r['world_size']:.2f} x {r['world_size']:.2f} (10 agents per unit area), {r['neighbour_method']} "
         f"neighbour search, {r['demos']} demonstration episodes, n_envs = 1, n_steps = {r['n_steps']}, "
+        f"discriminator batches of {r['disc_batch']}, "
         f"{r['iterations']} iterations = {r['budget']:,} agent-steps.", "",
         "| policy | episode order parameter (300 steps) | normalised |", "|---|---|---|",
         f"| expert (rule) | {pm(s['expert']['mean'], s['expert']['std'])} | 1 |",

@@ -219,10 +219,12 @@ def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: di
         models, tm = common.airl_models(trainer, demos, airl_ms, st.seeds, st.cache, log=log,
                                         desc=f"{scenario} N={n} ps-airl")  # fmt: skip
         t["ps_airl_train"] = dict(clock.as_dict(), **{k: v for k, v in tm.items() if k.endswith("_s")})
+        every = jax.tree.map(lambda *x: jax.numpy.concatenate(x), *[models[m] for m in airl_ms])
+        scores = common.score_runners(trainer, every, jax.numpy.concatenate([k_eval] * len(airl_ms)), st.eval_episodes)
         recs = []
-        for m in airl_ms:
-            scores = common.score_runners(trainer, models[m], k_eval, st.eval_episodes)
-            recs.append(record(scenario, n, m, "ps-airl", scores, settings, metric, refs))
+        for i, m in enumerate(airl_ms):
+            sl = slice(i * st.seeds, (i + 1) * st.seeds)
+            recs.append(record(scenario, n, m, "ps-airl", scores[sl], settings, metric, refs))
             log(f"[{scenario} N={n}] ps-airl M={m}: {recs[-1]['mean']:.2f} (normalised {recs[-1]['normalised']:.2f})")
         store.put(recs)
         t["ps_airl_eval"] = clock.as_dict()

@@ -13,6 +13,7 @@ without recompiling lives in the `HParams` pytree.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, NamedTuple
 
 import jax
@@ -196,6 +197,30 @@ def _all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
 
 
+def _permutation(key, n: int) -> jax.Array:
+    """A uniformly random permutation of range(n), int32 [n], built from single-operand sorts.
+
+    XLA:CPU sorts a plain uint32 array several times faster than the (key, index) pair that
+    `jax.random.permutation` sorts, so each round sorts packed words (random high bits | position)
+    and reads the position back from the low bits. Round r sorts by its random bits with ties kept
+    in the order of round r - 1, so the result is ordered by all rounds' random bits
+    lexicographically; rounds are added until they hold 3 log2(n) random bits, the criterion
+    `jax.random.permutation` uses (an unresolved tie then has probability below 1/n).
+    Falls back to `jax.random.permutation` when n needs more than 24 index bits.
+    """
+    idx_bits = max(1, (n - 1).bit_length())
+    if idx_bits > 24:
+        return jax.random.permutation(key, n).astype(jnp.int32)
+    rounds = max(1, math.ceil(3 * math.log2(max(n, 2)) / (32 - idx_bits)))
+    mask = jnp.uint32((1 << idx_bits) - 1)
+    pos = jnp.arange(n, dtype=jnp.uint32)
+    perm = None
+    for k in jax.random.split(key, rounds):
+        order = jnp.sort((jax.random.bits(k, (n,), jnp.uint32) & ~mask) | pos) & mask
+        perm = order if perm is None else perm[order]
+    return perm.astype(jnp.int32)
+
+
 class Trainer:
     """Builds the pure functions of one training configuration.
 
@@ -262,10 +287,45 @@ class Trainer:
     def normalize(self, norm, obs):
         return normalizer.normalize(norm, obs, self.config.normalize_obs)
 
+    def _step_envs(self, keys, env_state, action):
+        """`jax.vmap(env.step)` over the E envs, but the reset is only computed when it is used.
+
+        `env.step` observes a fresh reset state on every step and then selects it per env; here the
+        reset (state and observation) runs under `lax.cond` only on steps where some env reached its
+        time limit, which removes about half of a rollout's observation work. The key split and the
+        per-env selection are those of `env.step`, so the results are identical (tested).
+        keys [E], env_state leaves [E, ...], action [E, N, 2] ->
+        (obs [E, N, D], env_state, reward [E, N], truncated [E], final_obs [E, N, D]).
+        """
+        env, ep = self.env, self.env_params
+        k_step, k_reset = jnp.moveaxis(jax.vmap(jax.random.split)(keys), 1, 0)
+        obs, new, reward, _ = jax.vmap(env.step_env, (0, 0, 0, None))(k_step, env_state, action, ep)
+        trunc = new.t >= env.max_steps
+
+        def with_reset():
+            reset_obs, reset_state = jax.vmap(env.reset, (0, None))(k_reset, ep)
+            pick = lambda a, b: jnp.where(trunc.reshape(trunc.shape + (1,) * (a.ndim - 1)), a, b)
+            return pick(reset_obs, obs), jax.tree.map(pick, reset_state, new)
+
+        out_obs, out_state = jax.lax.cond(jnp.any(trunc), with_reset, lambda: (obs, new))
+        return out_obs, out_state, reward, trunc, obs
+
     def _rollout(self, r: RunnerState, key):
+        """T steps of the E envs under the current policy: (runner, Transition [T, E, N, ...])."""
+        r, traj, _ = self._collect(r, key)
+        return r, traj
+
+    def _collect(self, r: RunnerState, key):
+        """The rollout, plus V(final obs) [T, E, N] at truncated steps (0 elsewhere).
+
+        Everywhere else V(o_{t+1}) is the next step's value (or, after the last step, the value of
+        the runner's observation), so the caller needs no second pass of the value network.
+        """
         cfg, env, ep = self.config, self.env, self.env_params
         e, n, d = cfg.n_envs, cfg.n_agents, env.obs_size
-        step_envs = jax.vmap(env.step, (0, 0, 0, None))
+
+        def values_of(obs):  # obs [E, N, D] -> [E, N]
+            return self.value_apply(r.params["value"], self.normalize(r.norm, obs).reshape(e * n, d)).reshape(e, n)
 
         def body(carry, k):
             env_state, obs, ep_ret, last_ret, episodes = carry
@@ -276,9 +336,9 @@ class Trainer:
             u = mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape)
             logp = networks.log_prob(mean, log_std, u)
             action = to_env_action(u.reshape(e, n, 2), ep)
-            next_obs, env_state, reward, _, trunc, info = step_envs(
-                jax.random.split(k_env, e), env_state, action, ep
-            )
+            keys = jax.random.split(k_env, e)
+            next_obs, env_state, reward, trunc, final_obs = self._step_envs(keys, env_state, action)
+            final_value = jax.lax.cond(jnp.any(trunc), lambda: values_of(final_obs), lambda: jnp.zeros((e, n)))
             ep_ret = ep_ret + jnp.mean(reward, axis=-1)
             last_ret = jnp.where(trunc, ep_ret, last_ret)
             ep_ret = jnp.where(trunc, 0.0, ep_ret)
@@ -291,18 +351,32 @@ class Trainer:
                 value.reshape(e, n),
                 reward,
                 trunc,
-                info["final_obs"],
+                final_obs,
             )
-            return (env_state, next_obs, ep_ret, last_ret, episodes), tr
+            return (env_state, next_obs, ep_ret, last_ret, episodes), (tr, final_value)
 
         carry = (r.env_state, r.obs, r.ep_return, r.last_return, r.episodes)
-        carry, traj = jax.lax.scan(body, carry, jax.random.split(key, cfg.n_steps))
+        carry, (traj, final_values) = jax.lax.scan(body, carry, jax.random.split(key, cfg.n_steps))
         env_state, obs, ep_ret, last_ret, episodes = carry
         r = r.replace(env_state=env_state, obs=obs, ep_return=ep_ret, last_return=last_ret, episodes=episodes)
-        return r, traj
+        return r, traj, final_values
+
+    def _next_values(self, r: RunnerState, traj: Transition, final_values) -> jax.Array:
+        """V(o_{t+1}) [T, E, N] for GAE: the next step's value, V(final obs) at a truncation.
+
+        `r` is the runner after the rollout (same parameters and statistics as during it).
+        """
+        cfg, d = self.config, self.env.obs_size
+        last = self.value_apply(r.params["value"], self.normalize(r.norm, r.obs).reshape(-1, d))
+        shifted = jnp.concatenate([traj.value[1:], last.reshape(1, cfg.n_envs, cfg.n_agents)], axis=0)
+        return jnp.where(traj.truncated[:, :, None], final_values, shifted)
 
     def _disc_update(self, r: RunnerState, hp: HParams, expert: Expert, policy_flat, key):
-        """`disc_steps` Adam steps of balanced logistic regression, expert vs policy samples."""
+        """`disc_steps` Adam steps of balanced logistic regression, expert vs policy samples.
+
+        policy_flat: (obs [B, D], clipped u [B, 2], next_obs [B, D]) and optionally log pi(u|obs)
+        [B] under the current policy (then the policy network is not run again on policy samples).
+        """
         cfg = self.config
         opt = optax.adam(hp.disc_lr)
         n_policy = policy_flat[0].shape[0]
@@ -317,9 +391,10 @@ class Trainer:
             k_p, k_e = jax.random.split(k)
             ip = jax.random.randint(k_p, (cfg.disc_batch,), 0, n_policy)
             ie = jax.random.randint(k_e, (cfg.disc_batch,), 0, n_expert)
-            po, pu, pno = (x[ip] for x in policy_flat)
+            po, pu, pno = (x[ip] for x in policy_flat[:3])
+            plp = policy_flat[3][ip] if len(policy_flat) > 3 else log_pi(po, pu)
             eo, eu, eno = expert.obs[ie], expert.actions[ie], expert.next_obs[ie]
-            pb = airl.DiscBatch(po, pu, pno, log_pi(po, pu))
+            pb = airl.DiscBatch(po, pu, pno, plp)
             eb = airl.DiscBatch(eo, eu, eno, log_pi(eo, eu))
             (_, m), g = jax.value_and_grad(airl.disc_loss, has_aux=True)(
                 dp, self.disc_apply, eb, pb, hp.gamma, hp.grad_penalty
@@ -333,13 +408,18 @@ class Trainer:
         return dp, ds, jax.tree.map(lambda x: x[-1], metrics)
 
     def _ppo_update(self, r: RunnerState, hp: HParams, batch: ppo.PPOBatch, key):
+        """`n_epochs` passes over the batch [B, ...] in `n_minibatches` shuffled minibatches.
+
+        Each epoch draws one permutation (`_permutation`) and each minibatch gathers its rows.
+        """
         cfg = self.config
         opt = _optimizer(hp.lr, hp.max_grad_norm)
         b = cfg.batch_size
         mb = b // cfg.n_minibatches
 
-        def minibatch(carry, data):
+        def minibatch(carry, idx):
             params, opt_state = carry
+            data = jax.tree.map(lambda x: x[idx], batch)
             (_, m), g = jax.value_and_grad(ppo.ppo_loss, has_aux=True)(
                 params, self.policy_apply, self.value_apply, data,
                 hp.clip_eps, hp.vf_coef, hp.ent_coef, hp.vf_clip,
@@ -348,9 +428,7 @@ class Trainer:
             return (optax.apply_updates(params, upd), opt_state), m
 
         def epoch(carry, k):
-            perm = jax.random.permutation(k, b)
-            shuffled = jax.tree.map(lambda x: x[perm].reshape(cfg.n_minibatches, mb, *x.shape[1:]), batch)
-            return jax.lax.scan(minibatch, carry, shuffled)
+            return jax.lax.scan(minibatch, carry, _permutation(k, b).reshape(cfg.n_minibatches, mb))
 
         (params, opt_state), metrics = jax.lax.scan(
             epoch, (r.params, r.opt_state), jax.random.split(key, cfg.n_epochs)
@@ -362,20 +440,21 @@ class Trainer:
         cfg, env = self.config, self.env
         t, e, n, d = cfg.n_steps, cfg.n_envs, cfg.n_agents, env.obs_size
         key, k_roll, k_disc, k_ppo = jax.random.split(r.key, 4)
-        r, traj = self._rollout(r, k_roll)
+        r, traj, final_values = self._collect(r, k_roll)
 
         obs_n = self.normalize(r.norm, traj.obs).reshape(-1, d)
-        next_values = self.value_apply(r.params["value"], self.normalize(r.norm, traj.next_obs).reshape(-1, d))
+        next_values = self._next_values(r, traj, final_values)
         metrics = {}
         if self.airl:
             if expert is None:
                 raise ValueError("PS-AIRL needs expert transitions")
             u_c = jnp.clip(traj.u, -1.0, 1.0).reshape(-1, 2)
             raw_obs, raw_next = traj.obs.reshape(-1, d), traj.next_obs.reshape(-1, d)
-            dp, ds, dm = self._disc_update(r, hp, expert, (raw_obs, u_c, raw_next), k_disc)
-            r = r.replace(disc_params=dp, disc_opt_state=ds)
+            # log pi of the clipped actions from the rollout's means: no second policy pass
             log_std = self.policy_apply(r.params["policy"], obs_n[:1])[1]
             logp_c = networks.log_prob(traj.mean.reshape(-1, 2), jnp.broadcast_to(log_std, (t * e * n, 2)), u_c)
+            dp, ds, dm = self._disc_update(r, hp, expert, (raw_obs, u_c, raw_next, logp_c), k_disc)
+            r = r.replace(disc_params=dp, disc_opt_state=ds)
             f = self.disc_apply(dp, raw_obs, u_c, raw_next, hp.gamma)
             reward = airl.airl_reward(f, logp_c)
             metrics.update({f"disc_{k}": v for k, v in dm.items()})

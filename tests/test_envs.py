@@ -17,7 +17,7 @@ from psairl_jax.envs.swarm import confine, materialise, wrap_angle
 SCENARIOS = ("vicsek", "rendezvous")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def jitted(env, method: str):
     """jax.jit of an env method, shared by every test that uses an equal (static) env."""
     return jax.jit(getattr(env, method))
@@ -412,14 +412,14 @@ def test_auto_reset_at_the_time_limit_keeps_the_final_observation(name):
 
     def step_and_check(key, s, a):
         out = env.step(key, s, a, p)
-        obs, last, _, _ = env.step_env(key, s, a, p)
+        obs = env.step_env(key, s, a, p)[0]
         return out, obs, env.observe(out[1], p)
 
     step = jax.jit(step_and_check)
     _, s = jitted(env, "reset")(jax.random.key(0), p)
     for t in range(3):
         a = env.random_action(jax.random.key(10 + t), p)
-        (obs, s, reward, terminated, truncated, info), stepped_obs, obs_of_state = step(jax.random.key(t), s, a, p)
+        (obs, s, _, terminated, truncated, info), stepped_obs, obs_of_state = step(jax.random.key(t), s, a)
         assert not bool(terminated)
         assert bool(truncated) == (t == 2)
         np.testing.assert_allclose(info["final_obs"], stepped_obs, atol=1e-6)

@@ -54,17 +54,19 @@ class EnvParams:
     init_speed: jax.Array | float = 0.0
 
 
-def materialise(x: jax.Array) -> jax.Array:
+def materialise(x: jax.Array, anchor=None) -> jax.Array:
     """x itself, computed once into memory before the gathers and broadcasts that read it.
 
     XLA on CPU fuses cheap elementwise producers (sin, cos, the kinematics, distance keys) into
     every gather or broadcast that reads them, so each gathered element or agent pair would
     recompute them (optimization_barrier is dropped before fusion on CPU). A dynamic slice at a
-    run-time offset that is always 0 (max(min(0, anything), 0), which XLA does not fold) out of
-    a concatenation makes XLA store x once. x [N, ...] with N >= 1.
+    run-time offset that is always 0 (max(min(0, v), 0) of a run-time value v, which XLA does not
+    fold) out of a concatenation makes XLA store x once. `anchor` (a scalar, e.g. a parameter) is
+    that value; pass one that is not batched under vmap so the slice stays a slice (a batched
+    offset becomes a gather); by default x's first element. x [N, ...] with N >= 1.
     """
-    first = jax.lax.convert_element_type(x.reshape(-1)[0], jnp.int32)
-    zero = jnp.maximum(jnp.minimum(jnp.int32(0), first), 0)
+    v = x.reshape(-1)[0] if anchor is None else jnp.asarray(anchor).reshape(-1)[0]
+    zero = jnp.maximum(jnp.minimum(jnp.int32(0), jax.lax.convert_element_type(v, jnp.int32)), 0)
     return jax.lax.dynamic_slice_in_dim(jnp.concatenate([x, x[:1]], axis=0), zero, x.shape[0], axis=0)
 
 

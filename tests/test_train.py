@@ -1,0 +1,285 @@
+"""The training program (train.py): a PPO probe with a known answer, the rollout's shortcuts
+against the plain formulas, jit / no-jit and vmap agreement, and two small learning tests with a
+margin over the random policy (PS-PPO on rendezvous, PS-AIRL on Vicsek)."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from psairl_jax import networks, ppo
+from psairl_jax.evaluate import evaluate, expert_act, random_act
+from psairl_jax.pipeline import collect_demos
+from psairl_jax.train import (
+    HParams,
+    TrainConfig,
+    Trainer,
+    _permutation,
+    check_hparams,
+    expert_from_demos,
+    make_train,
+)
+
+# A tiny configuration whose episodes (12 steps) end inside the second rollout of 8 steps, so
+# every shortcut around truncation is exercised.
+TINY = TrainConfig(
+    scenario="rendezvous", n_agents=3, n_neighbours=2, env_overrides=(("max_steps", 12),),
+    n_envs=2, n_steps=8, n_iterations=3, n_epochs=2, n_minibatches=2,
+)  # fmt: skip
+TINY_AIRL = dataclasses.replace(TINY, scenario="vicsek", algo="airl", disc_steps=2, disc_batch=16, g_hidden=(8,))
+
+
+def leaves_close(a, b, rtol=1e-5, atol=1e-6):
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        if jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
+            x, y = jax.random.key_data(x), jax.random.key_data(y)
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=atol)
+
+
+def tiny_expert(trainer: Trainer, episodes: int = 2):
+    env, params = trainer.env, trainer.env_params
+    demos = collect_demos(env, params, expert_act(env, params), jax.random.key(5), episodes, seed=0, score=None,
+                          source="rule")  # fmt: skip
+    return expert_from_demos(demos, params)
+
+
+# --------------------------------------------------------------------------- probe problem
+
+
+def test_ppo_solves_a_one_step_bandit_and_its_value_matches_the_expected_reward():
+    """Constant observation, reward -||a - a*||^2: the optimum is mean = a*, and the value of the
+    final policy N(mean, sigma^2) is E[r] = -||mean - a*||^2 - sum(sigma^2)."""
+    a_star = jnp.array([0.5, -0.3])
+    b = 256
+    policy, value = networks.PolicyNet((32,), 2, -0.5), networks.ValueNet((32,))
+    obs = jnp.ones((b, 3))
+    k_pol, k_val, k_run = jax.random.split(jax.random.key(0), 3)
+    params = {"policy": policy.init(k_pol, obs[:1]), "value": value.init(k_val, obs[:1])}
+    opt = optax.adam(3e-3)
+
+    def iteration(carry, key):
+        params, opt_state = carry
+        mean, log_std = policy.apply(params["policy"], obs)
+        u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+        v = value.apply(params["value"], obs)
+        r = -jnp.sum(jnp.square(u - a_star), axis=-1)
+        done = jnp.ones((b, 1), bool)  # every episode terminates after its one step
+        adv, ret = jax.vmap(ppo.gae, in_axes=(0, 0, 0, 0, 0, None, None))(
+            r[:, None], v[:, None], jnp.zeros((b, 1)), done, ~done, 0.99, 0.95
+        )
+        batch = ppo.PPOBatch(obs, u, networks.log_prob(mean, log_std, u), adv[:, 0], ret[:, 0], v)
+
+        def epoch(c, _):
+            p, s = c
+            g = jax.grad(lambda p: ppo.ppo_loss(p, policy.apply, value.apply, batch, 0.2, 0.5, 0.0, 0.0)[0])(p)
+            upd, s = opt.update(g, s, p)
+            return (optax.apply_updates(p, upd), s), None
+
+        return jax.lax.scan(epoch, (params, opt_state), None, length=4)[0], jnp.mean(r)
+
+    train = jax.jit(lambda p, k: jax.lax.scan(iteration, (p, opt.init(p)), jax.random.split(k, 200)))
+    (params, _), mean_rewards = train(params, k_run)
+    mean, log_std = policy.apply(params["policy"], obs[:1])
+    np.testing.assert_allclose(mean[0], a_star, atol=0.05)
+    expected = -jnp.sum(jnp.square(mean[0] - a_star)) - jnp.sum(jnp.exp(2.0 * log_std[0]))
+    np.testing.assert_allclose(value.apply(params["value"], obs[:1])[0], expected, atol=0.05)
+    assert mean_rewards[-1] > 0.2 * mean_rewards[0]  # the mean reward improved at least five-fold
+
+
+# --------------------------------------------------------------------------- rollout shortcuts
+
+
+@pytest.mark.parametrize("scenario", ["rendezvous", "vicsek"])
+def test_stepping_all_envs_matches_the_environments_own_auto_reset_step(scenario):
+    """`_step_envs` resets only on steps where an env truncates; its results must be those of
+    `vmap(env.step)` over a whole episode boundary (up to float rounding: XLA fuses the two
+    programs differently)."""
+    trainer = Trainer(dataclasses.replace(TINY, scenario=scenario))
+    env, ep = trainer.env, trainer.env_params
+    r = trainer.init(jax.random.key(1))
+    step_ref = jax.jit(jax.vmap(env.step, (0, 0, 0, None)))
+    step_new = jax.jit(trainer._step_envs)
+    state_ref = state_new = r.env_state
+    key = jax.random.key(2)
+    for t in range(14):  # episodes of 12 steps: one truncation, then two steps into the next episode
+        key, k_act, k_env = jax.random.split(key, 3)
+        action = jax.vmap(env.random_action, (0, None))(jax.random.split(k_act, TINY.n_envs), ep)
+        keys = jax.random.split(k_env, TINY.n_envs)
+        obs_ref, state_ref, rew_ref, _, trunc_ref, info = step_ref(keys, state_ref, action, ep)
+        obs_new, state_new, rew_new, trunc_new, final_new = step_new(keys, state_new, action)
+        assert bool(jnp.all(trunc_new)) == (t == 11)
+        np.testing.assert_array_equal(trunc_ref, trunc_new)
+        np.testing.assert_array_equal(state_ref.t, state_new.t)
+        leaves_close((obs_ref, rew_ref, info["final_obs"], state_ref), (obs_new, rew_new, final_new, state_new))
+
+
+def test_bootstrap_values_are_the_values_of_the_true_next_observations():
+    """V(o_{t+1}) from the next step's value (V(final obs) at a truncation) equals the value
+    network applied to every recorded next observation."""
+    trainer = Trainer(TINY)
+    r = trainer.init(jax.random.key(3))
+    collect = jax.jit(trainer._collect)
+    r, _, _ = collect(r, jax.random.key(4))  # 8 steps: the next rollout crosses the truncation at 12
+    r, traj, final_values = collect(r, jax.random.key(5))
+    assert bool(jnp.any(traj.truncated)) and not bool(jnp.all(traj.truncated))
+    next_values = trainer._next_values(r, traj, final_values)
+    d = trainer.env.obs_size
+    direct = trainer.value_apply(r.params["value"], trainer.normalize(r.norm, traj.next_obs).reshape(-1, d))
+    np.testing.assert_allclose(next_values.reshape(-1), direct, rtol=1e-5, atol=1e-6)
+    # away from the truncation the next observation is the next step's observation
+    t = int(jnp.argmax(traj.truncated[:, 0]))
+    np.testing.assert_array_equal(traj.next_obs[t - 1], traj.obs[t])
+    assert not np.array_equal(traj.next_obs[t], traj.obs[t + 1])  # the reset observation differs
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 1000, 40960])
+def test_permutation_holds_every_index_exactly_once(n):
+    p = np.asarray(_permutation(jax.random.key(n), n))
+    assert p.dtype == np.int32
+    np.testing.assert_array_equal(np.sort(p), np.arange(n))
+    if n > 2:
+        assert not np.array_equal(p, np.arange(n))
+
+
+def test_permutation_sends_each_index_to_each_position_equally_often():
+    """20000 permutations of 5: every (index, position) count is 4000 within 5 standard deviations
+    (binomial std sqrt(20000 * 0.2 * 0.8) = 57)."""
+    perms = np.asarray(jax.jit(jax.vmap(lambda k: _permutation(k, 5)))(jax.random.split(jax.random.key(0), 20000)))
+    counts = np.stack([np.bincount(perms[:, pos], minlength=5) for pos in range(5)])
+    assert np.all(np.abs(counts - 4000) < 5 * 57)
+
+
+# --------------------------------------------------------------------------- program properties
+
+
+@pytest.mark.parametrize("config", [TINY, TINY_AIRL], ids=["ppo", "airl"])
+def test_one_iteration_gives_the_same_result_with_and_without_jit(config):
+    trainer = Trainer(config)
+    expert = tiny_expert(trainer) if trainer.airl else None
+    hp = config.hparams
+    r = trainer.init(jax.random.key(6), hp, expert)
+    r = jax.jit(trainer.iteration)(r, hp, expert)[0]  # start from a state after one update
+    jitted = jax.jit(trainer.iteration)(r, hp, expert)
+    with jax.disable_jit():
+        eager = trainer.iteration(r, hp, expert)
+    leaves_close(jitted, eager, rtol=2e-4, atol=2e-5)
+
+
+def test_the_training_program_is_traced_once_however_often_it_runs():
+    traces = []
+
+    class Counting(Trainer):
+        def iteration(self, r, hp, expert=None):
+            traces.append(1)
+            return super().iteration(r, hp, expert)
+
+    trainer = Counting(TINY)
+    run = jax.jit(trainer.run, static_argnums=3)
+    r = jax.jit(trainer.init)(jax.random.key(0))
+    for _ in range(3):
+        r, _ = run(r, TINY.hparams, None, 2)
+    r, _ = run(r, HParams(lr=1e-3), None, 2)  # new hyperparameter values, same program
+    assert len(traces) == 1
+    assert int(r.iteration) == 8
+
+
+def test_vmap_over_two_keys_equals_two_single_runs():
+    train = make_train(TINY)
+    keys = jax.random.split(jax.random.key(7), 2)
+    batched = jax.jit(jax.vmap(train))(keys)
+    single = jax.jit(train)
+    for i in range(2):
+        leaves_close(jax.tree.map(lambda x, i=i: x[i], batched), single(keys[i]), rtol=1e-4, atol=1e-5)
+
+
+def test_vmap_over_two_learning_rates_trains_two_different_policies():
+    train = make_train(TINY)
+    hp = dataclasses.replace(TINY.hparams, lr=jnp.array([1e-4, 1e-2]))
+    hp = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (2,)), hp)
+    runner, metrics = jax.jit(jax.vmap(train, in_axes=(None, 0)))(jax.random.key(8), hp)
+    assert metrics["policy_loss"].shape == (2, TINY.n_iterations)
+    assert bool(jnp.all(metrics["finite"]))
+    init = jax.jit(Trainer(TINY).init)(jax.random.key(8))
+    moved = [
+        float(optax.global_norm(jax.tree.map(lambda a, b, i=i: a[i] - b, runner.params, init.params)))
+        for i in range(2)
+    ]
+    assert moved[1] > 10 * moved[0] > 0  # a 100 x larger step size moves the parameters much further
+    single = jax.jit(train)(jax.random.key(8), jax.tree.map(lambda x: x[1], hp))
+    leaves_close(jax.tree.map(lambda x: x[1], runner.params), single[0].params, rtol=1e-4, atol=1e-5)
+
+
+# --------------------------------------------------------------------------- configuration
+
+
+def test_config_round_trips_through_its_dict_form():
+    cfg = dataclasses.replace(TINY_AIRL, hidden=(16, 8), hparams=HParams(lr=1e-3, gamma=0.9))
+    back = TrainConfig.from_dict(cfg.to_dict())
+    assert back == cfg
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"algo": "gail"}, "unknown algorithm"),
+        ({"n_envs": 0}, "n_envs must be at least 1"),
+        ({"n_minibatches": 5}, "does not split into 5 minibatches"),
+        ({"hidden": (64, 0)}, "layer widths must be positive"),
+        ({"hparams": HParams(lr=float("nan"))}, "lr must be finite"),
+        ({"hparams": HParams(gamma=1.5)}, "gamma must be <= 1"),
+    ],
+)
+def test_bad_settings_are_rejected_with_one_sentence(change, message):
+    with pytest.raises(ValueError, match=message):
+        Trainer(dataclasses.replace(TINY, **change))
+
+
+def test_hyperparameter_checks_skip_nothing_and_accept_batched_values():
+    check_hparams(HParams(lr=np.array([1e-4, 1e-3])))
+    with pytest.raises(ValueError, match="disc_lr must be > 0"):
+        check_hparams(HParams(disc_lr=np.array([1e-4, 0.0])))
+
+
+def test_airl_without_expert_data_is_refused():
+    trainer = Trainer(TINY_AIRL)
+    with pytest.raises(ValueError, match="needs expert transitions"):
+        trainer.iteration(trainer.init(jax.random.key(0)), TINY_AIRL.hparams, None)
+
+
+# --------------------------------------------------------------------------- learning
+
+
+def test_short_rendezvous_ps_ppo_training_beats_the_random_policy_by_a_clear_margin():
+    cfg = TrainConfig(scenario="rendezvous", n_agents=5, n_envs=8, n_steps=100, n_iterations=50, init_log_std=-1.0,
+                      hparams=HParams(lr=1e-3))  # fmt: skip
+    trainer = Trainer(cfg)
+    runner, metrics = jax.jit(make_train(cfg))(jax.random.key(0))
+    assert bool(jnp.all(metrics["finite"]))
+    env, params = trainer.env, trainer.env_params
+    key = jax.random.key(7)
+    random = evaluate(env, params, random_act(env, params), key, n_seeds=2, n_episodes=8)
+    learned = evaluate(env, params, trainer.act_fn(runner.params, runner.norm), key, n_seeds=2, n_episodes=8)
+    # measured: random -229 +- 13, learned -103 (seeds 0, 1, 2 of training: -103, -122, -60)
+    assert learned["mean"] > random["mean"] + 60
+
+
+def test_tiny_ps_airl_on_vicsek_beats_the_random_policy_by_a_clear_margin():
+    cfg = TrainConfig(scenario="vicsek", n_agents=5, algo="airl", n_envs=8, n_steps=100, n_iterations=80,
+                      g_hidden=(64, 64), init_log_std=-1.0, disc_steps=16, disc_batch=512,
+                      hparams=HParams(lr=1e-3, disc_lr=1e-3))  # fmt: skip
+    trainer = Trainer(cfg)
+    env, params = trainer.env, trainer.env_params
+    demos = collect_demos(env, params, expert_act(env, params), jax.random.key(100), 20, seed=0, score=None,
+                          source="rule")  # fmt: skip
+    runner, metrics = jax.jit(make_train(cfg, expert_from_demos(demos, params)))(jax.random.key(0))
+    assert bool(jnp.all(metrics["finite"]))
+    key = jax.random.key(7)
+    random = evaluate(env, params, random_act(env, params), key, n_seeds=1, n_episodes=8)
+    learned = evaluate(env, params, trainer.act_fn(runner.params, runner.norm, deterministic=True), key,
+                       n_seeds=1, n_episodes=8)  # fmt: skip
+    # measured: random 119 +- 3 (sum of the order parameter over 300 steps), learned 233
+    # (training seeds 0, 1, 2: 233, 227, 165)
+    assert learned["mean"] > random["mean"] + 40
