@@ -1,7 +1,7 @@
 """PS-AIRL on Vicsek demonstrations of a large swarm (default N = 1,000), end to end on CPU.
 
     python experiments/large_swarm.py --out DIR [--quick] [--agents 1000] [--demos 2]
-        [--n-steps 16] [--budget 3200000] [--disc-batch 512] [--eval-episodes 2]
+        [--n-steps 16] [--budget 3200000] [--disc-batch 512] [--eval-episodes 4]
 
 The world keeps the default density of 10 agents per unit area: world_size = sqrt(N / 10)
 (1.0 at N = 10, 10.0 at N = 1,000; radius 0.3, speed 0.03, noise 0.3 unchanged). Above 256
@@ -26,13 +26,15 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import common  # noqa: E402
 import jax  # noqa: E402
+import numpy as np  # noqa: E402
 
 from psairl_jax.evaluate import expert_act, random_act  # noqa: E402
 from psairl_jax.loop import fit  # noqa: E402
 from psairl_jax.pipeline import collect_demos, default_airl_config  # noqa: E402
+from psairl_jax.rollout import run_episodes  # noqa: E402
 from psairl_jax.train import Trainer, expert_from_demos  # noqa: E402
 
-DEFAULTS = {"agents": 1000, "demos": 2, "n_steps": 16, "budget": 3_200_000, "eval_episodes": 2, "disc_batch": 512}
+DEFAULTS = {"agents": 1000, "demos": 2, "n_steps": 16, "budget": 3_200_000, "eval_episodes": 4, "disc_batch": 512}
 QUICK = {"agents": 300, "demos": 1, "n_steps": 4, "budget": 2_400, "eval_episodes": 1, "disc_batch": 512}
 
 
@@ -67,6 +69,29 @@ def parse(argv):
     return st
 
 
+def order_scores(env, ep, act, key, n_episodes: int):
+    """Per episode: the score (sum over 300 steps of the global order parameter, eq. 13) and the
+    mean local order |mean heading of the agents within R, self included| over agents and steps."""
+    import jax.numpy as jnp
+
+    from psairl_jax.envs.swarm import EnvState
+
+    def local(s):  # s [N, 4] = (x, y, phi, v)
+        state = EnvState(s[:, :2], s[:, 2], s[:, 3], jnp.zeros_like(s[:, 3]), jnp.zeros((), jnp.int32))
+        vals = jnp.stack([jnp.cos(s[:, 2]), jnp.sin(s[:, 2]), jnp.ones_like(s[:, 2])], -1)
+        sums, _ = env.neighbour_sums(state, vals, ep)
+        return jnp.mean(jnp.hypot(sums[:, 0], sums[:, 1]) / sums[:, 2])
+
+    @jax.jit
+    def one(k):
+        episodes = run_episodes(env, ep, act, k, 1)
+        loc = jax.lax.map(local, episodes.states[0])
+        return jnp.sum(episodes.order[0]), jnp.mean(loc)
+
+    out = [one(k) for k in jax.random.split(key, n_episodes)]
+    return np.array([float(g) for g, _ in out]), np.array([float(x) for _, x in out])
+
+
 def run(st: dict, log) -> dict:
     clock = common.Clock()
     n = st["agents"]
@@ -89,13 +114,13 @@ def run(st: dict, log) -> dict:
                               desc="large-swarm")  # fmt: skip
     del demos
     times["train"] = dict(clock.as_dict(), compile_s=round(tm["compile_s"], 1), run_s=round(tm["run_s"], 1))
-    keys = jax.random.split(k_eval, 1)
     e = st["eval_episodes"]
-    scores = {
-        "expert": common.summarise(common.score_fn(env, ep, expert, keys, e)),
-        "random": common.summarise(common.score_fn(env, ep, random_act(env, ep), keys, e)),
-        "ps_airl": common.summarise(common.score_fn(env, ep, trainer.act_fn(runner.params, runner.norm), keys, e)),
-    }
+    scores = {}
+    for name, act in (("expert", expert), ("random", random_act(env, ep)),
+                      ("ps_airl", trainer.act_fn(runner.params, runner.norm))):  # fmt: skip
+        glob, local = order_scores(env, ep, act, k_eval, e)
+        scores[name] = {"mean": float(glob.mean()), "std": float(glob.std()), "episodes": glob.tolist(),
+                        "local_order": float(local.mean()), "local_order_std": float(local.std())}  # fmt: skip
     times["evaluate"] = clock.as_dict()
     norm = common.normalised(scores["ps_airl"]["mean"], scores["random"]["mean"], scores["expert"]["mean"])
     curve = [(h["agent_steps"], h["mean_return"]) for h in history]
@@ -115,10 +140,13 @@ def markdown(r: dict) -> str:
         f"neighbour search, {r['demos']} demonstration episodes, n_envs = 1, n_steps = {r['n_steps']}, "
         f"discriminator batches of {r['disc_batch']}, "
         f"{r['iterations']} iterations = {r['budget']:,} agent-steps.", "",
-        "| policy | episode order parameter (300 steps) | normalised |", "|---|---|---|",
-        f"| expert (rule) | {pm(s['expert']['mean'], s['expert']['std'])} | 1 |",
-        f"| PS-AIRL | {pm(s['ps_airl']['mean'], s['ps_airl']['std'])} | {r['normalised']:.3f} |",
-        f"| random | {pm(s['random']['mean'], s['random']['std'])} | 0 |", "",
+        "| policy | episode order parameter (300 steps) | normalised | mean local order (within R) |",
+        "|---|---|---|---|",
+        f"| expert (rule) | {pm(s['expert']['mean'], s['expert']['std'])} | 1 | {s['expert']['local_order']:.3f} |",
+        f"| PS-AIRL | {pm(s['ps_airl']['mean'], s['ps_airl']['std'])} | {r['normalised']:.3f} | "
+        f"{s['ps_airl']['local_order']:.3f} |",
+        f"| random | {pm(s['random']['mean'], s['random']['std'])} | 0 | {s['random']['local_order']:.3f} |", "",
+        f"mean ± std over {len(s['expert']['episodes'])} evaluation episodes.", "",
         f"Wall time (cumulative, s): demonstrations {t['demos']['wall_s']}, training {t['train']['wall_s']} "
         f"(compile {t['train']['compile_s']}, run {t['train']['run_s']}), evaluation {t['evaluate']['wall_s']}; "
         f"total {r['total']['wall_s']} s wall, {r['total']['cpu_s']} s CPU; "

@@ -439,6 +439,8 @@ class Trainer:
         """One PS-PPO / PS-AIRL iteration. Returns (runner, metrics dict of scalars)."""
         cfg, env = self.config, self.env
         t, e, n, d = cfg.n_steps, cfg.n_envs, cfg.n_agents, env.obs_size
+        if self.airl and expert is None:
+            raise ValueError("PS-AIRL needs expert transitions")
         key, k_roll, k_disc, k_ppo = jax.random.split(r.key, 4)
         r, traj, final_values = self._collect(r, k_roll)
 
@@ -446,8 +448,6 @@ class Trainer:
         next_values = self._next_values(r, traj, final_values)
         metrics = {}
         if self.airl:
-            if expert is None:
-                raise ValueError("PS-AIRL needs expert transitions")
             u_c = jnp.clip(traj.u, -1.0, 1.0).reshape(-1, 2)
             raw_obs, raw_next = traj.obs.reshape(-1, d), traj.next_obs.reshape(-1, d)
             # log pi of the clipped actions from the rollout's means: no second policy pass

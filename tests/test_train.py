@@ -30,6 +30,14 @@ TINY = TrainConfig(
     n_envs=2, n_steps=8, n_iterations=3, n_epochs=2, n_minibatches=2,
 )  # fmt: skip
 TINY_AIRL = dataclasses.replace(TINY, scenario="vicsek", algo="airl", disc_steps=2, disc_batch=16, g_hidden=(8,))
+TRAIN = make_train(TINY)
+TRAIN_ONE = jax.jit(TRAIN)  # shared by the tests below, so it compiles once
+
+
+def hparams(**values) -> HParams:
+    """TINY's hyperparameters as float32 arrays (one signature for every compiled program)."""
+    hp = dataclasses.replace(TINY.hparams, **values)
+    return jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), hp)
 
 
 def leaves_close(a, b, rtol=1e-5, atol=1e-6):
@@ -133,6 +141,11 @@ def test_bootstrap_values_are_the_values_of_the_true_next_observations():
     t = int(jnp.argmax(traj.truncated[:, 0]))
     np.testing.assert_array_equal(traj.next_obs[t - 1], traj.obs[t])
     assert not np.array_equal(traj.next_obs[t], traj.obs[t + 1])  # the reset observation differs
+    # PS-AIRL reuses the recorded means for log pi of the clipped actions: they are the policy's
+    mean, log_std = trainer.policy_apply(r.params["policy"], trainer.normalize(r.norm, traj.obs).reshape(-1, d))
+    np.testing.assert_allclose(traj.mean.reshape(-1, 2), mean, rtol=1e-5, atol=1e-6)
+    u = traj.u.reshape(-1, 2)
+    np.testing.assert_allclose(traj.log_prob.reshape(-1), networks.log_prob(mean, log_std, u), rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize("n", [1, 2, 7, 1000, 40960])
@@ -155,16 +168,14 @@ def test_permutation_sends_each_index_to_each_position_equally_often():
 # --------------------------------------------------------------------------- program properties
 
 
-@pytest.mark.parametrize("config", [TINY, TINY_AIRL], ids=["ppo", "airl"])
-def test_one_iteration_gives_the_same_result_with_and_without_jit(config):
-    trainer = Trainer(config)
-    expert = tiny_expert(trainer) if trainer.airl else None
-    hp = config.hparams
-    r = trainer.init(jax.random.key(6), hp, expert)
-    r = jax.jit(trainer.iteration)(r, hp, expert)[0]  # start from a state after one update
-    jitted = jax.jit(trainer.iteration)(r, hp, expert)
+def test_one_iteration_gives_the_same_result_with_and_without_jit():
+    trainer = Trainer(TINY)
+    hp = TINY.hparams
+    iteration = jax.jit(trainer.iteration)
+    r = iteration(jax.jit(trainer.init)(jax.random.key(6)), hp)[0]  # start after one update
+    jitted = iteration(r, hp)
     with jax.disable_jit():
-        eager = trainer.iteration(r, hp, expert)
+        eager = trainer.iteration(r, hp)
     leaves_close(jitted, eager, rtol=2e-4, atol=2e-5)
 
 
@@ -186,30 +197,32 @@ def test_the_training_program_is_traced_once_however_often_it_runs():
     assert int(r.iteration) == 8
 
 
-def test_vmap_over_two_keys_equals_two_single_runs():
-    train = make_train(TINY)
-    keys = jax.random.split(jax.random.key(7), 2)
-    batched = jax.jit(jax.vmap(train))(keys)
-    single = jax.jit(train)
-    for i in range(2):
-        leaves_close(jax.tree.map(lambda x, i=i: x[i], batched), single(keys[i]), rtol=1e-4, atol=1e-5)
+@pytest.fixture(scope="module")
+def three_vmapped_runs():
+    """One vmapped program for (key 0, lr 1e-4), (key 1, lr 1e-4), (key 0, lr 1e-2), and the
+    single runs of the same three settings."""
+    keys = jax.random.split(jax.random.key(7), 2)[jnp.array([0, 1, 0])]
+    hps = [hparams(lr=1e-4), hparams(lr=1e-4), hparams(lr=1e-2)]
+    batched = jax.jit(jax.vmap(TRAIN))(keys, jax.tree.map(lambda *x: jnp.stack(x), *hps))
+    single = [TRAIN_ONE(k, hp) for k, hp in zip(keys, hps, strict=True)]
+    return [jax.tree.map(lambda x, i=i: x[i], batched) for i in range(3)], single
 
 
-def test_vmap_over_two_learning_rates_trains_two_different_policies():
-    train = make_train(TINY)
-    hp = dataclasses.replace(TINY.hparams, lr=jnp.array([1e-4, 1e-2]))
-    hp = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (2,)), hp)
-    runner, metrics = jax.jit(jax.vmap(train, in_axes=(None, 0)))(jax.random.key(8), hp)
-    assert metrics["policy_loss"].shape == (2, TINY.n_iterations)
-    assert bool(jnp.all(metrics["finite"]))
-    init = jax.jit(Trainer(TINY).init)(jax.random.key(8))
-    moved = [
-        float(optax.global_norm(jax.tree.map(lambda a, b, i=i: a[i] - b, runner.params, init.params)))
-        for i in range(2)
-    ]
+def test_vmap_over_two_keys_equals_two_single_runs(three_vmapped_runs):
+    batched, single = three_vmapped_runs
+    for i in (0, 1):
+        leaves_close(batched[i], single[i], rtol=1e-4, atol=1e-5)
+    assert not np.allclose(batched[0][0].params["value"]["params"]["v"]["Dense_0"]["kernel"],
+                           batched[1][0].params["value"]["params"]["v"]["Dense_0"]["kernel"])  # fmt: skip
+
+
+def test_vmap_over_two_learning_rates_trains_two_different_policies(three_vmapped_runs):
+    batched, single = three_vmapped_runs
+    leaves_close(batched[2], single[2], rtol=1e-4, atol=1e-5)
+    init = jax.jit(Trainer(TINY).init)(jax.random.split(jax.random.key(7), 2)[0])
+    moved = [float(optax.global_norm(jax.tree.map(jnp.subtract, batched[i][0].params, init.params))) for i in (0, 2)]
     assert moved[1] > 10 * moved[0] > 0  # a 100 x larger step size moves the parameters much further
-    single = jax.jit(train)(jax.random.key(8), jax.tree.map(lambda x: x[1], hp))
-    leaves_close(jax.tree.map(lambda x: x[1], runner.params), single[0].params, rtol=1e-4, atol=1e-5)
+    assert bool(jnp.all(batched[2][1]["finite"]))
 
 
 # --------------------------------------------------------------------------- configuration

@@ -84,7 +84,7 @@ def _over_row_blocks(fn, n: int, block: int = DENSE_BLOCK):
 
 
 # --- K nearest: selection -------------------------------------------------------------------
-def _select_by_rank(d2, visible, k: int, anchor=None):
+def _select_by_rank(d2, visible, k: int):
     """Indices [B, k] of the k smallest visible d2 [B, M] per row, nearest first (ties: lower index).
 
     For few candidates this beats top_k on CPU: each key packs the float bits of d2 (non-negative,
@@ -96,17 +96,17 @@ def _select_by_rank(d2, visible, k: int, anchor=None):
     bits = max(1, (m - 1).bit_length())
     col = jnp.arange(m, dtype=jnp.int32)
     raw = jax.lax.bitcast_convert_type(jnp.where(visible, d2, jnp.inf), jnp.int32)
-    key = materialise((raw & ~((1 << bits) - 1)) | col, anchor)  # stored once, not per compare
+    key = materialise((raw & ~((1 << bits) - 1)) | col)  # stored once, not per compare
     rank = jnp.sum(key[..., None, :] < key[..., :, None], axis=-1, dtype=jnp.int32)  # [B, M]
     hit = rank[..., None, :] == jnp.arange(k, dtype=jnp.int32)[:, None]  # [B, k, M]
     return jnp.sum(jnp.where(hit, col, 0), axis=-1)
 
 
-def _select(d2, visible, k: int, anchor=None):
+def _select(d2, visible, k: int):
     """(slot [B, k] int32, ok [B, k] bool): the k nearest visible candidates of each row."""
     m = d2.shape[-1]
     if m <= RANK_MAX_CANDIDATES:
-        slot = _select_by_rank(d2, visible, k, anchor)
+        slot = _select_by_rank(d2, visible, k)
     else:
         slot = jax.lax.top_k(-jnp.where(visible, d2, jnp.inf), k)[1]
     ok = jnp.arange(k) < jnp.sum(visible, axis=-1, keepdims=True)
@@ -125,7 +125,7 @@ def dense_nearest(pos, params: EnvParams, boundary: str, k: int):
         _, _, d2 = _pair_disp(x[rows][:, None], y[rows][:, None], x[None, :], y[None, :],
                               params.world_size, boundary)  # fmt: skip
         visible = (d2 <= r2) & (rows[:, None] != jnp.arange(n, dtype=jnp.int32)[None, :])
-        slot, ok = _select(d2, visible, k_eff, params.radius)
+        slot, ok = _select(d2, visible, k_eff)
         return jnp.where(ok, slot, n)
 
     return _over_row_blocks(rows_fn, n)
@@ -285,11 +285,11 @@ def grid_sums(pos, values, params: EnvParams, boundary: str, cells: int, capacit
         rows = b[:, None] * GRID_BLOCK + lane[None, :]  # [C, B] sorted agents
         q = ((w - (item_end[b] - need[b])) * GRID_SLOTS)[:, None, None] + slots  # [C, 1, S]
         # per-agent data gathered once per item, not once per slot
-        ints = materialise(agent_ints[rows], params.radius)  # [C, B, 6]
+        ints = materialise(agent_ints[rows])  # [C, B, 6]
         e0, e1, tot = ints[..., 0:1], ints[..., 1:2], ints[..., 2:3]
         src = q + jnp.where(q < e0, ints[..., 3:4], jnp.where(q < e1, ints[..., 4:5], ints[..., 5:6]))
         src = jnp.clip(src, 0, top)  # [C, B, S]
-        own = materialise(own_xy[rows], params.radius)  # [C, B, 2]
+        own = materialise(own_xy[rows])  # [C, B, 2]
         xi, yi = own[..., 0:1], own[..., 1:2]
         _, _, d2 = _pair_disp(xi, yi, ext_x[src], ext_y[src], params.world_size, boundary)
         near = (q < tot) & (d2 <= r2) & live[:, None, None]
@@ -314,7 +314,7 @@ def grid_nearest(pos, params: EnvParams, boundary: str, cells: int, capacity: in
     r2 = params.radius * params.radius
     ext_x, ext_y = cl.layout(pos[:, 0]), cl.layout(pos[:, 1])
     ext_idx = cl.layout(jnp.arange(n, dtype=jnp.int32), fill=n)
-    own = materialise(pos[cl.order], params.radius)  # [N, 2] sorted, stored once, not per slot
+    own = materialise(pos[cl.order])  # [N, 2] sorted, stored once, not per slot
     xi, yi = own[:, 0, None, None], own[:, 1, None, None]
     me = cl.order[:, None, None]
     span = cl.runs_len[..., None]
@@ -347,7 +347,7 @@ def nearest_neighbours(pos, params: EnvParams, boundary: str, method: str, cells
     K > N - 1) are padding: idx = N, disp = 0, dist = inf, valid = False.
     """
     n = pos.shape[0]
-    pos = materialise(pos, params.radius)
+    pos = materialise(pos)
     if method == GRID:
         idx, overflow = grid_nearest(pos, params, boundary, cells, capacity, k)
     else:
@@ -365,7 +365,7 @@ def nearest_neighbours(pos, params: EnvParams, boundary: str, method: str, cells
 
 def neighbour_sums(pos, values, params: EnvParams, boundary: str, method: str, cells: int, capacity: int):
     """(sums [N, F], overflow []): values [N, F] summed over each agent's radius, itself included."""
-    pos, values = materialise(pos, params.radius), materialise(values, params.radius)
+    pos, values = materialise(pos), materialise(values)
     if method == GRID:
         return grid_sums(pos, values, params, boundary, cells, capacity)
     return dense_sums(pos, values, params, boundary), jnp.zeros((), bool)
@@ -392,14 +392,14 @@ def neighbour_features(heading, speed, idx, disp, dist, valid, params: EnvParams
     n = heading.shape[0]
     j = jnp.clip(idx, 0, n - 1)
     # per-agent (cos, sin, speed) stored once: else every element reading it recomputes sin/cos
-    table = materialise(jnp.stack([jnp.cos(heading), jnp.sin(heading), speed], axis=-1), params.radius)
+    table = materialise(jnp.stack([jnp.cos(heading), jnp.sin(heading), speed], axis=-1))
     some = dist > 0
     inv = jnp.where(some & valid, 1.0 / jnp.where(some, dist, 1.0), 0.0)
     ux = jnp.where(some, disp[..., 0] * inv, 1.0)
     uy = disp[..., 1] * inv
     d = jnp.where(valid, dist, 0.0) / params.radius
     # per neighbour inputs stored once, so the final (interleaving) fusion does not recompute them
-    theirs = materialise(jnp.concatenate([table[j], jnp.stack([ux, uy, d], -1)], axis=-1), params.radius)
+    theirs = materialise(jnp.concatenate([table[j], jnp.stack([ux, uy, d], -1)], axis=-1))
     mine = table[:, None, :]  # [N, 1, 3]
     ci, si, cj, sj = mine[..., 0], mine[..., 1], theirs[..., 0], theirs[..., 1]
     ux, uy, d = theirs[..., 3], theirs[..., 4], theirs[..., 5]

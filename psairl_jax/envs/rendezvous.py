@@ -22,7 +22,7 @@ PAIR_BLOCK = 1024  # rows per block when summing all pairs of a large swarm
 def mean_pair_distance(pos: jax.Array, radius, world_size, boundary: str) -> jax.Array:
     """Mean over pairs i<j of min(d_ij, R) / R, for pos [N, 2]; blocked for large N to bound memory."""
     n = pos.shape[0]
-    pos = materialise(pos, radius)
+    pos = materialise(pos)
     x, y = pos[:, 0], pos[:, 1]
 
     def row_sums(rows):  # rows [B, 2] -> [B]

@@ -54,19 +54,18 @@ class EnvParams:
     init_speed: jax.Array | float = 0.0
 
 
-def materialise(x: jax.Array, anchor=None) -> jax.Array:
+def materialise(x: jax.Array) -> jax.Array:
     """x itself, computed once into memory before the gathers and broadcasts that read it.
 
     XLA on CPU fuses cheap elementwise producers (sin, cos, the kinematics, distance keys) into
     every gather or broadcast that reads them, so each gathered element or agent pair would
     recompute them (optimization_barrier is dropped before fusion on CPU). A dynamic slice at a
-    run-time offset that is always 0 (max(min(0, v), 0) of a run-time value v, which XLA does not
-    fold) out of a concatenation makes XLA store x once. `anchor` (a scalar, e.g. a parameter) is
-    that value; pass one that is not batched under vmap so the slice stays a slice (a batched
-    offset becomes a gather); by default x's first element. x [N, ...] with N >= 1.
+    run-time offset that is always 0 (max(min(0, v), 0) of x's first element v, which XLA does
+    not fold) out of a concatenation makes XLA store x once. (An offset that is not batched under
+    vmap measured slower: XLA then fuses the slice and the store away.) x [N, ...], N >= 1.
     """
-    v = x.reshape(-1)[0] if anchor is None else jnp.asarray(anchor).reshape(-1)[0]
-    zero = jnp.maximum(jnp.minimum(jnp.int32(0), jax.lax.convert_element_type(v, jnp.int32)), 0)
+    v = jax.lax.convert_element_type(x.reshape(-1)[0], jnp.int32)
+    zero = jnp.maximum(jnp.minimum(jnp.int32(0), v), 0)
     return jax.lax.dynamic_slice_in_dim(jnp.concatenate([x, x[:1]], axis=0), zero, x.shape[0], axis=0)
 
 
@@ -132,7 +131,8 @@ def integrate(pos, heading, action, params: EnvParams, n_substeps: int, boundary
                 x, y = jnp.clip(x, 0.0, params.world_size), jnp.clip(y, 0.0, params.world_size)
             return (x, y, c * cr - s * sr, s * cr + c * sr), None
 
-        (x, y, _, _), _ = jax.lax.scan(sub, (x, y, c, s), None, length=n_substeps, unroll=True)
+        # a rolled loop: unrolled, XLA recomputes the whole rotation chain for x and again for y
+        (x, y, _, _), _ = jax.lax.scan(sub, (x, y, c, s), None, length=n_substeps)
     pos = confine(jnp.stack([x, y], axis=-1), params.world_size, boundary)
     return pos, wrap_angle(heading + turn * n_substeps)
 
