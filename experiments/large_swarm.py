@@ -71,7 +71,9 @@ def parse(argv):
 
 def order_scores(env, ep, act, key, n_episodes: int):
     """Per episode: the score (sum over 300 steps of the global order parameter, eq. 13) and the
-    mean local order |mean heading of the agents within R, self included| over agents and steps."""
+    mean local order |mean heading of the agents within R, self included| over agents and steps; and the
+    swarm's mean heading (radians) at the last step (a policy steering to one absolute direction
+    ends every episode at the same angle)."""
     import jax.numpy as jnp
 
     from psairl_jax.envs.swarm import EnvState
@@ -86,10 +88,12 @@ def order_scores(env, ep, act, key, n_episodes: int):
     def one(k):
         episodes = run_episodes(env, ep, act, k, 1)
         loc = jax.lax.map(local, episodes.states[0])
-        return jnp.sum(episodes.order[0]), jnp.mean(loc)
+        last = episodes.states[0, -1, :, 2]
+        heading = jnp.arctan2(jnp.mean(jnp.sin(last)), jnp.mean(jnp.cos(last)))
+        return jnp.sum(episodes.order[0]), jnp.mean(loc), heading
 
     out = [one(k) for k in jax.random.split(key, n_episodes)]
-    return np.array([float(g) for g, _ in out]), np.array([float(x) for _, x in out])
+    return tuple(np.array([float(x[i]) for x in out]) for i in range(3))
 
 
 def run(st: dict, log) -> dict:
@@ -118,9 +122,10 @@ def run(st: dict, log) -> dict:
     scores = {}
     for name, act in (("expert", expert), ("random", random_act(env, ep)),
                       ("ps_airl", trainer.act_fn(runner.params, runner.norm))):  # fmt: skip
-        glob, local = order_scores(env, ep, act, k_eval, e)
+        glob, local, heading = order_scores(env, ep, act, k_eval, e)
         scores[name] = {"mean": float(glob.mean()), "std": float(glob.std()), "episodes": glob.tolist(),
-                        "local_order": float(local.mean()), "local_order_std": float(local.std())}  # fmt: skip
+                        "local_order": float(local.mean()), "local_order_std": float(local.std()),
+                        "final_mean_heading": heading.round(3).tolist()}  # fmt: skip
     times["evaluate"] = clock.as_dict()
     norm = common.normalised(scores["ps_airl"]["mean"], scores["random"]["mean"], scores["expert"]["mean"])
     curve = [(h["agent_steps"], h["mean_return"]) for h in history]
@@ -146,7 +151,9 @@ def markdown(r: dict) -> str:
         f"| PS-AIRL | {pm(s['ps_airl']['mean'], s['ps_airl']['std'])} | {r['normalised']:.3f} | "
         f"{s['ps_airl']['local_order']:.3f} |",
         f"| random | {pm(s['random']['mean'], s['random']['std'])} | 0 | {s['random']['local_order']:.3f} |", "",
-        f"mean ± std over {len(s['expert']['episodes'])} evaluation episodes.", "",
+        f"mean ± std over {len(s['expert']['episodes'])} evaluation episodes. Mean heading of the swarm at the last "
+        f"step of each episode (rad): expert {s['expert']['final_mean_heading']}, PS-AIRL "
+        f"{s['ps_airl']['final_mean_heading']}.", "",
         f"Wall time (cumulative, s): demonstrations {t['demos']['wall_s']}, training {t['train']['wall_s']} "
         f"(compile {t['train']['compile_s']}, run {t['train']['run_s']}), evaluation {t['evaluate']['wall_s']}; "
         f"total {r['total']['wall_s']} s wall, {r['total']['cpu_s']} s CPU; "

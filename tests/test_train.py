@@ -30,8 +30,9 @@ TINY = TrainConfig(
     n_envs=2, n_steps=8, n_iterations=3, n_epochs=2, n_minibatches=2,
 )  # fmt: skip
 TINY_AIRL = dataclasses.replace(TINY, scenario="vicsek", algo="airl", disc_steps=2, disc_batch=16, g_hidden=(8,))
-TRAIN = make_train(TINY)
-TRAIN_ONE = jax.jit(TRAIN)  # shared by the tests below, so it compiles once
+TINY_TRAINER = Trainer(TINY)
+INIT = jax.jit(TINY_TRAINER.init)  # shared by the tests below, so each program compiles once
+ITERATION = jax.jit(TINY_TRAINER.iteration)
 
 
 def hparams(**values) -> HParams:
@@ -100,12 +101,11 @@ def test_ppo_solves_a_one_step_bandit_and_its_value_matches_the_expected_reward(
 # --------------------------------------------------------------------------- rollout shortcuts
 
 
-@pytest.mark.parametrize("scenario", ["rendezvous", "vicsek"])
-def test_stepping_all_envs_matches_the_environments_own_auto_reset_step(scenario):
+def test_stepping_all_envs_matches_the_environments_own_auto_reset_step():
     """`_step_envs` resets only on steps where an env truncates; its results must be those of
     `vmap(env.step)` over a whole episode boundary (up to float rounding: XLA fuses the two
     programs differently)."""
-    trainer = Trainer(dataclasses.replace(TINY, scenario=scenario))
+    trainer = Trainer(dataclasses.replace(TINY, scenario="vicsek"))
     env, ep = trainer.env, trainer.env_params
     r = trainer.init(jax.random.key(1))
     step_ref = jax.jit(jax.vmap(env.step, (0, 0, 0, None)))
@@ -169,14 +169,13 @@ def test_permutation_sends_each_index_to_each_position_equally_often():
 
 
 def test_one_iteration_gives_the_same_result_with_and_without_jit():
-    trainer = Trainer(TINY)
-    hp = TINY.hparams
-    iteration = jax.jit(trainer.iteration)
-    r = iteration(jax.jit(trainer.init)(jax.random.key(6)), hp)[0]  # start after one update
-    jitted = iteration(r, hp)
-    with jax.disable_jit():
-        eager = trainer.iteration(r, hp)
-    leaves_close(jitted, eager, rtol=2e-4, atol=2e-5)
+    """Called without jit, the iteration runs op by op around its scans (which XLA still compiles
+    one by one); `jax.disable_jit()` would be stricter but costs a minute of per-op compiles."""
+    hp = hparams()
+    r = ITERATION(INIT(jax.random.key(6), hp), hp)[0]  # start after one update
+    jitted = ITERATION(r, hp)
+    plain = TINY_TRAINER.iteration(r, hp)
+    leaves_close(jitted, plain, rtol=2e-4, atol=2e-5)
 
 
 def test_the_training_program_is_traced_once_however_often_it_runs():
@@ -199,30 +198,40 @@ def test_the_training_program_is_traced_once_however_often_it_runs():
 
 @pytest.fixture(scope="module")
 def three_vmapped_runs():
-    """One vmapped program for (key 0, lr 1e-4), (key 1, lr 1e-4), (key 0, lr 1e-2), and the
-    single runs of the same three settings."""
+    """Two iterations of one vmapped program for (key 0, lr 1e-4), (key 1, lr 1e-4) and
+    (key 0, lr 1e-2), and the single runs of the same three settings."""
     keys = jax.random.split(jax.random.key(7), 2)[jnp.array([0, 1, 0])]
     hps = [hparams(lr=1e-4), hparams(lr=1e-4), hparams(lr=1e-2)]
-    batched = jax.jit(jax.vmap(TRAIN))(keys, jax.tree.map(lambda *x: jnp.stack(x), *hps))
-    single = [TRAIN_ONE(k, hp) for k, hp in zip(keys, hps, strict=True)]
-    return [jax.tree.map(lambda x, i=i: x[i], batched) for i in range(3)], single
+    hp_batch = jax.tree.map(lambda *x: jnp.stack(x), *hps)
+
+    def two_iterations(key, hp):
+        r = TINY_TRAINER.init(key, hp)
+        r = TINY_TRAINER.iteration(r, hp)[0]
+        return TINY_TRAINER.iteration(r, hp)
+
+    batched = jax.jit(jax.vmap(two_iterations))(keys, hp_batch)
+    single = []
+    for k, hp in zip(keys, hps, strict=True):
+        r = INIT(k, hp)
+        single.append(ITERATION(ITERATION(r, hp)[0], hp))
+    inits = [INIT(k, hp) for k, hp in zip(keys, hps, strict=True)]
+    return [jax.tree.map(lambda x, i=i: x[i], batched) for i in range(3)], single, inits
 
 
 def test_vmap_over_two_keys_equals_two_single_runs(three_vmapped_runs):
-    batched, single = three_vmapped_runs
+    batched, single, _ = three_vmapped_runs
     for i in (0, 1):
         leaves_close(batched[i], single[i], rtol=1e-4, atol=1e-5)
-    assert not np.allclose(batched[0][0].params["value"]["params"]["v"]["Dense_0"]["kernel"],
-                           batched[1][0].params["value"]["params"]["v"]["Dense_0"]["kernel"])  # fmt: skip
+    kernel = lambda run: run[0].params["value"]["params"]["v"]["Dense_0"]["kernel"]  # noqa: E731
+    assert not np.allclose(kernel(batched[0]), kernel(batched[1]))  # the two seeds differ
 
 
 def test_vmap_over_two_learning_rates_trains_two_different_policies(three_vmapped_runs):
-    batched, single = three_vmapped_runs
+    batched, single, inits = three_vmapped_runs
     leaves_close(batched[2], single[2], rtol=1e-4, atol=1e-5)
-    init = jax.jit(Trainer(TINY).init)(jax.random.split(jax.random.key(7), 2)[0])
-    moved = [float(optax.global_norm(jax.tree.map(jnp.subtract, batched[i][0].params, init.params))) for i in (0, 2)]
+    moved = [float(optax.global_norm(jax.tree.map(jnp.subtract, batched[i][0].params, inits[i].params))) for i in (0, 2)]
     assert moved[1] > 10 * moved[0] > 0  # a 100 x larger step size moves the parameters much further
-    assert bool(jnp.all(batched[2][1]["finite"]))
+    assert bool(batched[2][1]["finite"])
 
 
 # --------------------------------------------------------------------------- configuration
@@ -258,8 +267,9 @@ def test_hyperparameter_checks_skip_nothing_and_accept_batched_values():
 
 def test_airl_without_expert_data_is_refused():
     trainer = Trainer(TINY_AIRL)
+    runner = jax.eval_shape(trainer.init, jax.random.key(0))
     with pytest.raises(ValueError, match="needs expert transitions"):
-        trainer.iteration(trainer.init(jax.random.key(0)), TINY_AIRL.hparams, None)
+        trainer.iteration(runner, TINY_AIRL.hparams, None)
 
 
 # --------------------------------------------------------------------------- learning

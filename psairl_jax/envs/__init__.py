@@ -2,6 +2,10 @@
 
 Overrides are either static fields of the env (n_agents, n_neighbours, max_steps, n_substeps,
 neighbour_method, cell_capacity) or traced physical parameters (any EnvParams field).
+neighbour_method is "auto" (dense up to 256 agents or when the world is narrower than 3 R,
+else the cell list), "dense" or "grid"; cell_capacity bounds the agents in one run of three
+cells of the cell list (default N: never truncated; a smaller bound that is exceeded sets
+info["overflow"]).
 """
 
 from __future__ import annotations

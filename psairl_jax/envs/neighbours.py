@@ -3,15 +3,17 @@
 Two searches give the same answers (up to the order of exact distance ties):
 - dense: every agent is a candidate of every agent, O(N^2) work; fastest for small N. Above
   `DENSE_BLOCK` agents the rows are processed in blocks so memory stays O(N * DENSE_BLOCK).
+  With few candidates the K nearest are picked by ranks (`_select_by_rank`), else by top_k.
 - grid (cell list): agents are binned into G x G cells of side >= R and sorted by cell
   (column-major), so the three cells (x + dx, y - 1 .. y + 1) of each column of an agent's 3 x 3
   block are one contiguous run of the sorted agents (on the torus each column is followed by a
-  copy of its first two cells, so runs never break at the y seam). Each agent scans its three
-  runs `GRID_SLOTS` candidates at a time in a `while_loop` that stops when the longest run is
-  done: the work follows the real occupancy, clustered swarms cost more but are never truncated.
+  copy of its first two cells, so runs never break at the y seam). Candidates are scanned
+  `GRID_SLOTS` at a time in a `while_loop` that stops when every run is done, so the work
+  follows the real occupancy: clustered swarms cost more but are never truncated. The sums
+  (Vicsek rule) balance the work over blocks of `GRID_BLOCK` sorted agents (see `grid_sums`).
   `capacity` bounds a run: a longer one sets `overflow` (and only its first `capacity` members
   are seen), as does a cell side smaller than R (possible when the world size is vmapped away
-  from the value the grid was built for).
+  from the value the grid was built for). The default capacity, N, never truncates.
 
 Distances are compared as squared distances: agent j is visible to i when |p_j - p_i|^2 <= R^2.
 Axes: N agents, M candidates per agent, K neighbours, F values per agent.
