@@ -1,6 +1,7 @@
 """The training program (train.py): a PPO probe with a known answer, the rollout's shortcuts
 against the plain formulas, jit / no-jit and vmap agreement, and two small learning tests with a
-margin over the random policy (PS-PPO on rendezvous, PS-AIRL on Vicsek)."""
+margin over the random policy (PS-PPO on rendezvous, PS-AIRL on Vicsek). That the program is
+traced once for a whole run is tested through the host loop in test_loop.py."""
 
 import dataclasses
 
@@ -178,24 +179,6 @@ def test_one_iteration_gives_the_same_result_with_and_without_jit():
     leaves_close(jitted, plain, rtol=2e-4, atol=2e-5)
 
 
-def test_the_training_program_is_traced_once_however_often_it_runs():
-    traces = []
-
-    class Counting(Trainer):
-        def iteration(self, r, hp, expert=None):
-            traces.append(1)
-            return super().iteration(r, hp, expert)
-
-    trainer = Counting(TINY)
-    run = jax.jit(trainer.run, static_argnums=3)
-    r = jax.jit(trainer.init)(jax.random.key(0))
-    for _ in range(3):
-        r, _ = run(r, TINY.hparams, None, 2)
-    r, _ = run(r, HParams(lr=1e-3), None, 2)  # new hyperparameter values, same program
-    assert len(traces) == 1
-    assert int(r.iteration) == 8
-
-
 @pytest.fixture(scope="module")
 def three_vmapped_runs():
     """Two iterations of one vmapped program for (key 0, lr 1e-4), (key 1, lr 1e-4) and
@@ -229,7 +212,7 @@ def test_vmap_over_two_keys_equals_two_single_runs(three_vmapped_runs):
 def test_vmap_over_two_learning_rates_trains_two_different_policies(three_vmapped_runs):
     batched, single, inits = three_vmapped_runs
     leaves_close(batched[2], single[2], rtol=1e-4, atol=1e-5)
-    moved = [float(optax.global_norm(jax.tree.map(jnp.subtract, batched[i][0].params, inits[i].params))) for i in (0, 2)]
+    moved = [optax.global_norm(jax.tree.map(jnp.subtract, batched[i][0].params, inits[i].params)) for i in (0, 2)]
     assert moved[1] > 10 * moved[0] > 0  # a 100 x larger step size moves the parameters much further
     assert bool(batched[2][1]["finite"])
 
