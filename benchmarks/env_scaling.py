@@ -50,8 +50,14 @@ def batch_sizes(n: int, quick: bool) -> tuple[int, ...]:
     return (1,)
 
 
-def n_steps(n: int, e: int, quick: bool) -> int:
-    """Steps per timed call: about 2 M agent-steps (0.5 M quick), at least 2, at most 200."""
+def n_steps(scenario: str, n: int, e: int, quick: bool) -> int:
+    """Steps per timed call: about 2 M agent-steps (0.5 M quick), at least 2, at most 200.
+
+    Rendezvous above 1,000 agents: 2 steps (its world is one cell of radius R = 70, so every
+    step is O(N^2): all pairs for eq. 11 and the K nearest among all agents).
+    """
+    if scenario == "rendezvous" and n > 1000:
+        return 2
     target = 5e5 if quick else 2e6
     return int(min(200, max(2, target // (n * e))))
 
@@ -97,7 +103,7 @@ def bench_step_obs(scenario: str, n: int, e: int, quick: bool) -> dict:
     import jax.numpy as jnp
 
     env, params = make_env(scenario, n)
-    steps = n_steps(n, e, quick)
+    steps = n_steps(scenario, n, e, quick)
     keys = jax.random.split(jax.random.key(0), e)
     obs, state = jax.vmap(env.reset, (0, None))(keys, params)
     draw = jax.jit(jax.vmap(jax.vmap(env.random_action, (0, None)), (0, None)))
@@ -134,7 +140,7 @@ def bench_vicsek_jax(n: int, e: int, quick: bool) -> dict:
     from psairl_jax.envs import order_parameter
 
     env, params = make_env("vicsek", n)
-    steps = vicsek_steps(n, quick) if e == 1 else n_steps(n, e, quick)
+    steps = vicsek_steps(n, quick) if e == 1 else n_steps("vicsek", n, e, quick)
     _, state = jax.vmap(env.reset, (0, None))(jax.random.split(jax.random.key(0), e), params)
     expert = jax.vmap(env.expert_action, (0, 0, None))
     dynamics = jax.vmap(env.dynamics, (0, 0, None))
@@ -209,7 +215,7 @@ def peak_rss_child(scenario: str, n: int) -> None:
     step = jax.jit(lambda k, s, a: env.step_env(k, s, a, params))
     for t in range(3):
         action = env.random_action(jax.random.key(t), params)
-        obs, state, reward, info = step(jax.random.key(t), state, action, params)
+        obs, state, reward, info = step(jax.random.key(t), state, action)
     jax.block_until_ready(obs)
     print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)  # kilobytes on Linux
 

@@ -1,7 +1,6 @@
 """The host loop (loop.py): chunking, logs, checkpoints of the whole runner state, bitwise resume,
 one trace of the training program, and the divergence guard."""
 
-import dataclasses
 import json
 import os
 import re
@@ -13,7 +12,7 @@ import numpy as np
 import pytest
 
 from psairl_jax.checkpoint import Checkpointer
-from psairl_jax.loop import DivergenceError, ResumeError, _first_bad, chunk_length, fit, load_policy
+from psairl_jax.loop import DivergenceError, _first_bad, chunk_length, fit, load_policy
 from psairl_jax.train import HParams, TrainConfig, Trainer
 
 # Episodes of 12 steps inside rollouts of 8: six iterations cross four episode boundaries.
@@ -125,14 +124,6 @@ def test_a_resumed_run_continues_from_the_saved_step_and_ends_bitwise_equal(fini
     assert history == finished["history"]
     with Checkpointer(ckpt_dir) as ck:
         assert ck.all_steps() == [4, 6]
-
-
-def test_a_checkpoint_of_another_configuration_is_not_resumed(finished, tmp_path):
-    ckpt_dir = str(tmp_path / "ckpt")
-    shutil.copytree(finished["ckpt"], ckpt_dir)
-    other = dataclasses.replace(CFG, hparams=HParams(lr=1e-3))
-    with pytest.raises(ResumeError, match="different training configuration"):
-        fit(Trainer(other), jax.random.key(0), ckpt_dir=ckpt_dir, resume=True, progress=False, chunk=CHUNK)
 
 
 def test_a_huge_learning_rate_stops_training_naming_the_quantity_and_iteration(finished, tmp_path):

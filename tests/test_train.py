@@ -14,6 +14,7 @@ import pytest
 from psairl_jax import networks, ppo
 from psairl_jax.evaluate import evaluate, expert_act, random_act
 from psairl_jax.pipeline import collect_demos
+from psairl_jax.rollout import to_env_action
 from psairl_jax.train import (
     HParams,
     TrainConfig,
@@ -102,47 +103,35 @@ def test_ppo_solves_a_one_step_bandit_and_its_value_matches_the_expected_reward(
 # --------------------------------------------------------------------------- rollout shortcuts
 
 
-def test_stepping_all_envs_matches_the_environments_own_auto_reset_step():
-    """`_step_envs` resets only on steps where an env truncates; its results must be those of
-    `vmap(env.step)` over a whole episode boundary (up to float rounding: XLA fuses the two
-    programs differently)."""
-    trainer = Trainer(dataclasses.replace(TINY, scenario="vicsek"))
-    env, ep = trainer.env, trainer.env_params
-    r = trainer.init(jax.random.key(1))
-    step_ref = jax.jit(jax.vmap(env.step, (0, 0, 0, None)))
-    step_new = jax.jit(trainer._step_envs)
-    state_ref = state_new = r.env_state
-    key = jax.random.key(2)
-    for t in range(14):  # episodes of 12 steps: one truncation, then two steps into the next episode
-        key, k_act, k_env = jax.random.split(key, 3)
-        action = jax.vmap(env.random_action, (0, None))(jax.random.split(k_act, TINY.n_envs), ep)
-        keys = jax.random.split(k_env, TINY.n_envs)
-        obs_ref, state_ref, rew_ref, _, trunc_ref, info = step_ref(keys, state_ref, action, ep)
-        obs_new, state_new, rew_new, trunc_new, final_new = step_new(keys, state_new, action)
-        assert bool(jnp.all(trunc_new)) == (t == 11)
-        np.testing.assert_array_equal(trunc_ref, trunc_new)
-        np.testing.assert_array_equal(state_ref.t, state_new.t)
-        leaves_close((obs_ref, rew_ref, info["final_obs"], state_ref), (obs_new, rew_new, final_new, state_new))
-
-
-def test_bootstrap_values_are_the_values_of_the_true_next_observations():
-    """V(o_{t+1}) from the next step's value (V(final obs) at a truncation) equals the value
-    network applied to every recorded next observation."""
+def test_rollout_replays_with_the_environments_own_step_and_bootstraps_from_true_next_observations():
+    """The rollout's shortcuts against the plain formulas, over an episode boundary:
+    - its env stepping (a reset only on steps where an env truncates) gives what `vmap(env.step)`
+      gives for the same actions and keys (up to float rounding: XLA fuses the programs apart);
+    - V(o_{t+1}) taken from the next step's value (V(final obs) at a truncation) equals the value
+      network on every recorded next observation;
+    - the recorded means and log-probabilities (reused by PS-AIRL) are the policy's."""
     trainer = Trainer(TINY)
-    r = trainer.init(jax.random.key(3))
+    env, ep, e, d = trainer.env, trainer.env_params, TINY.n_envs, trainer.env.obs_size
     collect = jax.jit(trainer._collect)
-    r, _, _ = collect(r, jax.random.key(4))  # 8 steps: the next rollout crosses the truncation at 12
-    r, traj, final_values = collect(r, jax.random.key(5))
-    assert bool(jnp.any(traj.truncated)) and not bool(jnp.all(traj.truncated))
+    r0, _, _ = collect(trainer.init(jax.random.key(3)), jax.random.key(4))  # the second rollout crosses step 12
+    r, traj, final_values = collect(r0, jax.random.key(5))
+    assert bool(jnp.all(traj.truncated[3])) and int(jnp.sum(traj.truncated)) == e
+
+    step_ref = jax.jit(jax.vmap(env.step, (0, 0, 0, None)))
+    state = r0.env_state
+    next_obs = jnp.concatenate([traj.obs[1:], r.obs[None]])
+    for t, k in enumerate(jax.random.split(jax.random.key(5), TINY.n_steps)):  # the rollout's key schedule
+        keys = jax.random.split(jax.random.split(k)[1], e)
+        obs, state, reward, _, trunc, info = step_ref(keys, state, to_env_action(traj.u[t], ep), ep)
+        np.testing.assert_array_equal(trunc, traj.truncated[t])
+        leaves_close((obs, reward, info["final_obs"]), (next_obs[t], traj.reward[t], traj.next_obs[t]))
+    leaves_close(state, r.env_state)
+
     next_values = trainer._next_values(r, traj, final_values)
-    d = trainer.env.obs_size
     direct = trainer.value_apply(r.params["value"], trainer.normalize(r.norm, traj.next_obs).reshape(-1, d))
     np.testing.assert_allclose(next_values.reshape(-1), direct, rtol=1e-5, atol=1e-6)
-    # away from the truncation the next observation is the next step's observation
-    t = int(jnp.argmax(traj.truncated[:, 0]))
-    np.testing.assert_array_equal(traj.next_obs[t - 1], traj.obs[t])
-    assert not np.array_equal(traj.next_obs[t], traj.obs[t + 1])  # the reset observation differs
-    # PS-AIRL reuses the recorded means for log pi of the clipped actions: they are the policy's
+    assert not np.allclose(traj.next_obs[3], traj.obs[4])  # at the truncation the reset observation differs
+
     mean, log_std = trainer.policy_apply(r.params["policy"], trainer.normalize(r.norm, traj.obs).reshape(-1, d))
     np.testing.assert_allclose(traj.mean.reshape(-1, 2), mean, rtol=1e-5, atol=1e-6)
     u = traj.u.reshape(-1, 2)
