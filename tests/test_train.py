@@ -110,10 +110,10 @@ def test_rollout_replays_with_the_environments_own_step_and_bootstraps_from_true
     - V(o_{t+1}) taken from the next step's value (V(final obs) at a truncation) equals the value
       network on every recorded next observation;
     - the recorded means and log-probabilities (reused by PS-AIRL) are the policy's."""
-    trainer = Trainer(TINY)
+    trainer = TINY_TRAINER
     env, ep, e, d = trainer.env, trainer.env_params, TINY.n_envs, trainer.env.obs_size
     collect = jax.jit(trainer._collect)
-    r0, _, _ = collect(trainer.init(jax.random.key(3)), jax.random.key(4))  # the second rollout crosses step 12
+    r0, _, _ = collect(INIT(jax.random.key(3), hparams()), jax.random.key(4))  # the second rollout crosses step 12
     r, traj, final_values = collect(r0, jax.random.key(5))
     assert bool(jnp.all(traj.truncated[3])) and int(jnp.sum(traj.truncated)) == e
 
@@ -127,15 +127,18 @@ def test_rollout_replays_with_the_environments_own_step_and_bootstraps_from_true
         leaves_close((obs, reward, info["final_obs"]), (next_obs[t], traj.reward[t], traj.next_obs[t]))
     leaves_close(state, r.env_state)
 
-    next_values = trainer._next_values(r, traj, final_values)
-    direct = trainer.value_apply(r.params["value"], trainer.normalize(r.norm, traj.next_obs).reshape(-1, d))
-    np.testing.assert_allclose(next_values.reshape(-1), direct, rtol=1e-5, atol=1e-6)
-    assert not np.allclose(traj.next_obs[3], traj.obs[4])  # at the truncation the reset observation differs
+    @jax.jit
+    def plain_formulas(r, traj, final_values):
+        direct = trainer.value_apply(r.params["value"], trainer.normalize(r.norm, traj.next_obs).reshape(-1, d))
+        mean, log_std = trainer.policy_apply(r.params["policy"], trainer.normalize(r.norm, traj.obs).reshape(-1, d))
+        logp = networks.log_prob(mean, log_std, traj.u.reshape(-1, 2))
+        return trainer._next_values(r, traj, final_values).reshape(-1), direct, mean, logp
 
-    mean, log_std = trainer.policy_apply(r.params["policy"], trainer.normalize(r.norm, traj.obs).reshape(-1, d))
+    next_values, direct, mean, logp = plain_formulas(r, traj, final_values)
+    np.testing.assert_allclose(next_values, direct, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(traj.next_obs[3], traj.obs[4])  # at the truncation the reset observation differs
     np.testing.assert_allclose(traj.mean.reshape(-1, 2), mean, rtol=1e-5, atol=1e-6)
-    u = traj.u.reshape(-1, 2)
-    np.testing.assert_allclose(traj.log_prob.reshape(-1), networks.log_prob(mean, log_std, u), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(traj.log_prob.reshape(-1), logp, rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize("n", [1, 2, 7, 1000, 40960])
