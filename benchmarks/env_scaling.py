@@ -217,7 +217,23 @@ def peak_rss_child(scenario: str, n: int) -> None:
         action = env.random_action(jax.random.key(t), params)
         obs, state, reward, info = step(jax.random.key(t), state, action)
     jax.block_until_ready(obs)
-    print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)  # kilobytes on Linux
+    print(peak_rss_bytes())
+
+
+def peak_rss_bytes() -> int:
+    """This process's peak resident memory: VmHWM from /proc (Linux), else getrusage.
+
+    (On Linux ru_maxrss survives fork + exec, so a child spawned by a big parent would report the
+    parent's peak; VmHWM belongs to the child's own address space.)
+    """
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # kilobytes on Linux
 
 
 def run_child(args: list[str], env_extra: dict | None = None, timeout: float = 600) -> str:

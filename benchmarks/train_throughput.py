@@ -1,0 +1,327 @@
+"""Training throughput: agent-steps per second of PS-PPO and PS-AIRL (rollout + update), steady state.
+
+For each algorithm (``ppo``: PS-PPO on rendezvous with its true reward; ``ps-airl``: PS-AIRL on
+Vicsek with rule-expert demonstrations) and each swarm size N, one subprocess builds the
+pipeline's configuration (4 PPO epochs x 4 minibatches, 64 x 64 networks; PS-AIRL: g and h 64 x 64,
+16 discriminator steps of 2048 + 2048 samples), compiles the training program exactly as
+`loop.fit` does (`jit(Trainer.run)` of a chunk of iterations: compile time reported apart), runs it
+once to warm up and then times it (best of a few calls). It also times the three parts of an
+iteration on their own (rollout, discriminator update, PPO update), counts the FLOPs of the PPO
+update from XLA's `cost_analysis()` of one minibatch step (times epochs x minibatches: XLA counts a
+loop body once), and reports the update's achieved FLOP/s as a fraction of this machine's dense
+float32 matmul rate (a jitted 2048 x 2048 matmul, best of several, measured in the same run), and
+the subprocess's peak resident memory (`resource.getrusage`).
+
+E (envs) and T (steps per rollout) are chosen per N so that a batch holds about 40-64 k
+agent-steps; they are reported with every record. Vicsek keeps the density of its N = 20 default
+(20 agents per unit area: world side sqrt(N / 20), never below 1); rendezvous uses its own world.
+
+A second measurement trains 8 seeds in one `jit(vmap(iteration))` against 1 seed at N = 20 and
+reports the wall-time ratio (one iteration per call: on XLA:CPU a vmapped scan over iterations
+was seen to wedge the thread pool, see psairl_jax/sweep.py).
+
+    python benchmarks/train_throughput.py [--quick] [--json PATH] [--xla-flags FLAGS]
+
+`--xla-flags` is passed to every subprocess as XLA_FLAGS (to compare XLA:CPU options).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+
+ALGOS = ("ppo", "ps-airl")
+SIZES = (5, 20, 100, 1000)
+QUICK_SIZES = (20,)
+# (E, T) per N: about 40-64 k agent-steps per iteration
+SHAPES = {5: (64, 128), 20: (16, 128), 100: (4, 128), 1000: (1, 64)}
+QUICK_SHAPES = {20: (16, 64)}
+VMAP_SEEDS = 8
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def best_time(fn, reps: int) -> float:
+    """Best wall time of `reps` calls of fn() (each blocked until ready) after one warm-up call."""
+    import jax
+
+    jax.block_until_ready(fn())
+    best = math.inf
+    for _ in range(reps):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def matmul_flops_per_s(n: int = 2048, reps: int = 10) -> float:
+    """Dense float32 matmul FLOP/s of this machine: jitted n x n @ n x n, best of `reps`."""
+    import jax
+    import jax.numpy as jnp
+
+    a = jax.random.normal(jax.random.key(0), (n, n), jnp.float32)
+    b = jax.random.normal(jax.random.key(1), (n, n), jnp.float32)
+    f = jax.jit(jnp.matmul)
+    return 2.0 * n**3 / best_time(lambda: f(a, b), reps)
+
+
+def flops_of(compiled) -> float:
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, list | tuple) else cost
+    return float(cost.get("flops", float("nan")))
+
+
+def make_config(algo: str, n: int, e: int, t: int):
+    from psairl_jax.pipeline import default_airl_config, default_expert_config
+
+    if algo == "ppo":
+        cfg = default_expert_config(n)
+    else:
+        cfg = default_airl_config("vicsek", n)
+        if n > 20:
+            cfg = dataclasses.replace(cfg, env_overrides=(("world_size", math.sqrt(n / 20)),))
+    return dataclasses.replace(cfg, n_envs=e, n_steps=t, n_epochs=4, n_minibatches=4, hidden=(64, 64))
+
+
+def make_expert(trainer, n_episodes: int):
+    import jax
+
+    from psairl_jax.evaluate import expert_act
+    from psairl_jax.pipeline import collect_demos
+    from psairl_jax.train import expert_from_demos
+
+    env, params = trainer.env, trainer.env_params
+    demos = collect_demos(env, params, expert_act(env, params), jax.random.key(1), n_episodes, seed=0, score=None,
+                          source="rule")  # fmt: skip
+    return expert_from_demos(demos, params)
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kilobytes on Linux
+
+
+# --------------------------------------------------------------------------- subprocess bodies
+
+
+def bench_config(algo: str, n: int, e: int, t: int, reps: int, chunk: int, parts: bool) -> dict:
+    """One configuration: compile, steady-state throughput, parts, FLOPs, peak memory."""
+    import jax
+    import jax.numpy as jnp
+    import optax
+
+    from psairl_jax import ppo
+    from psairl_jax.train import Trainer, _optimizer
+
+    cfg = make_config(algo, n, e, t)
+    trainer = Trainer(cfg)
+    hp = cfg.hparams
+    expert = make_expert(trainer, max(2, min(10, 20_000 // n))) if trainer.airl else None
+    runner = jax.jit(trainer.init)(jax.random.key(0), hp, expert)
+
+    t0 = time.perf_counter()
+    run = jax.jit(trainer.run, static_argnums=3).lower(runner, hp, expert, chunk).compile()
+    compile_s = time.perf_counter() - t0
+    state = {"r": runner}
+
+    def one_chunk():
+        state["r"], metrics = run(state["r"], hp, expert)
+        return state["r"], metrics
+
+    run_s = best_time(one_chunk, reps)
+    rec = dict(
+        benchmark="train_throughput", algo=algo, scenario=cfg.scenario, n_agents=n, n_envs=e, n_steps=t,
+        batch=cfg.batch_size, n_epochs=cfg.n_epochs, n_minibatches=cfg.n_minibatches, hidden=list(cfg.hidden),
+        disc_steps=cfg.disc_steps if trainer.airl else None, disc_batch=cfg.disc_batch if trainer.airl else None,
+        neighbour_method=trainer.env.neighbour_method, iterations_per_call=chunk,
+        agent_steps_per_s=chunk * cfg.batch_size / run_s, iteration_s=run_s / chunk, compile_s=compile_s,
+    )  # fmt: skip
+
+    # FLOPs of one PPO minibatch step (XLA's count), times epochs x minibatches
+    mb, d = cfg.batch_size // cfg.n_minibatches, trainer.env.obs_size
+    opt = _optimizer(hp.lr, hp.max_grad_norm)
+    r = state["r"]
+
+    def minibatch_step(params, opt_state, data):
+        g = jax.grad(lambda p: ppo.ppo_loss(p, trainer.policy_apply, trainer.value_apply, data, hp.clip_eps,
+                                            hp.vf_coef, hp.ent_coef, hp.vf_clip)[0])(params)  # fmt: skip
+        upd, opt_state = opt.update(g, opt_state, params)
+        return optax.apply_updates(params, upd), opt_state
+
+    z = jnp.zeros
+    mb_data = ppo.PPOBatch(z((mb, d)), z((mb, 2)), z((mb,)), z((mb,)), z((mb,)), z((mb,)))
+    step_flops = flops_of(jax.jit(minibatch_step).lower(r.params, r.opt_state, mb_data).compile())
+    rec["update_flops"] = step_flops * cfg.n_epochs * cfg.n_minibatches
+
+    if parts:
+        k = jax.random.key(3)
+        collect = jax.jit(trainer._collect)
+        rec["rollout_s"] = best_time(lambda: collect(r, k), reps)
+        _, traj, _ = collect(r, k)
+        b = cfg.batch_size
+        batch = ppo.PPOBatch(
+            trainer.normalize(r.norm, traj.obs).reshape(b, d), traj.u.reshape(b, 2), traj.log_prob.reshape(b),
+            jax.random.normal(k, (b,)), traj.value.reshape(b), traj.value.reshape(b),
+        )  # fmt: skip
+        update = jax.jit(trainer._ppo_update)
+        rec["ppo_update_s"] = best_time(lambda: update(r, hp, batch, k), reps)
+        rec["update_flop_per_s"] = rec["update_flops"] / rec["ppo_update_s"]
+        rec["disc_s"] = None
+        if trainer.airl:
+            flat = (traj.obs.reshape(b, d), jnp.clip(traj.u, -1, 1).reshape(b, 2), traj.next_obs.reshape(b, d),
+                    traj.log_prob.reshape(b))  # fmt: skip
+            disc = jax.jit(trainer._disc_update)
+            rec["disc_s"] = best_time(lambda: disc(r, hp, expert, flat, k), reps)
+        rec["other_s"] = rec["iteration_s"] - rec["rollout_s"] - rec["ppo_update_s"] - (rec["disc_s"] or 0.0)
+    rec["peak_rss_mb"] = peak_rss_mb()
+    return rec
+
+
+def bench_vmap(algo: str, n: int, e: int, t: int, seeds: int, reps: int) -> dict:
+    """Wall time of one iteration for 1 seed and for `seeds` seeds in one jit(vmap(iteration))."""
+    import jax
+
+    from psairl_jax.train import Trainer
+
+    cfg = make_config(algo, n, e, t)
+    trainer = Trainer(cfg)
+    hp = cfg.hparams
+    expert = make_expert(trainer, 10) if trainer.airl else None
+    one = jax.jit(trainer.iteration)
+    r1 = jax.jit(trainer.init)(jax.random.key(0), hp, expert)
+    many = jax.jit(jax.vmap(trainer.iteration, in_axes=(0, None, None)))
+    rb = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)))(jax.random.split(jax.random.key(0), seeds), hp,
+                                                                  expert)  # fmt: skip
+    s1 = best_time(lambda: one(r1, hp, expert), reps)
+    sb = best_time(lambda: many(rb, hp, expert), reps)
+    return dict(
+        benchmark="vmap_seeds", algo=algo, scenario=cfg.scenario, n_agents=n, n_envs=e, n_steps=t,
+        batch=cfg.batch_size, seeds=seeds, one_seed_s=s1, many_seeds_s=sb, ratio=sb / s1,
+        agent_steps_per_s=seeds * cfg.batch_size / sb, one_seed_agent_steps_per_s=cfg.batch_size / s1,
+        compile_s=None, flops_fraction=None, peak_rss_mb=peak_rss_mb(),
+    )  # fmt: skip
+
+
+def run_child(args: list[str], xla_flags: str | None, timeout: float) -> dict:
+    env = dict(os.environ)
+    if xla_flags is not None:
+        env["XLA_FLAGS"] = xla_flags
+    out = subprocess.run([sys.executable, os.path.abspath(__file__), "--child", *args], capture_output=True,
+                         text=True, env=env, timeout=timeout)  # fmt: skip
+    if out.returncode != 0:
+        raise RuntimeError(f"child {args} failed: {out.stderr.strip().splitlines()[-1:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+# --------------------------------------------------------------------------- report
+
+
+def fmt_rate(r) -> str:
+    if r is None:
+        return "-"
+    return f"{r / 1e6:.2f} M" if r >= 1e6 else f"{r / 1e3:.1f} k"
+
+
+def fmt_ms(s) -> str:
+    return "-" if s is None else f"{s * 1e3:.0f}"
+
+
+def table(records: list[dict]) -> str:
+    lines = [
+        "| algo | N | E x T | agent-steps/s | compile s | iteration ms | rollout / disc / PPO update ms | "
+        "update GFLOP | update FLOP/s vs matmul | peak RSS MB |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in records:
+        if r["benchmark"] != "train_throughput":
+            continue
+        parts = f"{fmt_ms(r.get('rollout_s'))} / {fmt_ms(r.get('disc_s'))} / {fmt_ms(r.get('ppo_update_s'))}"
+        frac = "-" if r.get("flops_fraction") is None else f"{100 * r['flops_fraction']:.0f} %"
+        lines.append(
+            f"| {r['algo']} | {r['n_agents']} | {r['n_envs']} x {r['n_steps']} | {fmt_rate(r['agent_steps_per_s'])} | "
+            f"{r['compile_s']:.1f} | {fmt_ms(r['iteration_s'])} | {parts} | {r['update_flops'] / 1e9:.1f} | {frac} | "
+            f"{r['peak_rss_mb']:.0f} |"
+        )
+    vm = [r for r in records if r["benchmark"] == "vmap_seeds"]
+    if vm:
+        lines += ["", "| algo | N | E x T | seeds | 1 seed ms | vmapped ms | ratio | agent-steps/s (all seeds) |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+        for r in vm:
+            lines.append(
+                f"| {r['algo']} | {r['n_agents']} | {r['n_envs']} x {r['n_steps']} | {r['seeds']} | "
+                f"{fmt_ms(r['one_seed_s'])} | {fmt_ms(r['many_seeds_s'])} | {r['ratio']:.2f} x | "
+                f"{fmt_rate(r['agent_steps_per_s'])} |"
+            )
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true", help="N = 20 only, shorter rollouts (about a minute or two)")
+    p.add_argument("--json", metavar="PATH", help="also write the records to PATH as a JSON list")
+    p.add_argument("--xla-flags", default=None, help="XLA_FLAGS for the measuring subprocesses")
+    p.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.child:
+        kind, algo, *nums = args.child
+        if kind == "config":
+            n, e, t, reps, chunk, parts = map(int, nums)
+            print(json.dumps(bench_config(algo, n, e, t, reps, chunk, bool(parts))))
+        elif kind == "vmap":
+            n, e, t, seeds, reps = map(int, nums)
+            print(json.dumps(bench_vmap(algo, n, e, t, seeds, reps)))
+        return 0
+
+    import jax
+
+    started = time.perf_counter()
+    peak = matmul_flops_per_s()
+    flags = args.xla_flags if args.xla_flags is not None else os.environ.get("XLA_FLAGS", "")
+    print(f"jax {jax.__version__}, {os.cpu_count()} CPUs, XLA_FLAGS={flags!r}; "
+          f"dense float32 matmul (2048^3): {peak / 1e9:.1f} GFLOP/s", flush=True)  # fmt: skip
+    records: list[dict] = [dict(benchmark="matmul_peak", algo=None, n_agents=None, agent_steps_per_s=None,
+                                compile_s=None, flops_fraction=1.0, peak_rss_mb=peak_rss_mb(),
+                                flop_per_s=peak, size=2048)]  # fmt: skip
+    shapes = QUICK_SHAPES if args.quick else SHAPES
+    reps = 2 if args.quick else 3
+    for algo in ALGOS:
+        for n in QUICK_SIZES if args.quick else SIZES:
+            e, t = shapes[n]
+            rec = run_child(["config", algo, str(n), str(e), str(t), str(reps), "2", "1"], args.xla_flags, 900)
+            rec["flops_fraction"] = rec["update_flop_per_s"] / peak if rec.get("update_flop_per_s") else None
+            records.append(rec)
+            print(f"  {algo:8s} N={n:<5d} E={e:<3d} T={t:<4d} {fmt_rate(rec['agent_steps_per_s']):>9s} agent-steps/s  "
+                  f"compile {rec['compile_s']:.1f} s  update {100 * (rec['flops_fraction'] or 0):.0f} % of matmul  "
+                  f"(t = {time.perf_counter() - started:.0f} s)", flush=True)  # fmt: skip
+    for algo in ("ppo",) if args.quick else ALGOS:
+        e, t = shapes[20]
+        rec = run_child(["vmap", algo, "20", str(e), str(t), str(VMAP_SEEDS), str(reps)], args.xla_flags, 900)
+        records.append(rec)
+        print(f"  vmap {algo:8s} {VMAP_SEEDS} seeds / 1 seed: {rec['ratio']:.2f} x  "
+              f"(t = {time.perf_counter() - started:.0f} s)", flush=True)  # fmt: skip
+
+    meta = dict(jax=jax.__version__, python=platform.python_version(), machine=platform.machine(),
+                cpus=os.cpu_count(), quick=args.quick, xla_flags=flags, matmul_flop_per_s=peak,
+                load_average=os.getloadavg()[0], total_s=time.perf_counter() - started)  # fmt: skip
+    for r in records:
+        r.update(meta)
+    print()
+    print(table(records))
+    if args.json:
+        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+        with open(args.json, "w") as fh:
+            json.dump(records, fh, indent=1)
+        print(f"\nwrote {len(records)} records to {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
