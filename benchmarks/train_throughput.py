@@ -52,15 +52,25 @@ VMAP_SEEDS = 8
 
 def best_time(fn, reps: int) -> float:
     """Best wall time of `reps` calls of fn() (each blocked until ready) after one warm-up call."""
+    return best_times(fn, reps)[0]
+
+
+def best_times(fn, reps: int) -> tuple[float, float]:
+    """(best wall time, process CPU time of that call) of `reps` calls of fn() after a warm-up.
+
+    On a shared machine the CPU time shows how much of the wall time this process really ran.
+    """
     import jax
 
     jax.block_until_ready(fn())
-    best = math.inf
+    best, best_cpu = math.inf, math.inf
     for _ in range(reps):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         jax.block_until_ready(fn())
-        best = min(best, time.perf_counter() - t)
-    return best
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+        if wall < best:
+            best, best_cpu = wall, cpu
+    return best, best_cpu
 
 
 def matmul_flops_per_s(n: int = 2048, reps: int = 10) -> float:
@@ -136,13 +146,14 @@ def bench_config(algo: str, n: int, e: int, t: int, reps: int, chunk: int, parts
         state["r"], metrics = run(state["r"], hp, expert)
         return state["r"], metrics
 
-    run_s = best_time(one_chunk, reps)
+    run_s, cpu_s = best_times(one_chunk, reps)
     rec = dict(
         benchmark="train_throughput", algo=algo, scenario=cfg.scenario, n_agents=n, n_envs=e, n_steps=t,
         batch=cfg.batch_size, n_epochs=cfg.n_epochs, n_minibatches=cfg.n_minibatches, hidden=list(cfg.hidden),
         disc_steps=cfg.disc_steps if trainer.airl else None, disc_batch=cfg.disc_batch if trainer.airl else None,
         neighbour_method=trainer.env.neighbour_method, iterations_per_call=chunk,
         agent_steps_per_s=chunk * cfg.batch_size / run_s, iteration_s=run_s / chunk, compile_s=compile_s,
+        iteration_cpu_s=cpu_s / chunk, agent_steps_per_cpu_s=chunk * cfg.batch_size / cpu_s,
     )  # fmt: skip
 
     # FLOPs of one PPO minibatch step (XLA's count), times epochs x minibatches
