@@ -9,16 +9,21 @@ once to warm up and then times it (best of a few calls). It also times the three
 iteration on their own (rollout, discriminator update, PPO update), counts the FLOPs of the PPO
 update from XLA's `cost_analysis()` of one minibatch step (times epochs x minibatches: XLA counts a
 loop body once), and reports the update's achieved FLOP/s as a fraction of this machine's dense
-float32 matmul rate (a jitted 2048 x 2048 matmul, best of several, measured in the same run), and
+float32 matmul rate (a jitted 2048 x 2048 matmul, best of several, timed in the same subprocess in
+alternation with the update, so that both see the same load on a shared machine), and
 the subprocess's peak resident memory (`resource.getrusage`).
 
 E (envs) and T (steps per rollout) are chosen per N so that a batch holds about 40-64 k
 agent-steps; they are reported with every record. Vicsek keeps the density of its N = 20 default
 (20 agents per unit area: world side sqrt(N / 20), never below 1); rendezvous uses its own world.
 
-A second measurement trains 8 seeds in one `jit(vmap(iteration))` against 1 seed at N = 20 and
-reports the wall-time ratio (one iteration per call: on XLA:CPU a vmapped scan over iterations
-was seen to wedge the thread pool, see psairl_jax/sweep.py).
+A second measurement (PS-PPO, not in --quick) trains 8 seeds in one `jit(vmap(iteration))`
+against 1 seed at N = 20 and reports the wall-time ratio, and the ratio of process CPU times (on a
+shared machine a long call is preempted more often than a short one, which inflates the wall
+ratio). One iteration per call: on XLA:CPU a vmapped scan over iterations was seen to wedge the
+thread pool (see psairl_jax/sweep.py).
+
+--quick: N = 20 only with T = 64, only the PPO update timed apart (for the FLOP fraction), no vmap.
 
     python benchmarks/train_throughput.py [--quick] [--json PATH] [--xla-flags FLAGS]
 
@@ -172,25 +177,30 @@ def bench_config(algo: str, n: int, e: int, t: int, reps: int, chunk: int, parts
     step_flops = flops_of(jax.jit(minibatch_step).lower(r.params, r.opt_state, mb_data).compile())
     rec["update_flops"] = step_flops * cfg.n_epochs * cfg.n_minibatches
 
+    k = jax.random.key(3)
+    collect = jax.jit(trainer._collect)
+    _, traj, _ = collect(r, k)
+    b = cfg.batch_size
+    batch = ppo.PPOBatch(
+        trainer.normalize(r.norm, traj.obs).reshape(b, d), traj.u.reshape(b, 2), traj.log_prob.reshape(b),
+        jax.random.normal(k, (b,)), traj.value.reshape(b), traj.value.reshape(b),
+    )  # fmt: skip
+    update = jax.jit(trainer._ppo_update)
+    # the update and the matmul reference are timed in alternation, so both see the same machine load
+    rec["ppo_update_s"], rec["matmul_flop_per_s"] = math.inf, 0.0
+    for _ in range(reps + 2):
+        rec["ppo_update_s"] = min(rec["ppo_update_s"], best_time(lambda: update(r, hp, batch, k), 1))
+        rec["matmul_flop_per_s"] = max(rec["matmul_flop_per_s"], matmul_flops_per_s(reps=3))
+    rec["update_flop_per_s"] = rec["update_flops"] / rec["ppo_update_s"]
+    rec["flops_fraction"] = rec["update_flop_per_s"] / rec["matmul_flop_per_s"]
+    rec["rollout_s"] = rec["disc_s"] = rec["other_s"] = None
     if parts:
-        k = jax.random.key(3)
-        collect = jax.jit(trainer._collect)
-        rec["rollout_s"] = best_time(lambda: collect(r, k), reps)
-        _, traj, _ = collect(r, k)
-        b = cfg.batch_size
-        batch = ppo.PPOBatch(
-            trainer.normalize(r.norm, traj.obs).reshape(b, d), traj.u.reshape(b, 2), traj.log_prob.reshape(b),
-            jax.random.normal(k, (b,)), traj.value.reshape(b), traj.value.reshape(b),
-        )  # fmt: skip
-        update = jax.jit(trainer._ppo_update)
-        rec["ppo_update_s"] = best_time(lambda: update(r, hp, batch, k), reps)
-        rec["update_flop_per_s"] = rec["update_flops"] / rec["ppo_update_s"]
-        rec["disc_s"] = None
+        rec["rollout_s"] = best_time(lambda: collect(r, k), reps + 2)
         if trainer.airl:
             flat = (traj.obs.reshape(b, d), jnp.clip(traj.u, -1, 1).reshape(b, 2), traj.next_obs.reshape(b, d),
                     traj.log_prob.reshape(b))  # fmt: skip
             disc = jax.jit(trainer._disc_update)
-            rec["disc_s"] = best_time(lambda: disc(r, hp, expert, flat, k), reps)
+            rec["disc_s"] = best_time(lambda: disc(r, hp, expert, flat, k), reps + 2)
         rec["other_s"] = rec["iteration_s"] - rec["rollout_s"] - rec["ppo_update_s"] - (rec["disc_s"] or 0.0)
     rec["peak_rss_mb"] = peak_rss_mb()
     return rec
@@ -211,11 +221,11 @@ def bench_vmap(algo: str, n: int, e: int, t: int, seeds: int, reps: int) -> dict
     many = jax.jit(jax.vmap(trainer.iteration, in_axes=(0, None, None)))
     rb = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)))(jax.random.split(jax.random.key(0), seeds), hp,
                                                                   expert)  # fmt: skip
-    s1 = best_time(lambda: one(r1, hp, expert), reps)
-    sb = best_time(lambda: many(rb, hp, expert), reps)
+    s1, c1 = best_times(lambda: one(r1, hp, expert), reps + 2)
+    sb, cb = best_times(lambda: many(rb, hp, expert), reps)
     return dict(
         benchmark="vmap_seeds", algo=algo, scenario=cfg.scenario, n_agents=n, n_envs=e, n_steps=t,
-        batch=cfg.batch_size, seeds=seeds, one_seed_s=s1, many_seeds_s=sb, ratio=sb / s1,
+        batch=cfg.batch_size, seeds=seeds, one_seed_s=s1, many_seeds_s=sb, ratio=sb / s1, cpu_ratio=cb / c1,
         agent_steps_per_s=seeds * cfg.batch_size / sb, one_seed_agent_steps_per_s=cfg.batch_size / s1,
         compile_s=None, flops_fraction=None, peak_rss_mb=peak_rss_mb(),
     )  # fmt: skip
@@ -263,20 +273,21 @@ def table(records: list[dict]) -> str:
         )
     vm = [r for r in records if r["benchmark"] == "vmap_seeds"]
     if vm:
-        lines += ["", "| algo | N | E x T | seeds | 1 seed ms | vmapped ms | ratio | agent-steps/s (all seeds) |",
-                  "|---|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+        lines += ["", "| algo | N | E x T | seeds | 1 seed ms | vmapped ms | wall ratio | CPU-time ratio | "
+                  "agent-steps/s (all seeds) |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
         for r in vm:
             lines.append(
                 f"| {r['algo']} | {r['n_agents']} | {r['n_envs']} x {r['n_steps']} | {r['seeds']} | "
                 f"{fmt_ms(r['one_seed_s'])} | {fmt_ms(r['many_seeds_s'])} | {r['ratio']:.2f} x | "
-                f"{fmt_rate(r['agent_steps_per_s'])} |"
+                f"{r['cpu_ratio']:.2f} x | {fmt_rate(r['agent_steps_per_s'])} |"
             )
     return "\n".join(lines)
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--quick", action="store_true", help="N = 20 only, shorter rollouts (about a minute or two)")
+    p.add_argument("--quick", action="store_true",
+                   help="N = 20 only, T = 64, no per-part timings, no vmap measurement (a minute or two)")  # fmt: skip
     p.add_argument("--json", metavar="PATH", help="also write the records to PATH as a JSON list")
     p.add_argument("--xla-flags", default=None, help="XLA_FLAGS for the measuring subprocesses")
     p.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
@@ -306,21 +317,21 @@ def main(argv=None) -> int:
     for algo in ALGOS:
         for n in QUICK_SIZES if args.quick else SIZES:
             e, t = shapes[n]
-            rec = run_child(["config", algo, str(n), str(e), str(t), str(reps), "2", "1"], args.xla_flags, 900)
-            rec["flops_fraction"] = rec["update_flop_per_s"] / peak if rec.get("update_flop_per_s") else None
+            parts = "0" if args.quick else "1"
+            rec = run_child(["config", algo, str(n), str(e), str(t), str(reps), "2", parts], args.xla_flags, 900)
             records.append(rec)
             print(f"  {algo:8s} N={n:<5d} E={e:<3d} T={t:<4d} {fmt_rate(rec['agent_steps_per_s']):>9s} agent-steps/s  "
                   f"compile {rec['compile_s']:.1f} s  update {100 * (rec['flops_fraction'] or 0):.0f} % of matmul  "
                   f"(t = {time.perf_counter() - started:.0f} s)", flush=True)  # fmt: skip
-    for algo in ("ppo",) if args.quick else ALGOS:
+    for algo in () if args.quick else ("ppo",):
         e, t = shapes[20]
         rec = run_child(["vmap", algo, "20", str(e), str(t), str(VMAP_SEEDS), str(reps)], args.xla_flags, 900)
         records.append(rec)
-        print(f"  vmap {algo:8s} {VMAP_SEEDS} seeds / 1 seed: {rec['ratio']:.2f} x  "
+        print(f"  vmap {algo:8s} {VMAP_SEEDS} seeds / 1 seed: {rec['ratio']:.2f} x wall, {rec['cpu_ratio']:.2f} x CPU  "
               f"(t = {time.perf_counter() - started:.0f} s)", flush=True)  # fmt: skip
 
     meta = dict(jax=jax.__version__, python=platform.python_version(), machine=platform.machine(),
-                cpus=os.cpu_count(), quick=args.quick, xla_flags=flags, matmul_flop_per_s=peak,
+                cpus=os.cpu_count(), quick=args.quick, xla_flags=flags, parent_matmul_flop_per_s=peak,
                 load_average=os.getloadavg()[0], total_s=time.perf_counter() - started)  # fmt: skip
     for r in records:
         r.update(meta)

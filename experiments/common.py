@@ -399,7 +399,7 @@ def airl_config(scenario: str, n: int, budget: int | None = None, profile: str =
     return dataclasses.replace(cfg, n_iterations=iters)
 
 
-def _load_any(cache: str, cfg, n: int, m: int, seeds: int, trainer):
+def load_cached_models(cache: str, cfg, n: int, m: int, seeds: int, trainer):
     """Cached models of seeds 0..seeds-1: from a file of exactly that many seeds or of more (sliced)."""
     import glob
 
@@ -431,7 +431,7 @@ def airl_models(trainer: PrefixTrainer, demos, ms: list[int], seeds: int, cache:
     cfg, n = trainer.config, trainer.config.n_agents
     out, todo = {}, []
     for m in ms:
-        got = _load_any(cache, cfg, n, m, seeds, trainer) if cache else None
+        got = load_cached_models(cache, cfg, n, m, seeds, trainer) if cache else None
         if got is not None:
             out[m] = got
         else:

@@ -260,8 +260,27 @@ def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: di
     log(f"[{scenario} N={n}] done in {t['total']['wall_s']:.0f} s wall, {t['total']['cpu_s']:.0f} s CPU")
 
 
-def reward_maps(out: str, prefix: str, trainer, runner, demos, step: int = 20) -> list[str]:
-    """Figures 3 / 5: learned g and f over the focal agent's (v, omega) in a demonstration snapshot."""
+def focal_agent(env, params, state) -> int:
+    """The agent that most needs to turn, as in the paper's Figs. 3 and 5: Vicsek, the largest gap
+    between its heading and its neighbourhood's mean heading; rendezvous, between its heading and
+    the direction to the centroid of the others."""
+    import jax.numpy as jnp
+
+    from psairl_jax.envs.swarm import wrap_angle
+
+    if env.name == "vicsek":
+        target = env.mean_neighbour_heading(state, params)
+    else:
+        n = state.pos.shape[0]
+        others = (jnp.sum(state.pos, 0)[None] - state.pos) / (n - 1)
+        d = others - state.pos
+        target = jnp.arctan2(d[:, 1], d[:, 0])
+    return int(jnp.argmax(jnp.abs(wrap_angle(target - state.heading))))
+
+
+def reward_maps(out: str, prefix: str, trainer, runner, demos, step: int = 5) -> list[str]:
+    """Figures 3 / 5: learned g and f over the focal agent's (v, omega) in a demonstration snapshot
+    (episode 0, step `step`; the focal agent is the one that most needs to turn)."""
     import jax.numpy as jnp
 
     from psairl_jax.plots import plot_reward_map
@@ -270,6 +289,9 @@ def reward_maps(out: str, prefix: str, trainer, runner, demos, step: int = 20) -
     t = min(step, demos.n_steps - 1)
     s = jnp.asarray(demos.states[0, t])
     state = EnvState(s[:, :2], s[:, 2], s[:, 3], jnp.zeros_like(s[:, 3]), jnp.asarray(t, jnp.int32))
+    focal = focal_agent(env, params, state)
+    rule = env.expert_action(jax.random.key(0), state, params.replace(noise=0.0))[focal]
+    ref = "noise-free Vicsek rule" if env.name == "vicsek" else "scripted controller"
     gamma = trainer.config.hparams.gamma
     dp = runner.disc_params
     others = trainer.act_fn(runner.params, runner.norm, deterministic=True)
@@ -280,13 +302,33 @@ def reward_maps(out: str, prefix: str, trainer, runner, demos, step: int = 20) -
     bounds = (0.0, float(params.world_size), 0.0, float(params.world_size))
     paths = []
     for name, fn in fns.items():
-        v, w, vals = reward_map(env, params, state, 0, fn, others, jax.random.key(7))
+        v, w, vals = reward_map(env, params, state, focal, fn, others, jax.random.key(7))
         path = os.path.join(out, f"{prefix}_reward_map_{name}.png")
         plot_reward_map(path, v, w, vals, pos=np.asarray(state.pos), heading=np.asarray(state.heading),
-                        bounds=bounds, focal=0, label=f"learned {name}",
-                        title=f"{env.name}, N = {env.n_agents}: learned {name} for the focal agent")  # fmt: skip
+                        bounds=bounds, focal=focal, label=f"learned {name}",
+                        title=f"{env.name}, N = {env.n_agents}, step {t}: learned {name}; the {ref} would take "
+                              f"v = {float(rule[0]):.3g}, ω = {float(rule[1]):.3g}")  # fmt: skip
         paths.append(path)
     return paths
+
+
+def ensure_reward_maps(st: Settings, log) -> None:
+    """Draw Figures 3 / 5 from cached models when they are missing (e.g. after a resumed run)."""
+    n = st.figure_agents if st.figure_agents in st.agents else st.agents[len(st.agents) // 2]
+    for scenario in st.scenarios:
+        prefix = f"fig{PAPER[scenario]['fig'][1]}_{scenario}"
+        if os.path.exists(os.path.join(st.out, f"{prefix}_reward_map_f.png")) or "ps-airl" not in st.algos:
+            continue
+        cfg = common.airl_config(scenario, n, st.budget, st.profile)
+        trainer = common.PrefixTrainer(cfg)
+        m = max(st.demos)
+        got = common.load_cached_models(st.cache, cfg, n, m, st.seeds, trainer)
+        if got is None:
+            continue
+        act, source = common.expert_for(scenario, n, st.cache, st.expert_budget, trainer.env, trainer.env_params, log)
+        demos = common.demos_for(trainer.env, trainer.env_params, act, m, source=source)
+        reward_maps(st.out, prefix, trainer, common.index_tree(got, 0), demos)
+        log(f"[{scenario} N={n}] reward maps drawn from cached models")
 
 
 # --------------------------------------------------------------------------- tables and figures
@@ -405,6 +447,7 @@ def main(argv=None) -> int:
             and (r["demos"] is None or r["demos"] in st.demos)]  # fmt: skip
     common.atomic_text(os.path.join(st.out, "tables.md"), tables_markdown(recs, st))
     figures(recs, st)
+    ensure_reward_maps(st, log)
     timings["this_invocation"] = clock.as_dict()
     common.atomic_json(os.path.join(st.out, "timings.json"), timings)
     log(f"[paper_tables] done in {clock.wall():.0f} s wall, {clock.cpu():.0f} s CPU; tables in "

@@ -293,7 +293,9 @@ class Trainer:
         `env.step` observes a fresh reset state on every step and then selects it per env; here the
         reset (state and observation) runs under `lax.cond` only on steps where some env reached its
         time limit, which removes about half of a rollout's observation work. The key split and the
-        per-env selection are those of `env.step`, so the results are identical (tested).
+        per-env selection are those of `env.step`, so the results are the same (up to float rounding:
+        XLA fuses the two programs differently; tested against `vmap(env.step)`). Under a vmap over
+        seeds the predicate is batched and `lax.cond` becomes a select: the cost of `env.step`.
         keys [E], env_state leaves [E, ...], action [E, N, 2] ->
         (obs [E, N, D], env_state, reward [E, N], truncated [E], final_obs [E, N, D]).
         """
