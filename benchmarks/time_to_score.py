@@ -1,6 +1,10 @@
 """Wall time for PS-AIRL to reach a normalised score on Vicsek (compile included).
 
     python benchmarks/time_to_score.py [--quick] [--json PATH] [--agents 10] [--demos 100] [--target 0.9]
+                                       [--set FIELD=VALUE ...]
+
+--set overrides a TrainConfig or HParams field of the PS-AIRL config (e.g. --set disc_steps=4), to
+measure how a setting changes the time to the target.
 
 Trains with the pipeline's default PS-AIRL config in chunks; after each chunk the current policy is
 scored (stochastic, 10 episodes, same key every time) and the clock is paused while scoring, so the
@@ -27,15 +31,27 @@ def main(argv=None) -> int:
     p.add_argument("--demos", type=int, default=100)
     p.add_argument("--target", type=float, default=0.9)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a TrainConfig / HParams field (JSON value), repeatable")  # fmt: skip
     args = p.parse_args(argv)
+    overrides = {}
+    for item in args.set:
+        field, sep, value = item.partition("=")
+        if not sep:
+            p.error(f"--set {item!r}: expected FIELD=VALUE")
+        try:
+            overrides[field] = json.loads(value)
+        except json.JSONDecodeError:
+            p.error(f"--set {item!r}: the value is not JSON")
 
     from psairl_jax.evaluate import evaluate, expert_act, normalised, random_act
-    from psairl_jax.pipeline import collect_demos, default_airl_config
+    from psairl_jax.pipeline import _with_budget, apply_overrides, collect_demos, default_airl_config
     from psairl_jax.train import Trainer, expert_from_demos
 
     demos_n = 5 if args.quick else args.demos
-    budget = 160_000 if args.quick else 2_400_000
-    cfg = default_airl_config("vicsek", args.agents, budget=budget)
+    cfg = default_airl_config("vicsek", args.agents, budget=160_000 if args.quick else None)
+    budget = cfg.n_iterations * cfg.agent_steps_per_iteration  # the default budget (its lr schedule too)
+    cfg = _with_budget(apply_overrides(cfg, overrides), budget)
     trainer = Trainer(cfg)
     env, params = trainer.env, trainer.env_params
     key = jax.random.key(args.seed)
@@ -70,7 +86,7 @@ def main(argv=None) -> int:
         "benchmark": "time_to_score", "scenario": "vicsek", "n_agents": args.agents, "demos": demos_n,
         "target": args.target, "reached": reached_s is not None, "train_wall_s": reached_s,
         "agent_steps": reached_steps, "compile_s": compile_s, "expert_score": expert_score,
-        "random_score": random_score, "curve": curve, "quick": args.quick,
+        "random_score": random_score, "overrides": overrides, "curve": curve, "quick": args.quick,
     }  # fmt: skip
     print(json.dumps({k: v for k, v in record.items() if k != "curve"}, indent=2))
     if args.json:

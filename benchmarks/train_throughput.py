@@ -134,7 +134,7 @@ def bench_config(algo: str, n: int, e: int, t: int, reps: int, chunk: int, parts
     import optax
 
     from psairl_jax import ppo
-    from psairl_jax.train import Trainer, _optimizer
+    from psairl_jax.train import Trainer
 
     cfg = make_config(algo, n, e, t)
     trainer = Trainer(cfg)
@@ -163,7 +163,7 @@ def bench_config(algo: str, n: int, e: int, t: int, reps: int, chunk: int, parts
 
     # FLOPs of one PPO minibatch step (XLA's count), times epochs x minibatches
     mb, d = cfg.batch_size // cfg.n_minibatches, trainer.env.obs_size
-    opt = _optimizer(hp.lr, hp.max_grad_norm)
+    opt = trainer.optimizer(hp)
     r = state["r"]
 
     def minibatch_step(params, opt_state, data):

@@ -48,9 +48,9 @@ def default_airl_config(scenario: str, agents: int, neighbours: int = 10, budget
     """
     cfg = TrainConfig(
         scenario=scenario, n_agents=agents, n_neighbours=neighbours, algo="airl",
-        n_envs=8, n_steps=100, n_epochs=4, n_minibatches=4, disc_steps=16, disc_batch=2048,
+        n_envs=8, n_steps=100, n_epochs=4, n_minibatches=4, disc_steps=8, disc_batch=2048,
         g_hidden=(64, 64), init_log_std=-1.0,
-        hparams=HParams(lr=1e-3, disc_lr=1e-3, ent_coef=0.0),
+        anneal_lr=True, hparams=HParams(lr=3e-3, disc_lr=1e-3, ent_coef=0.0),
     )  # fmt: skip
     return _with_budget(cfg, budget or (1_600_000 if scenario == "vicsek" else 2_400_000))
 

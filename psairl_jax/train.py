@@ -74,6 +74,7 @@ class TrainConfig:
     g_hidden: tuple = ()
     h_hidden: tuple = (64, 64)
     normalize_reward: bool = True
+    anneal_lr: bool = False  # policy/value lr decays linearly to 0 over the n_iterations
     hparams: HParams = dataclasses.field(default_factory=HParams)
 
     @property
@@ -188,8 +189,16 @@ def expert_from_demos(demos, env_params) -> Expert:
     return Expert(jnp.asarray(obs), u, jnp.asarray(next_obs))
 
 
-def _optimizer(lr, max_grad_norm):
-    return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(lr, eps=1e-5))
+def _optimizer(lr, max_grad_norm, anneal_over: int | None = None):
+    """Adam after global-norm clipping; with `anneal_over` updates, lr decays linearly to 0 over them."""
+    if anneal_over is None:
+        return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(lr, eps=1e-5))
+    frac = lambda count: jnp.maximum(1.0 - count / anneal_over, 0.0)  # noqa: E731
+    return optax.chain(
+        optax.clip_by_global_norm(max_grad_norm),
+        optax.scale_by_adam(eps=1e-5),
+        optax.scale_by_schedule(lambda count: -lr * frac(count)),
+    )
 
 
 def _all_finite(tree) -> jax.Array:
@@ -265,7 +274,7 @@ class Trainer:
         dummy = jnp.zeros((1, env.obs_size))
         params = {"policy": self.policy.init(k_pol, dummy), "value": self.value.init(k_val, dummy)}
         disc_params = self.disc.init(k_disc, dummy, jnp.zeros((1, 2)), dummy, 0.99)
-        opt_state = _optimizer(hp.lr, hp.max_grad_norm).init(params)
+        opt_state = self.optimizer(hp).init(params)
         disc_opt_state = optax.adam(hp.disc_lr).init(disc_params)
         obs, env_state = jax.vmap(env.reset, (0, None))(jax.random.split(k_env, cfg.n_envs), self.env_params)
         e = cfg.n_envs
@@ -283,6 +292,12 @@ class Trainer:
             last_return=jnp.zeros((e,)),
             episodes=jnp.zeros((), jnp.int32),
         )
+
+    def optimizer(self, hp: HParams):
+        """The policy/value optimiser (linear lr decay to 0 over the run when `anneal_lr`)."""
+        cfg = self.config
+        total = cfg.n_iterations * cfg.n_epochs * cfg.n_minibatches if cfg.anneal_lr else None
+        return _optimizer(hp.lr, hp.max_grad_norm, total)
 
     def normalize(self, norm, obs):
         return normalizer.normalize(norm, obs, self.config.normalize_obs)
@@ -415,7 +430,7 @@ class Trainer:
         Each epoch draws one permutation (`_permutation`) and each minibatch gathers its rows.
         """
         cfg = self.config
-        opt = _optimizer(hp.lr, hp.max_grad_norm)
+        opt = self.optimizer(hp)
         b = cfg.batch_size
         mb = b // cfg.n_minibatches
 
