@@ -357,11 +357,16 @@ def demos_for(env, env_params, act, n_episodes: int, *, expert_score=None, sourc
     return collect_demos(env, env_params, act, key, n_episodes, seed=0, score=expert_score, source=source)
 
 
-def model_path(cache: str, scenario: str, n: int, m: int, cfg, seeds: int) -> str:
-    """Cache file of the PS-AIRL models of one (scenario, N, M, seeds) and training config."""
+def config_digest(cfg) -> str:
+    """8 hex digits identifying a TrainConfig (its JSON form)."""
     import hashlib
 
-    digest = hashlib.sha1(json.dumps(cfg.to_dict(), sort_keys=True).encode()).hexdigest()[:8]
+    return hashlib.sha1(json.dumps(cfg.to_dict(), sort_keys=True).encode()).hexdigest()[:8]
+
+
+def model_path(cache: str, scenario: str, n: int, m: int, cfg, seeds: int) -> str:
+    """Cache file of the PS-AIRL models of one (scenario, N, M, seeds) and training config."""
+    digest = config_digest(cfg)
     return os.path.join(cache, f"airl_{scenario}_N{n}_M{m}_it{cfg.n_iterations}_seeds{seeds}_{digest}.npz")
 
 

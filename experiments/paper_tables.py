@@ -179,7 +179,8 @@ def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: di
     budget = cfg.n_iterations * cfg.agent_steps_per_iteration
     settings = {"profile": st.profile, "budget": budget, "iterations": cfg.n_iterations,
                 "eval_episodes": st.eval_episodes, "bc_steps": st.bc_steps,
-                "expert_budget": st.expert_budget if scenario == "rendezvous" else None}  # fmt: skip
+                "expert_budget": st.expert_budget if scenario == "rendezvous" else None,
+                "airl_config": common.config_digest(cfg)}  # fmt: skip
     todo_refs = [a for a in ("expert", "random") if store.get(scenario, n, None, a, settings) is None]
     todo = {m: [a for a in st.algos if store.get(scenario, n, m, a, settings) is None] for m in st.demos}
     todo = {m: algos for m, algos in todo.items() if algos}
