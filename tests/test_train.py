@@ -19,6 +19,7 @@ from psairl_jax.train import (
     HParams,
     TrainConfig,
     Trainer,
+    _optimizer,
     _permutation,
     check_hparams,
     expert_from_demos,
@@ -212,8 +213,34 @@ def test_vmap_over_two_learning_rates_trains_two_different_policies(three_vmappe
 # --------------------------------------------------------------------------- configuration
 
 
+def test_annealed_learning_rate_decays_linearly_to_zero_over_the_updates():
+    # A constant gradient makes every Adam step (m_hat / sqrt(v_hat)) exactly 1, so the k-th move
+    # is lr * (1 - k / 4): 0.1, 0.075, 0.05, 0.025, then 0 once the 4 updates are spent.
+    opt = _optimizer(0.1, 1e9, anneal_over=4)
+    x = jnp.zeros(())
+    state = opt.init(x)
+    path = []
+    for _ in range(6):
+        upd, state = opt.update(jnp.ones(()), state, x)
+        x = optax.apply_updates(x, upd)
+        path.append(float(x))
+    np.testing.assert_allclose(path, [-0.1, -0.175, -0.225, -0.25, -0.25, -0.25], rtol=1e-4)  # Adam eps = 1e-5
+
+
+def test_trainer_anneals_over_its_whole_run():
+    cfg = dataclasses.replace(TINY, anneal_lr=True, hparams=HParams(lr=0.5))
+    opt = Trainer(cfg).optimizer(cfg.hparams)
+    total = cfg.n_iterations * cfg.n_epochs * cfg.n_minibatches  # 12 updates
+    x = jnp.zeros(())
+    state = opt.init(x)
+    for _ in range(total):
+        _, state = opt.update(jnp.ones(()), state, x)
+    upd, _ = opt.update(jnp.ones(()), state, x)
+    assert float(upd) == 0.0
+
+
 def test_config_round_trips_through_its_dict_form():
-    cfg = dataclasses.replace(TINY_AIRL, hidden=(16, 8), hparams=HParams(lr=1e-3, gamma=0.9))
+    cfg = dataclasses.replace(TINY_AIRL, hidden=(16, 8), anneal_lr=True, hparams=HParams(lr=1e-3, gamma=0.9))
     back = TrainConfig.from_dict(cfg.to_dict())
     assert back == cfg
 
