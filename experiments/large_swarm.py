@@ -7,8 +7,8 @@ The world keeps the default density of 10 agents per unit area: world_size = sqr
 (1.0 at N = 10, 10.0 at N = 1,000; radius 0.3, speed 0.03, noise 0.3 unchanged). Above 256
 agents the environment picks the cell-list neighbour search by itself. One env (n_envs = 1)
 of N agents gives n_steps x N transitions per iteration (16,000 at the defaults, 200 iterations
-for the default 3.2M agent-steps); the discriminator takes 16 steps of 512 + 512 samples per
-iteration (as in the experiments' grid profile, common.airl_config); everything else is the
+for the default 3.2M agent-steps); the discriminator takes the pipeline's number of steps (8)
+of 512 + 512 samples per iteration (the batch of the experiments' grid profile); everything else is the
 pipeline's PS-AIRL default for Vicsek (MLP g, 4 PPO epochs x 4 minibatches). Stages are
 timed apart (expert demonstrations, compile, training, evaluation) and written with the scores
 to DIR/large_swarm.json and DIR/large_swarm.md.

@@ -38,6 +38,7 @@ import numpy as np  # noqa: E402
 
 from psairl_jax.envs.swarm import EnvState  # noqa: E402
 from psairl_jax.evaluate import METRICS, random_act, reward_map  # noqa: E402
+from psairl_jax.pipeline import default_expert_config  # noqa: E402
 
 ALGOS = ("expert", "ps-airl", "bc", "random")
 LABELS = {"expert": "Expert", "ps-airl": "PS-AIRL", "bc": "Behavioral cloning", "random": "Random"}
@@ -180,7 +181,9 @@ def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: di
     settings = {"profile": st.profile, "budget": budget, "iterations": cfg.n_iterations,
                 "eval_episodes": st.eval_episodes, "bc_steps": st.bc_steps,
                 "expert_budget": st.expert_budget if scenario == "rendezvous" else None,
-                "airl_config": common.config_digest(cfg)}  # fmt: skip
+                "airl_config": common.config_digest(cfg),
+                "expert_config": common.config_digest(default_expert_config(n, budget=st.expert_budget))
+                if scenario == "rendezvous" else None}  # fmt: skip
     todo_refs = [a for a in ("expert", "random") if store.get(scenario, n, None, a, settings) is None]
     todo = {m: [a for a in st.algos if store.get(scenario, n, m, a, settings) is None] for m in st.demos}
     todo = {m: algos for m, algos in todo.items() if algos}

@@ -29,11 +29,18 @@ ALGOS = ("ps-airl", "bc")
 RESULT_KEYS = {"ps-airl": "ps_airl", "bc": "bc"}
 
 
+def envs_for(agents: int) -> int:
+    """Parallel envs per iteration: 8 up to N = 10, then fewer so that an iteration stays near
+    8,000 agent-steps (N = 15: 5, N = 20: 4, N >= 160: 1) and a fixed budget keeps its number of
+    updates (measured: the N = 20 rendezvous expert with 8 envs, 150 iterations, stayed at -162)."""
+    return max(1, min(8, round(80 / agents)))
+
+
 def default_expert_config(agents: int, neighbours: int = 10, budget: int | None = None) -> TrainConfig:
     """PS-PPO on the true rendezvous reward, sized to train on 2 CPU cores in a few minutes."""
     cfg = TrainConfig(
         scenario="rendezvous", n_agents=agents, n_neighbours=neighbours, algo="ppo",
-        n_envs=8, n_steps=100, n_epochs=4, n_minibatches=4, init_log_std=-1.0,
+        n_envs=envs_for(agents), n_steps=100, n_epochs=4, n_minibatches=4, init_log_std=-1.0,
         hparams=HParams(lr=3e-4, ent_coef=0.0),
     )  # fmt: skip
     return _with_budget(cfg, budget or 2_400_000)
@@ -48,7 +55,7 @@ def default_airl_config(scenario: str, agents: int, neighbours: int = 10, budget
     """
     cfg = TrainConfig(
         scenario=scenario, n_agents=agents, n_neighbours=neighbours, algo="airl",
-        n_envs=8, n_steps=100, n_epochs=4, n_minibatches=4, disc_steps=8, disc_batch=2048,
+        n_envs=envs_for(agents), n_steps=100, n_epochs=4, n_minibatches=4, disc_steps=8, disc_batch=2048,
         g_hidden=(64, 64), init_log_std=-1.0,
         anneal_lr=True, hparams=HParams(lr=3e-3, disc_lr=1e-3, ent_coef=0.0),
     )  # fmt: skip
