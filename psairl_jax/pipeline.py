@@ -232,7 +232,7 @@ def run_expert_job(job: JobConfig, out: str, *, resume: bool = False, progress: 
     timings["evaluate"] = time.perf_counter() - t
     results["timings_s"] = timings
     results["config"] = {"job": job.to_dict(), "expert": cfg.to_dict()}
-    _atomic_text(os.path.join(out, "summary.md"), summary_markdown(dict(results, demos="-")))
+    _atomic_text(os.path.join(out, "summary.md"), summary_markdown(dict(results, demos=None)))
     _atomic_json(os.path.join(out, "results.json"), results)
     return results
 
@@ -385,12 +385,14 @@ def _reward_maps(out: str, trainer: Trainer, runner, demos, key) -> None:
 def summary_markdown(results: dict) -> str:
     """A table laid out like the paper's Tables I and II (one cell: this run's N and demonstrations)."""
     fmt = lambda r: f"{r['mean']:.2f} ± {r['std']:.2f}"  # noqa: E731
+    expert_only = results["demos"] is None  # --algo expert: normalised against the scripted controller
+    score_header = "episode return" if expert_only else f"{results['demos']} expert trajectories"
     rows = [("Expert", "expert"), ("PS-AIRL", "ps_airl"), ("Behavioral cloning", "bc"), ("Random", "random"),
             ("Scripted centroid", "scripted")]  # fmt: skip
     lines = [
         f"# {results['scenario']}: {results['metric'].replace('_', ' ')}",
         "",
-        f"| #Agents | Algorithm | {results['demos']} expert trajectories | normalised |",
+        f"| #Agents | Algorithm | {score_header} | normalised |",
         "|---|---|---|---|",
     ]
     for label, k in rows:
@@ -398,6 +400,7 @@ def summary_markdown(results: dict) -> str:
             norm = results.get("normalised", {}).get(k)
             norm_s = f"{norm:.3f}" if norm is not None else ("1" if k == "expert" else ("0" if k == "random" else ""))
             lines.append(f"| {results['agents']} | {label} | {fmt(results[k])} | {norm_s} |")
-    lines += ["", "Mean ± std over seeds × episodes; normalised: random 0, expert 1.", ""]
+    scale = "random 0, scripted controller 1" if expert_only else "random 0, expert 1"
+    lines += ["", f"Mean ± std over seeds × episodes; normalised: {scale}.", ""]
     lines.append("Timings (s): " + ", ".join(f"{k} {v:.1f}" for k, v in results.get("timings_s", {}).items()))
     return "\n".join(lines) + "\n"

@@ -70,3 +70,5 @@ def test_the_rendezvous_expert_mode_writes_expert_scripted_and_random(tmp_path):
         assert results[algo]["mean"] < 0 and results[algo]["std"] >= 0
     # the scripted centroid controller gathers the swarm: far better than random actions
     assert results["scripted"]["mean"] > results["random"]["mean"] + 100
+    summary = (out / "summary.md").read_text()
+    assert "| 5 | Scripted centroid |" in summary and "normalised: random 0, scripted controller 1" in summary
