@@ -364,10 +364,23 @@ def config_digest(cfg) -> str:
     return hashlib.sha1(json.dumps(cfg.to_dict(), sort_keys=True).encode()).hexdigest()[:8]
 
 
-def model_path(cache: str, scenario: str, n: int, m: int, cfg, seeds: int) -> str:
-    """Cache file of the PS-AIRL models of one (scenario, N, M, seeds) and training config."""
+def demos_digest(demos, m: int) -> str:
+    """8 hex digits identifying the first m episodes of a Demonstrations (their actions and states),
+    so that models learned from another expert's demonstrations are never taken from the cache."""
+    import hashlib
+
+    h = hashlib.sha1()
+    for x in (demos.actions[:m], demos.states[:m]):
+        h.update(np.ascontiguousarray(np.asarray(x)).tobytes())
+    return h.hexdigest()[:8]
+
+
+def model_path(cache: str, scenario: str, n: int, m: int, cfg, seeds: int, demos) -> str:
+    """Cache file of the PS-AIRL models of one (scenario, N, M, seeds), training config and
+    demonstration set (its first M episodes)."""
     digest = config_digest(cfg)
-    return os.path.join(cache, f"airl_{scenario}_N{n}_M{m}_it{cfg.n_iterations}_seeds{seeds}_{digest}.npz")
+    return os.path.join(cache, f"airl_{scenario}_N{n}_M{m}_it{cfg.n_iterations}_seeds{seeds}_{digest}_"
+                               f"{demos_digest(demos, m)}.npz")  # fmt: skip
 
 
 # --------------------------------------------------------------------------- the experiments' PS-AIRL config
@@ -404,11 +417,11 @@ def airl_config(scenario: str, n: int, budget: int | None = None, profile: str =
     return dataclasses.replace(cfg, n_iterations=iters)
 
 
-def load_cached_models(cache: str, cfg, n: int, m: int, seeds: int, trainer):
+def load_cached_models(cache: str, cfg, n: int, m: int, seeds: int, trainer, demos):
     """Cached models of seeds 0..seeds-1: from a file of exactly that many seeds or of more (sliced)."""
     import glob
 
-    exact = model_path(cache, cfg.scenario, n, m, cfg, seeds)
+    exact = model_path(cache, cfg.scenario, n, m, cfg, seeds, demos)
     got = load_models(exact, trainer, seeds)
     if got is not None:
         return got
@@ -436,7 +449,7 @@ def airl_models(trainer: PrefixTrainer, demos, ms: list[int], seeds: int, cache:
     cfg, n = trainer.config, trainer.config.n_agents
     out, todo = {}, []
     for m in ms:
-        got = load_cached_models(cache, cfg, n, m, seeds, trainer) if cache else None
+        got = load_cached_models(cache, cfg, n, m, seeds, trainer, demos) if cache else None
         if got is not None:
             out[m] = got
         else:
@@ -453,7 +466,7 @@ def airl_models(trainer: PrefixTrainer, demos, ms: list[int], seeds: int, cache:
         for i, m in enumerate(todo):
             out[m] = jax.tree.map(lambda x, i=i: x[i * seeds:(i + 1) * seeds], models)
             if cache:
-                save_models(model_path(cache, cfg.scenario, n, m, cfg, seeds), out[m])
+                save_models(model_path(cache, cfg.scenario, n, m, cfg, seeds, demos), out[m])
     return out, timings
 
 

@@ -326,11 +326,11 @@ def ensure_reward_maps(st: Settings, log) -> None:
         cfg = common.airl_config(scenario, n, st.budget, st.profile)
         trainer = common.PrefixTrainer(cfg)
         m = max(st.demos)
-        got = common.load_cached_models(st.cache, cfg, n, m, st.seeds, trainer)
-        if got is None:
-            continue
         act, source = common.expert_for(scenario, n, st.cache, st.expert_budget, trainer.env, trainer.env_params, log)
         demos = common.demos_for(trainer.env, trainer.env_params, act, m, source=source)
+        got = common.load_cached_models(st.cache, cfg, n, m, st.seeds, trainer, demos)
+        if got is None:
+            continue
         reward_maps(st.out, prefix, trainer, common.index_tree(got, 0), demos)
         log(f"[{scenario} N={n}] reward maps drawn from cached models")
 
