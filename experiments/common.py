@@ -264,31 +264,6 @@ def load_models(path: str, trainer: Trainer, n_runs: int) -> Models | None:
 
 
 # --------------------------------------------------------------------------- PPO on a learned reward
-class LearnedRewardEnv:
-    """An env whose `step` returns a learned reward instead of the true one (everything else delegated).
-
-    reward_fn(obs [N, D], u [N, 2] normalised clipped action, next_obs [N, D]) -> [N]; obs is the
-    observation the action was chosen on and next_obs the true next observation (the last one of
-    the episode at a time limit). The true reward is kept in info["true_reward"].
-    """
-
-    def __init__(self, base, reward_fn):
-        self.base = base
-        self.reward_fn = reward_fn
-
-    def __getattr__(self, name):
-        return getattr(self.base, name)
-
-    def step(self, key, state, action, params):
-        from psairl_jax.envs.swarm import clip_action
-
-        obs = self.base.observe(state, params)
-        out_obs, out_state, reward, term, trunc, info = self.base.step(key, state, action, params)
-        u = from_env_action(clip_action(action, params), params)
-        learned = self.reward_fn(obs, u, info["final_obs"])
-        return out_obs, out_state, learned, term, trunc, dict(info, true_reward=reward)
-
-
 class LearnedRewardTrainer(Trainer):
     """PS-PPO (config.algo "ppo") on a frozen learned reward; only the reward of the rollouts changes.
 
@@ -296,8 +271,10 @@ class LearnedRewardTrainer(Trainer):
     {"disc": discriminator params of `airl_trainer`, "scale": [], "shaping": []}:
         r = scale * (g(o, a) + shaping * (gamma h(o') - h(o)))
     so shaping 0 trains on g alone and 1 on f, and runs with different learned rewards (seeds, g or
-    f) share one vmapped program. `true_env` is the original scenario, for scoring. Training
-    metrics (mean_return) are in units of the learned reward.
+    f) share one vmapped program. `true_env` is the original scenario, for scoring. The rollout's
+    rewards are relabelled in `_collect` (the rollout `iteration` runs), from each transition's
+    observation, clipped normalised action and true next observation; `mean_return` and
+    `true_reward` in the training metrics are then the true episode return and the learned reward.
     """
 
     def __init__(self, config, airl_trainer: Trainer):
@@ -311,13 +288,12 @@ class LearnedRewardTrainer(Trainer):
         """Learned reward [B] for obs [B, D], u [B, 2], next_obs [B, D] under reward params rp."""
         return learned_reward(self.airl_trainer, rp, obs, u, next_obs)
 
-    def _rollout(self, r, key):
-        # the learned reward reads this run's (possibly vmapped) reward parameters
-        self.env = LearnedRewardEnv(self.true_env, lambda o, u, o2: self.reward(r.disc_params, o, u, o2))
-        try:
-            return super()._rollout(r, key)
-        finally:
-            self.env = self.true_env
+    def _collect(self, r, key):
+        r, traj, final_values = super()._collect(r, key)
+        t, e, n, d = traj.obs.shape
+        u = jnp.clip(traj.u, -1.0, 1.0).reshape(-1, 2)
+        learned = self.reward(r.disc_params, traj.obs.reshape(-1, d), u, traj.next_obs.reshape(-1, d))
+        return r, traj._replace(reward=learned.reshape(t, e, n)), final_values
 
 
 def reward_params(disc_params, scale, shaping) -> dict:

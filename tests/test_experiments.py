@@ -141,3 +141,33 @@ def test_a_large_swarm_uses_the_grid_search_and_reports_its_wall_time(tmp_path):
         assert 0.0 <= res["scores"][k]["mean"] <= 300.0
     assert math.isfinite(res["normalised"]) and res["total"]["wall_s"] > 0
     assert "N = 300" in (out / "large_swarm.md").read_text()
+
+
+def test_the_learned_reward_trainer_trains_on_the_learned_reward_not_the_true_one():
+    # the iteration's `true_reward` metric is the mean reward PPO was given: 0 when the learned
+    # reward is scaled by 0, linear in the scale, and never the environment's own (negative) reward
+    import dataclasses
+
+    import common
+    import jax
+
+    from psairl_jax.train import Trainer, TrainConfig
+
+    cfg = TrainConfig(scenario="rendezvous", n_agents=3, n_neighbours=2, n_envs=2, n_steps=8, n_iterations=1,
+                      n_epochs=1, n_minibatches=1, hidden=(8,))  # fmt: skip
+    airl = Trainer(dataclasses.replace(cfg, algo="airl", g_hidden=(8,), h_hidden=(8,)))
+    disc = airl.init(jax.random.key(1)).disc_params
+    trainer = common.LearnedRewardTrainer(cfg, airl)
+    base = trainer.init(jax.random.key(0))
+    step = jax.jit(trainer.iteration)
+
+    def mean_reward(scale, shaping):
+        return float(step(base.replace(disc_params=common.reward_params(disc, scale, shaping)), cfg.hparams)[1]
+                     ["true_reward"])  # fmt: skip
+
+    true = float(jax.jit(Trainer(cfg).iteration)(base, cfg.hparams)[1]["true_reward"])
+    assert true < -0.05  # rendezvous: minus the mean pair distance
+    assert mean_reward(0.0, 1.0) == 0.0
+    g1, g2 = mean_reward(1.0, 0.0), mean_reward(2.0, 0.0)
+    assert g2 == pytest.approx(2 * g1, rel=1e-5) and abs(g1 - true) > 1e-3
+    assert mean_reward(1.0, 1.0) != pytest.approx(g1, abs=1e-7)  # f adds the shaping term
