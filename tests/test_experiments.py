@@ -151,7 +151,7 @@ def test_the_learned_reward_trainer_trains_on_the_learned_reward_not_the_true_on
     import common
     import jax
 
-    from psairl_jax.train import Trainer, TrainConfig
+    from psairl_jax.train import TrainConfig, Trainer
 
     cfg = TrainConfig(scenario="rendezvous", n_agents=3, n_neighbours=2, n_envs=2, n_steps=8, n_iterations=1,
                       n_epochs=1, n_minibatches=1, hidden=(8,))  # fmt: skip
