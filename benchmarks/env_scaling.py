@@ -29,11 +29,12 @@ import argparse
 import json
 import math
 import os
-import platform
 import resource
 import subprocess
 import sys
 import time
+
+from bench_io import run_info, write_json
 
 SIZES = (5, 10, 20, 100, 1000, 10000)
 QUICK_SIZES = (20, 1000)
@@ -328,16 +329,13 @@ def main(argv=None) -> int:
         rec["fits_2gib"] = worst <= 2 * 2**30
         add(rec)
 
-    meta = dict(jax=jax.__version__, python=platform.python_version(), machine=platform.machine(),
-                cpus=os.cpu_count(), quick=args.quick, total_s=time.perf_counter() - started)  # fmt: skip
+    meta = run_info(args.quick, started)
     for r in records:
         r.update(meta)
     print()
     print(table(records))
     if args.json:
-        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-        with open(args.json, "w") as fh:
-            json.dump(records, fh, indent=1)
+        write_json(args.json, records)
         print(f"\nwrote {len(records)} records to {args.json}")
     return 0
 

@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 
 import jax
+from bench_io import write_json
 
 
 def main(argv=None) -> int:
@@ -90,9 +90,7 @@ def main(argv=None) -> int:
     }  # fmt: skip
     print(json.dumps({k: v for k, v in record.items() if k != "curve"}, indent=2))
     if args.json:
-        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-        with open(args.json, "w") as f:
-            json.dump([record], f, indent=2)
+        write_json(args.json, [record], indent=2)
     return 0
 
 

@@ -37,11 +37,12 @@ import dataclasses
 import json
 import math
 import os
-import platform
 import resource
 import subprocess
 import sys
 import time
+
+from bench_io import run_info, write_json
 
 ALGOS = ("ppo", "ps-airl")
 SIZES = (5, 20, 100, 1000)
@@ -330,17 +331,14 @@ def main(argv=None) -> int:
         print(f"  vmap {algo:8s} {VMAP_SEEDS} seeds / 1 seed: {rec['ratio']:.2f} x wall, {rec['cpu_ratio']:.2f} x CPU  "
               f"(t = {time.perf_counter() - started:.0f} s)", flush=True)  # fmt: skip
 
-    meta = dict(jax=jax.__version__, python=platform.python_version(), machine=platform.machine(),
-                cpus=os.cpu_count(), quick=args.quick, xla_flags=flags, parent_matmul_flop_per_s=peak,
-                load_average=os.getloadavg()[0], total_s=time.perf_counter() - started)  # fmt: skip
+    meta = run_info(args.quick, started, xla_flags=flags, parent_matmul_flop_per_s=peak,
+                    load_average=os.getloadavg()[0])  # fmt: skip
     for r in records:
         r.update(meta)
     print()
     print(table(records))
     if args.json:
-        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-        with open(args.json, "w") as fh:
-            json.dump(records, fh, indent=1)
+        write_json(args.json, records)
         print(f"\nwrote {len(records)} records to {args.json}")
     return 0
 

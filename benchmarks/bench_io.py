@@ -1,0 +1,23 @@
+"""Shared by the benchmark scripts: the machine record every result carries, and the JSON write."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+
+
+def run_info(quick: bool, started: float, **extra) -> dict:
+    """jax / Python versions, machine, CPU count, --quick and seconds since `started` (perf_counter)."""
+    import jax
+
+    return dict(jax=jax.__version__, python=platform.python_version(), machine=platform.machine(),
+                cpus=os.cpu_count(), quick=quick, **extra, total_s=time.perf_counter() - started)  # fmt: skip
+
+
+def write_json(path: str, obj, indent: int = 1) -> None:
+    """Write obj to path as JSON, creating the folder."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w") as fh:
+        json.dump(obj, fh, indent=indent)
