@@ -271,7 +271,7 @@ class LearnedRewardTrainer(Trainer):
     {"disc": discriminator params of `airl_trainer`, "scale": [], "shaping": []}:
         r = scale * (g(o, a) + shaping * (gamma h(o') - h(o)))
     so shaping 0 trains on g alone and 1 on f, and runs with different learned rewards (seeds, g or
-    f) share one vmapped program. `true_env` is the original scenario, for scoring. The rollout's
+    f) share one vmapped program; `env` stays the original scenario, for scoring. The rollout's
     rewards are relabelled in `_collect` (the rollout `iteration` runs), from each transition's
     observation, clipped normalised action and true next observation; `mean_return` and
     `true_reward` in the training metrics are then the true episode return and the learned reward.
@@ -282,7 +282,6 @@ class LearnedRewardTrainer(Trainer):
             raise ValueError("a learned-reward trainer runs PS-PPO (algo='ppo')")
         super().__init__(config)
         self.airl_trainer = airl_trainer
-        self.true_env = self.env
 
     def reward(self, rp, obs, u, next_obs):
         """Learned reward [B] for obs [B, D], u [B, 2], next_obs [B, D] under reward params rp."""

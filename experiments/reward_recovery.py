@@ -310,7 +310,7 @@ def run_scenario(st: dict, scenario: str, log) -> dict:
     runners, _, rtm = common.train_many(rtrainer, keys, None, None, log=log, desc=f"{scenario} N={n} re-train",
                                         disc_params=rp)  # fmt: skip
     scores = common.score_runners(rtrainer, runners, jnp.concatenate([k_eval] * len(kinds)), st["eval_episodes"],
-                                  env=rtrainer.true_env)  # fmt: skip
+                                  env=rtrainer.env)  # fmt: skip
     retrain = {"budget": pcfg.n_iterations * pcfg.agent_steps_per_iteration, "iterations": pcfg.n_iterations,
                "timings": rtm,
                "reward_scale_1_over_std_g": [float(1.0 / (x + 1e-8)) for x in np.asarray(g_std)]}  # fmt: skip

@@ -327,11 +327,6 @@ class Trainer:
         out_obs, out_state = jax.lax.cond(jnp.any(trunc), with_reset, lambda: (obs, new))
         return out_obs, out_state, reward, trunc, obs
 
-    def _rollout(self, r: RunnerState, key):
-        """T steps of the E envs under the current policy: (runner, Transition [T, E, N, ...])."""
-        r, traj, _ = self._collect(r, key)
-        return r, traj
-
     def _collect(self, r: RunnerState, key):
         """The rollout, plus V(final obs) [T, E, N] at truncated steps (0 elsewhere).
 
