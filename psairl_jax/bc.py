@@ -1,5 +1,9 @@
 """Behavioural cloning: maximum likelihood of expert actions under the Gaussian PolicyNet.
 
+The likelihood is the one the policy is trained with (`networks.action_log_prob`): under
+"censored" an expert action on a bound of the box [-1, 1]^A is scored by its probability mass, so
+the likelihood stays bounded where a Gaussian density on a constant action would not.
+
 Axis names: M demonstration samples, B minibatch, D observation features, A action dimension.
 """
 
@@ -12,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from psairl_jax.networks import PolicyNet, log_prob
+from psairl_jax.networks import PolicyNet, action_log_prob
 
 Params = Any
 
@@ -22,13 +26,14 @@ def bc_loss(
     policy_apply: Callable[[Params, jnp.ndarray], tuple[jnp.ndarray, jnp.ndarray]],
     obs: jnp.ndarray,
     actions: jnp.ndarray,
+    likelihood: str = "gaussian",
 ) -> jnp.ndarray:
     """Negative mean log-likelihood of `actions` [B, A] given `obs` [B, D]. Returns a scalar."""
     chex.assert_rank([obs, actions], 2)
     chex.assert_type([obs, actions], float)
     chex.assert_equal_shape_prefix([obs, actions], 1)
     mean, log_std = policy_apply(policy_params, obs)
-    return -jnp.mean(log_prob(mean, log_std, actions))
+    return -jnp.mean(action_log_prob(mean, log_std, actions, likelihood))
 
 
 def train_bc(
@@ -43,6 +48,8 @@ def train_bc(
     patience: int = 10,
     val_fraction: float = 0.1,
     init_log_std: float = -0.5,
+    likelihood: str = "gaussian",
+    episode_ids: np.ndarray | None = None,
 ) -> tuple[Params, dict[str, Any]]:
     """Fit a PolicyNet to demonstrations by minibatch Adam, with early stopping on a held-out split.
 
@@ -51,6 +58,11 @@ def train_bc(
       obs: [M, D] demonstration observations.
       actions: [M, A] demonstration actions.
       hidden, init_log_std: PolicyNet architecture and initial log std.
+      likelihood: how actions are scored (`networks.ACTION_LIKELIHOODS`); "censored" clips them
+        into [-1, 1] first.
+      episode_ids: [M] int, the episode each sample comes from; when given, the validation split
+        holds whole episodes (transitions of one episode are near-copies of each other, so a
+        random split would let early stopping see its training data).
       lr, batch_size, max_epochs, patience, val_fraction: optimisation settings. The batch
         size is capped at the training-split size; each epoch drops the remainder of a
         fresh shuffle. Training stops after `patience` epochs without a new best
@@ -84,10 +96,17 @@ def train_bc(
             f"{m} samples are too few to split with val_fraction={val_fraction} (need one in each split)."
         )
 
+    if likelihood == "censored":
+        actions = jnp.clip(actions, -1.0, 1.0)
     key, perm_key, init_key = jax.random.split(key, 3)
-    perm = jax.random.permutation(perm_key, m)
-    val_obs, val_act = obs[perm[:n_val]], actions[perm[:n_val]]
-    train_obs, train_act = obs[perm[n_val:]], actions[perm[n_val:]]
+    if episode_ids is None:
+        perm = np.asarray(jax.random.permutation(perm_key, m))
+        val_idx, train_idx = perm[:n_val], perm[n_val:]
+    else:
+        val_idx, train_idx = _episode_split(perm_key, np.asarray(episode_ids), val_fraction)
+    n_train = len(train_idx)
+    val_obs, val_act = obs[val_idx], actions[val_idx]
+    train_obs, train_act = obs[train_idx], actions[train_idx]
 
     policy = PolicyNet(hidden=tuple(hidden), action_dim=actions.shape[1], init_log_std=init_log_std)
     params = policy.init(init_key, train_obs[:1])
@@ -97,7 +116,7 @@ def train_bc(
     n_batches = n_train // bs
 
     def loss_fn(p, o, a):
-        return bc_loss(p, policy.apply, o, a)
+        return bc_loss(p, policy.apply, o, a, likelihood)
 
     @jax.jit
     def run_epoch(params, opt_state, key):
@@ -135,3 +154,15 @@ def train_bc(
         "val_losses": val_losses,
     }
     return best_params, info
+
+
+def _episode_split(key, episode_ids: np.ndarray, val_fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    """(validation indices, training indices) with whole episodes in each: round(val_fraction x
+    episodes) episodes, at least one, drawn at random, go to validation. episode_ids [M] int."""
+    episodes = np.unique(episode_ids)
+    if episodes.size < 2:
+        raise ValueError(f"an episode-wise validation split needs at least 2 episodes, got {episodes.size}.")
+    n_val = min(episodes.size - 1, max(1, int(round(val_fraction * episodes.size))))
+    val_eps = np.asarray(jax.random.permutation(key, episodes))[:n_val]
+    is_val = np.isin(episode_ids, val_eps)
+    return np.flatnonzero(is_val), np.flatnonzero(~is_val)

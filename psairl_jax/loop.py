@@ -22,7 +22,8 @@ from psairl_jax.checkpoint import Checkpointer
 from psairl_jax.train import HParams, RunnerState, TrainConfig, Trainer
 
 HISTORY_KEYS = ("mean_return", "policy_loss", "value_loss", "entropy", "approx_kl", "disc_loss",
-                "disc_expert_accuracy", "disc_policy_accuracy", "airl_reward", "true_reward")  # fmt: skip
+                "disc_expert_accuracy", "disc_policy_accuracy", "airl_reward", "learned_f", "policy_log_pi",
+                "true_reward")  # fmt: skip
 
 
 class DivergenceError(RuntimeError):

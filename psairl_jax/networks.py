@@ -14,6 +14,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.scipy.special import log_ndtr
 
 _SQRT2 = float(np.sqrt(2.0))
 
@@ -133,6 +134,46 @@ def action_distribution(mean: jnp.ndarray, log_std: jnp.ndarray) -> distrax.Mult
 def log_prob(mean: jnp.ndarray, log_std: jnp.ndarray, actions: jnp.ndarray) -> jnp.ndarray:
     """log pi(a|o) summed over action dims. mean, log_std, actions [B, A] -> [B]."""
     return action_distribution(mean, log_std).log_prob(actions)
+
+
+# How an action in the box [-1, 1]^A is scored by the policy, the discriminator and BC alike:
+#   "gaussian": the Gaussian density at the action (the landed form; PPO trains on the unclipped
+#               sample, the discriminator on the clipped one);
+#   "censored": the likelihood of the clipped sample: the density inside the box and the
+#               probability mass P(u >= 1) or P(u <= -1) on a bound, so an expert that always acts
+#               on a bound (the Vicsek speed) has a finite likelihood and PPO, the discriminator and
+#               BC all see the same action.
+ACTION_LIKELIHOODS = ("gaussian", "censored")
+BOUND_TOL = 1e-6  # an action within this of a bound is on it (float rounding of v / v_max)
+
+
+def censored_log_prob(mean: jnp.ndarray, log_std: jnp.ndarray, actions: jnp.ndarray) -> jnp.ndarray:
+    """log-likelihood of actions in [-1, 1]^A under u ~ N(mean, std) clipped into the box.
+
+    Per dimension: log Phi((mean - 1) / std) at the upper bound, log Phi((-1 - mean) / std) at the
+    lower bound, the Gaussian log-density inside; summed over A. mean, log_std, actions [B, A] -> [B].
+    """
+    std = jnp.exp(log_std)
+    upper = log_ndtr((mean - 1.0) / std)
+    lower = log_ndtr((-1.0 - mean) / std)
+    inner = -0.5 * jnp.square((actions - mean) / std) - log_std - 0.5 * jnp.log(2.0 * jnp.pi)
+    per_dim = jnp.where(actions >= 1.0 - BOUND_TOL, upper, jnp.where(actions <= -1.0 + BOUND_TOL, lower, inner))
+    return jnp.sum(per_dim, axis=-1)
+
+
+def action_log_prob(mean: jnp.ndarray, log_std: jnp.ndarray, actions: jnp.ndarray, likelihood: str) -> jnp.ndarray:
+    """log pi(a|o) under `likelihood` (one of ACTION_LIKELIHOODS). mean, log_std, actions [B, A] -> [B]."""
+    if likelihood == "censored":
+        return censored_log_prob(mean, log_std, actions)
+    if likelihood == "gaussian":
+        return log_prob(mean, log_std, actions)
+    raise ValueError(f"unknown action likelihood {likelihood!r}; choose one of {', '.join(ACTION_LIKELIHOODS)}")
+
+
+def stored_action(u: jnp.ndarray, likelihood: str) -> jnp.ndarray:
+    """The action PPO trains on for a sampled u [..., A]: the clipped one under "censored" (it is
+    what the environment executes and what the discriminator scores), u itself under "gaussian"."""
+    return jnp.clip(u, -1.0, 1.0) if likelihood == "censored" else u
 
 
 def entropy(log_std: jnp.ndarray) -> jnp.ndarray:

@@ -19,102 +19,25 @@ import numpy as np
 
 from psairl_jax import demos as demos_io
 from psairl_jax.checkpoint import Checkpointer
+from psairl_jax.config import (  # noqa: F401  (re-exported: callers read the job's defaults here too)
+    ALGOS,
+    RESULT_KEYS,
+    JobConfig,
+    airl_config,
+    apply_overrides,
+    default_airl_config,
+    default_expert_config,
+    envs_for,
+    job_keys,
+    with_budget,
+)
 from psairl_jax.envs import param_dict
 from psairl_jax.evaluate import METRICS, evaluate, expert_act, normalised, random_act, reward_map
 from psairl_jax.loop import fit
 from psairl_jax.rollout import from_env_action, run_episodes
-from psairl_jax.train import HParams, TrainConfig, Trainer, expert_from_demos
+from psairl_jax.train import TrainConfig, Trainer, expert_from_demos
 
-ALGOS = ("ps-airl", "bc")
-RESULT_KEYS = {"ps-airl": "ps_airl", "bc": "bc"}
-
-
-def envs_for(agents: int) -> int:
-    """Parallel envs per iteration: 8 up to N = 10, then fewer so that an iteration stays near
-    8,000 agent-steps (N = 15: 5, N = 20: 4, N >= 160: 1) and a fixed budget keeps its number of
-    updates (measured: the N = 20 rendezvous expert with 8 envs, 150 iterations, stayed at -162)."""
-    return max(1, min(8, round(80 / agents)))
-
-
-def default_expert_config(agents: int, neighbours: int = 10, budget: int | None = None) -> TrainConfig:
-    """PS-PPO on the true rendezvous reward, sized to train on 2 CPU cores in a few minutes."""
-    cfg = TrainConfig(
-        scenario="rendezvous", n_agents=agents, n_neighbours=neighbours, algo="ppo",
-        n_envs=envs_for(agents), n_steps=100, n_epochs=4, n_minibatches=4, init_log_std=-1.0,
-        hparams=HParams(lr=3e-4, ent_coef=0.0),
-    )  # fmt: skip
-    return _with_budget(cfg, budget or 2_400_000)
-
-
-def default_airl_config(scenario: str, agents: int, neighbours: int = 10, budget: int | None = None) -> TrainConfig:
-    """PS-AIRL defaults per scenario (budget in agent-steps).
-
-    g is a 2 x 64 MLP here rather than the paper's linear g: a reward linear in the action cannot
-    prefer one turning rate in a given state, so r = g - log pi has no interior optimum and the
-    policy's entropy grows without bound (measured: linear g stays at the random score on Vicsek).
-    """
-    cfg = TrainConfig(
-        scenario=scenario, n_agents=agents, n_neighbours=neighbours, algo="airl",
-        n_envs=envs_for(agents), n_steps=100, n_epochs=4, n_minibatches=4, disc_steps=8, disc_batch=2048,
-        g_hidden=(64, 64), init_log_std=-1.0,
-        anneal_lr=True, hparams=HParams(lr=3e-3, disc_lr=1e-3, ent_coef=0.0),
-    )  # fmt: skip
-    return _with_budget(cfg, budget or (1_600_000 if scenario == "vicsek" else 2_400_000))
-
-
-def _with_budget(cfg: TrainConfig, budget: int) -> TrainConfig:
-    iters = max(1, math.ceil(budget / cfg.agent_steps_per_iteration))
-    return dataclasses.replace(cfg, n_iterations=iters)
-
-
-@dataclasses.dataclass(frozen=True)
-class JobConfig:
-    """Everything `run_job` needs; `algos` is a subset of ALGOS."""
-
-    scenario: str = "rendezvous"
-    agents: int = 10
-    neighbours: int = 10
-    demos: int = 100
-    seed: int = 0
-    algos: tuple = ALGOS
-    budget: int | None = None
-    expert_budget: int | None = None
-    demos_file: str | None = None
-    eval_seeds: int = 5
-    eval_episodes: int = 10
-    eval_deterministic: bool = False
-    airl_overrides: tuple = ()  # ((TrainConfig or HParams field, value), ...)
-    checkpoint_every: int = 1  # checkpoint every this many chunks (a run has about 20 chunks)
-
-    def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["algos"] = list(self.algos)
-        d["airl_overrides"] = dict(self.airl_overrides)
-        return d
-
-
-def apply_overrides(cfg: TrainConfig, overrides: dict) -> TrainConfig:
-    """Set TrainConfig or HParams fields by name (sweeps and --config files use this)."""
-    hp_fields = {f.name for f in dataclasses.fields(HParams)}
-    cfg_fields = {f.name for f in dataclasses.fields(TrainConfig)} - {"hparams", "scenario", "n_agents", "algo"}
-    hp = {k: float(v) for k, v in overrides.items() if k in hp_fields}
-    rest = {k: v for k, v in overrides.items() if k not in hp_fields}
-    unknown = sorted(set(rest) - cfg_fields)
-    if unknown:
-        raise ValueError(f"unknown training setting(s) {', '.join(unknown)}")
-    for k in ("hidden", "g_hidden", "h_hidden"):
-        if k in rest:
-            rest[k] = tuple(int(x) for x in rest[k])
-    return dataclasses.replace(cfg, hparams=dataclasses.replace(cfg.hparams, **hp), **rest)
-
-
-def airl_config(job: JobConfig) -> TrainConfig:
-    cfg = default_airl_config(job.scenario, job.agents, job.neighbours, job.budget)
-    cfg = apply_overrides(cfg, dict(job.airl_overrides))
-    if job.budget is not None or "n_iterations" not in dict(job.airl_overrides):
-        cfg = _with_budget(cfg, job.budget or cfg.n_iterations * cfg.agent_steps_per_iteration)
-    return cfg
-
+_with_budget = with_budget  # the old private name, still used by experiments
 
 def collect_demos(env, params, act, key, n_episodes: int, *, seed: int, score: float | None, source: str):
     """Run the expert for `n_episodes` full episodes and package them as Demonstrations."""
@@ -155,21 +78,29 @@ def _atomic_json(path: str, obj) -> None:
     _atomic_text(path, json.dumps(obj, indent=2))
 
 
-def train_bc_policy(demos, env_params, key, out_dir: str | None, hidden=(64, 64), resume: bool = False):
-    """Behavioural cloning on the demonstrations; the parameters are checkpointed for reuse."""
+def train_bc_policy(demos, env_params, key, out_dir: str | None, hidden=(64, 64), resume: bool = False,
+                    likelihood: str = "gaussian"):
+    """Behavioural cloning on the demonstrations; the parameters are checkpointed for reuse.
+
+    `likelihood` is the PS-AIRL policy's (`TrainConfig.action_likelihood`); validation holds out
+    whole episodes.
+    """
     from psairl_jax.bc import train_bc
 
     ckpt_dir = os.path.join(out_dir, "ckpt") if out_dir else None
+    obs, actions, _ = demos.flat()
     if ckpt_dir and resume and os.path.isdir(ckpt_dir):
         with Checkpointer(ckpt_dir) as ck:
             if ck.latest_step() is not None:
-                template = jax.eval_shape(lambda: _bc_template(hidden))
+                template = jax.eval_shape(lambda: _bc_template(hidden, obs.shape[-1]))
                 params, _, extra = ck.restore(template)
                 return params, extra
-    obs, actions, _ = demos.flat()
     u = np.asarray(from_env_action(jnp.asarray(actions), env_params))
+    m, t, n = demos.obs.shape[:3]
+    episode_ids = np.repeat(np.arange(m), t * n)  # demos.flat() folds [M, T, N] in that order
     # large demonstration sets: bigger minibatches and fewer epochs keep BC to seconds, not minutes
-    params, info = train_bc(key, obs, u, hidden=tuple(hidden), batch_size=1024, max_epochs=60, patience=5)
+    params, info = train_bc(key, obs, u, hidden=tuple(hidden), batch_size=1024, max_epochs=60, patience=5,
+                            likelihood=likelihood, episode_ids=episode_ids if m >= 2 else None)  # fmt: skip
     info = {"best_val_loss": float(info["best_val_loss"]), "epochs_run": int(info["epochs_run"])}
     if ckpt_dir:
         with Checkpointer(ckpt_dir) as ck:
@@ -177,10 +108,10 @@ def train_bc_policy(demos, env_params, key, out_dir: str | None, hidden=(64, 64)
     return params, info
 
 
-def _bc_template(hidden):
+def _bc_template(hidden, obs_size: int):
     from psairl_jax.networks import PolicyNet
 
-    return PolicyNet(tuple(hidden)).init(jax.random.key(0), jnp.zeros((1, 1)))
+    return PolicyNet(tuple(hidden)).init(jax.random.key(0), jnp.zeros((1, obs_size)))
 
 
 def default_expert_dir(out: str, job: JobConfig, cfg: TrainConfig) -> str:
@@ -222,7 +153,7 @@ def run_expert_job(job: JobConfig, out: str, *, resume: bool = False, progress: 
     timings = {"expert_train": time.perf_counter() - t}
     trainer = Trainer(cfg)
     env, params = trainer.env, trainer.env_params
-    k_eval = jax.random.split(jax.random.key(job.seed), 6)[4]
+    k_eval = job_keys(job.seed).eval
     t = time.perf_counter()
     ev = lambda a: evaluate(env, params, a, k_eval, job.eval_seeds, job.eval_episodes)  # noqa: E731
     results = {"scenario": job.scenario, "agents": job.agents, "seed": job.seed, "metric": METRICS[job.scenario]}
@@ -242,8 +173,7 @@ def run_job(job: JobConfig, out: str, *, resume: bool = False, progress: bool = 
     """Run the whole job into directory `out` and return the results dict (also written to results.json)."""
     os.makedirs(out, exist_ok=True)
     timings: dict[str, float] = {}
-    key = jax.random.key(job.seed)
-    _, k_demo, k_airl, k_bc, k_eval, k_map = jax.random.split(key, 6)
+    k_demo, k_airl, k_bc, k_eval, k_map = job_keys(job.seed)
     cfg = airl_config(job)
     trainer = Trainer(cfg)
     env, env_params = trainer.env, trainer.env_params
@@ -314,7 +244,8 @@ def run_job(job: JobConfig, out: str, *, resume: bool = False, progress: bool = 
     if "bc" in job.algos:
         t = time.perf_counter()
         log("[bc] behavioural cloning")
-        bc_params, _ = train_bc_policy(demos, env_params, k_bc, os.path.join(out, "bc"), cfg.hidden, resume)
+        bc_params, _ = train_bc_policy(demos, env_params, k_bc, os.path.join(out, "bc"), cfg.hidden, resume,
+                                       cfg.action_likelihood)  # fmt: skip
         bc_trainer = Trainer(dataclasses.replace(cfg, normalize_obs=False))
         results["bc"] = ev(bc_trainer.act_fn({"policy": bc_params}, None, job.eval_deterministic))
         timings["bc"] = time.perf_counter() - t
@@ -356,7 +287,29 @@ def _learning_curve(out: str, histories: dict, results: dict) -> None:
     hlines = {k: results[k]["mean"] for k in ("expert", "random", "bc") if k in results}
     plot_learning_curves(os.path.join(out, "learning_curve.png"), curves, xlabel="agent-steps",
                          ylabel=results["metric"].replace("_", " "), hlines=hlines,
-                         title=f"{results['scenario']}, N = {results['agents']}")  # fmt: skip
+                         title=f"{results['scenario']}, N = {results['agents']}",
+                         diagnostics=diagnostic_series(histories.get("ps_airl", ([], 0))[0]))  # fmt: skip
+
+
+# (panel, series, metrics key) of the PS-AIRL diagnostics drawn under the learning curve
+DIAGNOSTICS = (
+    ("discriminator accuracy", "on expert", "disc_expert_accuracy"),
+    ("discriminator accuracy", "on policy", "disc_policy_accuracy"),
+    ("learned reward", "r = f - log pi", "airl_reward"),
+    ("learned reward", "f", "learned_f"),
+    ("policy entropy", "entropy", "entropy"),
+)
+
+
+def diagnostic_series(history: list[dict]) -> dict:
+    """{panel: {series: (agent_steps [S], values [S])}} from PS-AIRL metrics rows (those present)."""
+    panels: dict = {}
+    for panel, label, key in DIAGNOSTICS:
+        rows = [h for h in history if h.get(key) is not None]
+        if rows:
+            xy = (np.array([h["agent_steps"] for h in rows]), np.array([h[key] for h in rows], float))
+            panels.setdefault(panel, {})[label] = xy
+    return panels
 
 
 def _reward_maps(out: str, trainer: Trainer, runner, demos, key) -> None:

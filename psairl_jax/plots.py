@@ -354,12 +354,14 @@ def animate_swarm(
 _REF_STYLES = [("black", "--"), ("dimgray", ":"), ("tab:brown", "-."), ("tab:olive", "--")]
 
 
-def plot_learning_curves(path, curves, *, xlabel, ylabel, hlines=None, title=None):
+def plot_learning_curves(path, curves, *, xlabel, ylabel, hlines=None, title=None, diagnostics=None):
     """One line per method against training progress.
 
     curves: {method: (x [S], y [S] or [seeds, S])}; with a seeds axis the mean is drawn with a
     shaded band of ±1 std over seeds (NaN-aware). hlines: {label: value} dashed horizontal
-    reference lines (e.g. expert, random). Returns the path.
+    reference lines (e.g. expert, random). diagnostics: {panel title: {series: (x [S], y [S])}},
+    each drawn in a panel of its own below the curves on the same x axis (why a run stalls:
+    discriminator accuracies, learned reward, policy entropy). Returns the path.
     """
     if not isinstance(curves, Mapping) or not curves:
         raise ValueError("curves must be a non-empty dict {method: (x, y)}.")
@@ -384,7 +386,20 @@ def plot_learning_curves(path, curves, *, xlabel, ylabel, hlines=None, title=Non
     plt = _pyplot()
     import warnings
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    panels = _diagnostic_panels(diagnostics)
+    if panels:
+        fig, axes = plt.subplots(1 + len(panels), 1, figsize=(6.4, 4.2 + 2.0 * len(panels)), sharex=True,
+                                 gridspec_kw={"height_ratios": [2.0] + [1.0] * len(panels)})  # fmt: skip
+        ax = axes[0]
+        for sub, (panel, series) in zip(axes[1:], panels, strict=True):
+            for j, (label, sx, sy) in enumerate(series):
+                sub.plot(sx, sy, color=f"C{j % 10}", lw=1.4, label=label)
+            sub.set_ylabel(panel, fontsize="small")
+            sub.grid(alpha=0.3)
+            sub.legend(fontsize="x-small")
+        axes[-1].set_xlabel(xlabel)
+    else:
+        fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for i, (name, x, y) in enumerate(data):
         colour = f"C{i % 10}"
         if y.ndim == 2:
@@ -400,12 +415,36 @@ def plot_learning_curves(path, curves, *, xlabel, ylabel, hlines=None, title=Non
     for i, (name, v) in enumerate(refs.items()):
         colour, style = _REF_STYLES[i % len(_REF_STYLES)]
         ax.axhline(v, color=colour, ls=style, lw=1.4, label=f"{name} ({v:.3g})")
-    ax.set_xlabel(xlabel)
+    if not panels:
+        ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
     ax.legend(fontsize="small")
     _finish(fig, ax, title)
     return _save(fig, path, plt)
+
+
+def _diagnostic_panels(diagnostics) -> list:
+    """Checked [(panel, [(label, x [S], y [S]), ...]), ...] from {panel: {label: (x, y)}}; empty
+    panels are dropped."""
+    if diagnostics is None:
+        return []
+    if not isinstance(diagnostics, Mapping):
+        raise ValueError("diagnostics must be a dict {panel: {series: (x, y)}}.")
+    panels = []
+    for panel, series in diagnostics.items():
+        if not isinstance(series, Mapping):
+            raise ValueError(f"diagnostics[{panel!r}] must be a dict {{series: (x, y)}}.")
+        rows = []
+        for label, xy in series.items():
+            if not isinstance(xy, (tuple, list)) or len(xy) != 2:
+                raise ValueError(f"diagnostics[{panel!r}][{label!r}] must be a pair (x, y).")
+            x = _array(f"x of diagnostic {label!r}", xy[0], (None,))
+            y = _array(f"y of diagnostic {label!r}", xy[1], (x.shape[0],))
+            rows.append((str(label), x, y))
+        if rows:
+            panels.append((str(panel), rows))
+    return panels
 
 
 # --------------------------------------------------------------------------- reward map

@@ -102,6 +102,7 @@ def ppo_loss(
     ent_coef: float | jnp.ndarray,
     vf_clip: float | jnp.ndarray,
     normalize_advantages: bool = True,
+    log_prob_fn: Callable[[jnp.ndarray, jnp.ndarray, jnp.ndarray], jnp.ndarray] = log_prob,
 ) -> tuple[jnp.ndarray, dict[str, jnp.ndarray]]:
     """Total PPO loss (to be minimised) and metrics for one minibatch.
 
@@ -110,7 +111,8 @@ def ppo_loss(
     value_loss = 0.5 * mean((V - R)^2); when vf_clip > 0 the PPO2 form
     0.5 * mean(max((V - R)^2, (V_old + clip(V - V_old, -vf_clip, vf_clip) - R)^2)) is used.
     The coefficients may be traced (vf_clip <= 0 disables clipping without a Python branch).
-    `normalize_advantages` is static. With AIRL rewards ent_coef is normally 0, since
+    `normalize_advantages` is static; `log_prob_fn(mean, log_std, actions) -> [B]` scores the stored
+    actions (the same function that gave `batch.log_probs`). With AIRL rewards ent_coef is normally 0, since
     r = f - log pi already carries the entropy term.
 
     Args:
@@ -124,7 +126,7 @@ def ppo_loss(
     chex.assert_type([batch.obs, batch.actions, batch.log_probs, batch.advantages], float)
 
     mean, log_std = policy_apply(params["policy"], batch.obs)
-    new_log_probs = log_prob(mean, log_std, batch.actions)
+    new_log_probs = log_prob_fn(mean, log_std, batch.actions)
     log_ratio = new_log_probs - batch.log_probs
     ratio = jnp.exp(log_ratio)
 

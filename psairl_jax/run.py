@@ -164,8 +164,16 @@ def _training_overrides(where: str, overrides: dict) -> dict:
     out = {}
     for k, v in overrides.items():
         name = f"{where} field {k}"
-        if k in HPARAM_FIELDS or k == "init_log_std":
+        if k in HPARAM_FIELDS or k in ("init_log_std", "bc_lr"):
             out[k] = _real_value(name, v)
+        elif k == "action_likelihood":
+            from psairl_jax.networks import ACTION_LIKELIHOODS
+
+            if v not in ACTION_LIKELIHOODS:
+                raise UsageError(f"{name} must be one of {', '.join(ACTION_LIKELIHOODS)}, got {v!r}")
+            out[k] = v
+        elif k in ("bc_warm_start", "policy_freeze"):
+            out[k] = _int_value(name, v, 0)
         elif k in ("hidden", "g_hidden", "h_hidden"):
             out[k] = _widths(name, v)
         elif k in ("normalize_obs", "normalize_reward"):

@@ -75,6 +75,16 @@ class TrainConfig:
     h_hidden: tuple = (64, 64)
     normalize_reward: bool = True
     anneal_lr: bool = False  # policy/value lr decays linearly to 0 over the n_iterations
+    # how the policy, the discriminator and BC score an action (networks.ACTION_LIKELIHOODS)
+    action_likelihood: str = "gaussian"
+    # PS-AIRL only: Adam steps of behavioural cloning on the expert transitions that initialise the
+    # policy (and the observation statistics, from the expert's observations) in `init`; 0 = none
+    bc_warm_start: int = 0
+    bc_batch: int = 1024
+    bc_lr: float = 1e-3
+    # PS-AIRL only: first iterations in which the policy is frozen while the discriminator and the
+    # value function train on its rollouts (so the reward and the advantages mean something first)
+    policy_freeze: int = 0
     hparams: HParams = dataclasses.field(default_factory=HParams)
 
     @property
@@ -107,9 +117,18 @@ class TrainConfig:
         """Raise ValueError (one sentence) for a setting out of range."""
         if self.algo not in ALGOS:
             raise ValueError(f"unknown algorithm {self.algo!r}; choose one of {', '.join(ALGOS)}")
-        for k in ("n_envs", "n_steps", "n_iterations", "n_epochs", "n_minibatches", "disc_steps", "disc_batch"):
+        for k in ("n_envs", "n_steps", "n_iterations", "n_epochs", "n_minibatches", "disc_steps", "disc_batch",
+                  "bc_batch"):
             if getattr(self, k) < 1:
                 raise ValueError(f"{k} must be at least 1, got {getattr(self, k)}")
+        for k in ("bc_warm_start", "policy_freeze"):
+            if getattr(self, k) < 0:
+                raise ValueError(f"{k} must be at least 0, got {getattr(self, k)}")
+        if self.action_likelihood not in networks.ACTION_LIKELIHOODS:
+            raise ValueError(f"action_likelihood must be one of {', '.join(networks.ACTION_LIKELIHOODS)}, "
+                             f"got {self.action_likelihood!r}")
+        if not (0.0 < self.bc_lr < 1.0):
+            raise ValueError(f"bc_lr must be between 0 and 1, got {self.bc_lr}")
         if self.batch_size % self.n_minibatches:
             raise ValueError(
                 f"the batch of {self.batch_size} transitions does not split into {self.n_minibatches} minibatches"
@@ -157,7 +176,7 @@ class Transition(NamedTuple):
     """One rollout step for E envs x N agents (leading axes [E, N])."""
 
     obs: jax.Array
-    u: jax.Array  # sampled normalised action (unclipped) [E, N, 2]
+    u: jax.Array  # sampled normalised action [E, N, 2] (clipped to [-1, 1] under "censored")
     mean: jax.Array
     log_prob: jax.Array
     value: jax.Array
@@ -262,12 +281,16 @@ class Trainer:
     def disc_apply(self, params, obs, act, next_obs, gamma):
         return self.disc.apply(params, obs, act, next_obs, gamma)
 
+    def log_prob(self, mean, log_std, u):
+        """log pi(u|o) under the configured action likelihood. mean, log_std, u [B, 2] -> [B]."""
+        return networks.action_log_prob(mean, log_std, u, self.config.action_likelihood)
+
     def reward_g(self, disc_params, obs, act):
         """Learned reward estimator g(o, a) (normalised actions). obs [B, D], act [B, 2] -> [B]."""
         return self.disc.apply(disc_params, obs, act, method=networks.Discriminator.g)
 
     def init(self, key, hp: HParams | None = None, expert: Expert | None = None) -> RunnerState:
-        del expert
+        """A fresh runner; with `bc_warm_start` and an expert, the policy starts from BC on it."""
         hp = self.config.hparams if hp is None else hp
         cfg, env = self.config, self.env
         k_pol, k_val, k_disc, k_env, k_run = jax.random.split(key, 5)
@@ -278,12 +301,18 @@ class Trainer:
         disc_opt_state = optax.adam(hp.disc_lr).init(disc_params)
         obs, env_state = jax.vmap(env.reset, (0, None))(jax.random.split(k_env, cfg.n_envs), self.env_params)
         e = cfg.n_envs
+        norm = normalizer.init(env.obs_size)
+        if self.airl and cfg.bc_warm_start > 0 and expert is not None:
+            k_bc = jax.random.fold_in(k_pol, 1)
+            if cfg.normalize_obs:
+                norm = normalizer.update(norm, expert.obs)
+            params = {**params, "policy": self._behaviour_clone(params["policy"], norm, expert, k_bc)}
         return RunnerState(
             params=params,
             opt_state=opt_state,
             disc_params=disc_params,
             disc_opt_state=disc_opt_state,
-            norm=normalizer.init(env.obs_size),
+            norm=norm,
             env_state=env_state,
             obs=obs,
             key=k_run,
@@ -292,6 +321,28 @@ class Trainer:
             last_return=jnp.zeros((e,)),
             episodes=jnp.zeros((), jnp.int32),
         )
+
+    def _behaviour_clone(self, policy_params, norm, expert: Expert, key):
+        """`bc_warm_start` Adam steps (lr `bc_lr`) of maximum likelihood of the expert's actions
+        under the configured action likelihood, minibatches of `bc_batch` drawn with replacement."""
+        cfg = self.config
+        opt = optax.adam(cfg.bc_lr)
+        m = expert.obs.shape[0]
+
+        def loss(p, obs, u):
+            mean, log_std = self.policy_apply(p, self.normalize(norm, obs))
+            return -jnp.mean(self.log_prob(mean, log_std, u))
+
+        def step(carry, k):
+            p, s = carry
+            idx = jax.random.randint(k, (cfg.bc_batch,), 0, m)
+            g = jax.grad(loss)(p, expert.obs[idx], expert.actions[idx])
+            upd, s = opt.update(g, s, p)
+            return (optax.apply_updates(p, upd), s), None
+
+        (p, _), _ = jax.lax.scan(step, (policy_params, opt.init(policy_params)),
+                                 jax.random.split(key, cfg.bc_warm_start))  # fmt: skip
+        return p
 
     def optimizer(self, hp: HParams):
         """The policy/value optimiser (linear lr decay to 0 over the run when `anneal_lr`)."""
@@ -345,8 +396,9 @@ class Trainer:
             flat = self.normalize(r.norm, obs).reshape(e * n, d)
             mean, log_std = self.policy_apply(r.params["policy"], flat)
             value = self.value_apply(r.params["value"], flat)
-            u = mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape)
-            logp = networks.log_prob(mean, log_std, u)
+            u = networks.stored_action(mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape),
+                                       cfg.action_likelihood)  # fmt: skip
+            logp = self.log_prob(mean, log_std, u)
             action = to_env_action(u.reshape(e, n, 2), ep)
             keys = jax.random.split(k_env, e)
             next_obs, env_state, reward, trunc, final_obs = self._step_envs(keys, env_state, action)
@@ -396,7 +448,7 @@ class Trainer:
 
         def log_pi(obs, u):
             mean, log_std = self.policy_apply(r.params["policy"], self.normalize(r.norm, obs))
-            return jax.lax.stop_gradient(networks.log_prob(mean, log_std, u))
+            return jax.lax.stop_gradient(self.log_prob(mean, log_std, u))
 
         def step(carry, k):
             dp, ds = carry
@@ -419,10 +471,12 @@ class Trainer:
         )
         return dp, ds, jax.tree.map(lambda x: x[-1], metrics)
 
-    def _ppo_update(self, r: RunnerState, hp: HParams, batch: ppo.PPOBatch, key):
+    def _ppo_update(self, r: RunnerState, hp: HParams, batch: ppo.PPOBatch, key, freeze_policy=False):
         """`n_epochs` passes over the batch [B, ...] in `n_minibatches` shuffled minibatches.
 
         Each epoch draws one permutation (`_permutation`) and each minibatch gathers its rows.
+        `freeze_policy` (a traced bool) zeroes the policy's gradients: from zero gradients Adam makes
+        zero updates, so only the value function learns.
         """
         cfg = self.config
         opt = self.optimizer(hp)
@@ -434,8 +488,10 @@ class Trainer:
             data = jax.tree.map(lambda x: x[idx], batch)
             (_, m), g = jax.value_and_grad(ppo.ppo_loss, has_aux=True)(
                 params, self.policy_apply, self.value_apply, data,
-                hp.clip_eps, hp.vf_coef, hp.ent_coef, hp.vf_clip,
+                hp.clip_eps, hp.vf_coef, hp.ent_coef, hp.vf_clip, log_prob_fn=self.log_prob,
             )  # fmt: skip
+            keep = jnp.where(freeze_policy, 0.0, 1.0)
+            g = {**g, "policy": jax.tree.map(lambda x: x * keep, g["policy"])}
             upd, opt_state = opt.update(g, opt_state, params)
             return (optax.apply_updates(params, upd), opt_state), m
 
@@ -462,15 +518,19 @@ class Trainer:
         if self.airl:
             u_c = jnp.clip(traj.u, -1.0, 1.0).reshape(-1, 2)
             raw_obs, raw_next = traj.obs.reshape(-1, d), traj.next_obs.reshape(-1, d)
-            # log pi of the clipped actions from the rollout's means: no second policy pass
-            log_std = self.policy_apply(r.params["policy"], obs_n[:1])[1]
-            logp_c = networks.log_prob(traj.mean.reshape(-1, 2), jnp.broadcast_to(log_std, (t * e * n, 2)), u_c)
+            if cfg.action_likelihood == "censored":  # the rollout already scored the clipped action
+                logp_c = traj.log_prob.reshape(-1)
+            else:  # log pi of the clipped actions from the rollout's means: no second policy pass
+                log_std = self.policy_apply(r.params["policy"], obs_n[:1])[1]
+                logp_c = self.log_prob(traj.mean.reshape(-1, 2), jnp.broadcast_to(log_std, (t * e * n, 2)), u_c)
             dp, ds, dm = self._disc_update(r, hp, expert, (raw_obs, u_c, raw_next, logp_c), k_disc)
             r = r.replace(disc_params=dp, disc_opt_state=ds)
             f = self.disc_apply(dp, raw_obs, u_c, raw_next, hp.gamma)
             reward = airl.airl_reward(f, logp_c)
             metrics.update({f"disc_{k}": v for k, v in dm.items()})
             metrics["airl_reward"] = jnp.mean(reward)
+            metrics["learned_f"] = jnp.mean(f)
+            metrics["policy_log_pi"] = jnp.mean(logp_c)
             if cfg.normalize_reward:
                 reward = reward / (jnp.std(reward) + 1e-8)
             reward = reward.reshape(t, e * n)
@@ -492,7 +552,8 @@ class Trainer:
             obs_n, traj.u.reshape(-1, 2), traj.log_prob.reshape(-1), adv.reshape(-1), ret.reshape(-1),
             traj.value.reshape(-1),
         )  # fmt: skip
-        params, opt_state, pm = self._ppo_update(r, hp, batch, k_ppo)
+        frozen = (r.iteration < cfg.policy_freeze) if self.airl else False
+        params, opt_state, pm = self._ppo_update(r, hp, batch, k_ppo, frozen)
         norm = normalizer.update(r.norm, traj.obs) if cfg.normalize_obs else r.norm
         r = r.replace(params=params, opt_state=opt_state, norm=norm, key=key, iteration=r.iteration + 1)
 
