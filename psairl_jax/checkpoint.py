@@ -22,6 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from psairl_jax.io import finite
+
 STATE, CONFIG, EXTRA = "state", "config", "extra"
 
 
@@ -64,7 +66,10 @@ def _abstract(template: Any) -> Any:
 
 
 def _jsonable(obj: Any, what: str) -> Any:
-    """``obj`` with numpy/jax scalars and arrays turned into Python numbers and lists, tuples into lists."""
+    """``obj`` with numpy/jax scalars and arrays turned into Python numbers and lists, tuples into lists.
+
+    Non-finite floats become None, so the stored config and extra are strict JSON (see psairl_jax.io).
+    """
     if isinstance(obj, dict):
         if not all(isinstance(k, str) for k in obj):
             raise TypeError(f"Checkpoint {what} must have string keys, got {list(obj)!r}.")
@@ -72,9 +77,9 @@ def _jsonable(obj: Any, what: str) -> Any:
     if isinstance(obj, list | tuple):
         return [_jsonable(v, what) for v in obj]
     if isinstance(obj, jax.Array | np.ndarray | np.generic):
-        return np.asarray(obj).tolist()
+        return finite(np.asarray(obj).tolist())
     if obj is None or isinstance(obj, str | bool | numbers.Real):
-        return obj
+        return finite(obj)
     raise TypeError(f"Checkpoint {what} must be JSON-serialisable, but holds a {type(obj).__name__}.")
 
 

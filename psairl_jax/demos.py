@@ -21,7 +21,6 @@ import json
 import math
 import numbers
 import os
-import tempfile
 import zipfile
 from collections.abc import Callable
 from typing import Any
@@ -29,6 +28,7 @@ from typing import Any
 import numpy as np
 
 import psairl_jax
+from psairl_jax.io import atomic_write
 
 FORMAT_VERSION = 1
 
@@ -37,6 +37,10 @@ ARRAY_NAMES = ("obs", "actions", "next_obs", "states", "truncated")
 
 class DemosError(ValueError):
     """A demonstrations file or container is invalid; the message is one sentence for people."""
+
+
+class EnvMismatchError(DemosError):
+    """Demonstrations recorded with other environment parameters than the ones they are loaded for."""
 
 
 def _is_int(x: Any) -> bool:
@@ -279,8 +283,8 @@ def _json_default(obj: Any) -> Any:
 def save_demos(path: str | os.PathLike, demos: Demonstrations) -> None:
     """Validate ``demos`` and write it atomically to ``path`` (an uncompressed .npz; no suffix is added).
 
-    The archive is written to a temporary file in the same directory, flushed to disk and
-    then moved over ``path`` with ``os.replace``, so readers never see a partial file.
+    The archive is written with ``psairl_jax.io.atomic_write`` (a synced temporary file renamed
+    over ``path``), so readers never see a partial file.
     """
     name = os.fspath(path)
     if not isinstance(demos, Demonstrations):
@@ -298,22 +302,11 @@ def save_demos(path: str | os.PathLike, demos: Demonstrations) -> None:
         raise DemosError(f"Cannot write demonstrations file {name}: directory {directory} does not exist.")
     if os.path.isdir(name):
         raise DemosError(f"Cannot write demonstrations file {name}: it is a directory.")
-    tmp = None
+    arrays = {n: getattr(demos, n) for n in ARRAY_NAMES}
     try:
-        fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{os.path.basename(name)}.", suffix=".tmp")
-        with os.fdopen(fd, "wb") as f:
-            arrays = {n: getattr(demos, n) for n in ARRAY_NAMES}
-            np.savez(f, **arrays, meta=np.array(meta_text))
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; demonstrations are meant to be shared
-        os.replace(tmp, name)
-        tmp = None
+        atomic_write(name, lambda f: np.savez(f, **arrays, meta=np.array(meta_text)))
     except OSError as e:
         raise DemosError(f"Could not write demonstrations file {name}: {e.strerror or e}.") from None
-    finally:
-        if tmp is not None and os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def _read_member(zf: zipfile.ZipFile, member: str, key: str) -> np.ndarray:
@@ -357,6 +350,22 @@ def _read_npz(f) -> tuple[dict[str, np.ndarray], str | None]:
     return arrays, str(meta[()])
 
 
+def env_params_differences(recorded: dict, expected: dict) -> list[str]:
+    """The parameters in ``expected`` that ``recorded`` lacks or holds another value of, as phrases.
+
+    Values are compared at float32 precision: the environment computes in float32, so a value
+    that went through float32 on the way into a file (0.30000001192092896) still equals 0.3.
+    """
+    out = []
+    for k in sorted(expected):
+        want = expected[k]
+        if k not in recorded:
+            out.append(f"{k} not recorded (this run uses {want:g})")
+        elif np.float32(recorded[k]) != np.float32(want):
+            out.append(f"{k} {recorded[k]:g} in the file but {want:g} in this run")
+    return out
+
+
 def _reject_constant(token: str) -> None:
     raise ValueError(f"{token} is not allowed")
 
@@ -368,20 +377,26 @@ def load_demos(
     n_agents: int | None = None,
     n_neighbours: int | None = None,
     obs_size: int | None = None,
+    env_params: dict | None = None,
 ) -> Demonstrations:
     """Load and validate demonstrations written by ``save_demos`` (or any tool following the format).
 
     Floating arrays of another precision are converted to float32. When ``scenario``,
-    ``n_agents``, ``n_neighbours`` or ``obs_size`` is given, the file must match it.
+    ``n_agents``, ``n_neighbours`` or ``obs_size`` is given, the file must match it; when
+    ``env_params`` (name -> value, e.g. ``envs.param_dict(params)``) is given, the file's
+    ``env_params`` must hold each of them with the same value.
 
     Raises:
-      DemosError: with one sentence naming the file and the problem, for any bad file.
+      EnvMismatchError: the file was recorded with other environment parameters.
+      DemosError: with one sentence naming the file and the problem, for any other bad file.
     """
     name = os.fspath(path)
     if not os.path.exists(name):
         raise DemosError(f"Demonstrations file {name} does not exist.")
     if os.path.isdir(name):
         raise DemosError(f"Demonstrations file {name} is a directory, not an .npz file.")
+    if not os.path.isfile(name):  # a FIFO or device would block or stream instead of being read
+        raise DemosError(f"Demonstrations file {name} is not a regular file.")
     try:
         # Opened apart from the parsing below so that only failures of open() read as I/O errors.
         f = open(name, "rb")
@@ -435,4 +450,10 @@ def load_demos(
     for key, want in expected.items():
         if want is not None and meta[key] != want:
             raise DemosError(f"Demonstrations file {name} has {key}={meta[key]!r} but {want!r} is expected.")
+    if env_params is not None:
+        differ = env_params_differences(meta["env_params"], env_params)
+        if differ:
+            more = f" and {len(differ) - 3} more" if len(differ) > 3 else ""
+            raise EnvMismatchError(f"Demonstrations file {name} was recorded with other environment parameters "
+                                   f"({'; '.join(differ[:3])}{more}).")  # fmt: skip
     return Demonstrations(**arrays, meta=meta)

@@ -8,9 +8,7 @@ config, so an interrupted and resumed run follows the same sequence as an uninte
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import sys
 import time
 
@@ -19,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from psairl_jax.checkpoint import Checkpointer
+from psairl_jax.io import jsonl, write_jsonl
 from psairl_jax.train import HParams, RunnerState, TrainConfig, Trainer
 
 HISTORY_KEYS = ("mean_return", "policy_loss", "value_loss", "entropy", "approx_kl", "disc_loss",
@@ -38,15 +37,6 @@ def chunk_length(n_iterations: int, target_chunks: int = 20) -> int:
     """Largest divisor of n_iterations not above n_iterations / target_chunks (at least 1)."""
     cap = max(1, n_iterations // target_chunks)
     return max(d for d in range(1, cap + 1) if n_iterations % d == 0)
-
-
-def write_jsonl(path: str, rows: list[dict]) -> None:
-    """Write rows as JSON lines atomically (temporary name, then rename)."""
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        for row in rows:
-            f.write(json.dumps(row) + "\n")
-    os.replace(tmp, path)
 
 
 def _first_bad(metrics: dict) -> tuple[int, str] | None:
@@ -90,6 +80,8 @@ def fit(
 ) -> tuple[RunnerState, list[dict], dict]:
     """Train to `config.n_iterations`; returns (runner, history rows, timings).
 
+    timings: compile_s, run_s and agent_steps_per_s (None when the checkpoint had already finished).
+
     The runner is checkpointed after every `checkpoint_every`-th chunk (counted from iteration 0,
     so a resumed run checkpoints at the same iterations) and after the last one. A non-finite
     loss, parameter or reward raises DivergenceError naming it and its iteration; no checkpoint is
@@ -119,7 +111,8 @@ def fit(
             ckpt.close()
         if log_path:
             write_jsonl(log_path, history)
-        return runner, history, {"compile_s": 0.0, "run_s": 0.0, "agent_steps_per_s": float("nan")}
+        # nothing was trained, so there is no rate to report (None, which JSON writes as null)
+        return runner, history, {"compile_s": 0.0, "run_s": 0.0, "agent_steps_per_s": None}
     run = jax.jit(trainer.run, static_argnums=3).lower(runner, hp, expert, chunk).compile()
     compile_s = time.perf_counter() - t0
     if log_path:
@@ -158,8 +151,7 @@ def fit(
             history.append(row)
         if log_path:
             with open(log_path, "a") as f:
-                for row in history[-chunk:]:
-                    f.write(json.dumps(row) + "\n")
+                f.write(jsonl(history[-chunk:]))
         # counted from iteration 0, so a resumed run checkpoints at the same iterations
         if ckpt is not None and ((int(runner.iteration) // chunk) % checkpoint_every == 0
                                  or int(runner.iteration) >= n_iter):  # fmt: skip

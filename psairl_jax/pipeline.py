@@ -33,6 +33,7 @@ from psairl_jax.config import (  # noqa: F401  (re-exported: callers read the jo
 )
 from psairl_jax.envs import param_dict
 from psairl_jax.evaluate import METRICS, evaluate, expert_act, normalised, random_act, reward_map
+from psairl_jax.io import atomic_write, write_json
 from psairl_jax.loop import fit
 from psairl_jax.rollout import from_env_action, run_episodes
 from psairl_jax.train import TrainConfig, Trainer, expert_from_demos
@@ -55,27 +56,6 @@ def collect_demos(env, params, act, key, n_episodes: int, *, seed: int, score: f
         truncated=np.asarray(ep.truncated, bool),
         meta=meta,
     )
-
-
-def _atomic_text(path: str, text: str) -> None:
-    """Write to a temporary file in the same directory, sync, then rename: never a partial file."""
-    import tempfile
-
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), prefix=".tmp-")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _atomic_json(path: str, obj) -> None:
-    _atomic_text(path, json.dumps(obj, indent=2))
 
 
 def train_bc_policy(demos, env_params, key, out_dir: str | None, hidden=(64, 64), resume: bool = False,
@@ -145,9 +125,8 @@ def run_expert_job(job: JobConfig, out: str, *, resume: bool = False, progress: 
     """`--algo expert`: train (or reuse) the PS-PPO expert and score it against scripted and random."""
     del resume  # the expert stage always resumes from its cache
     os.makedirs(out, exist_ok=True)
-    _atomic_json(os.path.join(out, "config.json"),
-                 {"job": job.to_dict(), "expert": default_expert_config(job.agents, job.neighbours,
-                                                                        job.expert_budget).to_dict()})  # fmt: skip
+    expert_cfg = default_expert_config(job.agents, job.neighbours, job.expert_budget)
+    write_json(os.path.join(out, "config.json"), {"job": job.to_dict(), "expert": expert_cfg.to_dict()})
     t = time.perf_counter()
     cfg, act = get_expert(job, out, expert_dir or os.path.join(out, "expert"), progress, log)
     timings = {"expert_train": time.perf_counter() - t}
@@ -158,26 +137,31 @@ def run_expert_job(job: JobConfig, out: str, *, resume: bool = False, progress: 
     ev = lambda a: evaluate(env, params, a, k_eval, job.eval_seeds, job.eval_episodes)  # noqa: E731
     results = {"scenario": job.scenario, "agents": job.agents, "seed": job.seed, "metric": METRICS[job.scenario]}
     results.update(expert=ev(act), scripted=ev(expert_act(env, params)), random=ev(random_act(env, params)))
-    results["normalised"] = {"expert": normalised(results["expert"]["mean"], results["random"]["mean"],
-                                                  results["scripted"]["mean"])}  # fmt: skip
+    results["normalised"] = {"expert": _normalised(results["expert"]["mean"], results["random"]["mean"],
+                                                   results["scripted"]["mean"])}  # fmt: skip
     timings["evaluate"] = time.perf_counter() - t
     results["timings_s"] = timings
     results["config"] = {"job": job.to_dict(), "expert": cfg.to_dict()}
-    _atomic_text(os.path.join(out, "summary.md"), summary_markdown(dict(results, demos=None)))
-    _atomic_json(os.path.join(out, "results.json"), results)
+    atomic_write(os.path.join(out, "summary.md"), summary_markdown(dict(results, demos=None)))
+    write_json(os.path.join(out, "results.json"), results)
     return results
 
 
 def run_job(job: JobConfig, out: str, *, resume: bool = False, progress: bool = True, log=print,
-            expert_dir: str | None = None) -> dict:
-    """Run the whole job into directory `out` and return the results dict (also written to results.json)."""
+            expert_dir: str | None = None, accept_env_mismatch: bool = False) -> dict:
+    """Run the whole job into directory `out` and return the results dict (also written to results.json).
+
+    A `job.demos_file` must have been recorded with this job's environment parameters unless
+    `accept_env_mismatch`. Missing values (an expert score the demonstrations do not carry, a
+    normalised score without an expert-random gap) are None, written as null.
+    """
     os.makedirs(out, exist_ok=True)
     timings: dict[str, float] = {}
     k_demo, k_airl, k_bc, k_eval, k_map = job_keys(job.seed)
     cfg = airl_config(job)
     trainer = Trainer(cfg)
     env, env_params = trainer.env, trainer.env_params
-    _atomic_json(os.path.join(out, "config.json"), {"job": job.to_dict(), "ps_airl": cfg.to_dict()})
+    write_json(os.path.join(out, "config.json"), {"job": job.to_dict(), "ps_airl": cfg.to_dict()})
 
     # 1. expert
     t = time.perf_counter()
@@ -201,19 +185,22 @@ def run_job(job: JobConfig, out: str, *, resume: bool = False, progress: bool = 
     # 3. demonstrations
     t = time.perf_counter()
     demos_path = os.path.join(out, "demos.npz")
+    recorded_for = param_dict(env_params)
     if job.demos_file:
         demos = demos_io.load_demos(job.demos_file, scenario=job.scenario, n_agents=job.agents,
-                                    n_neighbours=job.neighbours, obs_size=env.obs_size)  # fmt: skip
+                                    n_neighbours=job.neighbours, obs_size=env.obs_size,
+                                    env_params=None if accept_env_mismatch else recorded_for)  # fmt: skip
         if demos.n_episodes < job.demos:
             raise demos_io.DemosError(
                 f"{job.demos_file} holds {demos.n_episodes} episodes but {job.demos} demonstrations were asked for"
             )
         demos = demos.subset(job.demos)
         if "expert" not in results:
-            results["expert"] = _demo_score(job.scenario, demos)
+            results["expert"] = _demo_score(env, env_params, demos)
     elif resume and os.path.exists(demos_path):
         demos = demos_io.load_demos(demos_path, scenario=job.scenario, n_agents=job.agents,
-                                    n_neighbours=job.neighbours, obs_size=env.obs_size)  # fmt: skip
+                                    n_neighbours=job.neighbours, obs_size=env.obs_size,
+                                    env_params=recorded_for)  # fmt: skip
     else:
         log(f"[demos] collecting {job.demos} expert episodes")
         source = "expert" if expert_config else "rule"
@@ -251,28 +238,48 @@ def run_job(job: JobConfig, out: str, *, resume: bool = False, progress: bool = 
         timings["bc"] = time.perf_counter() - t
 
     lo, hi = results["random"]["mean"], results["expert"]["mean"]
-    results["normalised"] = {k: normalised(results[k]["mean"], lo, hi) for k in ("ps_airl", "bc") if k in results}
+    results["normalised"] = {k: _normalised(results[k]["mean"], lo, hi) for k in ("ps_airl", "bc") if k in results}
     timings["total"] = sum(v for k, v in timings.items() if not k.endswith("compile"))
     results["timings_s"] = timings
     results["config"] = {"job": job.to_dict(), "ps_airl": cfg.to_dict(),
                          "expert": expert_config.to_dict() if expert_config else None}  # fmt: skip
     _learning_curve(out, histories, results)
-    _atomic_text(os.path.join(out, "summary.md"), summary_markdown(results))
-    _atomic_json(os.path.join(out, "results.json"), results)
+    atomic_write(os.path.join(out, "summary.md"), summary_markdown(results))
+    write_json(os.path.join(out, "results.json"), results)
     return results
 
 
-def _demo_score(scenario: str, demos) -> dict:
-    """Expert score measured from the demonstrations themselves (for --demos-file)."""
-    from psairl_jax.envs.swarm import order_parameter
+def _normalised(score: float, lo: float, hi: float | None) -> float | None:
+    """`normalised`, or None where it is undefined: no expert score, or expert and random equal."""
+    if hi is None or score is None:
+        return None
+    value = normalised(score, lo, hi)
+    return value if math.isfinite(value) else None
 
-    if scenario == "vicsek":
-        heading = jnp.asarray(demos.states[..., 2])  # [M, T, N]
-        scores = np.asarray(jnp.sum(jax.vmap(jax.vmap(order_parameter))(heading), axis=1))
-    else:
+
+def _demo_score(env, env_params, demos) -> dict:
+    """Expert score measured from the demonstrations themselves (for --demos-file).
+
+    Vicsek: the order parameter after each step, summed over the episode, as `rollout.score_episodes`
+    scores a policy. The recorded states are those before each step, so each one is stepped by its
+    recorded (executed) action under the parameters the file was recorded with. Rendezvous: the
+    file's `expert_score`, or None (null) when it carries none: the true reward needs no scoring.
+    """
+    from psairl_jax.envs import PARAM_FIELDS, EnvParams, EnvState, order_parameter
+
+    if env.name != "vicsek":
         score = demos.meta.get("expert_score")
-        scores = np.array([score if score is not None else np.nan])
-    return {"mean": float(np.mean(scores)), "std": float(np.std(scores))}
+        return {"mean": score, "std": None if score is None else 0.0}
+    recorded = demos.meta["env_params"]
+    params = EnvParams(**recorded) if set(recorded) == set(PARAM_FIELDS) else env_params
+
+    def after(s, a):  # s [N, 4] (x, y, phi, v) before the step, a [N, 2] -> order parameter after it
+        state = EnvState(s[:, :2], s[:, 2], s[:, 3], a[:, 1], jnp.zeros((), jnp.int32))
+        return order_parameter(env.dynamics(state, a, params).heading)
+
+    order = jax.jit(jax.vmap(jax.vmap(after)))(jnp.asarray(demos.states), jnp.asarray(demos.actions))  # [M, T]
+    scores = np.asarray(jnp.sum(order, axis=1), np.float64)
+    return {"mean": float(scores.mean()), "std": float(scores.std())}
 
 
 def _learning_curve(out: str, histories: dict, results: dict) -> None:
@@ -337,7 +344,7 @@ def _reward_maps(out: str, trainer: Trainer, runner, demos, key) -> None:
 
 def summary_markdown(results: dict) -> str:
     """A table laid out like the paper's Tables I and II (one cell: this run's N and demonstrations)."""
-    fmt = lambda r: f"{r['mean']:.2f} ± {r['std']:.2f}"  # noqa: E731
+    fmt = lambda r: "unknown" if r["mean"] is None else f"{r['mean']:.2f} ± {r['std']:.2f}"  # noqa: E731
     expert_only = results["demos"] is None  # --algo expert: normalised against the scripted controller
     score_header = "episode return" if expert_only else f"{results['demos']} expert trajectories"
     rows = [("Expert", "expert"), ("PS-AIRL", "ps_airl"), ("Behavioral cloning", "bc"), ("Random", "random"),
@@ -348,12 +355,18 @@ def summary_markdown(results: dict) -> str:
         f"| #Agents | Algorithm | {score_header} | normalised |",
         "|---|---|---|---|",
     ]
+    expert_known = results.get("expert", {}).get("mean") is not None
+    # the ends of the scale, shown where no normalised value is stored
+    ends = {"random": "0"} if expert_only else ({"expert": "1", "random": "0"} if expert_known else {})
     for label, k in rows:
         if k in results:
             norm = results.get("normalised", {}).get(k)
-            norm_s = f"{norm:.3f}" if norm is not None else ("1" if k == "expert" else ("0" if k == "random" else ""))
+            norm_s = f"{norm:.3f}" if norm is not None else ends.get(k, "")
             lines.append(f"| {results['agents']} | {label} | {fmt(results[k])} | {norm_s} |")
     scale = "random 0, scripted controller 1" if expert_only else "random 0, expert 1"
-    lines += ["", f"Mean ± std over seeds × episodes; normalised: {scale}.", ""]
+    lines += ["", f"Mean ± std over seeds × episodes; normalised: {scale}."]
+    if not expert_only and not expert_known:
+        lines.append("The demonstrations carry no expert score, so nothing is normalised.")
+    lines.append("")
     lines.append("Timings (s): " + ", ".join(f"{k} {v:.1f}" for k, v in results.get("timings_s", {}).items()))
     return "\n".join(lines) + "\n"

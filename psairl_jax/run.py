@@ -6,35 +6,45 @@
     python -m psairl_jax.run --scenario tracks --data trajectories.npy --out DIR
 
 Every flag, config value and input file is checked before anything compiles: bad input gets one
-sentence on stderr and exit status 2, and nothing in --out is touched. A run that diverges (a
-non-finite loss, parameter or reward) stops with exit status 3 and keeps its last good checkpoint;
-a killed run continues bit for bit with --resume.
+sentence on stderr and exit status 2, and nothing in --out is touched. An unexpected failure during
+the run exits with status 1: one line on stderr names it and the log file holding its traceback
+(OUT/error.log), and the checkpoints are kept. A run that diverges (a non-finite loss, parameter or
+reward) stops with exit status 3 and keeps its last good checkpoint. A killed or failed run
+continues bit for bit with --resume; on a finished run --resume only reports.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import importlib.util
 import json
+import logging
 import math
 import numbers
 import os
 import shutil
 import sys
 
+from psairl_jax.errors import (  # noqa: F401  (EXIT_* re-exported: the tests and scripts read them here)
+    EXIT_BAD_INPUT,
+    EXIT_DIVERGED,
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    UsageError,
+    bad_input_errors,
+    failure_line,
+    one_line,
+    write_error_log,
+)
+
 SCENARIOS = ("rendezvous", "vicsek", "tracks")
-EXIT_BAD_INPUT = 2
-EXIT_DIVERGED = 3
 MAX_SEED = 2**32 - 1  # larger seeds alias smaller ones in a 32-bit PRNG key
 MAX_ITERATIONS = 2**31 - 1  # the iteration counter is int32
 FLOAT32_MAX = 3.4028234663852886e38
 # Job fields a run may change on --resume (they do not change any result).
 RESUMABLE_CHANGES = ("checkpoint_every",)
-
-
-class UsageError(ValueError):
-    """A bad flag or value, reported in one sentence with exit status 2."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -55,6 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--budget", type=int, default=None, help="PS-AIRL training agent-steps")
     p.add_argument("--expert-budget", type=int, default=None, help="PS-PPO expert training agent-steps")
     p.add_argument("--demos-file", default=None, help="learn from this demonstrations .npz instead of an expert")
+    p.add_argument("--accept-env-mismatch", action="store_true",
+                   help="use a --demos-file recorded with other environment parameters (radius, noise, ...)")
     p.add_argument("--data", default=None, help="tracking data for --scenario tracks (.npy or .csv)")
     p.add_argument("--fps", type=float, default=None,
                    help="frame rate of --data (needed for CSV and plain [T, N, 2] arrays; overrides the file's)")
@@ -68,6 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoints")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out directory")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--json", action="store_true", help="print the results JSON to stdout instead of the summary")
     return p
 
 
@@ -279,6 +292,8 @@ def job_from_args(args) -> tuple:
         raise UsageError(f"--data is read only by --scenario tracks, not by --scenario {args.scenario}")
     if base.get("demos_file") and args.scenario == "tracks":
         raise UsageError("--scenario tracks learns from --data, so --demos-file cannot be used with it")
+    if args.accept_env_mismatch and not base.get("demos_file"):
+        raise UsageError("--accept-env-mismatch applies only to a --demos-file, and none is given")
     if overrides:
         base["airl_overrides"] = tuple(sorted(overrides.items()))
     job = JobConfig(**base)
@@ -299,7 +314,8 @@ def check_job(job, args, out: str) -> None:
     try:
         cfg = airl_config(job)
         cfg.validate()
-        env, _ = make(cfg.scenario, n_agents=cfg.n_agents, n_neighbours=cfg.n_neighbours, **dict(cfg.env_overrides))
+        env, env_params = make(cfg.scenario, n_agents=cfg.n_agents, n_neighbours=cfg.n_neighbours,
+                               **dict(cfg.env_overrides))  # fmt: skip
         configs = [cfg]
         if job.scenario == "rendezvous" and (args.algo == "expert" or not job.demos_file):
             expert = default_expert_config(job.agents, job.neighbours, job.expert_budget)
@@ -314,9 +330,15 @@ def check_job(job, args, out: str) -> None:
 
     if job.demos_file and args.algo != "expert":
         from psairl_jax import demos as demos_io
+        from psairl_jax.envs import param_dict
 
-        demos = demos_io.load_demos(job.demos_file, scenario=job.scenario, n_agents=job.agents,
-                                    n_neighbours=job.neighbours, obs_size=env.obs_size)  # fmt: skip
+        expected = None if args.accept_env_mismatch else param_dict(env_params)
+        try:
+            demos = demos_io.load_demos(job.demos_file, scenario=job.scenario, n_agents=job.agents,
+                                        n_neighbours=job.neighbours, obs_size=env.obs_size,
+                                        env_params=expected)  # fmt: skip
+        except demos_io.EnvMismatchError as e:
+            raise UsageError(f"{str(e).rstrip('.')}; pass --accept-env-mismatch to learn from them anyway") from None
         if demos.n_episodes < job.demos:
             raise UsageError(f"demonstrations file {job.demos_file} holds {demos.n_episodes} episodes "
                              f"but --demos asks for {job.demos}")  # fmt: skip
@@ -384,48 +406,113 @@ def prepare_out(out: str, resume: bool, force: bool) -> None:
 
 
 def main(argv=None) -> int:
-    from psairl_jax.errors import BAD_INPUT_ERRORS
-    from psairl_jax.loop import DivergenceError
-
-    try:
+    try:  # validation: exit status 2, and nothing has run
         args = build_parser().parse_args(argv)
         job, out = job_from_args(args)
         check_out(out, args.resume, args.force)
         check_job(job, args, out)
         prepare_out(out, args.resume, args.force)  # the only step before training that writes anything
-        log = (lambda *a, **k: None) if args.no_progress else (lambda m: print(m, file=sys.stderr))
-        if args.scenario == "tracks":
-            from psairl_jax.tracks_pipeline import TracksOptions, run_tracks
-
-            options = TracksOptions(fps=args.fps)
-            results = run_tracks(args.data, out, job, resume=args.resume, progress=not args.no_progress, log=log,
-                                 options=options)  # fmt: skip
-        elif args.algo == "expert":
-            from psairl_jax.pipeline import run_expert_job
-
-            results = run_expert_job(job, out, resume=args.resume, progress=not args.no_progress, log=log,
-                                     expert_dir=args.expert_dir)  # fmt: skip
-        else:
-            from psairl_jax.pipeline import run_job
-
-            results = run_job(job, out, resume=args.resume, progress=not args.no_progress, log=log,
-                              expert_dir=args.expert_dir)  # fmt: skip
-    except BAD_INPUT_ERRORS as e:
-        print(f"error: {_one_line(e)}", file=sys.stderr)
+    except bad_input_errors() as e:
+        print(f"error: {one_line(e)}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+    from psairl_jax.loop import DivergenceError
+
+    notes: list[str] = []
+    try:
+        with _library_logs_to(notes):
+            results = finished_results(out) if args.resume else None
+            if results is None:
+                results = run(job, args, out)
     except DivergenceError as e:
-        print(f"error: {_one_line(e)}", file=sys.stderr)
+        print(f"error: {one_line(e)}", file=sys.stderr)
         return EXIT_DIVERGED
     except KeyboardInterrupt:
         print("interrupted; continue with --resume", file=sys.stderr)
-        return 130
-    print(json.dumps({k: results[k] for k in results if k not in ("config", "distances")}, indent=2))
-    print(f"results written to {os.path.join(out, 'results.json')}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as e:  # a failure during the run, not bad input: the log keeps what a person needs
+        path = write_error_log(out, e, notes)
+        where = f"the traceback is in {path}" if path else "no log file could be written"
+        print(f"error: the run failed ({failure_line(e)}); {where}; its checkpoints are kept, "
+              "so --resume continues it once the cause is fixed", file=sys.stderr)  # fmt: skip
+        return EXIT_FAILED
+    report(results, out, args.json)
     return 0
 
 
-def _one_line(e: BaseException) -> str:
-    return " ".join(str(e).split()) or type(e).__name__
+def run(job, args, out: str) -> dict:
+    """The job's pipeline (tracks, the expert alone, or the whole job) into `out`; returns its results."""
+    log = (lambda *a, **k: None) if args.no_progress else (lambda m: print(m, file=sys.stderr))
+    progress = not args.no_progress
+    if args.scenario == "tracks":
+        from psairl_jax.tracks_pipeline import TracksOptions, run_tracks
+
+        return run_tracks(args.data, out, job, resume=args.resume, progress=progress, log=log,
+                          options=TracksOptions(fps=args.fps))  # fmt: skip
+    if args.algo == "expert":
+        from psairl_jax.pipeline import run_expert_job
+
+        return run_expert_job(job, out, resume=args.resume, progress=progress, log=log, expert_dir=args.expert_dir)
+    from psairl_jax.pipeline import run_job
+
+    return run_job(job, out, resume=args.resume, progress=progress, log=log, expert_dir=args.expert_dir,
+                   accept_env_mismatch=args.accept_env_mismatch)  # fmt: skip
+
+
+def finished_results(out: str) -> dict | None:
+    """The results of a run that already finished (results.json is written last), else None."""
+    try:
+        with open(os.path.join(out, "results.json"), encoding="utf-8") as f:
+            return json.load(f)
+    except (OSError, ValueError):
+        return None  # not finished (or unreadable): --resume runs the remaining stages
+
+
+def report(results: dict, out: str, as_json: bool) -> None:
+    """The summary table (summary.md) and where the files are; with --json, the results JSON on stdout."""
+    from psairl_jax.io import dumps
+
+    where = f"results in {os.path.join(out, 'results.json')} (all files in {out})"
+    if as_json:
+        print(dumps(results, indent=2))
+        print(where, file=sys.stderr)
+        return
+    try:
+        with open(os.path.join(out, "summary.md"), encoding="utf-8") as f:
+            print(f.read().rstrip("\n"))
+    except OSError:
+        pass  # the table is a convenience; results.json holds everything
+    print()
+    print(where)
+
+
+@contextlib.contextmanager
+def _library_logs_to(notes: list[str]):
+    """Collect what asyncio logs during the run into `notes` instead of the terminal.
+
+    When a checkpoint write fails (a full disk), orbax's background tasks each log a traceback
+    ("Task exception was never retrieved", "Event loop is closed") through asyncio's logger; the
+    failure itself is reported once, and these go to the error log with the traceback.
+    """
+    logger = logging.getLogger("asyncio")
+
+    class _Collect(logging.Handler):
+        def emit(self, record):
+            notes.append(self.format(record))
+
+    handler = _Collect()
+    handler.setFormatter(logging.Formatter("%(name)s %(levelname)s: %(message)s"))
+    saved = logger.propagate
+    logger.addHandler(handler)
+    logger.propagate = False
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.propagate = saved
 
 
 if __name__ == "__main__":

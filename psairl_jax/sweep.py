@@ -44,7 +44,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import itertools
-import json
 import math
 import os
 import shutil
@@ -53,6 +52,7 @@ import time
 
 import numpy as np
 
+from psairl_jax.io import atomic_write, dumps, jsonl, write_json
 from psairl_jax.train import HPARAM_FIELDS, HParams, TrainConfig
 
 EXIT_BAD_INPUT = 2
@@ -720,13 +720,6 @@ def _num(x):
     return x if math.isfinite(x) else None
 
 
-def _atomic_text(path: str, text: str) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def _json_value(v):
     return list(v) if isinstance(v, tuple) else v
 
@@ -814,11 +807,11 @@ def best_config_json(plan: Plan, best: dict) -> dict:
 def write_outputs(out: str, plan: Plan, rows: list[dict], meta: dict, curves: dict) -> dict:
     """results.jsonl, leaderboard.md, sweep.png, best_config.json and sweep.json (each written atomically)."""
     os.makedirs(out, exist_ok=True)
-    _atomic_text(os.path.join(out, "results.jsonl"), "".join(json.dumps(r) + "\n" for r in rows))
+    atomic_write(os.path.join(out, "results.jsonl"), jsonl(rows))
     table = leaderboard_rows(rows, plan.configs, plan.eval_modes)
-    _atomic_text(os.path.join(out, "leaderboard.md"), leaderboard_markdown(table, meta))
+    atomic_write(os.path.join(out, "leaderboard.md"), leaderboard_markdown(table, meta))
     best = table[0]
-    _atomic_text(os.path.join(out, "best_config.json"), json.dumps(best_config_json(plan, best), indent=2) + "\n")
+    write_json(os.path.join(out, "best_config.json"), best_config_json(plan, best))
     meta = dict(
         meta,
         leaderboard=[
@@ -830,7 +823,7 @@ def write_outputs(out: str, plan: Plan, rows: list[dict], meta: dict, curves: di
             for e in table
         ],
     )
-    _atomic_text(os.path.join(out, "sweep.json"), json.dumps(meta, indent=2, default=_json_value) + "\n")
+    write_json(os.path.join(out, "sweep.json"), meta, default=_json_value)
     try:
         from psairl_jax.plots import plot_learning_curves
 
@@ -983,7 +976,7 @@ def main(argv=None) -> int:
         return 130
     if best:
         print(
-            json.dumps(
+            dumps(
                 {
                     "best": {k: _json_value(v) for k, v in best["config"].items()},
                     "normalised": best[plan.eval_modes[0]]["normalised"][0],

@@ -33,10 +33,8 @@ Stages (all in the data's units: body lengths and seconds):
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
-import tempfile
 import time
 
 import jax
@@ -47,6 +45,7 @@ from psairl_jax import demos as demos_io
 from psairl_jax import networks, normalizer, swarm_stats
 from psairl_jax.envs.arena import Arena, ArenaParams, arena_polygon, make_arena, scalar_params
 from psairl_jax.evaluate import expert_act, random_act
+from psairl_jax.io import atomic_write, write_json
 from psairl_jax.loop import fit
 from psairl_jax.tracks import TracksError, clean_tracks, load_tracks, split_train_test, tracks_to_kinematics, wrap_angle
 from psairl_jax.train import TrainConfig, Trainer, expert_from_demos
@@ -401,25 +400,6 @@ def train_bc_tracks(demos, env_params, key, hidden) -> tuple[dict, dict]:
 # --------------------------------------------------------------------------------------------------
 
 
-def _atomic_text(path: str, text: str) -> None:
-    """Write a temporary file beside `path`, sync it, then rename it over `path`: never a partial file."""
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), prefix=".tmp-")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _atomic_json(path: str, obj) -> None:
-    _atomic_text(path, json.dumps(obj, indent=2, allow_nan=False))
-
-
 def _summaries(stats: dict) -> dict:
     return {
         k: {"mean": float(np.mean(v)), "std": float(np.std(v)), "n": int(v.size)} for k, v in stats.items() if v.size
@@ -526,8 +506,8 @@ def run_tracks(data_path, out: str, job, *, resume: bool = False, progress: bool
     os.makedirs(out, exist_ok=True)
     demos_io.save_demos(os.path.join(out, "demos.npz"), demos)
     cfg = airl_config_for(job, n, k)
-    _atomic_json(os.path.join(out, "config.json"), {"job": job.to_dict(), "tracks": options.to_dict(),
-                                                    "ps_airl": cfg.to_dict()})  # fmt: skip
+    write_json(os.path.join(out, "config.json"), {"job": job.to_dict(), "tracks": options.to_dict(),
+                                                  "ps_airl": cfg.to_dict()})  # fmt: skip
     log(f"[tracks] {n} individuals, {demos.n_episodes} demonstration episodes of {demos.n_steps} steps "
         f"(dt = {data.clean.dt:.4g} s), arena from {data.arena_source}")  # fmt: skip
 
@@ -570,7 +550,7 @@ def run_tracks(data_path, out: str, job, *, resume: bool = False, progress: bool
     vicsek = fit_vicsek(env, params, train_stats, dt, median_nn, k_vic, options, options.episode_steps)
     vic_params = test_params.replace(**{k: vicsek[k] for k in ("align_radius", "noise", "align_rate", "wall_range")})
     rules = {"vicsek": (expert_act(env, vic_params), vic_params), "random": (random_act(env, test_params), test_params)}
-    _atomic_json(os.path.join(out, "vicsek_grid.json"), vicsek.pop("grid"))
+    write_json(os.path.join(out, "vicsek_grid.json"), vicsek.pop("grid"))
     timings["vicsek_fit"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -646,6 +626,6 @@ def run_tracks(data_path, out: str, job, *, resume: bool = False, progress: bool
             "arena_polygon": data.polygon.tolist(),
         },
     }
-    _atomic_text(os.path.join(out, "summary.md"), summary_markdown(results))
-    _atomic_json(os.path.join(out, "results.json"), results)
+    atomic_write(os.path.join(out, "summary.md"), summary_markdown(results))
+    write_json(os.path.join(out, "results.json"), results)
     return results

@@ -538,16 +538,7 @@ class Trainer:
             reward = traj.reward.reshape(t, e * n)
         reward = reward * hp.reward_scale
 
-        trunc = jnp.broadcast_to(traj.truncated[:, :, None], (t, e, n)).reshape(t, e * n)
-        adv, ret = jax.vmap(ppo.gae, in_axes=(1, 1, 1, 1, 1, None, None), out_axes=1)(
-            reward,
-            traj.value.reshape(t, e * n),
-            next_values.reshape(t, e * n),
-            jnp.zeros_like(trunc),
-            trunc,
-            hp.gamma,
-            hp.lam,
-        )
+        adv, ret = self._advantages(reward, traj, next_values, hp)
         batch = ppo.PPOBatch(
             obs_n, traj.u.reshape(-1, 2), traj.log_prob.reshape(-1), adv.reshape(-1), ret.reshape(-1),
             traj.value.reshape(-1),
@@ -564,6 +555,17 @@ class Trainer:
         metrics["finite"] = _all_finite(params) & _all_finite(r.disc_params) & jnp.all(jnp.isfinite(reward))
         metrics["finite"] = metrics["finite"] & jnp.all(jnp.isfinite(jnp.stack([pm["policy_loss"], pm["value_loss"]])))
         return r, metrics
+
+    def _advantages(self, reward, traj: Transition, next_values, hp: HParams):
+        """Truncation-aware GAE per agent stream. reward [T, E*N] (what PPO is trained on),
+        next_values [T, E, N] -> (advantages [T, E*N], returns [T, E*N])."""
+        cfg = self.config
+        t, en = cfg.n_steps, cfg.n_envs * cfg.n_agents
+        trunc = jnp.broadcast_to(traj.truncated[:, :, None], traj.value.shape).reshape(t, en)
+        return jax.vmap(ppo.gae, in_axes=(1, 1, 1, 1, 1, None, None), out_axes=1)(
+            reward, traj.value.reshape(t, en), next_values.reshape(t, en), jnp.zeros_like(trunc), trunc,
+            hp.gamma, hp.lam,
+        )  # fmt: skip
 
     def run(self, r: RunnerState, hp: HParams, expert: Expert | None, length: int):
         """`length` iterations as one scan: (runner, metrics with a leading [length] axis)."""
