@@ -49,9 +49,15 @@ def envs_for(agents: int) -> int:
 
 
 def default_expert_config(agents: int, neighbours: int = 10, budget: int | None = None) -> TrainConfig:
-    """PS-PPO on the true rendezvous reward, sized to train on 2 CPU cores in a few minutes."""
+    """PS-PPO on the true rendezvous reward, sized to train on 2 CPU cores in a few minutes.
+
+    Each agent trains on its own share of eq. 11 (`reward_split="agent"`): the same objective and
+    score as the team reward, but with credit assigned per agent (measured at N = 20: the team
+    reward left seeds 2 and 3 at 0.86 and 0.55 of the scripted controller, the shares 0.98 both).
+    """
     cfg = TrainConfig(
         scenario="rendezvous", n_agents=agents, n_neighbours=neighbours, algo="ppo",
+        env_overrides=(("reward_split", "agent"),),
         n_envs=envs_for(agents), n_steps=100, n_epochs=4, n_minibatches=4, init_log_std=-1.0,
         hparams=HParams(lr=3e-4, ent_coef=0.0),
     )  # fmt: skip

@@ -16,11 +16,9 @@ continues bit for bit with --resume; on a finished run --resume only reports.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import importlib.util
 import json
-import logging
 import math
 import numbers
 import os
@@ -35,6 +33,7 @@ from psairl_jax.errors import (  # noqa: F401  (EXIT_* re-exported: the tests an
     UsageError,
     bad_input_errors,
     failure_line,
+    library_noise_to,
     one_line,
     write_error_log,
 )
@@ -199,7 +198,8 @@ def _training_overrides(where: str, overrides: dict) -> dict:
                     raise UsageError(f"{name} must be an object of environment settings, got {v!r}") from None
             if not isinstance(v, dict):
                 raise UsageError(f"{name} must be an object of environment settings, got {v!r}")
-            unknown = sorted(set(v) - set(STATIC_FIELDS) - set(PARAM_FIELDS) - {"n_agents", "n_neighbours"})
+            settable = set(STATIC_FIELDS) | set(PARAM_FIELDS) | {"reward_split"}
+            unknown = sorted(set(v) - settable - {"n_agents", "n_neighbours"})
             if unknown or {"n_agents", "n_neighbours"} & set(v):
                 bad = unknown or sorted({"n_agents", "n_neighbours"} & set(v))
                 valid = [f for f in STATIC_FIELDS + PARAM_FIELDS if f not in ("n_agents", "n_neighbours")]
@@ -207,7 +207,7 @@ def _training_overrides(where: str, overrides: dict) -> dict:
                                  f"{', '.join(valid)}")  # fmt: skip
             env = {}
             for ek, ev in v.items():
-                if ek == "neighbour_method":
+                if ek in ("neighbour_method", "reward_split"):
                     env[ek] = ev if isinstance(ev, str) else _raise(f"{name}.{ek} must be a string, got {ev!r}")
                 elif ek in STATIC_FIELDS:
                     env[ek] = _int_value(f"{name}.{ek}", ev, 1)
@@ -423,7 +423,7 @@ def main(argv=None) -> int:
 
     notes: list[str] = []
     try:
-        with _library_logs_to(notes):
+        with library_noise_to(notes):
             results = finished_results(out) if args.resume else None
             if results is None:
                 results = run(job, args, out)
@@ -487,32 +487,6 @@ def report(results: dict, out: str, as_json: bool) -> None:
         pass  # the table is a convenience; results.json holds everything
     print()
     print(where)
-
-
-@contextlib.contextmanager
-def _library_logs_to(notes: list[str]):
-    """Collect what asyncio logs during the run into `notes` instead of the terminal.
-
-    When a checkpoint write fails (a full disk), orbax's background tasks each log a traceback
-    ("Task exception was never retrieved", "Event loop is closed") through asyncio's logger; the
-    failure itself is reported once, and these go to the error log with the traceback.
-    """
-    logger = logging.getLogger("asyncio")
-
-    class _Collect(logging.Handler):
-        def emit(self, record):
-            notes.append(self.format(record))
-
-    handler = _Collect()
-    handler.setFormatter(logging.Formatter("%(name)s %(levelname)s: %(message)s"))
-    saved = logger.propagate
-    logger.addHandler(handler)
-    logger.propagate = False
-    try:
-        yield
-    finally:
-        logger.removeHandler(handler)
-        logger.propagate = saved
 
 
 if __name__ == "__main__":

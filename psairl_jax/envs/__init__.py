@@ -1,7 +1,8 @@
 """Swarm scenarios as pure JAX environments: `make(name, **overrides) -> (env, params)`.
 
 Overrides are either static fields of the env (n_agents, n_neighbours, max_steps, n_substeps,
-neighbour_method, cell_capacity) or traced physical parameters (any EnvParams field).
+neighbour_method, cell_capacity; rendezvous also reward_split, "team" or "agent") or traced
+physical parameters (any EnvParams field).
 neighbour_method is "auto" (dense up to 256 agents or when the world is narrower than 3 R,
 else the cell list), "dense" or "grid"; cell_capacity bounds the agents in one run of three
 cells of the cell list (default N: never truncated; a smaller bound that is exceeded sets
@@ -15,13 +16,15 @@ import math
 
 from psairl_jax.envs import neighbours as nb
 from psairl_jax.envs.base import SwarmEnv
-from psairl_jax.envs.rendezvous import Rendezvous
+from psairl_jax.envs.rendezvous import REWARD_SPLITS, Rendezvous
 from psairl_jax.envs.swarm import EnvParams, EnvState, order_parameter
 from psairl_jax.envs.vicsek import Vicsek
 
 SCENARIOS = {"rendezvous": Rendezvous, "vicsek": Vicsek}
 DEFAULT_AGENTS = {"rendezvous": 10, "vicsek": 10}
 STATIC_FIELDS = ("n_agents", "n_neighbours", "max_steps", "n_substeps", "neighbour_method", "cell_capacity")
+# static settings that only some scenarios have, and the values they take
+SCENARIO_FIELDS = {"rendezvous": {"reward_split": REWARD_SPLITS}}
 PARAM_FIELDS = tuple(f.name for f in dataclasses.fields(EnvParams))
 
 __all__ = ["SCENARIOS", "EnvParams", "EnvState", "SwarmEnv", "make", "order_parameter", "param_dict"]
@@ -65,7 +68,11 @@ def make(name: str, **overrides) -> tuple[SwarmEnv, EnvParams]:
     """
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}")
-    unknown = sorted(set(overrides) - set(STATIC_FIELDS) - set(PARAM_FIELDS))
+    own = SCENARIO_FIELDS.get(name, {})
+    for k, choices in own.items():
+        if k in overrides and overrides[k] not in choices:
+            raise ValueError(f"{k} must be one of {', '.join(choices)}, got {overrides[k]!r}")
+    unknown = sorted(set(overrides) - set(STATIC_FIELDS) - set(PARAM_FIELDS) - set(own))
     if unknown:
         valid = ", ".join(STATIC_FIELDS + PARAM_FIELDS)
         raise ValueError(f"unknown environment setting(s) {', '.join(unknown)}; valid ones are {valid}")
@@ -85,7 +92,7 @@ def make(name: str, **overrides) -> tuple[SwarmEnv, EnvParams]:
     )
     if "cell_capacity" not in overrides:
         static["cell_capacity"] = _default_capacity(static["n_agents"], cells)
-    env = cls(grid_cells=cells, **static)
+    env = cls(grid_cells=cells, **static, **{k: overrides[k] for k in own if k in overrides})
     return env, EnvParams(**params)
 
 
