@@ -1,16 +1,15 @@
 """Shared pieces of the experiment scripts: batched training, batched scoring, result files.
 
 Batched training. `train_many` trains B runs of one static configuration in one compiled
-program: the runners are initialised with `lax.map` over the keys and trained with `vmap` of
-`Trainer.run`. (`jax.jit(jax.vmap(Trainer.init))` deadlocks on a 2-core CPU with jax 0.10: the
-orthogonal initialisers become batched LAPACK QR custom calls, which wait on the same 2-thread
-pool they run in. `lax.map` keeps each QR unbatched.)
+program: `vmap` of `Trainer.init` (each run's BC warm start on its own demonstrations) and of
+`Trainer.run`. (The networks' orthogonal initialiser is matmul-only, so a vmapped init no longer
+meets the batched LAPACK QR that deadlocked XLA:CPU.)
 
-Demonstrations of different sizes share one program: `PrefixTrainer` draws the expert rows of
-each discriminator step from the first `n_valid` rows of one shared expert array, `n_valid`
-being a per-run (vmapped) count. Demonstrations are collected once with the largest M and the
-smaller sets are the first episodes, so the first M * T * N rows of the flattened array are
-exactly the flattened first M episodes.
+Demonstrations of different sizes share one program: each run samples its expert rows (for the
+discriminator and the BC warm start) from the first `n_valid` rows of one shared `Expert`
+(`Expert.with_rows`), `n_valid` being a per-run (vmapped) count. Demonstrations are collected
+once with the largest M and the smaller sets are the first episodes, so the first M * T * N rows
+of the flattened array are exactly the flattened first M episodes.
 
 Axes: B runs, M episodes, T time, N agents, D observation features, J episodes per evaluation.
 """
@@ -29,47 +28,17 @@ import numpy as np
 
 from psairl_jax.loop import chunk_length
 from psairl_jax.rollout import from_env_action, score_episodes
-from psairl_jax.train import Expert, Trainer
+from psairl_jax.train import Expert, Trainer, expert_from_demos
 
 
 # --------------------------------------------------------------------------- training
-class PrefixExpert(NamedTuple):
-    """Expert transitions shared by several runs; each run uses the first n_valid rows.
-
-    obs [R, D], actions [R, 2] (normalised, clipped), next_obs [R, D]; n_valid [] int32.
-    """
-
-    obs: jax.Array
-    actions: jax.Array
-    next_obs: jax.Array
-    n_valid: jax.Array
-
-
-def prefix_expert(demos, env_params) -> PrefixExpert:
-    obs, actions, next_obs = demos.flat()
-    u = jnp.clip(from_env_action(jnp.asarray(actions), env_params), -1.0, 1.0)
-    return PrefixExpert(jnp.asarray(obs), u, jnp.asarray(next_obs), jnp.asarray(obs.shape[0], jnp.int32))
+def prefix_expert(demos, env_params) -> Expert:
+    """Expert transitions of all of `demos`; `Expert.with_rows` restricts a run to a prefix."""
+    return expert_from_demos(demos, env_params)
 
 
 def rows_of(n_episodes: int, n_steps: int, n_agents: int) -> int:
     return n_episodes * n_steps * n_agents
-
-
-class PrefixTrainer(Trainer):
-    """A Trainer whose discriminator sees only the first `expert.n_valid` expert rows.
-
-    Per iteration it draws disc_steps x disc_batch row indices uniformly from [0, n_valid) and
-    hands that sample to the unchanged discriminator update, which resamples from it: every
-    expert sample is still a uniform draw from the run's own demonstrations.
-    """
-
-    def _disc_update(self, r, hp, expert, policy_flat, key):
-        if isinstance(expert, PrefixExpert):
-            k_pre, key = jax.random.split(key)
-            size = self.config.disc_steps * self.config.disc_batch
-            idx = jax.random.randint(k_pre, (size,), 0, expert.n_valid)
-            expert = Expert(expert.obs[idx], expert.actions[idx], expert.next_obs[idx])
-        return super()._disc_update(r, hp, expert, policy_flat, key)
 
 
 def log_to_stderr(msg: str) -> None:
@@ -88,7 +57,7 @@ def train_many(trainer: Trainer, keys, expert=None, n_valid=None, *, log=log_to_
                target_chunks: int = 5, disc_params=None, check_finite: bool = True):  # fmt: skip
     """Train B = len(keys) runs of trainer.config in one compiled program.
 
-    keys [B] typed keys; expert: PrefixExpert (shared by all runs; n_valid [B] int32 per run) or
+    keys [B] typed keys; expert: Expert (shared by all runs; n_valid [B] int32 per run) or
     None for PPO on the environment's reward. disc_params (leading [B] axis), when given, replace
     the initial discriminator parameters (LearnedRewardTrainer keeps its reward there).
     Returns (runners with a leading [B] axis, metrics
@@ -104,13 +73,15 @@ def train_many(trainer: Trainer, keys, expert=None, n_valid=None, *, log=log_to_
     nv = None if expert is None else jnp.asarray(n_valid, jnp.int32)
 
     def with_count(ex, count):
-        return None if ex is None else ex._replace(n_valid=count)
+        return None if ex is None else ex.with_rows(count)
 
-    init = jax.jit(lambda ks: jax.lax.map(lambda k: trainer.init(k, hp, None), ks))
+    # each run's init sees its own rows of the expert data (the BC warm start learns from them)
+    init = jax.jit(jax.vmap(lambda k, count, ex: trainer.init(k, hp, with_count(ex, count)),
+                            in_axes=(0, 0 if nv is not None else None, None)))  # fmt: skip
     run = jax.jit(jax.vmap(lambda r, count, ex: trainer.run(r, hp, with_count(ex, count), chunk),
                            in_axes=(0, 0 if nv is not None else None, None)))  # fmt: skip
     t0, c0 = time.perf_counter(), time.process_time()
-    runners = init(keys)
+    runners = init(keys, nv, expert)
     if disc_params is not None:
         runners = runners.replace(disc_params=disc_params)
     compiled = run.lower(runners, nv, expert).compile()
@@ -414,7 +385,7 @@ def train_key(seed: int):
     return jax.random.fold_in(jax.random.key(seed), 1)
 
 
-def airl_models(trainer: PrefixTrainer, demos, ms: list[int], seeds: int, cache: str | None, *,
+def airl_models(trainer: Trainer, demos, ms: list[int], seeds: int, cache: str | None, *,
                 log=log_to_stderr, desc="ps-airl") -> tuple[dict, dict]:  # fmt: skip
     """{M: Models [seeds]} of PS-AIRL trained on the first M episodes of `demos`, seeds 0..seeds-1.
 

@@ -39,6 +39,7 @@ import numpy as np  # noqa: E402
 from psairl_jax.envs.swarm import EnvState  # noqa: E402
 from psairl_jax.evaluate import METRICS, random_act, reward_map  # noqa: E402
 from psairl_jax.pipeline import default_expert_config  # noqa: E402
+from psairl_jax.train import Trainer  # noqa: E402
 
 ALGOS = ("expert", "ps-airl", "bc", "random")
 LABELS = {"expert": "Expert", "ps-airl": "PS-AIRL", "bc": "Behavioral cloning", "random": "Random"}
@@ -174,7 +175,7 @@ def eval_keys(seeds: int):
 
 def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: dict, log) -> None:
     cfg = common.airl_config(scenario, n, st.budget, st.profile)
-    trainer = common.PrefixTrainer(cfg)
+    trainer = Trainer(cfg)
     env, ep = trainer.env, trainer.env_params
     metric = METRICS[scenario]
     budget = cfg.n_iterations * cfg.agent_steps_per_iteration
@@ -239,7 +240,7 @@ def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: di
     # 4. behavioural cloning: every (M, seed) in one program
     bc_ms = [m for m, algos in todo.items() if "bc" in algos]
     if bc_ms:
-        bc_trainer = common.PrefixTrainer(dataclasses.replace(cfg, normalize_obs=False))
+        bc_trainer = Trainer(dataclasses.replace(cfg, normalize_obs=False))
         runs = [(m, s) for m in bc_ms for s in range(st.seeds)]
         keys = jax.numpy.stack([jax.random.fold_in(jax.random.key(s), 2) for _, s in runs])
         n_valid = np.array([common.rows_of(m, demos.n_steps, n) for m, _ in runs], np.int32)
@@ -324,7 +325,7 @@ def ensure_reward_maps(st: Settings, log) -> None:
         if os.path.exists(os.path.join(st.out, f"{prefix}_reward_map_f.png")) or "ps-airl" not in st.algos:
             continue
         cfg = common.airl_config(scenario, n, st.budget, st.profile)
-        trainer = common.PrefixTrainer(cfg)
+        trainer = Trainer(cfg)
         m = max(st.demos)
         act, source = common.expert_for(scenario, n, st.cache, st.expert_budget, trainer.env, trainer.env_params, log)
         demos = common.demos_for(trainer.env, trainer.env_params, act, m, source=source)

@@ -43,6 +43,7 @@ from psairl_jax.envs.rendezvous import mean_pair_distance  # noqa: E402
 from psairl_jax.evaluate import random_act  # noqa: E402
 from psairl_jax.pipeline import default_expert_config  # noqa: E402
 from psairl_jax.rollout import from_env_action, run_episodes  # noqa: E402
+from psairl_jax.train import Trainer  # noqa: E402
 
 QUICK = {"agents": 5, "demos": 3, "seeds": 1, "budget": 8_000, "retrain_budget": 8_000, "expert_budget": 8_000,
          "eval_episodes": 2, "rollouts": 1, "epic_transitions": 256, "epic_samples": 16}  # fmt: skip
@@ -273,7 +274,7 @@ def run_scenario(st: dict, scenario: str, log) -> dict:
     clock = common.Clock()
     n, seeds = st["agents"], st["seeds"]
     cfg = common.airl_config(scenario, n, st["budget"], st["profile"])
-    trainer = common.PrefixTrainer(cfg)
+    trainer = Trainer(cfg)
     env, ep = trainer.env, trainer.env_params
     k_eval = jax.random.split(jax.random.key(12345), seeds)
     act, source = common.expert_for(scenario, n, st["cache"], st["expert_budget"], env, ep, log)

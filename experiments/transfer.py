@@ -42,6 +42,7 @@ import reward_recovery as rr  # noqa: E402
 from psairl_jax.envs.swarm import wrap_angle  # noqa: E402
 from psairl_jax.evaluate import expert_act, random_act  # noqa: E402
 from psairl_jax.rollout import run_episodes  # noqa: E402
+from psairl_jax.train import Trainer  # noqa: E402
 
 QUICK = {"train_agents": 5, "eval_agents": [8], "demos": 3, "seeds": 1, "budget": 8_000, "expert_budget": 8_000,
          "eval_episodes": 2, "rollouts": 1}  # fmt: skip
@@ -120,7 +121,7 @@ def run_scenario(st: dict, scenario: str, log) -> dict:
     clock = common.Clock()
     n0, seeds = st["train_agents"], st["seeds"]
     cfg = common.airl_config(scenario, n0, st["budget"], st["profile"])
-    trainer = common.PrefixTrainer(cfg)
+    trainer = Trainer(cfg)
     env0, ep0 = trainer.env, trainer.env_params
     act0, source = common.expert_for(scenario, n0, st["cache"], st["expert_budget"], env0, ep0, log)
     k_eval = jax.random.split(jax.random.key(12345), seeds)
@@ -133,7 +134,7 @@ def run_scenario(st: dict, scenario: str, log) -> dict:
     for n in sorted(set(st["eval_agents"]) | {n0}):
         world = world0 * math.sqrt(n / n0) if st["keep_density"] else world0
         c = dataclasses.replace(cfg, n_agents=n, env_overrides=(("world_size", world),))
-        tr = common.PrefixTrainer(c)
+        tr = Trainer(c)
         env, ep = tr.env, tr.env_params
         ref_name = "rule expert" if scenario == "vicsek" else "scripted centroid controller"
         refs = {name: common.summarise(common.score_fn(env, ep, a, k_eval, st["eval_episodes"]))

@@ -164,12 +164,25 @@ def check_hparams(hp: HParams) -> None:
 
 
 class Expert(NamedTuple):
-    """Expert transitions for the discriminator, agent axis folded in: obs [M, D],
-    actions [M, 2] normalised and clipped to [-1, 1], next_obs [M, D]."""
+    """Expert transitions for the discriminator and the BC warm start, agent axis folded in:
+    obs [M, D], actions [M, 2] normalised and clipped to [-1, 1], next_obs [M, D].
+
+    n_valid [] int32 (None: all M): samples are drawn from the first n_valid rows only, so runs on
+    different amounts of data (the first M' episodes of one recording) share one program under vmap.
+    """
 
     obs: jax.Array
     actions: jax.Array
     next_obs: jax.Array
+    n_valid: jax.Array | None = None
+
+    def rows(self) -> jax.Array:
+        """The number of rows samples are drawn from ([] int32)."""
+        return jnp.asarray(self.obs.shape[0] if self.n_valid is None else self.n_valid, jnp.int32)
+
+    def with_rows(self, n_valid) -> Expert:
+        """The same data, sampled from its first n_valid rows."""
+        return self._replace(n_valid=jnp.asarray(n_valid, jnp.int32))
 
 
 class Transition(NamedTuple):
@@ -205,7 +218,7 @@ def expert_from_demos(demos, env_params) -> Expert:
     """Fold a Demonstrations object ([M, T, N, ...]) into discriminator inputs."""
     obs, actions, next_obs = demos.flat()
     u = jnp.clip(from_env_action(jnp.asarray(actions), env_params), -1.0, 1.0)
-    return Expert(jnp.asarray(obs), u, jnp.asarray(next_obs))
+    return Expert(jnp.asarray(obs), u, jnp.asarray(next_obs), jnp.asarray(obs.shape[0], jnp.int32))
 
 
 def _optimizer(lr, max_grad_norm, anneal_over: int | None = None):
@@ -327,7 +340,7 @@ class Trainer:
         under the configured action likelihood, minibatches of `bc_batch` drawn with replacement."""
         cfg = self.config
         opt = optax.adam(cfg.bc_lr)
-        m = expert.obs.shape[0]
+        m = expert.rows()
 
         def loss(p, obs, u):
             mean, log_std = self.policy_apply(p, self.normalize(norm, obs))
@@ -444,7 +457,7 @@ class Trainer:
         cfg = self.config
         opt = optax.adam(hp.disc_lr)
         n_policy = policy_flat[0].shape[0]
-        n_expert = expert.obs.shape[0]
+        n_expert = expert.rows()
 
         def log_pi(obs, u):
             mean, log_std = self.policy_apply(r.params["policy"], self.normalize(r.norm, obs))

@@ -9,6 +9,8 @@ import sys
 import numpy as np
 import pytest
 
+from psairl_jax.train import Expert, Trainer
+
 EXPERIMENTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "experiments")
 sys.path.insert(0, EXPERIMENTS)
 
@@ -70,13 +72,12 @@ def test_the_prefix_trainer_never_samples_expert_rows_beyond_its_count():
     cfg = common.airl_config("vicsek", 3, budget=48, profile="pipeline")
     cfg = dataclasses.replace(cfg, n_envs=2, n_steps=8, n_iterations=2, disc_steps=2, disc_batch=64,
                               hidden=(8,), g_hidden=(8,), h_hidden=(8,))  # fmt: skip
-    trainer = common.PrefixTrainer(cfg)
+    trainer = Trainer(cfg)
     d = trainer.env.obs_size
     rows, valid = 200, 50
     bad = jnp.arange(rows)[:, None] >= valid  # rows past the count are NaN: sampling one poisons the run
     obs = jnp.where(bad, jnp.nan, jnp.zeros((rows, d)))
-    expert = common.PrefixExpert(obs, jnp.where(bad, jnp.nan, 0.0) * jnp.ones((rows, 2)), obs,
-                                 jnp.asarray(rows, jnp.int32))  # fmt: skip
+    expert = Expert(obs, jnp.where(bad, jnp.nan, 0.0) * jnp.ones((rows, 2)), obs, jnp.asarray(rows, jnp.int32))
     keys = jnp.stack([jax.random.key(0), jax.random.key(1)])
     _, metrics, _ = common.train_many(trainer, keys, expert, np.array([valid, rows]), log=lambda m: None,
                                       check_finite=False)  # fmt: skip
@@ -151,7 +152,7 @@ def test_the_learned_reward_trainer_trains_on_the_learned_reward_not_the_true_on
     import common
     import jax
 
-    from psairl_jax.train import TrainConfig, Trainer
+    from psairl_jax.train import TrainConfig
 
     cfg = TrainConfig(scenario="rendezvous", n_agents=3, n_neighbours=2, n_envs=2, n_steps=8, n_iterations=1,
                       n_epochs=1, n_minibatches=1, hidden=(8,))  # fmt: skip

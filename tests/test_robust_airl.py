@@ -169,7 +169,9 @@ def test_policy_freeze_trains_only_the_value_and_the_discriminator_for_its_itera
     r0 = trainer.init(jax.random.key(1), cfg.hparams, expert)
     r1, m1 = it(r0, cfg.hparams, expert)
     r2, _ = it(r1, cfg.hparams, expert)
-    same = lambda a, b: all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))  # noqa: E731
+    def same(a, b):
+        return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
+
     assert same(r0.params["policy"], r1.params["policy"])
     assert not same(r0.params["value"], r1.params["value"])
     assert not same(r0.disc_params, r1.disc_params)
@@ -222,8 +224,7 @@ def test_short_ps_airl_on_vicsek_n20_improves_a_weak_start_on_three_seeds():
     score = lambda act: evaluate(env, params, act, key, n_seeds=1, n_episodes=4)["mean"]  # noqa: E731
     lo, hi = score(random_act(env, params)), score(expert_act(env, params))
     for i in range(3):
-        pick = lambda tree: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
-        start, end = pick(starts), pick(runners)
+        start, end = (jax.tree.map(lambda x, i=i: x[i], tree) for tree in (starts, runners))
         s0 = normalised(score(trainer.act_fn(start.params, start.norm)), lo, hi)
         s1 = normalised(score(trainer.act_fn(end.params, end.norm)), lo, hi)
         assert s1 > 0.6 and s1 > s0 + 0.2, (i, s0, s1)
