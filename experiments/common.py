@@ -16,6 +16,7 @@ Axes: B runs, M episodes, T time, N agents, D observation features, J episodes p
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -264,6 +265,18 @@ class LearnedRewardTrainer(Trainer):
         u = jnp.clip(traj.u, -1.0, 1.0).reshape(-1, 2)
         learned = self.reward(r.disc_params, traj.obs.reshape(-1, d), u, traj.next_obs.reshape(-1, d))
         return r, traj._replace(reward=learned.reshape(t, e, n)), final_values
+
+
+def retrain_config(scenario: str, n: int, budget: int | None, world_size: float | None = None):
+    """PS-PPO settings for training on a learned reward: the rendezvous expert's
+    (pipeline.default_expert_config) with the scenario swapped. The expert's rendezvous-only
+    reward split is dropped (the learned reward is per agent anyway); `world_size` overrides the
+    scenario's world."""
+    from psairl_jax.pipeline import default_expert_config
+
+    cfg = default_expert_config(n, budget=budget)
+    env = (("world_size", float(world_size)),) if world_size is not None else ()
+    return dataclasses.replace(cfg, scenario=scenario, env_overrides=env)
 
 
 def reward_params(disc_params, scale, shaping) -> dict:

@@ -28,7 +28,6 @@ Writes DIR/reward_recovery.json and DIR/reward_recovery.md.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import sys
 
@@ -41,7 +40,6 @@ import numpy as np  # noqa: E402
 
 from psairl_jax.envs.rendezvous import mean_pair_distance  # noqa: E402
 from psairl_jax.evaluate import random_act  # noqa: E402
-from psairl_jax.pipeline import default_expert_config  # noqa: E402
 from psairl_jax.rollout import from_env_action, run_episodes  # noqa: E402
 from psairl_jax.train import Trainer  # noqa: E402
 
@@ -296,7 +294,7 @@ def run_scenario(st: dict, scenario: str, log) -> dict:
     log(f"[{scenario}] expert {hi:.2f}, random {lo:.2f}, PS-AIRL {airl_scores['mean']:.2f}")
 
     # (a) re-train PS-PPO on the frozen g and f
-    pcfg = dataclasses.replace(default_expert_config(n, budget=st["retrain_budget"]), scenario=scenario)
+    pcfg = common.retrain_config(scenario, n, st["retrain_budget"])
     rtrainer = common.LearnedRewardTrainer(pcfg, trainer)
     obs, actions, _ = demos.flat()
     u = jnp.clip(from_env_action(jnp.asarray(actions), ep), -1.0, 1.0)

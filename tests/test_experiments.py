@@ -131,6 +131,20 @@ def test_transfer_scores_the_learned_policy_at_other_swarm_sizes(tmp_path):
     assert "| 8 |" in (out / "transfer.md").read_text()
 
 
+def test_reward_transfer_writes_one_row_per_size_and_density_and_renders_them_all(tmp_path):
+    rt = script("reward_transfer")
+    out = tmp_path / "rt"
+    assert rt.main(["--out", str(out), "--quick"]) == 0
+    res = json.loads((out / "reward_transfer.json").read_text())
+    (row,) = res["rows"]
+    assert row["agents"] == 6 and row["density_factor"] == 1
+    assert row["world_size"] == pytest.approx(math.sqrt(6 / 4))  # the training density of N0 = 4 on 1 x 1
+    for k in ("expert", "random", "ps_airl_transferred", "bc_transferred", "ppo_on_learned_g"):
+        assert 0.0 <= row[k]["mean"] <= 300.0
+    assert (out / "rows" / "N6_k1.json").exists()
+    assert "| 6 | 1 |" in (out / "reward_transfer.md").read_text()
+
+
 def test_a_large_swarm_uses_the_grid_search_and_reports_its_wall_time(tmp_path):
     ls = script("large_swarm")
     out = tmp_path / "ls"
