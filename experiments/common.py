@@ -435,8 +435,12 @@ BC_BATCH = 256
 
 
 def bc_many(keys, demos, env_params, n_valid, hidden=(64, 64), *, steps: int = BC_STEPS, batch: int = BC_BATCH,
-            lr: float = 1e-3, init_log_std: float = -0.5, log=log_to_stderr, desc="bc"):  # fmt: skip
+            lr: float = 1e-3, init_log_std: float = -0.5, likelihood: str = "censored", log=log_to_stderr,
+            desc="bc"):  # fmt: skip
     """Behavioural cloning of B runs in one program: policy params with a leading [B] axis.
+
+    `likelihood` is the PS-AIRL policy's action likelihood (`TrainConfig.action_likelihood`); under
+    "censored" the expert actions are clipped into [-1, 1] first.
 
     The loss, network and optimiser of psairl_jax.bc.train_bc (maximum likelihood of the expert's
     normalised actions under the Gaussian PolicyNet, Adam 1e-3, minibatches of 256), but a fixed
@@ -451,6 +455,8 @@ def bc_many(keys, demos, env_params, n_valid, hidden=(64, 64), *, steps: int = B
     obs, actions, _ = demos.flat()
     obs = jnp.asarray(obs)
     u = from_env_action(jnp.asarray(actions), env_params)
+    if likelihood == "censored":
+        u = jnp.clip(u, -1.0, 1.0)
     policy = PolicyNet(tuple(hidden), 2, init_log_std)
     tx = optax.adam(lr)
 
@@ -460,7 +466,7 @@ def bc_many(keys, demos, env_params, n_valid, hidden=(64, 64), *, steps: int = B
         def step(carry, k):
             p, s = carry
             idx = jax.random.randint(k, (batch,), 0, count)
-            loss, g = jax.value_and_grad(bc_loss)(p, policy.apply, obs[idx], u[idx])
+            loss, g = jax.value_and_grad(bc_loss)(p, policy.apply, obs[idx], u[idx], likelihood)
             upd, s = tx.update(g, s, p)
             return (optax.apply_updates(p, upd), s), loss
 

@@ -244,7 +244,8 @@ def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: di
         runs = [(m, s) for m in bc_ms for s in range(st.seeds)]
         keys = jax.numpy.stack([jax.random.fold_in(jax.random.key(s), 2) for _, s in runs])
         n_valid = np.array([common.rows_of(m, demos.n_steps, n) for m, _ in runs], np.int32)
-        params, _ = common.bc_many(keys, demos, ep, n_valid, cfg.hidden, steps=st.bc_steps, log=log,
+        params, _ = common.bc_many(keys, demos, ep, n_valid, cfg.hidden, steps=st.bc_steps,
+                                   likelihood=cfg.action_likelihood, log=log,
                                    desc=f"{scenario} N={n} bc")  # fmt: skip
         act_of = lambda p: bc_trainer.act_fn({"policy": p}, None)  # noqa: E731
         scores = common.score_many(env, ep, act_of, params, jax.numpy.concatenate([k_eval] * len(bc_ms)),

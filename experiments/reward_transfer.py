@@ -112,7 +112,7 @@ def train_at_n0(st: dict, log):
     rows = common.rows_of(st["demos"], demos.n_steps, n0)
     bc_keys = jnp.stack([jax.random.fold_in(jax.random.key(s), 2) for s in range(seeds)])
     bc_params, _ = common.bc_many(bc_keys, demos, ep, np.full(seeds, rows), cfg.hidden, steps=st["bc_steps"],
-                                  log=log, desc=f"vicsek N={n0} bc")  # fmt: skip
+                                  likelihood=cfg.action_likelihood, log=log, desc=f"vicsek N={n0} bc")  # fmt: skip
     obs, _, _ = demos.flat()
     u = common.prefix_expert(demos, ep).actions
     g_std = jax.jit(jax.vmap(lambda dp: jnp.std(trainer.reward_g(dp, jnp.asarray(obs), u))))(models.disc_params)
