@@ -71,3 +71,27 @@ def test_bc_stops_early_on_a_tiny_noisy_problem_and_keeps_the_best_epoch():
 def test_train_bc_rejects_bad_inputs_with_a_clear_value_error(obs_shape, act_shape, kwargs):
     with pytest.raises(ValueError, match=r"\.$"):
         train_bc(jax.random.key(0), jnp.zeros(obs_shape), jnp.zeros(act_shape), **kwargs)
+
+
+def test_the_validation_split_holds_whole_episodes_never_seen_in_training():
+    from psairl_jax.bc import _episode_split
+
+    episode_ids = np.repeat(np.arange(10), 30)  # 10 episodes of 30 transitions
+    val, train = _episode_split(jax.random.key(0), episode_ids, 0.2)
+    assert set(episode_ids[val]).isdisjoint(set(episode_ids[train]))
+    assert len(set(episode_ids[val])) == 2 and len(val) == 60 and len(train) == 240
+    assert sorted(np.concatenate([val, train]).tolist()) == list(range(300))
+
+
+def test_train_bc_with_episode_ids_validates_on_held_out_episodes():
+    # two episodes of a deterministic expert a = o / 2: the held-out episode's loss falls only if the
+    # map generalises from the other episode (one episode in each split, nothing shared)
+    key = jax.random.key(3)
+    obs = np.asarray(jax.random.normal(key, (400, 1)))
+    acts = np.concatenate([0.5 * obs, 0.5 * obs], axis=1)
+    ids = np.repeat(np.arange(2), 200)
+    _, info = train_bc(jax.random.key(1), obs, acts, hidden=(8,), batch_size=16, max_epochs=30, patience=30,
+                       episode_ids=ids)  # fmt: skip
+    assert info["epochs_run"] == 30 and info["val_losses"][-1] < info["val_losses"][0] - 1.0
+    with pytest.raises(ValueError, match="at least 2 episodes"):
+        train_bc(jax.random.key(1), obs, acts, hidden=(8,), max_epochs=2, episode_ids=np.zeros(400, int))
