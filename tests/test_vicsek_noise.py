@@ -28,4 +28,4 @@ def test_the_rule_turns_to_the_mean_neighbour_heading_plus_uniform_noise_of_widt
     per = xi.reshape(400, 50)
     assert abs(np.corrcoef(per[:, :-1].ravel(), per[:, 1:].ravel())[0, 1]) < 0.05
     assert abs(np.corrcoef(per[:-1].ravel(), per[1:].ravel())[0, 1]) < 0.05
-    assert float(jnp.max(actions[..., 0])) == float(jnp.min(actions[..., 0])) == float(params.v_max)
+    assert float(jnp.max(actions[..., 0])) == float(jnp.min(actions[..., 0])) == float(jnp.float32(params.v_max))
