@@ -161,7 +161,11 @@ class Checkpointer:
         except OSError as e:
             raise CheckpointError(
                 f"Could not write checkpoint step {step} in {self.directory}: {e.strerror or e}."
-            ) from None
+            ) from e
+        except Exception as e:  # tensorstore reports a full disk as ValueError("RESOURCE_EXHAUSTED: ...")
+            raise CheckpointError(
+                f"Could not write checkpoint step {step} in {self.directory} ({_one_line(e)})."
+            ) from e
         if not saved:
             raise CheckpointError(f"Orbax declined to save checkpoint step {step} in {self.directory}.")
 

@@ -2,11 +2,14 @@
 
 Axes: M episodes, T time steps, N agents, D observation features.
 
-File format (version 1): an ``.npz`` archive (compressed or not) holding
+File format (version 2; version 1 files, which have no mask, still load): an ``.npz`` archive
+(compressed or not) holding
 
 - ``obs`` [M,T,N,D] float32, ``actions`` [M,T,N,2] float32 (v, omega),
   ``next_obs`` [M,T,N,D] float32, ``states`` [M,T,N,4] float32 (x, y, phi, v),
   ``truncated`` [M,T] bool;
+- optionally ``mask`` [M,T,N] bool: False where a transition is not to be learned from (a tracked
+  animal missing at t or t + 1); ``flat()`` leaves those rows out;
 - ``meta``: a 0-d unicode array holding a JSON object (see ``META_FIELDS``), so the
   file loads with ``allow_pickle=False``.
 
@@ -30,9 +33,11 @@ import numpy as np
 import psairl_jax
 from psairl_jax.io import atomic_write
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)  # version 2 added the optional mask
 
 ARRAY_NAMES = ("obs", "actions", "next_obs", "states", "truncated")
+OPTIONAL_ARRAYS = ("mask",)
 
 
 class DemosError(ValueError):
@@ -115,14 +120,19 @@ def _check_arrays(arrays: dict[str, np.ndarray]) -> None:
     for name in ("obs", "actions", "next_obs", "states"):
         if not np.isfinite(arrays[name]).all():
             raise DemosError(f"'{name}' contains NaN or infinite values")
+    mask = arrays.get("mask")
+    if mask is not None and (mask.dtype != np.bool_ or mask.shape != (m, t, n)):
+        raise DemosError(f"'mask' must be a bool array of shape {(m, t, n)}, got {mask.dtype} {mask.shape}")
+    if mask is not None and not mask.any():
+        raise DemosError("'mask' leaves no transition to learn from")
 
 
 def _check_version(meta: Any) -> None:
-    """Raise DemosError (bare phrase) if meta declares a format version other than ours."""
+    """Raise DemosError (bare phrase) if meta declares a format version this module cannot read."""
     version = meta.get("format_version") if isinstance(meta, dict) else None
-    if _is_int(version) and version != FORMAT_VERSION:
+    if _is_int(version) and version not in READABLE_VERSIONS:
         raise DemosError(
-            f"format version is {version} but this version of psairl_jax reads version {FORMAT_VERSION}"
+            f"format version is {version} but this version of psairl_jax reads versions 1 to {FORMAT_VERSION}"
         )
 
 
@@ -155,6 +165,7 @@ class Demonstrations:
       states: [M,T,N,4] float32 physical states (x, y, phi, v) at the time of ``obs``.
       truncated: [M,T] bool, True where the episode was cut by its time limit after that step.
       meta: provenance and shape information; see ``META_FIELDS`` and ``make_meta``.
+      mask: [M,T,N] bool or None (every transition valid): False for transitions not to learn from.
 
     Equality compares every array bitwise (dtype, shape and bytes) and meta with ``==``.
     """
@@ -165,10 +176,11 @@ class Demonstrations:
     states: np.ndarray
     truncated: np.ndarray
     meta: dict
+    mask: np.ndarray | None = None
 
     def __post_init__(self):
         # Accept jax or numpy arrays; store numpy so the container is host data.
-        for name in ARRAY_NAMES:
+        for name in ARRAY_NAMES + (("mask",) if self.mask is not None else ()):
             object.__setattr__(self, name, np.asarray(getattr(self, name)))
         object.__setattr__(self, "meta", dict(self.meta) if isinstance(self.meta, dict) else self.meta)
         try:
@@ -193,13 +205,18 @@ class Demonstrations:
         return self.obs.shape[3]
 
     def flat(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """All agents' transitions as one batch (parameter sharing folds N into the batch).
+        """All agents' valid transitions as one batch (parameter sharing folds N into the batch).
 
         Returns:
-          obs [M*T*N, D], actions [M*T*N, 2], next_obs [M*T*N, D] (numpy).
+          obs [R, D], actions [R, 2], next_obs [R, D] (numpy), R = M*T*N without a mask, else the
+          number of True mask entries (rows in [M, T, N] order, masked ones left out).
         """
         d = self.obs_size
-        return self.obs.reshape(-1, d), self.actions.reshape(-1, 2), self.next_obs.reshape(-1, d)
+        flat = self.obs.reshape(-1, d), self.actions.reshape(-1, 2), self.next_obs.reshape(-1, d)
+        if self.mask is None:
+            return flat
+        keep = self.mask.reshape(-1)
+        return tuple(x[keep] for x in flat)
 
     def subset(self, n_episodes: int) -> Demonstrations:
         """The first ``n_episodes`` episodes (views, not copies); meta is unchanged."""
@@ -208,14 +225,16 @@ class Demonstrations:
                 f"Cannot take {n_episodes!r} demonstration episodes: there are {self.n_episodes} "
                 f"(choose 1 to {self.n_episodes})."
             )
-        return dataclasses.replace(self, **{name: getattr(self, name)[:n_episodes] for name in ARRAY_NAMES})
+        mask = None if self.mask is None else self.mask[:n_episodes]
+        return dataclasses.replace(self, mask=mask, **{name: getattr(self, name)[:n_episodes] for name in ARRAY_NAMES})
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Demonstrations):
             return NotImplemented
-        return self.meta == other.meta and all(
-            _bitwise_equal(getattr(self, name), getattr(other, name)) for name in ARRAY_NAMES
-        )
+        masks = (self.mask, other.mask)
+        return (self.meta == other.meta and all(_bitwise_equal(getattr(self, name), getattr(other, name))
+                                                for name in ARRAY_NAMES)
+                and (masks == (None, None) or (None not in masks and _bitwise_equal(*masks))))  # fmt: skip
 
     __hash__ = None  # arrays are mutable, so instances are not hashable
 
@@ -233,7 +252,7 @@ def _bitwise_equal(a: np.ndarray, b: np.ndarray) -> bool:
 def validate(demos: Demonstrations) -> None:
     """Raise DemosError (a bare phrase without file name) unless ``demos`` is consistent."""
     arrays = {name: getattr(demos, name) for name in ARRAY_NAMES}
-    _check_arrays(arrays)
+    _check_arrays({**arrays, "mask": demos.mask})
     _check_meta(demos.meta, arrays["obs"].shape)
 
 
@@ -302,7 +321,7 @@ def save_demos(path: str | os.PathLike, demos: Demonstrations) -> None:
         raise DemosError(f"Cannot write demonstrations file {name}: directory {directory} does not exist.")
     if os.path.isdir(name):
         raise DemosError(f"Cannot write demonstrations file {name}: it is a directory.")
-    arrays = {n: getattr(demos, n) for n in ARRAY_NAMES}
+    arrays = {n: getattr(demos, n) for n in ARRAY_NAMES + (("mask",) if demos.mask is not None else ())}
     try:
         atomic_write(name, lambda f: np.savez(f, **arrays, meta=np.array(meta_text)))
     except OSError as e:
@@ -339,7 +358,7 @@ def _read_npz(f) -> tuple[dict[str, np.ndarray], str | None]:
     f.seek(0)
     with zipfile.ZipFile(f) as zf:
         members = {m[: -len(".npy")]: m for m in zf.namelist() if m.endswith(".npy")}
-        arrays = {k: _read_member(zf, members[k], k) for k in ARRAY_NAMES if k in members}
+        arrays = {k: _read_member(zf, members[k], k) for k in ARRAY_NAMES + OPTIONAL_ARRAYS if k in members}
         meta = _read_member(zf, members["meta"], "meta") if "meta" in members else None
     if meta is None:
         return arrays, None
@@ -356,14 +375,10 @@ def env_params_differences(recorded: dict, expected: dict) -> list[str]:
     Values are compared at float32 precision: the environment computes in float32, so a value
     that went through float32 on the way into a file (0.30000001192092896) still equals 0.3.
     """
-    out = []
-    for k in sorted(expected):
-        want = expected[k]
-        if k not in recorded:
-            out.append(f"{k} not recorded (this run uses {want:g})")
-        elif np.float32(recorded[k]) != np.float32(want):
-            out.append(f"{k} {recorded[k]:g} in the file but {want:g} in this run")
-    return out
+    differ = [f"{k} {recorded[k]:g} in the file but {expected[k]:g} in this run" for k in sorted(expected)
+              if k in recorded and np.float32(recorded[k]) != np.float32(expected[k])]  # fmt: skip
+    missing = sorted(set(expected) - set(recorded))
+    return differ + ([f"no value recorded for {', '.join(missing)}"] if missing else [])
 
 
 def _reject_constant(token: str) -> None:
@@ -453,7 +468,6 @@ def load_demos(
     if env_params is not None:
         differ = env_params_differences(meta["env_params"], env_params)
         if differ:
-            more = f" and {len(differ) - 3} more" if len(differ) > 3 else ""
             raise EnvMismatchError(f"Demonstrations file {name} was recorded with other environment parameters "
-                                   f"({'; '.join(differ[:3])}{more}).")  # fmt: skip
+                                   f"({'; '.join(differ)}).")  # fmt: skip
     return Demonstrations(**arrays, meta=meta)

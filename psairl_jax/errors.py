@@ -10,9 +10,14 @@ only when `bad_input_errors` is called, so a bad flag is reported before jax is 
 
 from __future__ import annotations
 
+import contextlib
 import datetime
+import gc
+import logging
 import os
+import sys
 import tempfile
+import threading
 import traceback
 
 EXIT_FAILED = 1
@@ -64,9 +69,54 @@ def write_error_log(out: str, e: BaseException, notes: list[str] = ()) -> str | 
     for directory in (out, tempfile.gettempdir()):
         path = os.path.join(directory, ERROR_LOG if directory == out else f"psairl_jax-{os.getpid()}-{ERROR_LOG}")
         try:
-            with open(path, "w", encoding="utf-8") as f:  # not atomic: a partial log beats none
+            with open(path, "w", encoding="utf-8") as f:
                 f.write(text)
             return path
         except OSError:
-            continue
+            with contextlib.suppress(OSError):
+                os.unlink(path)  # an empty or cut-off log would read as the whole story
     return None
+
+
+# Loggers through which orbax's background work reports a failed save, once per task and thread.
+NOISY_LOGGERS = ("asyncio", "absl")
+
+
+@contextlib.contextmanager
+def library_noise_to(notes: list[str]):
+    """Collect into `notes`, instead of printing, what libraries report in the background.
+
+    When a checkpoint write fails (a full disk), every one of orbax's background tasks and threads
+    reports it: "Task exception was never retrieved" and "Event loop is closed" tracebacks through
+    the asyncio and absl loggers and the exception hooks, hundreds of lines. The command reports the
+    failure once and puts these in its error log. After a failure, garbage is collected before the
+    hooks are restored, so that abandoned tasks report here rather than at exit.
+    """
+
+    class Collect(logging.Handler):
+        def emit(self, record):
+            notes.append(self.format(record))
+
+    def note(kind: str, exc: BaseException | None) -> None:
+        if exc is not None:
+            notes.append(f"{kind}: " + "".join(traceback.format_exception(type(exc), exc, exc.__traceback__)))
+
+    handler = Collect()
+    handler.setFormatter(logging.Formatter("%(name)s %(levelname)s: %(message)s"))
+    loggers = [logging.getLogger(name) for name in NOISY_LOGGERS]
+    saved = [(lg.propagate, lg.handlers[:]) for lg in loggers]
+    hooks = (sys.excepthook, threading.excepthook, sys.unraisablehook)
+    for lg in loggers:
+        lg.handlers, lg.propagate = [handler], False
+    sys.excepthook = lambda kind, value, tb: note("uncaught", value)  # C code printing an error lands here
+    threading.excepthook = lambda args: note(f"thread {getattr(args.thread, 'name', '?')}", args.exc_value)
+    sys.unraisablehook = lambda u: note(u.err_msg or "unraisable", u.exc_value)
+    try:
+        yield
+    except BaseException:
+        gc.collect()
+        raise
+    finally:
+        for lg, (propagate, handlers) in zip(loggers, saved, strict=True):
+            lg.handlers, lg.propagate = handlers, propagate
+        sys.excepthook, threading.excepthook, sys.unraisablehook = hooks

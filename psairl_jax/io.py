@@ -80,7 +80,7 @@ def finite(obj: Any) -> Any:
 
 
 def dumps(obj: Any, *, indent: int | None = None, default: Callable | None = None, sort_keys: bool = False) -> str:
-    """Strict JSON text of `obj` (see `finite`); raises ValueError for anything JSON cannot hold."""
+    """Strict JSON text of `obj` (see `finite`); raises TypeError for anything JSON cannot hold."""
     return json.dumps(finite(obj), indent=indent, default=default, sort_keys=sort_keys, allow_nan=False)
 
 

@@ -8,6 +8,7 @@ config, so an interrupted and resumed run follows the same sequence as an uninte
 
 from __future__ import annotations
 
+import contextlib
 import math
 import sys
 import time
@@ -125,42 +126,53 @@ def fit(
 
         bar = tqdm(total=n_iter, initial=start_iter, desc=desc, unit="it", file=sys.stderr, dynamic_ncols=True)
     t_run = time.perf_counter()
-    while int(runner.iteration) < n_iter:
-        t_chunk = time.perf_counter()
-        new_runner, metrics = run(runner, hp, expert)
-        metrics = jax.device_get(metrics)
-        dt = time.perf_counter() - t_chunk
-        bad = _first_bad(metrics)
-        if bad is not None:
-            i, what = bad
-            where = ""
-            if ckpt is not None:
-                last = ckpt.latest_step()
-                ckpt.close()
-                where = (f"; the last good checkpoint (iteration {last}) is kept in {ckpt_dir}" if last is not None
-                         else "; no checkpoint had been written yet")  # fmt: skip
+    try:
+        while int(runner.iteration) < n_iter:
+            t_chunk = time.perf_counter()
+            new_runner, metrics = run(runner, hp, expert)
+            metrics = jax.device_get(metrics)
+            dt = time.perf_counter() - t_chunk
+            bad = _first_bad(metrics)
+            if bad is not None:
+                i, what = bad
+                where = ""
+                if ckpt is not None:
+                    last = ckpt.latest_step()
+                    ckpt.close()
+                    where = (f"; the last good checkpoint (iteration {last}) is kept in {ckpt_dir}" if last is not None
+                             else "; no checkpoint had been written yet")  # fmt: skip
+                if bar is not None:
+                    bar.close()
+                at = int(runner.iteration) + i + 1
+                raise DivergenceError(f"training diverged: non-finite {what} at iteration {at} of {n_iter}{where}")
+            runner = new_runner
+            first = int(runner.iteration) - chunk
+            for j in range(chunk):
+                row = {"iteration": first + j + 1, "agent_steps": (first + j + 1) * cfg.agent_steps_per_iteration}
+                row.update({k: float(metrics[k][j]) for k in HISTORY_KEYS if k in metrics})
+                history.append(row)
+            if log_path:
+                with open(log_path, "a") as f:
+                    f.write(jsonl(history[-chunk:]))
+            # counted from iteration 0, so a resumed run checkpoints at the same iterations
+            if ckpt is not None and ((int(runner.iteration) // chunk) % checkpoint_every == 0
+                                     or int(runner.iteration) >= n_iter):  # fmt: skip
+                ckpt.save(int(runner.iteration), runner, {"train": cfg.to_dict()}, {"history": history})
             if bar is not None:
-                bar.close()
-            at = int(runner.iteration) + i + 1
-            raise DivergenceError(f"training diverged: non-finite {what} at iteration {at} of {n_iter}{where}")
-        runner = new_runner
-        first = int(runner.iteration) - chunk
-        for j in range(chunk):
-            row = {"iteration": first + j + 1, "agent_steps": (first + j + 1) * cfg.agent_steps_per_iteration}
-            row.update({k: float(metrics[k][j]) for k in HISTORY_KEYS if k in metrics})
-            history.append(row)
-        if log_path:
-            with open(log_path, "a") as f:
-                f.write(jsonl(history[-chunk:]))
-        # counted from iteration 0, so a resumed run checkpoints at the same iterations
-        if ckpt is not None and ((int(runner.iteration) // chunk) % checkpoint_every == 0
-                                 or int(runner.iteration) >= n_iter):  # fmt: skip
-            ckpt.save(int(runner.iteration), runner, {"train": cfg.to_dict()}, {"history": history})
+                rate = chunk * cfg.agent_steps_per_iteration / max(dt, 1e-9)
+                ret = history[-1].get("mean_return", math.nan)
+                bar.set_postfix_str(f"agent-steps/s {rate:,.0f} return {ret:.2f}")
+                bar.update(chunk)
+    except DivergenceError:
+        raise  # its checkpointer and bar are already closed
+    except BaseException:
+        # a failed save (a full disk) or an interrupt: release orbax's threads, keep what is on disk
         if bar is not None:
-            rate = chunk * cfg.agent_steps_per_iteration / max(dt, 1e-9)
-            ret = history[-1].get("mean_return", math.nan)
-            bar.set_postfix_str(f"agent-steps/s {rate:,.0f} return {ret:.2f}")
-            bar.update(chunk)
+            bar.close()
+        if ckpt is not None:
+            with contextlib.suppress(Exception):
+                ckpt.close()
+        raise
     if bar is not None:
         bar.close()
     if ckpt is not None:

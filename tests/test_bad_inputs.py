@@ -3,20 +3,22 @@
 Most cases call `psairl_jax.run.main` in-process (no training is reachable: the pipeline entry points
 are replaced by functions that fail the test), and a few run the command as a subprocess to show
 that the real process prints no traceback either. The parametrised list below is the count of
-distinct bad inputs reported in the README (BAD_INPUT_COUNT).
+distinct bad inputs reported in the README (BAD_INPUT_COUNT). The last tests show the other side:
+a failure during the run is not bad input (exit status 1 and a log, not 2).
 """
 
 import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from psairl_jax import demos as demos_io
 from psairl_jax import run as cli
-from psairl_jax.envs import make
+from psairl_jax.envs import make, param_dict
 from psairl_jax.pipeline import JobConfig
 
 N, K, M, T = 5, 10, 2, 3  # agents, neighbours, episodes and steps of the test demonstrations
@@ -36,9 +38,10 @@ def _arrays(d: int) -> dict:
 
 def _write_npz(path, *, drop=(), meta_changes=None, **array_changes):
     """A demonstrations archive for vicsek with N agents and K neighbours, optionally broken."""
-    d = make("vicsek", n_agents=N, n_neighbours=K)[0].obs_size
+    env, params = make("vicsek", n_agents=N, n_neighbours=K)
+    d = env.obs_size
     arrays = {**_arrays(d), **array_changes}
-    meta = demos_io.make_meta("vicsek", N, K, d, {}, 0, None, "test")
+    meta = demos_io.make_meta("vicsek", N, K, d, param_dict(params), 0, None, "test")
     meta.update(meta_changes or {})
     arrays = {k: v for k, v in arrays.items() if k not in drop}
     np.savez(path, **arrays, meta=np.array(json.dumps(meta)))
@@ -73,6 +76,10 @@ def files(tmp_path_factory):
     f["nan"] = str(_write_npz(root / "nan.npz", obs=nan_obs))
     f["pickled"] = str(_write_npz(root / "pickled.npz", truncated=np.array([[{"os": "system"}] * T] * M, object)))
     f["rendezvous"] = str(_write_npz(root / "rendezvous.npz", meta_changes={"scenario": "rendezvous"}))
+    other = dict(param_dict(make("vicsek")[1]), noise=0.6)
+    f["other_env"] = str(_write_npz(root / "other_env.npz", meta_changes={"env_params": other}))
+    f["fifo"] = str(root / "fifo.npz")
+    os.mkfifo(f["fifo"])  # opening it would block: it must be refused before that
     put("not_json.json", "{'job': {'agents': 5}}")
     put("binary.json", b"\xff\xfe\x00garbage")
     put("list.json", "[1, 2, 3]")
@@ -201,6 +208,9 @@ CASES = [
     ("demos-other-k", ["--demos-file", "{good}", "--neighbours", "3"], "n_neighbours=10 but 3 is expected"),
     ("demos-other-scenario", ["--demos-file", "{rendezvous}"], "scenario='rendezvous' but 'vicsek'"),
     ("demos-too-few-episodes", ["--demos-file", "{good}", "--demos", "3"], "holds 2 episodes"),
+    ("demos-other-env-params", ["--demos-file", "{other_env}"], "noise 0.6 in the file but 0.3 in this run"),
+    ("demos-not-a-regular-file", ["--demos-file", "{fifo}"], "not a regular file"),
+    ("accept-env-mismatch-without-demos-file", ["--accept-env-mismatch"], "applies only to a --demos-file"),
     # --data for --scenario tracks
     ("tracks-without-data", ["--scenario", "tracks"], "needs --data"),
     ("tracks-data-missing", ["--scenario", "tracks", "--data", "{dir}/absent.csv"], "does not exist"),
@@ -284,16 +294,16 @@ def test_resume_with_other_settings_than_the_run_was_started_with_is_refused(fil
     assert sorted(os.listdir(out)) == ["config.json"]
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="chmod does not stop root from reading")
-def test_an_unreadable_demonstrations_file_is_refused(files, tmp_path, capsys, no_training):
-    path = tmp_path / "locked.npz"
-    path.write_bytes(open(files["good"], "rb").read())
-    path.chmod(0)
-    try:
-        assert cli.main(BASE + ["--demos-file", str(path), "--out", str(tmp_path / "out")]) == 2
-        assert_one_sentence(capsys, "could not be read")
-    finally:
-        path.chmod(0o600)
+def test_an_unreadable_demonstrations_file_is_refused(files, tmp_path, capsys, monkeypatch, no_training):
+    """open() refusing the file; as root (CI) chmod 000 would not stop reading, so open itself is replaced."""
+
+    def denied(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(demos_io, "open", denied, raising=False)
+    assert cli.main(BASE + ["--demos-file", files["good"], "--out", str(tmp_path / "out")]) == 2
+    assert "could not be read: Permission denied" in assert_one_sentence(capsys, "could not be read")
+    assert not (tmp_path / "out").exists()
 
 
 def test_good_edge_values_pass_validation_including_more_neighbours_than_agents(files, tmp_path, no_training):
@@ -303,6 +313,7 @@ def test_good_edge_values_pass_validation_including_more_neighbours_than_agents(
                                                 "env_overrides": {"noise": 0.0}}})  # fmt: skip
     for extra in (["--agents", "2", "--neighbours", "10", "--seed", "0"],
                   ["--agents", "3", "--neighbours", "1", "--seed", str(2**32 - 1), "--config", good],
+                  ["--demos-file", files["other_env"], "--accept-env-mismatch", "--demos", "2"],
                   ["--demos-file", files["good"], "--demos", "2", "--checkpoint-every", "5"]):  # fmt: skip
         args = cli.build_parser().parse_args(BASE + extra + ["--out", str(tmp_path / "out")])
         job, out = cli.job_from_args(args)
@@ -334,4 +345,78 @@ def test_the_command_itself_prints_one_sentence_and_no_traceback(extra, fragment
 
 def test_the_count_of_distinct_bad_inputs_is_what_the_readme_reports():
     assert len({c[0] for c in CASES}) == len(CASES)
-    assert BAD_INPUT_COUNT == 103
+    assert BAD_INPUT_COUNT == 106
+
+
+# --- not bad input: failures during the run ---------------------------------------------------------
+
+
+def _failing_run(monkeypatch, error):
+    """run_job writes a file into --out, as a real run does before it fails, then raises `error`."""
+    import psairl_jax.pipeline as pipeline
+
+    def run_job(job, out, **kwargs):
+        Path(out).mkdir(parents=True, exist_ok=True)
+        (Path(out) / "config.json").write_text("{}")
+        raise error
+
+    monkeypatch.setattr(pipeline, "run_job", run_job)
+
+
+def test_an_internal_error_during_the_run_exits_1_with_the_traceback_in_a_log(tmp_path, capsys, monkeypatch):
+    """A ValueError deep in training is a bug or an environment problem, not bad input (it was exit 2)."""
+    out = tmp_path / "out"
+    _failing_run(monkeypatch, ValueError("shapes (82, 64) and (1, 64) do not fit"))
+    assert cli.main(BASE + ["--out", str(out)]) == cli.EXIT_FAILED == 1
+    cap = capsys.readouterr()
+    log = out / "error.log"
+    assert cap.out == "" and cap.err == (
+        f"error: the run failed (ValueError: shapes (82, 64) and (1, 64) do not fit); the traceback is in {log}; "
+        "its checkpoints are kept, so --resume continues it once the cause is fixed\n"
+    )
+    text = log.read_text()
+    assert "Traceback (most recent call last)" in text and "in run_job" in text and "do not fit" in text
+    assert (out / "config.json").exists()  # what the run wrote is kept for --resume
+
+
+def test_divergence_and_interrupts_keep_their_exit_statuses(tmp_path, capsys, monkeypatch):
+    from psairl_jax.loop import DivergenceError
+
+    _failing_run(monkeypatch, DivergenceError("training diverged: non-finite policy_loss at iteration 3 of 4"))
+    assert cli.main(BASE + ["--out", str(tmp_path / "a")]) == 3
+    assert capsys.readouterr().err == "error: training diverged: non-finite policy_loss at iteration 3 of 4\n"
+    _failing_run(monkeypatch, KeyboardInterrupt())
+    assert cli.main(BASE + ["--out", str(tmp_path / "b")]) == 130
+    assert capsys.readouterr().err == "interrupted; continue with --resume\n"
+    assert not (tmp_path / "a" / "error.log").exists() and not (tmp_path / "b" / "error.log").exists()
+
+
+def test_background_library_noise_goes_to_the_log_not_the_terminal(capsys):
+    """orbax's failed background saves log through asyncio and absl and raise in threads."""
+    import logging
+    import threading
+
+    from psairl_jax.errors import library_noise_to
+
+    notes, hook = [], threading.excepthook
+    with library_noise_to(notes):
+        logging.getLogger("asyncio").error("Task exception was never retrieved")
+        logging.getLogger("absl").error("Save Finalize thread (save_finalize) failed.")
+        t = threading.Thread(target=lambda: (_ for _ in ()).throw(RuntimeError("Event loop is closed")))
+        t.start()
+        t.join()
+    assert capsys.readouterr().err == ""
+    assert len(notes) == 3 and "Event loop is closed" in notes[2] and notes[0].startswith("asyncio ERROR: Task")
+    assert logging.getLogger("asyncio").propagate and threading.excepthook is hook  # restored
+
+
+def test_errors_and_run_do_not_import_each_other():
+    """errors.py is imported by the commands; importing a command back would make a cycle."""
+    import ast
+
+    import psairl_jax.errors
+
+    tree = ast.parse(Path(psairl_jax.errors.__file__).read_text())
+    imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    assert not {m for m in imported if m and m.split(".")[:2] == ["psairl_jax", "run"]}

@@ -138,8 +138,9 @@ def test_a_save_that_crashed_before_finalising_is_not_a_checkpoint(tmp_path, mon
         raise RuntimeError("simulated crash")
 
     monkeypatch.setattr(ocp.path.atomicity.AtomicRenameTemporaryPath, "finalize", crash)
-    with pytest.raises(RuntimeError, match="simulated crash"):
+    with pytest.raises(CheckpointError, match=r"step 2 in .*\(RuntimeError: simulated crash\)") as err:
         ckpt.save(2, make_state(2), CONFIG)
+    assert isinstance(err.value.__cause__, RuntimeError)  # the full traceback stays reachable for the error log
     monkeypatch.undo()
     ckpt.close()
     leftovers = [p for p in os.listdir(tmp_path) if ocp.path.step.is_tmp_checkpoint(tmp_path / p)]

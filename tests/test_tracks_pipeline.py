@@ -5,8 +5,6 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -25,7 +23,6 @@ from psairl_jax.tracks_pipeline import (
 
 HAS_DATA = importlib.util.find_spec("trajectorytools") is not None
 needs_data = pytest.mark.skipif(not HAS_DATA, reason="trajectorytools (the tracked example data) is not installed")
-CHECKER = "/work/shared/tools/check_contracts.py"
 # a tiny budget: one PS-AIRL iteration of 2 envs x 20 steps, a 2 x 2 Vicsek grid, 4 rollouts per method
 TINY = TracksOptions(vicsek_radius_factors=(1.0, float("inf")), vicsek_noises=(0.5,), vicsek_align_rates=(1.0,),
                      vicsek_wall_factors=(0.0, 1.0), vicsek_fit_episodes=2)  # fmt: skip
@@ -125,7 +122,7 @@ def test_the_border_polygon_bounds_the_arena_when_present():
 
 
 @needs_data
-def test_a_tiny_end_to_end_run_writes_the_comparison(tmp_path):
+def test_a_tiny_end_to_end_run_writes_the_comparison(tmp_path, strict_json):
     out = tmp_path / "fish8"
     data = _data_file("test_trajectories_idtrackerai.npy")
     res = run_tracks(data, str(out), _tiny_job(), progress=False, log=lambda *a: None, options=TINY)
@@ -146,6 +143,4 @@ def test_a_tiny_end_to_end_run_writes_the_comparison(tmp_path):
     for name in ("trajectories.png", "histograms.png", "reward_map_g.png", "vicsek_grid.json", "demos.npz"):
         assert (out / name).stat().st_size > 0
     assert len(json.loads((out / "vicsek_grid.json").read_text())) == 4  # the 2 x 1 x 1 x 2 grid
-    if os.path.exists(CHECKER):
-        check = subprocess.run([sys.executable, CHECKER, "tracks", str(out / "results.json")], capture_output=True)
-        assert check.returncode == 0, check.stdout.decode()
+    assert {"results.json", "config.json", "vicsek_grid.json"} <= set(strict_json(out))

@@ -1,0 +1,205 @@
+"""--resume from every stage of the main command, after an abrupt end and after a failure.
+
+Each killed run is the command itself in a child process in which one pipeline function, once
+reached, ends the process with os._exit: no cleanup, no finally blocks, no flushing, as with
+kill -9, but at a chosen point of a chosen stage instead of wherever a timer lands. The run is
+then resumed with the plain command and must give the uninterrupted run's results.json (timings
+aside), final PS-AIRL parameters and metrics. The runs share a persistent XLA compilation cache,
+as in test_reliability.py.
+"""
+
+import json
+import os
+import re
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from psairl_jax.checkpoint import Checkpointer
+from psairl_jax.loop import load_policy
+
+RUN = ["--scenario", "vicsek", "--agents", "5", "--budget", "16000", "--demos", "2", "--eval-seeds", "1",
+       "--eval-episodes", "2", "--checkpoint-every", "1", "--no-progress"]  # fmt: skip
+N_ITER = 4  # 16000 agent-steps / (8 envs x 100 steps x 5 agents), one iteration per chunk
+# --algos bc: the expert stage without a PS-AIRL training after it
+RENDEZVOUS = ["--scenario", "rendezvous", "--agents", "3", "--neighbours", "2", "--expert-budget", "4800", "--demos",
+              "2", "--algos", "bc", "--eval-seeds", "1", "--eval-episodes", "2", "--no-progress"]  # fmt: skip
+VOLATILE = ("timings_s", "ps_airl_agent_steps_per_s")
+KILLED = 137  # what a shell reports for kill -9
+
+# The child: patch one function so that reaching a point of a stage ends the process, then run the command.
+HARNESS = r"""
+import os, sys
+from psairl_jax import checkpoint, demos, pipeline, plots, run
+
+stage, argv = sys.argv[1], sys.argv[2:]
+calls = {}
+
+def end_at(owner, name, when=lambda *a, **k: True, before=False, fail=None):
+    original = getattr(owner, name)
+    def wrapper(*a, **k):
+        calls[name] = calls.get(name, 0) + 1
+        hit = when(*a, **k)
+        if hit and fail is not None:
+            raise fail
+        if hit and before:
+            os._exit(137)
+        out = original(*a, **k)
+        if hit:
+            os._exit(137)
+        return out
+    setattr(owner, name, wrapper)
+
+ckpt = lambda part, step: (lambda self, s, *a, **k: self.directory.endswith(part + "/ckpt") and s == step)
+if stage == "expert":  # during expert training (--expert-dir .../expert), after its first checkpoint
+    end_at(checkpoint.Checkpointer, "save", ckpt("expert", 1))
+elif stage == "demonstrations":  # demos.npz written, PS-AIRL not started
+    end_at(demos, "save_demos")
+elif stage == "ps-airl":  # during PS-AIRL training, after its second checkpoint
+    end_at(checkpoint.Checkpointer, "save", ckpt("ps_airl", 2))
+elif stage == "evaluation":  # PS-AIRL trained, its evaluation under way (random, expert, then PS-AIRL)
+    end_at(pipeline, "evaluate", lambda *a, **k: calls["evaluate"] == 3, before=True)
+elif stage == "figures":  # reward_map_g.png written, reward_map_f.png not
+    end_at(plots, "plot_reward_map", lambda *a, **k: calls["plot_reward_map"] == 1)
+elif stage == "bc":  # BC trained and checkpointed, not yet evaluated
+    end_at(pipeline, "train_bc_policy")
+elif stage == "results":  # the learning curve drawn, summary.md and results.json not written
+    end_at(pipeline, "_learning_curve")
+elif stage == "disk-full":  # the third PS-AIRL checkpoint cannot be written
+    end_at(checkpoint.Checkpointer, "save", ckpt("ps_airl", 3), fail=OSError(28, "No space left on device"))
+else:
+    raise SystemExit(f"unknown stage {stage}")
+sys.exit(run.main(argv))
+"""
+
+
+@pytest.fixture(scope="module")
+def cli_env(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("xla_cache")
+    return dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(cache),
+                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+                JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")  # fmt: skip
+
+
+def command(env, *args):
+    return subprocess.run([sys.executable, "-m", "psairl_jax.run", *args], capture_output=True, text=True, env=env,
+                          timeout=600)  # fmt: skip
+
+
+def end_at(env, stage, *args):
+    return subprocess.run([sys.executable, "-c", HARNESS, stage, *args], capture_output=True, text=True, env=env,
+                          timeout=600)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def reference(cli_env, tmp_path_factory):
+    out = tmp_path_factory.mktemp("reference") / "run"
+    proc = command(cli_env, *RUN, "--out", str(out))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out
+
+
+def results(out):
+    r = json.loads((out / "results.json").read_text())
+    return {k: v for k, v in r.items() if k not in VOLATILE}
+
+
+def final_state(out):
+    """The PS-AIRL runner state of the latest checkpoint, as {path: bytes}."""
+    _, _, runner = load_policy(str(out / "ps_airl" / "ckpt"))
+    raw = lambda x: jax.random.key_data(x) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else x  # noqa: E731
+    leaves = jax.tree_util.tree_leaves_with_path(runner)
+    return {jax.tree_util.keystr(p): np.asarray(raw(x)).tobytes() for p, x in leaves}
+
+
+def assert_same_run(out, ref):
+    assert results(out) == results(ref)
+    assert final_state(out) == final_state(ref)
+    assert (out / "ps_airl" / "metrics.jsonl").read_text() == (ref / "ps_airl" / "metrics.jsonl").read_text()
+    for name in ("summary.md", "learning_curve.png", "reward_map_g.png", "reward_map_f.png"):
+        assert (out / name).stat().st_size > 0, name
+
+
+# what each stage has left behind when it ends (present, absent)
+LEFT = {
+    "demonstrations": (["demos.npz"], ["ps_airl"]),
+    "ps-airl": (["ps_airl/ckpt/2"], ["ps_airl/ckpt/4", "bc"]),
+    "evaluation": (["ps_airl/ckpt/4"], ["reward_map_g.png"]),
+    "figures": (["reward_map_g.png"], ["reward_map_f.png", "bc"]),
+    "bc": (["bc/ckpt/0"], ["learning_curve.png"]),
+    "results": (["learning_curve.png"], ["summary.md"]),
+}
+
+
+@pytest.mark.parametrize("stage", list(LEFT))
+def test_a_run_ended_abruptly_in_any_stage_resumes_to_the_same_results(stage, reference, cli_env, tmp_path,
+                                                                        strict_json):  # fmt: skip
+    out = tmp_path / "run"
+    proc = end_at(cli_env, stage, *RUN, "--out", str(out))
+    assert proc.returncode == KILLED, proc.stderr[-3000:]
+    present, absent = LEFT[stage]
+    for name in present:
+        assert (out / name).exists(), name
+    for name in absent + ["results.json"]:
+        assert not (out / name).exists(), name
+    proc = command(cli_env, *RUN, "--resume", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert_same_run(out, reference)
+    assert {"results.json", "config.json", "ps_airl/metrics.jsonl"} <= set(strict_json(out))
+
+
+def test_a_failure_mid_run_exits_1_with_a_log_and_resumes_to_the_same_results(reference, cli_env, tmp_path,
+                                                                               strict_json):  # fmt: skip
+    out = tmp_path / "run"
+    proc = end_at(cli_env, "disk-full", *RUN, "--out", str(out))
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    lines = proc.stderr.strip().splitlines()
+    log = out / "error.log"
+    assert len(lines) == 1 and proc.stdout == "", proc.stderr[-3000:]
+    assert re.fullmatch(rf"error: the run failed \(OSError: \[Errno 28\] No space left on device\); the traceback "
+                        rf"is in {re.escape(str(log))}; its checkpoints are kept, so --resume continues it once the "
+                        r"cause is fixed", lines[0]), lines[0]  # fmt: skip
+    text = log.read_text()
+    assert "Traceback (most recent call last)" in text and "OSError: [Errno 28]" in text
+    with Checkpointer(out / "ps_airl" / "ckpt") as ck:
+        assert ck.latest_step() == 2
+    proc = command(cli_env, *RUN, "--resume", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert_same_run(out, reference)
+    strict_json(out)
+
+
+def test_resume_on_a_finished_run_only_reports(reference, cli_env, tmp_path):
+    before = {p: p.read_bytes() for p in reference.rglob("*") if p.is_file()}
+    proc = command(cli_env, *RUN, "--resume", "--out", str(reference))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = (reference / "summary.md").read_text().rstrip("\n")
+    assert proc.stdout == f"{summary}\n\nresults in {reference / 'results.json'} (all files in {reference})\n"
+    proc = command(cli_env, *RUN, "--resume", "--json", "--out", str(reference))
+    assert proc.returncode == 0 and json.loads(proc.stdout) == json.loads((reference / "results.json").read_text())
+    assert {p: p.read_bytes() for p in reference.rglob("*") if p.is_file()} == before
+
+
+@pytest.mark.slow
+def test_a_run_ended_during_expert_training_resumes_to_the_same_results(cli_env, tmp_path, strict_json):
+    runs = {}
+    for name in ("reference", "killed"):
+        out = tmp_path / name / "run"
+        args = [*RENDEZVOUS, "--out", str(out), "--expert-dir", str(tmp_path / name / "expert")]
+        if name == "killed":
+            proc = end_at(cli_env, "expert", *args)
+            assert proc.returncode == KILLED, proc.stderr[-3000:]
+            with Checkpointer(tmp_path / name / "expert" / "ckpt") as ck:
+                assert ck.latest_step() == 1
+            args.append("--resume")
+        proc = command(cli_env, *args)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        runs[name] = out
+    assert results(runs["killed"]) == results(runs["reference"])
+    assert (tmp_path / "killed" / "expert" / "metrics.jsonl").read_text() == (
+        tmp_path / "reference" / "expert" / "metrics.jsonl").read_text()
+    strict_json(tmp_path / "killed")
