@@ -54,9 +54,26 @@ def index_tree(tree, i: int):
     return jax.tree.map(lambda x: x[i], tree)
 
 
+BATCH_MODES = ("map", "vmap")
+
+
+def default_batch_mode() -> str:
+    """"map" (the runs one after another inside one program) on a CPU, "vmap" elsewhere.
+
+    Measured on the 2-core machine: 5 vmapped PS-AIRL runs at N = 15 trained at about half the
+    agent-steps/s of one run alone (the working set of 5 runs falls out of cache, and a single run
+    already fills the cores); `lax.map` keeps the single-run program and compiles it once.
+    """
+    return "map" if jax.default_backend() == "cpu" else "vmap"
+
+
 def train_many(trainer: Trainer, keys, expert=None, n_valid=None, *, log=log_to_stderr, desc="train",
-               target_chunks: int = 5, disc_params=None, check_finite: bool = True):  # fmt: skip
+               target_chunks: int = 5, disc_params=None, check_finite: bool = True,
+               batch_mode: str | None = None):  # fmt: skip
     """Train B = len(keys) runs of trainer.config in one compiled program.
+
+    batch_mode: "vmap" trains the runs side by side, "map" one after another (`lax.map`); both give
+    each run its own keys and data (default: `default_batch_mode()`).
 
     keys [B] typed keys; expert: Expert (shared by all runs; n_valid [B] int32 per run) or
     None for PPO on the environment's reward. disc_params (leading [B] axis), when given, replace
@@ -76,11 +93,21 @@ def train_many(trainer: Trainer, keys, expert=None, n_valid=None, *, log=log_to_
     def with_count(ex, count):
         return None if ex is None else ex.with_rows(count)
 
+    mode = batch_mode or default_batch_mode()
+    if mode not in BATCH_MODES:
+        raise ValueError(f"batch_mode must be one of {', '.join(BATCH_MODES)}, got {mode!r}")
+    counts = jnp.zeros((b,), jnp.int32) if nv is None else nv  # unused without an expert
+
+    def batched(f):
+        """f(x, count, expert) over the leading [B] axis of x and count, `expert` shared."""
+        if mode == "vmap":
+            return jax.vmap(f, in_axes=(0, 0, None))
+        return lambda xs, cs, ex: jax.lax.map(lambda xc: f(xc[0], xc[1], ex), (xs, cs))
+
     # each run's init sees its own rows of the expert data (the BC warm start learns from them)
-    init = jax.jit(jax.vmap(lambda k, count, ex: trainer.init(k, hp, with_count(ex, count)),
-                            in_axes=(0, 0 if nv is not None else None, None)))  # fmt: skip
-    run = jax.jit(jax.vmap(lambda r, count, ex: trainer.run(r, hp, with_count(ex, count), chunk),
-                           in_axes=(0, 0 if nv is not None else None, None)))  # fmt: skip
+    init = jax.jit(batched(lambda k, count, ex: trainer.init(k, hp, with_count(ex, count))))
+    run = jax.jit(batched(lambda r, count, ex: trainer.run(r, hp, with_count(ex, count), chunk)))
+    nv = counts
     t0, c0 = time.perf_counter(), time.process_time()
     runners = init(keys, nv, expert)
     if disc_params is not None:

@@ -28,9 +28,15 @@ def init(obs_size: int):
     return _rs().init_state(jax.ShapeDtypeStruct((obs_size,), jnp.float32))
 
 
-def update(state, obs: jax.Array):
-    """Fold a batch of observations [..., D] into the statistics."""
-    return _rs().update(state, obs.reshape(-1, obs.shape[-1]), std_min_value=STD_MIN)
+def update(state, obs: jax.Array, weights: jax.Array | None = None):
+    """Fold a batch of observations [..., D] into the statistics; `weights` [...] (0 or 1) leaves
+    rows out (their values are ignored, NaN included)."""
+    flat = obs.reshape(-1, obs.shape[-1])
+    if weights is None:
+        return _rs().update(state, flat, std_min_value=STD_MIN)
+    w = weights.reshape(-1).astype(flat.dtype)
+    flat = jnp.where(w[:, None] > 0, flat, 0.0)
+    return _rs().update(state, flat, weights=w, std_min_value=STD_MIN)
 
 
 def normalize(state, obs: jax.Array, enabled: bool = True) -> jax.Array:

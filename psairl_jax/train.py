@@ -317,8 +317,9 @@ class Trainer:
         norm = normalizer.init(env.obs_size)
         if self.airl and cfg.bc_warm_start > 0 and expert is not None:
             k_bc = jax.random.fold_in(k_pol, 1)
-            if cfg.normalize_obs:
-                norm = normalizer.update(norm, expert.obs)
+            if cfg.normalize_obs:  # statistics of the run's own expert rows only
+                valid = jnp.arange(expert.obs.shape[0]) < expert.rows()
+                norm = normalizer.update(norm, expert.obs, valid)
             params = {**params, "policy": self._behaviour_clone(params["policy"], norm, expert, k_bc)}
         return RunnerState(
             params=params,
