@@ -663,20 +663,27 @@ def plan_from_args(args) -> Plan:
 def references_and_expert(plan: Plan, cfg: TrainConfig, log):
     """(references {random, expert, expert_source}, Expert or None) for the swarm of `cfg`.
 
-    Keys follow `pipeline.run_job` with the same seed, so the references match a `run` job's.
+    The job's own pieces (`config.job_keys`, `pipeline.get_expert`, `pipeline.collect_demos`) with
+    the same seed, so the references, the expert and the demonstrations are a `run` job's: for
+    rendezvous the PS-PPO expert (trained once and cached beside --out, where `run` caches it too),
+    for Vicsek the rule. `best_config.json` therefore means the same thing in both commands.
     """
-    import jax
-
+    from psairl_jax.config import JobConfig, job_keys
     from psairl_jax.evaluate import evaluate, expert_act, random_act
-    from psairl_jax.pipeline import collect_demos
+    from psairl_jax.pipeline import collect_demos, get_expert
     from psairl_jax.train import Trainer, expert_from_demos
 
     args = plan.args
     trainer = Trainer(cfg)
     env, env_params = trainer.env, trainer.env_params
-    _, k_demo, _, _, k_eval, _ = jax.random.split(jax.random.key(args.seed), 6)
+    keys = job_keys(args.seed)
+    k_demo, k_eval = keys.demos, keys.eval
     ref = {"random": evaluate(env, env_params, random_act(env, env_params), k_eval)}
-    rule = "rule expert (eq. 12)" if args.scenario == "vicsek" else "scripted centroid controller"
+    rule = "rule expert (eq. 12)" if args.scenario == "vicsek" else "PS-PPO expert"
+    act = expert_act(env, env_params)
+    if args.scenario == "rendezvous" and plan.demos_data is None:
+        job = JobConfig(scenario="rendezvous", agents=cfg.n_agents, neighbours=cfg.n_neighbours, seed=args.seed)
+        _, act = get_expert(job, args.out, None, False, log)
     demos = plan.demos_data
     if demos is not None:
         score = demos.meta.get("expert_score")
@@ -684,7 +691,7 @@ def references_and_expert(plan: Plan, cfg: TrainConfig, log):
             ref["expert"] = {"mean": float(score), "std": 0.0}
             ref["expert_source"] = f"demonstrations file {args.demos_file}"
     if "expert" not in ref:
-        ref["expert"] = evaluate(env, env_params, expert_act(env, env_params), k_eval)
+        ref["expert"] = evaluate(env, env_params, act, k_eval)
         ref["expert_source"] = rule + (f" (demonstrations from {args.demos_file})" if args.demos_file else "")
     if args.algo == "ppo":
         return ref, None
@@ -693,12 +700,12 @@ def references_and_expert(plan: Plan, cfg: TrainConfig, log):
         demos = collect_demos(
             env,
             env_params,
-            expert_act(env, env_params),
+            act,
             k_demo,
             plan.demos,
             seed=args.seed,
             score=ref["expert"]["mean"],
-            source="rule" if args.scenario == "vicsek" else "scripted",
+            source="rule" if args.scenario == "vicsek" else "expert",
         )
     return ref, expert_from_demos(demos, env_params)
 
