@@ -91,6 +91,17 @@ def test_fit_traces_the_training_program_once_for_all_chunks(finished):
     assert finished["timings"]["compile_s"] > 0 and finished["timings"]["agent_steps_per_s"] > 0
 
 
+def test_resuming_a_finished_run_trains_nothing_and_reports_no_rate(finished, tmp_path):
+    """None, not NaN: the rate goes into results.json, and NaN is not JSON."""
+    ckpt_dir = str(tmp_path / "ckpt")
+    shutil.copytree(finished["ckpt"], ckpt_dir)
+    runner, history, timings = fit(Trainer(CFG), jax.random.key(5), ckpt_dir=ckpt_dir, resume=True, progress=False,
+                                   chunk=CHUNK)  # fmt: skip
+    assert timings == {"compile_s": 0.0, "run_s": 0.0, "agent_steps_per_s": None}
+    assert history == finished["history"]
+    assert_trees_equal(runner, finished["runner"])
+
+
 def test_history_and_log_hold_one_row_per_iteration(finished):
     history = finished["history"]
     assert [row["iteration"] for row in history] == list(range(1, 7))
