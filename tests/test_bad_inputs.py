@@ -70,7 +70,7 @@ def files(tmp_path_factory):
     put("truncated.npz", raw[: len(raw) // 2])
     put("text.npz", "these are not demonstrations\n")
     f["no_states"] = str(_write_npz(root / "no_states.npz", drop=("states",)))
-    f["v2"] = str(_write_npz(root / "v2.npz", meta_changes={"format_version": 2}))
+    f["future"] = str(_write_npz(root / "future.npz", meta_changes={"format_version": demos_io.FORMAT_VERSION + 1}))
     nan_obs = _arrays(make("vicsek", n_agents=N, n_neighbours=K)[0].obs_size)["obs"]
     nan_obs[0, 1, 2, 3] = np.nan
     f["nan"] = str(_write_npz(root / "nan.npz", obs=nan_obs))
@@ -201,7 +201,7 @@ CASES = [
     ("demos-truncated", ["--demos-file", "{truncated}"], "corrupt or truncated"),
     ("demos-not-an-archive", ["--demos-file", "{text}"], "not an .npz archive"),
     ("demos-wrong-schema", ["--demos-file", "{no_states}"], "missing 'states'"),
-    ("demos-wrong-version", ["--demos-file", "{v2}"], "format version is 2"),
+    ("demos-wrong-version", ["--demos-file", "{future}"], "but this version of psairl_jax reads versions 1 to"),
     ("demos-nan", ["--demos-file", "{nan}"], "NaN"),
     ("demos-pickled", ["--demos-file", "{pickled}"], "pickled object array"),
     ("demos-other-n", ["--demos-file", "{good}", "--agents", "6"], "n_agents=5 but 6 is expected"),
