@@ -464,4 +464,4 @@ def test_make_resolves_the_search_method_from_the_swarm_size():
     assert make("vicsek", n_agents=20)[0].neighbour_method == "dense"
     big, p = make("vicsek", n_agents=1000, world_size=10.0)
     assert big.neighbour_method == "grid" and big.grid_cells == 33 and big.cell_capacity == 1000
-    assert make("rendezvous", n_agents=1000)[0].neighbour_method == "dense"  # R = 70: one cell
+    assert make("rendezvous", n_agents=1000)[0].neighbour_method == "knn"  # R = 70: one cell of side R

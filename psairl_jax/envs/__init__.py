@@ -3,10 +3,11 @@
 Overrides are either static fields of the env (n_agents, n_neighbours, max_steps, n_substeps,
 neighbour_method, cell_capacity; rendezvous also reward_split, "team" or "agent") or traced
 physical parameters (any EnvParams field).
-neighbour_method is "auto" (dense up to 256 agents or when the world is narrower than 3 R,
-else the cell list), "dense" or "grid"; cell_capacity bounds the agents in one run of three
-cells of the cell list (default N: never truncated; a smaller bound that is exceeded sets
-info["overflow"]).
+neighbour_method is "auto" (dense up to 256 agents; above, the K-nearest grid when R is wide for
+the density or the world is narrower than 3 R, else the cell list), "dense", "grid" or "knn"
+(exactly the dense search's answer at a cost independent of R; see envs/neighbours.py);
+cell_capacity bounds the agents in one run of three cells of the cell list (default N: never
+truncated; a smaller bound that is exceeded sets info["overflow"]).
 """
 
 from __future__ import annotations
@@ -87,12 +88,14 @@ def make(name: str, **overrides) -> tuple[SwarmEnv, EnvParams]:
             static[k] = int(static[k])
     _check(name, static, params)
     cells = nb.grid_side(params["world_size"], params["radius"])
+    geometry = (params["world_size"], params["radius"], static["n_agents"], static["n_neighbours"])
     static["neighbour_method"] = nb.choose_method(
-        overrides.get("neighbour_method", nb.AUTO), static["n_agents"], cells
+        overrides.get("neighbour_method", nb.AUTO), static["n_agents"], cells, nb.knn_preferred(*geometry)
     )
     if "cell_capacity" not in overrides:
         static["cell_capacity"] = _default_capacity(static["n_agents"], cells)
-    env = cls(grid_cells=cells, **static, **{k: overrides[k] for k in own if k in overrides})
+    env = cls(grid_cells=cells, knn_cells=nb.knn_grid_side(*geometry), **static,
+              **{k: overrides[k] for k in own if k in overrides})  # fmt: skip
     return env, EnvParams(**params)
 
 

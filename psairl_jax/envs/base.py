@@ -46,6 +46,7 @@ class SwarmEnv:
     neighbour_method: str = nb.DENSE
     grid_cells: int = 1
     cell_capacity: int = 16
+    knn_cells: int = 1  # cells per side of the K-nearest grid (neighbour_method "knn")
     name: str = "swarm"
 
     # --- sizes -------------------------------------------------------------------------------
@@ -79,7 +80,7 @@ class SwarmEnv:
         """K nearest visible neighbours: (idx [N,K], disp [N,K,2], dist [N,K], valid [N,K], overflow)."""
         return nb.nearest_neighbours(
             state.pos, params, self.boundary, self.neighbour_method, self.grid_cells, self.cell_capacity,
-            self.n_neighbours,
+            self.n_neighbours, self.knn_cells,
         )  # fmt: skip
 
     def neighbour_sums(self, state: EnvState, values: jax.Array, params: EnvParams):
