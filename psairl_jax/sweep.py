@@ -60,11 +60,14 @@ PREFIXES = ("ppo.", "airl.")
 SCENARIOS = ("vicsek", "rendezvous")
 EVAL_MODES = ("stochastic", "deterministic", "both")
 # Fields that change shapes or loop counts: one compiled program per distinct combination.
-INT_FIELDS = ("n_envs", "n_steps", "n_epochs", "n_minibatches", "disc_steps", "disc_batch", "agents", "neighbours")
+INT_FIELDS = ("n_envs", "n_steps", "n_epochs", "n_minibatches", "disc_steps", "disc_batch", "agents", "neighbours",
+              "bc_warm_start", "policy_freeze")
+ZERO_OK = ("bc_warm_start", "policy_freeze")  # 0 switches the PS-AIRL remedy off
 WIDTH_FIELDS = ("hidden", "g_hidden", "h_hidden")
 STATIC_FIELDS = INT_FIELDS + WIDTH_FIELDS
 ALIASES = {"n_agents": "agents", "n_neighbours": "neighbours"}
-DISC_ONLY = ("disc_lr", "grad_penalty", "disc_steps", "disc_batch", "g_hidden", "h_hidden")
+DISC_ONLY = ("disc_lr", "grad_penalty", "disc_steps", "disc_batch", "g_hidden", "h_hidden", "bc_warm_start",
+             "policy_freeze")
 NOT_SWEPT = {
     "scenario": "it is set with --scenario",
     "algo": "it is set with --algo",
@@ -72,6 +75,7 @@ NOT_SWEPT = {
     "env_overrides": "environment settings are not swept here",
     "normalize_obs": "it is a switch, not a hyperparameter",
     "normalize_reward": "it is a switch, not a hyperparameter",
+    "action_likelihood": "it is a switch, not a hyperparameter",
     "init_log_std": "it is not a traced hyperparameter",
     "hparams": "its fields are swept one by one",
 }
@@ -116,7 +120,7 @@ def _parse_value(name: str, text: str):
             v = int(t)
         except ValueError:
             raise SweepError(f"{name} value {text!r} is not a whole number") from None
-        lo = 2 if name == "agents" else 1
+        lo = 2 if name == "agents" else (0 if name in ZERO_OK else 1)
         if v < lo:
             raise SweepError(f"{name} must be at least {lo}, got {v}")
         return v

@@ -17,7 +17,8 @@ TINY = [
     "--scenario", "vicsek", "--agents", "4", "--neighbours", "3", "--budget", "320", "--demos", "1",
     "--grid", "ppo.lr=1e-4,1e-2", "--grid", "n_envs=2", "--grid", "n_steps=20", "--grid", "n_epochs=1",
     "--grid", "n_minibatches=2", "--grid", "disc_steps=1", "--grid", "disc_batch=64", "--grid", "hidden=16",
-    "--grid", "h_hidden=16", "--seeds", "2", "--eval", "stochastic", "--eval-episodes", "2",
+    "--grid", "h_hidden=16", "--grid", "policy_freeze=0", "--seeds", "2", "--eval", "stochastic",
+    "--eval-episodes", "2",
 ]  # fmt: skip
 ENV = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
 
