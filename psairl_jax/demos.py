@@ -231,10 +231,11 @@ class Demonstrations:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Demonstrations):
             return NotImplemented
-        masks = (self.mask, other.mask)
-        return (self.meta == other.meta and all(_bitwise_equal(getattr(self, name), getattr(other, name))
-                                                for name in ARRAY_NAMES)
-                and (masks == (None, None) or (None not in masks and _bitwise_equal(*masks))))  # fmt: skip
+        a, b = self.mask, other.mask
+        same_mask = (a is None and b is None) or (a is not None and b is not None and _bitwise_equal(a, b))
+        return self.meta == other.meta and same_mask and all(
+            _bitwise_equal(getattr(self, name), getattr(other, name)) for name in ARRAY_NAMES
+        )
 
     __hash__ = None  # arrays are mutable, so instances are not hashable
 

@@ -233,7 +233,8 @@ def fish8():
 
 def test_observations_of_data_frames_have_the_right_shape_and_padding(fish8):
     data, env, params, _ = fish8
-    frames = jnp.asarray(data.train[0].frames, jnp.float32)  # [L, 8, 5]
+    full = data.train.present.all(axis=1)  # frames where every fish is tracked
+    frames = jnp.asarray(data.train.frames[full], jnp.float32)  # [L, 8, 5]
     obs = jax.jit(env.observe_frames)(frames, params)
     assert obs.shape == (frames.shape[0], 8, 10 * NEIGHBOUR_FEATURES + 5)
     assert bool(jnp.all(jnp.isfinite(obs)))
@@ -246,19 +247,20 @@ def test_observations_of_data_frames_have_the_right_shape_and_padding(fish8):
 
 def test_data_actions_reproduce_the_next_frame_in_the_arena(fish8):
     data, env, params, _ = fish8
-    seg = data.train[0]
+    kin = data.train
     wide = params.replace(v_max=1e3, omega_max=1e3)  # no clipping
     step = jax.jit(lambda f, a: env.dynamics(env.state_from_array(f), a, wide))
-    for t in (2, 10, seg.actions.shape[0] - 1):
-        new = step(jnp.asarray(seg.frames[t], jnp.float32), jnp.asarray(seg.actions[t], jnp.float32))
-        np.testing.assert_allclose(new.pos, seg.frames[t + 1, :, :2], atol=1e-4)
-        np.testing.assert_allclose(np.cos(new.heading - seg.frames[t + 1, :, 2]), 1.0, atol=1e-5)
+    every = np.flatnonzero(kin.valid.all(axis=1))  # transitions measured for every fish
+    for t in (every[0], every[len(every) // 2], every[-1]):
+        new = step(jnp.asarray(kin.frames[t], jnp.float32), jnp.asarray(kin.actions[t], jnp.float32))
+        np.testing.assert_allclose(new.pos, kin.frames[t + 1, :, :2], atol=1e-4)
+        np.testing.assert_allclose(np.cos(new.heading - kin.frames[t + 1, :, 2]), 1.0, atol=1e-5)
 
 
 def test_reset_from_held_out_frames_uses_real_configurations(fish8):
     data, env, _, test_params = fish8
     obs, state = jax.jit(jax.vmap(env.reset, (0, None)))(jax.random.split(jax.random.key(0), 8), test_params)
     assert obs.shape == (8, 8, env.obs_size)
-    test_pos = np.concatenate([s.positions for s in data.test])
+    test_pos = data.test_starts[..., :2]  # held-out frames (an undetected fish where it was last seen)
     for p in np.asarray(state.pos):
         assert np.min(np.abs(test_pos - p[None]).max(axis=(1, 2))) < 1e-3  # a held-out frame

@@ -117,7 +117,7 @@ def test_real_plain_array_file_loads_when_fps_is_given():
     path = real_file("test_trajectories.npy")
     tr = load_tracks(path, fps=32.0)
     assert tr.positions.shape == (300, 100, 2) and tr.body_length is None
-    with pytest.raises(TracksError, match="pass fps="):
+    with pytest.raises(TracksError, match="pass it with --fps"):
         load_tracks(path)
 
 
@@ -359,7 +359,7 @@ BAD = {
     "csv fractional frame": ("n.csv", _text("frame,id,x,y\n0.5,a,1,2\n"), {"fps": 1}, "not an integer"),
     "csv short row": ("n.csv", _text("frame,id,x,y\n0,a,1\n"), {"fps": 1}, "fields"),
     "csv duplicate": ("d.csv", _text("frame,id,x,y\n0,a,1,2\n0,a,1,2\n0,b,1,1\n"), {"fps": 1}, "more than once"),
-    "csv without fps": ("c.csv", _text("frame,id,x,y\n0,a,1,2\n"), {}, "pass fps="),
+    "csv without fps": ("c.csv", _text("frame,id,x,y\n0,a,1,2\n"), {}, "pass it with --fps"),
     "csv one fish": ("c.csv", _text("frame,id,x,y\n0,a,1,2\n1,a,1,2\n2,a,1,2\n"), {"fps": 1}, "2 individuals"),
     "csv huge frame range": ("c.csv", _text("frame,id,x,y\n0,a,1,2\n9999999999,b,1,2\n"), {"fps": 1}, "limit"),
     "binary csv": ("b.csv", lambda p: p.write_bytes(b"\xff\xfe\x00\x81"), {"fps": 1}, "UTF-8"),

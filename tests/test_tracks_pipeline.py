@@ -25,7 +25,7 @@ HAS_DATA = importlib.util.find_spec("trajectorytools") is not None
 needs_data = pytest.mark.skipif(not HAS_DATA, reason="trajectorytools (the tracked example data) is not installed")
 # a tiny budget: one PS-AIRL iteration of 2 envs x 20 steps, a 2 x 2 Vicsek grid, 4 rollouts per method
 TINY = TracksOptions(vicsek_radius_factors=(1.0, float("inf")), vicsek_noises=(0.5,), vicsek_align_rates=(1.0,),
-                     vicsek_wall_factors=(0.0, 1.0), vicsek_fit_episodes=2)  # fmt: skip
+                     vicsek_wall_factors=(0.0, 1.0), vicsek_fit_episodes=2, seeds=1, turn_pairs=400)  # fmt: skip
 
 
 def _data_file(name: str) -> str:
@@ -98,7 +98,7 @@ def test_a_fresh_normaliser_is_the_identity_so_bc_can_share_the_policy_rollout()
 def test_tracks_become_demonstrations_in_the_simulated_schema():
     data = prepare_tracks(_data_file("test_trajectories_idtrackerai.npy"))
     env, params, _ = build_arena(data, 10, 40)
-    demos = tracks_demos(data, env, params, episode_steps=40, skip_first=2, seed=0)
+    demos = tracks_demos(data, env, params, episode_steps=40, seed=0)
     m = demos.n_episodes
     assert demos.obs.shape == (m, 40, 8, env.obs_size) and m >= 2
     assert demos.meta["source"] == "tracks" and demos.meta["scenario"] == "arena"
@@ -109,7 +109,7 @@ def test_tracks_become_demonstrations_in_the_simulated_schema():
     v, w = demos.actions[..., 0], demos.actions[..., 1]
     assert v.min() >= 0 and v.max() <= data.v_max + 1e-5 and np.abs(w).max() <= data.omega_max + 1e-5
     # the action box is the 99th percentile of the training speeds and |omega|
-    speeds = np.concatenate([s.actions[2:, :, 0].ravel() for s in data.train])
+    speeds = data.train.actions[data.train.valid][:, 0]  # measured transitions only
     assert data.v_max == pytest.approx(np.percentile(speeds, 99))
     assert data.arena_source == "bounding_box"  # this file has no setup points
     assert 0.65 < len(data.train_starts) / (len(data.train_starts) + len(data.test_starts)) < 0.75

@@ -1,0 +1,85 @@
+"""Swarm statistics of recordings with absent individuals (NaN positions), for the distributional comparison.
+
+`masked_statistics(pos, dt)` returns the samples of swarm_stats.all_statistics (and equals it when
+nothing is missing), computed only from what was observed: a speed needs the individual at t and
+t + 1, a turning rate at t, t + 1 and t + 2; the nearest-neighbour distance, polarisation and
+milling of a frame are those of the individuals present in it (at least 2).
+Axes: T frames, N individuals.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from psairl_jax import swarm_stats
+
+MIN_SPEED = 1e-6  # as swarm_stats: slower steps have no defined direction of motion
+
+
+def _wrap(a):
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def _nn_distances(p: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """Distance of each present individual to its nearest present other, frames with >= 2 present."""
+    t, n, _ = p.shape
+    out = np.full((t, n), np.nan)
+    chunk = max(1, 2_000_000 // (n * n))  # bounds the [chunk, N, N] work array
+    eye = np.eye(n, dtype=bool)
+    for s in range(0, t, chunk):
+        q, m = p[s : s + chunk], ok[s : s + chunk]
+        dist = np.linalg.norm(q[:, :, None, :] - q[:, None, :, :], axis=-1)
+        pair = m[:, :, None] & m[:, None, :] & ~eye
+        out[s : s + chunk] = np.where(pair, dist, np.inf).min(axis=-1)
+    keep = ok & np.isfinite(out)
+    return out[keep]
+
+
+def _milling(mid: np.ndarray, heads: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """swarm_stats.milling over the individuals marked ok [T, N] of each frame."""
+    w = ok.astype(np.float64)
+    count = w.sum(axis=1, keepdims=True)
+    centre = np.nansum(np.where(ok[..., None], mid, 0.0), axis=1, keepdims=True) / np.maximum(count, 1)[..., None]
+    r = np.where(ok[..., None], mid - centre, 0.0)
+    norm = np.linalg.norm(r, axis=-1)
+    scale = np.maximum(np.max(norm, axis=1, keepdims=True), 1.0)
+    use = ok & (norm > 1e-12 * scale)
+    safe = np.where(use, norm, 1.0)
+    cross = np.where(use, (r[..., 0] * np.sin(heads) - r[..., 1] * np.cos(heads)) / safe, 0.0)
+    k = use.sum(axis=1)
+    return np.abs(np.divide(cross.sum(axis=1), k, out=np.zeros(len(k)), where=k > 0))
+
+
+def masked_statistics(pos, dt: float) -> dict[str, np.ndarray]:
+    """{statistic: 1-D sample} of positions pos [T >= 2, N >= 2, 2], NaN where an individual is absent.
+
+    Keys as swarm_stats.STATISTICS; with no NaN the samples equal swarm_stats.all_statistics(pos, dt).
+    Frames with fewer than 2 individuals (2 moving ones, for polarisation and milling) give none.
+    """
+    p = np.asarray(pos, dtype=np.float64)
+    if p.ndim != 3 or p.shape[-1] != 2 or p.shape[0] < 2:
+        raise ValueError(f"pos must have shape [T >= 2, N, 2], got {p.shape}.")
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive finite number, got {dt}.")
+    ok = np.isfinite(p).all(axis=-1)
+    if ok.all():
+        return swarm_stats.all_statistics(p, dt)
+    filled = np.where(ok[..., None], p, 0.0)
+    d = filled[1:] - filled[:-1]
+    step = ok[1:] & ok[:-1]  # [T-1, N]
+    speed = np.linalg.norm(d, axis=-1) / dt
+    heads = np.arctan2(d[..., 1], d[..., 0])
+    moving = step & (speed > MIN_SPEED)
+    rate = _wrap(np.diff(heads, axis=0)) / dt
+    frames = step.sum(axis=1) >= 2
+    w = step.astype(np.float64)
+    cnt = np.maximum(w.sum(axis=1), 1.0)
+    polar = np.hypot((np.cos(heads) * w).sum(axis=1) / cnt, (np.sin(heads) * w).sum(axis=1) / cnt)
+    mill = _milling(filled[:-1] + 0.5 * d, heads, step)
+    return {
+        "speed": speed[step],
+        "turning_rate": rate[moving[1:] & moving[:-1]],
+        "nn_distance": _nn_distances(filled, ok),
+        "polarisation": polar[frames],
+        "milling": mill[frames],
+    }

@@ -1,0 +1,99 @@
+"""Turning-side accuracy: does a method turn the focal animal the way the animal turned (Heras et al. 2019)?
+
+For a held-out frame t and a focal animal tracked over the next h = round(horizon / dt) transitions,
+the animal's side is the sign of its summed turning over them, sum_s omega_{t+s} dt. The method
+then drives the focal animal alone for h steps from its real state at t, its neighbours replayed
+from the recording (absent ones parked out of reach), and its side is the sign of its own summed
+(clipped) turning. The accuracy is the fraction of (frame, focal) pairs where the sides agree (a
+method that does not turn at all scores 1/2 there). The chance level is 1/2; always answering the
+more frequent side scores `majority`.
+Axes: T frames, N animals, F scored frames.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from psairl_jax.tracks import PartKinematics
+
+
+@dataclasses.dataclass(frozen=True)
+class TurnPairs:
+    """The scored (frame, focal) pairs of a part: frames [F] int, ok [F, N] bool (scored pairs),
+    side [F, N] in {-1, 0, +1} (the animal's turning side; 0 where not scored), horizon (steps)."""
+
+    frames: np.ndarray
+    ok: np.ndarray
+    side: np.ndarray
+    horizon: int
+
+    @property
+    def n_pairs(self) -> int:
+        return int(self.ok.sum())
+
+    @property
+    def majority(self) -> float:
+        """Accuracy of always answering the more frequent side."""
+        left = float(np.mean(self.side[self.ok] > 0)) if self.n_pairs else 0.5
+        return max(left, 1.0 - left)
+
+
+def turning_pairs(kin: PartKinematics, dt: float, horizon_s: float, max_pairs: int) -> TurnPairs:
+    """Pairs whose h transitions from t are all measured and turn (a nonzero sum), on at most
+    max(1, max_pairs // N) frames spread evenly over those that have any."""
+    h = max(1, int(round(horizon_s / dt)))
+    v, w = kin.valid, kin.actions[..., 1]
+    n_t, n = v.shape
+    if n_t < h:
+        return TurnPairs(np.zeros(0, int), np.zeros((0, n), bool), np.zeros((0, n), int), h)
+    c = np.concatenate([np.zeros((1, n)), np.cumsum(v, axis=0)])
+    full = (c[h:] - c[:-h]) == h  # [n_t - h + 1, N]: transitions t .. t + h - 1 all valid
+    cw = np.concatenate([np.zeros((1, n)), np.cumsum(np.where(v, w, 0.0), axis=0)])
+    turn = (cw[h:] - cw[:-h]) * dt
+    ok = full & (turn != 0.0)
+    frames = np.flatnonzero(ok.any(axis=1))
+    keep = max(1, max_pairs // n)
+    if frames.size > keep:
+        frames = frames[np.unique(np.round(np.linspace(0, frames.size - 1, keep)).astype(int))]
+    ok = ok[frames]
+    return TurnPairs(frames, ok, np.where(ok, np.sign(turn[frames]), 0).astype(int), h)
+
+
+def simulate_turns(env, params, replay, frames, horizon: int, act) -> jax.Array:
+    """Summed turning [F, N] of each focal animal driven by act(key, obs, state) -> [N, 2] for `horizon`
+    steps from replay[t] (frames [F] int), the others replayed from replay [T, N, 5] (x, y, phi, v,
+    omega; absent ones parked). Deterministic acts only: every step gets the same key."""
+    replay = jnp.asarray(replay, jnp.float32)
+    n = replay.shape[1]
+    key = jax.random.key(0)
+
+    def one_frame(t):
+        def one_focal(i):
+            def body(sim, s):
+                frame = jax.lax.dynamic_index_in_dim(replay, t + s, keepdims=False).at[i].set(sim)
+                state = env.state_from_array(frame)
+                new = env.dynamics(state, act(key, env.observe(state, params), state), params)
+                row = jnp.concatenate([new.pos[i], jnp.stack([new.heading[i], new.speed[i], new.omega[i]])])
+                return row, new.omega[i] * params.dt
+
+            _, turn = jax.lax.scan(body, replay[t, i], jnp.arange(horizon))
+            return jnp.sum(turn)
+
+        return jax.vmap(one_focal)(jnp.arange(n))
+
+    return jax.lax.map(one_frame, jnp.asarray(frames, jnp.int32))
+
+
+def accuracy(turns, pairs: TurnPairs) -> float | None:
+    """Fraction of scored pairs where sign(turns [F, N]) equals the animal's side (a zero turn counts 1/2)."""
+    if pairs.n_pairs == 0:
+        return None
+    s = np.sign(np.asarray(turns, np.float64))
+    score = np.where(s == 0, 0.5, (s == pairs.side).astype(np.float64))
+    out = float(score[pairs.ok].mean())
+    return out if math.isfinite(out) else None
