@@ -69,6 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", default=None, help="tracking data for --scenario tracks (.npy or .csv)")
     p.add_argument("--fps", type=float, default=None,
                    help="frame rate of --data (needed for CSV and plain [T, N, 2] arrays; overrides the file's)")
+    from psairl_jax.tracks.options import add_tracks_flags  # numpy only: flags are still checked before jax
+    add_tracks_flags(p)  # --episode-steps, --max-gap, --subsample, --holdout, --min-tracked, --seeds, ...
     p.add_argument("--config", default=None, help="JSON config file (e.g. the best config of a sweep)")
     p.add_argument("--out", default=None, help="output directory (default runs/<scenario>_N<agents>_seed<seed>)")
     p.add_argument("--expert-dir", default=None, help="where the trained expert is cached and reused")
@@ -290,6 +292,10 @@ def job_from_args(args) -> tuple:
         raise UsageError("--demos-file is not used by --algo expert, which trains the expert on the true reward")
     if args.data is not None and args.scenario != "tracks":
         raise UsageError(f"--data is read only by --scenario tracks, not by --scenario {args.scenario}")
+    from psairl_jax.tracks.options import given_tracks_flags
+    if (flags := given_tracks_flags(args)) and args.scenario != "tracks":
+        raise UsageError(f"{', '.join(flags)} {'is' if len(flags) == 1 else 'are'} read only by --scenario tracks, "
+                         f"not by --scenario {args.scenario}")  # fmt: skip
     if base.get("demos_file") and args.scenario == "tracks":
         raise UsageError("--scenario tracks learns from --data, so --demos-file cannot be used with it")
     if args.accept_env_mismatch and not base.get("demos_file"):
@@ -351,10 +357,9 @@ def check_job(job, args, out: str) -> None:
             load_tracks(args.data, fps=1.0)  # the file's format and contents; the frame rate does not matter
             raise UsageError("--scenario tracks is not available in this installation (no psairl_jax.tracks_pipeline)")
         from psairl_jax import tracks_pipeline
+        from psairl_jax.tracks.options import tracks_options
 
-        if args.fps is not None and not (math.isfinite(args.fps) and args.fps > 0):
-            raise UsageError(f"--fps must be a finite number > 0, got {args.fps}")
-        options = tracks_pipeline.TracksOptions(fps=args.fps)
+        options = tracks_options(args)  # --fps and the tracks flags, each checked by name
         data = tracks_pipeline.prepare_tracks(args.data, options)  # the job's own checks, minus training
         try:
             tracks_pipeline.airl_config_for(job, data.n_agents, job.neighbours).validate()
@@ -448,10 +453,11 @@ def run(job, args, out: str) -> dict:
     log = (lambda *a, **k: None) if args.no_progress else (lambda m: print(m, file=sys.stderr))
     progress = not args.no_progress
     if args.scenario == "tracks":
-        from psairl_jax.tracks_pipeline import TracksOptions, run_tracks
+        from psairl_jax.tracks.options import tracks_options
+        from psairl_jax.tracks_pipeline import run_tracks
 
         return run_tracks(args.data, out, job, resume=args.resume, progress=progress, log=log,
-                          options=TracksOptions(fps=args.fps))  # fmt: skip
+                          options=tracks_options(args))  # fmt: skip
     if args.algo == "expert":
         from psairl_jax.pipeline import run_expert_job
 
