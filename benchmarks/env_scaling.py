@@ -135,13 +135,14 @@ def vicsek_steps(n: int, quick: bool) -> int:
     return 200 if n <= 1000 else 100
 
 
-def bench_vicsek_jax(n: int, e: int, quick: bool) -> dict:
+def bench_vicsek_jax(n: int, e: int, quick: bool, steps: int | None = None) -> dict:
     import jax
 
     from psairl_jax.envs import order_parameter
 
     env, params = make_env("vicsek", n)
-    steps = vicsek_steps(n, quick) if e == 1 else n_steps("vicsek", n, e, quick)
+    if steps is None:
+        steps = vicsek_steps(n, quick) if e == 1 else n_steps("vicsek", n, e, quick)
     _, state = jax.vmap(env.reset, (0, None))(jax.random.split(jax.random.key(0), e), params)
     expert = jax.vmap(env.expert_action, (0, 0, None))
     dynamics = jax.vmap(env.dynamics, (0, 0, None))
@@ -162,12 +163,12 @@ def bench_vicsek_jax(n: int, e: int, quick: bool) -> dict:
     )  # fmt: skip
 
 
-def bench_pyvicsek(n: int, quick: bool) -> dict:
+def bench_pyvicsek(n: int, quick: bool, steps: int | None = None, threads: int = 1) -> dict:
     import numpy as np
     import vicsek
 
-    vicsek.use_kernel(vicsek.kernel_available(), threads=1)  # the C++ kernel, one thread
-    steps = vicsek_steps(n, quick)
+    vicsek.use_kernel(vicsek.kernel_available(), threads=threads)  # the C++ kernel (default: one thread)
+    steps = vicsek_steps(n, quick) if steps is None else steps
     length = math.sqrt(n / 10)
     best, best_cpu, model = math.inf, math.inf, None
     for rep in range(3):
