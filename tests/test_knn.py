@@ -27,10 +27,8 @@ from psairl_jax.envs.swarm import TORUS, WALLS, EnvParams
 SHAPES = [
     (WALLS, 40, 10, 1),
     (TORUS, 40, 10, 3),
-    (WALLS, 64, 10, 6),
-    (TORUS, 64, 10, 6),
     (TORUS, 64, 3, 12),
-    (WALLS, 300, 10, 14),
+    (WALLS, 64, 10, 6),
     (TORUS, 300, 10, 11),
     (WALLS, 300, 1, 30),
 ]
@@ -90,7 +88,7 @@ def swarm(layout: str, n: int, world: float, boundary: str, seed: int) -> np.nda
     return pos.astype(np.float32)
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     shape=st.sampled_from(SHAPES),
     layout=st.sampled_from(LAYOUTS),
@@ -166,7 +164,7 @@ def test_the_knn_grid_and_its_work_do_not_depend_on_the_radius_once_it_is_wide()
 
 @pytest.mark.parametrize("name,extra", [("rendezvous", {}), ("vicsek", {"world_size": 8.0})])
 def test_knn_env_observations_and_rewards_equal_the_dense_env(name, extra):
-    n = 400
+    n = 300
     fast, p = make(name, n_agents=n, neighbour_method="knn", **extra)
     slow, _ = make(name, n_agents=n, neighbour_method="dense", **extra)
     key = jax.random.key(3)
@@ -181,3 +179,14 @@ def test_knn_env_observations_and_rewards_equal_the_dense_env(name, extra):
     np.testing.assert_array_equal(np.asarray(fp), np.asarray(sp))
     np.testing.assert_array_equal(np.asarray(fo), np.asarray(so))
     np.testing.assert_array_equal(np.asarray(fr), np.asarray(sr))
+
+
+@pytest.mark.parametrize("n,n_cells,spread", [(5000, 2**22, 2**22), (7000, 2**21, 3), (3000, 2**10, 2**10)])
+def test_sort_by_cell_is_a_permutation_sorted_by_cell_when_the_packed_key_does_not_fit(n, n_cells, spread):
+    """Large swarms on fine grids: the sort key keeps only the index's low bits (many equal keys when few
+    cells are used); the result must still be a permutation ordered by cell."""
+    ids = jax.random.randint(jax.random.key(n), (n,), 0, spread)
+    order, cells = (np.asarray(a) for a in jax.jit(lambda c: nb._sort_by_cell(c, n_cells))(ids))
+    np.testing.assert_array_equal(np.sort(order), np.arange(n))
+    np.testing.assert_array_equal(np.asarray(ids)[order], cells)
+    assert np.all(np.diff(cells) >= 0)

@@ -204,18 +204,34 @@ class CellList(NamedTuple):
 
 
 def _sort_by_cell(cell_id, n_cells: int):
-    """(order [N], sorted cell ids [N]): agents sorted by cell id, ties by agent index.
+    """(order [N], sorted cell ids [N]): agents sorted by cell id.
 
-    One single-key sort of packed (cell, index) integers when they fit in int32 (several times
-    faster on CPU than an argsort), else a stable argsort.
+    One single-key sort of packed (cell, index) int32 keys: several times faster on CPU than an
+    argsort or a key-value sort. When cell and index do not both fit in 31 bits (large swarms on
+    fine grids), the key keeps only the index's low bits: each sorted key then names the few agents
+    whose index has those bits, and the one in the key's cell is taken (the m-th of them for the
+    m-th of equal keys). Within a cell agents come by index, or by (low bits, index) then.
     """
     n = cell_id.shape[0]
+    idx = jnp.arange(n, dtype=jnp.int32)
     bits = max(1, (n - 1).bit_length())
     if n_cells << bits < 2**31:
-        packed = jnp.sort((cell_id << bits) | jnp.arange(n, dtype=jnp.int32))
+        packed = jnp.sort((cell_id << bits) | idx)
         return packed & ((1 << bits) - 1), packed >> bits
-    order = jnp.argsort(cell_id, stable=True).astype(jnp.int32)
-    return order, cell_id[order]
+    low = 31 - max(1, (n_cells - 1).bit_length())  # index bits that fit beside the cell
+    if low < 4:
+        order = jnp.argsort(cell_id, stable=True).astype(jnp.int32)
+        return order, cell_id[order]
+    packed = jnp.sort((cell_id << low) | (idx & ((1 << low) - 1)))
+    cell, rest = packed >> low, packed & ((1 << low) - 1)
+    t = -(-n // (1 << low))  # agents per low-bit pattern, at most
+    cand = rest[:, None] + (jnp.arange(t, dtype=jnp.int32) << low)  # [N, T] the agents with those bits
+    match = (cand < n) & (cell_id[jnp.minimum(cand, n - 1)] == cell[:, None])
+    # equal keys are adjacent and at most T: m counts those before (cheaper than a cumulative max)
+    m = sum(jnp.concatenate([jnp.zeros((d,), jnp.int32), (packed[d:] == packed[:-d]).astype(jnp.int32)])
+            for d in range(1, t))  # fmt: skip
+    pick = match & (jnp.cumsum(match, axis=1, dtype=jnp.int32) == m[:, None] + 1)
+    return jnp.sum(jnp.where(pick, cand, 0), axis=1), cell
 
 
 def build_cells(pos, params: EnvParams, boundary: str, cells: int, capacity: int) -> CellList:
