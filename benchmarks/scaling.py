@@ -49,7 +49,7 @@ TRAIN = {10: (32, 128), 100: (4, 128), 1000: (1, 64), 10_000: (1, 8)}  # N: (E, 
 QUICK_TRAIN = {10: (8, 32)}
 TRAIN_MAX = {"ppo": 10_000, "ps-airl": 1000}  # PS-AIRL at 10,000 needs bounded demonstrations (issue item 4)
 THREADS = (1, 2)
-CHILD_TIMEOUT = 900
+CHILD_TIMEOUT = 600
 
 
 def n_steps(n: int, e: int, quick: bool) -> int:
@@ -260,11 +260,14 @@ def plot(records: list[dict], path: str) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(14, 6))
+    colours: dict[str, str] = {}  # one colour per implementation of a benchmark; dashed: 2 threads
     for label, pts in series(records).items():
         ax = axes[1] if label.startswith("train") else axes[0]
+        base = label.rsplit(",", 1)[0]
+        colour = colours.setdefault(base, f"C{len(colours) % 10}")
         style = "--" if ", 2 threads" in label else "-"
         marker = {"psairl_jax": "o", "pyvicsek": "s", "esquilax": "^"}.get(label.split(": ")[1].split(",")[0], "o")
-        ax.loglog([p[0] for p in pts], [p[1] for p in pts], style, marker=marker, label=label)
+        ax.loglog([p[0] for p in pts], [p[1] for p in pts], style, color=colour, marker=marker, label=label)
     titles = ("Environment (one env): step + observation, Vicsek dynamics", "Training: rollout + update")
     for ax, title in zip(axes, titles, strict=True):
         ax.set_xlabel("agents N")
@@ -300,7 +303,8 @@ def targets(records: list[dict], threads: int = 1) -> list[tuple[str, str, str]]
         eq = find(records, benchmark="vicsek_dynamics", impl="esquilax", n_agents=n, threads=threads)
         if ours and pv and eq:
             a, b, c = (x[0]["agent_steps_per_s"] for x in (ours, pv, eq))
-            out.append((f"Vicsek dynamics N = {n:,}: >= 1.0x pyvicsek and >= 3x esquilax ({threads} thread)",
+            at = f"{threads} thread{'s' if threads > 1 else ''}"
+            out.append((f"Vicsek dynamics N = {n:,}: >= 1.0x pyvicsek and >= 3x esquilax ({at})",
                         f"{fmt_rate(a)} vs {fmt_rate(b)} ({a / b:.2f}x) and {fmt_rate(c)} ({a / c:.1f}x)",
                         "met" if a >= b and a >= 3 * c else "missed"))  # fmt: skip
     for scen in ("vicsek", "rendezvous"):
@@ -310,6 +314,8 @@ def targets(records: list[dict], threads: int = 1) -> list[tuple[str, str, str]]
             best = max(r["agent_steps_per_s"] for r in rows)
             out.append((f"{scen} step + observation, N = 20, 64+ environments: >= 3 M agent-steps/s",
                         fmt_rate(best), "met" if best >= 3e6 else "missed"))  # fmt: skip
+    if threads != 1:  # training is measured at one thread only
+        return out
     airl = find(records, benchmark="train", algo="ps-airl", n_agents=10_000)
     if airl:
         a = airl[0]
@@ -318,21 +324,58 @@ def targets(records: list[dict], threads: int = 1) -> list[tuple[str, str, str]]
     else:
         ok, got = False, "not measured (needs bounded demonstrations: issue item 4)"
     out.append(("PS-AIRL training at N = 10,000: >= 50 k agent-steps/s, <= 4 GiB", got, "met" if ok else "missed"))
-    upd = [r for r in find(records, benchmark="train") if r.get("flops_fraction")]
+    upd = sorted((r for r in find(records, benchmark="train") if r.get("flops_fraction")),
+                 key=lambda r: r["flops_fraction"])  # fmt: skip
     if upd:
-        best = max(upd, key=lambda r: r["flops_fraction"])
-        out.append(("PPO update >= 35 % of the dense-matmul rate (same run)",
-                    f"best {100 * best['flops_fraction']:.0f} % ({best['algo']}, N = {best['n_agents']:,})",
-                    "met" if best["flops_fraction"] >= 0.35 else "missed"))  # fmt: skip
+        lo, hi = upd[0], upd[-1]
+        good = sum(r["flops_fraction"] >= 0.35 for r in upd)
+        out.append(("PPO update >= 35 % of the dense-matmul rate (same run, same threads)",
+                    f"{100 * lo['flops_fraction']:.0f} % ({lo['algo']}, N = {lo['n_agents']:,}) to "
+                    f"{100 * hi['flops_fraction']:.0f} % ({hi['algo']}, N = {hi['n_agents']:,}); "
+                    f"{good} of {len(upd)} configurations reach 35 %",
+                    "met" if good == len(upd) else "missed"))  # fmt: skip
     return out
 
 
-def markdown(records: list[dict], meta: dict | None = None) -> str:
-    """README tables: rates and memory per record, then the issue's targets."""
+def pivot(records: list[dict], threads: int) -> str:
+    """One row per measurement, implementation (and batch of environments), one column per N:
+    agent-steps/s (the child's peak resident MiB)."""
+    rows: dict[str, dict] = {}
+    for r in records:
+        if not r.get("agent_steps_per_s") or r["threads"] != threads:
+            continue
+        if r["benchmark"] == "train":
+            what = f"train {r['algo']} ({r['scenario']}, E x T per N)"
+        else:
+            what = f"{r['benchmark']} {r['scenario']}: {r['impl']}"
+            what += f", {r['n_envs']} envs" if r.get("n_envs", 1) != 1 else ""
+        rows.setdefault(what, {})[r["n_agents"]] = r
+    sizes = sorted({n for row in rows.values() for n in row})
+    head = [f"{threads} thread{'s' if threads > 1 else ''}: agent-steps/s (peak MiB)"] + [f"N = {n:,}" for n in sizes]
+    lines = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * len(sizes)]
+    for what, row in rows.items():
+        cells = [f"{fmt_rate(row[n]['agent_steps_per_s'])} ({row[n]['peak_rss_bytes'] / 2**20:,.0f})" if n in row
+                 else "-" for n in sizes]  # fmt: skip
+        lines.append(f"| {what} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def markdown(records: list[dict], meta: dict | None = None, full: bool = False) -> str:
+    """README tables: agent-steps/s (peak MiB) against N per thread count, the issue's targets, and with
+    `full` every record."""
+    out = []
+    for th in sorted({r["threads"] for r in records if r.get("agent_steps_per_s")}):
+        out += [pivot(records, th), ""]
+    text = "\n".join(out) + "\n" + targets_markdown(records, meta)
+    return text + ("\n\n" + records_markdown(records) if full else "")
+
+
+def records_markdown(records: list[dict]) -> str:
+    """Every record: rates and memory."""
     lines = ["| benchmark | scenario | impl | threads | N | E | agent-steps/s | µs / agent-step | method | "
              "peak RSS MiB | compiled MiB |", "|---|---|---|---:|---:|---:|---:|---:|---|---:|---:|"]  # fmt: skip
     key = lambda r: (r["benchmark"], r.get("scenario") or "", r.get("algo") or "", r["impl"] or "", r["threads"],
-                     r.get("n_envs", 1), r.get("n_agents") or 0)  # fmt: skip
+                     r.get("n_envs", 1) if r["benchmark"] != "train" else 0, r.get("n_agents") or 0)  # fmt: skip
     for r in sorted((r for r in records if r.get("agent_steps_per_s")), key=key):
         what = r["benchmark"] + (f" {r['algo']}" if r.get("algo") else "")
         mib = lambda b: "-" if not b else f"{b / 2**20:,.1f}"
@@ -344,8 +387,15 @@ def markdown(records: list[dict], meta: dict | None = None) -> str:
     failed = [r for r in records if r.get("failed")]
     for r in failed:
         lines.append(f"\nNot measured: {r['benchmark']} {r['failed']} at {r['threads']} thread(s): {r['error']}")
-    lines += ["", "| target (issue 16) | measured (1 thread) | |", "|---|---|---|"]
-    lines += [f"| {t} | {m} | {ok} |" for t, m, ok in targets(records)]
+    return "\n".join(lines)
+
+
+def targets_markdown(records: list[dict], meta: dict | None = None) -> str:
+    """The issue's targets, met or missed, per thread count; the load average of the run."""
+    lines = []
+    for th in sorted({r["threads"] for r in records if r.get("agent_steps_per_s")}):
+        lines += ["", f"| target (issue 16) | measured ({th} thread{'s' if th > 1 else ''}) | |", "|---|---|---|"]
+        lines += [f"| {t} | {m} | {ok} |" for t, m, ok in targets(records, th)]
     if meta:
         la = meta.get("load_average_start"), meta.get("load_average_end")
         lines += ["", f"Load average (1 min) at start / end: {la[0]:.1f} / {la[1]:.1f} on {meta.get('cpus')} CPUs; "
@@ -358,7 +408,8 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="N = 10 and 1,000, one thread, tiny training (a few minutes)")
     p.add_argument("--json", metavar="PATH", help="write {meta, records} to PATH")
     p.add_argument("--plot", metavar="PATH", help="log-log plot of cost per agent-step against N")
-    p.add_argument("--markdown", metavar="JSON", help="print the README tables of a saved run and exit")
+    p.add_argument("--markdown", metavar="JSON", help="print the README tables of a saved run (and --plot it)")
+    p.add_argument("--all", action="store_true", help="with --markdown: also a table of every record")
     p.add_argument("--only", help="comma-separated kinds to run (step_obs, step_env, dynamics, train)")
     p.add_argument("--threads", help="comma-separated thread counts for step_obs and dynamics (default: 1,2; quick: 1)")
     p.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
@@ -370,7 +421,9 @@ def main(argv=None) -> int:
     if args.markdown:
         with open(args.markdown) as fh:
             saved = json.load(fh)
-        print(markdown(saved["records"], saved.get("meta")))
+        print(markdown(saved["records"], saved.get("meta"), full=args.all))
+        if args.plot:  # redraw the figure of the saved run
+            plot(saved["records"], args.plot)
         return 0
 
     started, load_start = time.perf_counter(), os.getloadavg()[0]
@@ -391,7 +444,7 @@ def main(argv=None) -> int:
     meta = run_info(args.quick, started, load_average_start=load_start, load_average_end=os.getloadavg()[0],
                     command=" ".join(["python", "benchmarks/scaling.py", *(argv or sys.argv[1:])]))  # fmt: skip
     print()
-    print(markdown(records, meta))
+    print(markdown(records, meta, full=True))
     if args.json:
         write_json(args.json, {"meta": meta, "records": records})
         print(f"\nwrote {len(records)} records to {args.json}")
