@@ -15,7 +15,8 @@ on both cores):
 - ``train``: PS-PPO (rendezvous, true reward) and PS-AIRL (Vicsek, rule-expert demonstrations)
   rollout + update, steady state, through `train_throughput.bench_config` (which also gives the PPO
   update's FLOP rate against this machine's dense matmul, measured in alternation).
-- ``threads``: small programs at 1 and 2 threads (for the threading policy, see xla_threads.py).
+The step_obs and dynamics measurements run at 1 and at 2 threads (``--threads``): the comparison
+behind the threading policy of xla_threads.py.
 
 Peak memory: each record carries the child's peak resident memory (VmHWM) after its measurement
 (sizes run in ascending order in one child, so it is the peak of the largest N so far) and, for
@@ -23,7 +24,7 @@ psairl_jax programs, XLA's compiled footprint (arguments + outputs + temporaries
 The JSON records the load average at start and end: on a shared machine rates are lower bounds.
 
     python benchmarks/scaling.py [--quick] [--json PATH] [--plot PATH]
-    python benchmarks/scaling.py --markdown PATH.json    # README tables from a saved run
+    python benchmarks/scaling.py --markdown PATH.json [--all] [--plot PATH]   # tables / figure of a saved run
 """
 
 from __future__ import annotations
