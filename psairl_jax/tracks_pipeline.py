@@ -45,7 +45,7 @@ import numpy as np
 
 from psairl_jax import demos as demos_io
 from psairl_jax import networks, normalizer, swarm_stats
-from psairl_jax.envs.arena import Arena, ArenaParams, scalar_params
+from psairl_jax.envs.arena import Arena, ArenaParams
 from psairl_jax.evaluate import expert_act, random_act
 from psairl_jax.io import atomic_write, write_json
 from psairl_jax.loop import ResumeError, fit
@@ -59,7 +59,7 @@ from psairl_jax.tracks.data import (  # noqa: F401  (re-exported: the job's data
     tracks_demos,
 )
 from psairl_jax.tracks.options import TracksOptions
-from psairl_jax.tracks.report import METHOD_LABELS, STAT_LABELS, mean_std, over_seeds, summary_markdown, verdict
+from psairl_jax.tracks.report import METHOD_LABELS, STAT_LABELS, build_results, summary_markdown
 from psairl_jax.tracks.report import write_plots as _plots
 from psairl_jax.tracks.stats import masked_statistics
 from psairl_jax.tracks.turning import accuracy, simulate_turns, turning_pairs
@@ -227,12 +227,6 @@ def train_bc_tracks(demos, env_params, key, hidden) -> tuple[dict, dict]:
     u = np.clip(np.asarray(from_env_action(jnp.asarray(actions), env_params)), -1.0, 1.0)
     params, info = train_bc(key, obs, u, hidden=tuple(hidden), batch_size=256, max_epochs=400, patience=20)
     return params, {"best_val_loss": float(info["best_val_loss"]), "epochs_run": int(info["epochs_run"])}
-
-
-def _summaries(stats: dict) -> dict:
-    return {
-        k: {"mean": float(np.mean(v)), "std": float(np.std(v)), "n": int(v.size)} for k, v in stats.items() if v.size
-    }
 
 
 # --------------------------------------------------------------------------------------------------
@@ -424,81 +418,7 @@ def run_tracks(data_path, out: str, job, *, resume: bool = False, progress: bool
                 timings["plots"] = time.perf_counter() - tp
             timings[f"seed_{seed}"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0
-    results = _results(s, data_path, seeds, per_seed, pooled, timings)
+    results = build_results(s, data_path, seeds, per_seed, pooled, timings, METRIC)
     atomic_write(os.path.join(out, "summary.md"), summary_markdown(results))
     write_json(os.path.join(out, "results.json"), results)
     return results
-
-
-def _results(s: _Job, data_path, seeds: list, per_seed: list, pooled: dict, timings: dict) -> dict:
-    """results.json: means and stds over seeds, the turning side, the verdict, the data and the settings."""
-    data, options, clean, job = s.data, s.options, s.data.clean, s.job
-    distances, distances_sd = over_seeds(per_seed, "distances")
-    normalised, normalised_sd = over_seeds(per_seed, "normalised_distances")
-    methods = list(per_seed[0]["mean_normalised_distance"])
-    per_mean = {m: [r["mean_normalised_distance"][m] for r in per_seed] for m in methods}
-    mean_norm = {m: mean_std(v)[0] for m, v in per_mean.items()}
-    acc_methods = list(per_seed[0]["turning_side_accuracy"])
-    per_acc = {m: [r["turning_side_accuracy"][m] for r in per_seed] for m in acc_methods}
-    pairs = s.turn_pairs
-    sim_stats = {m: _summaries({k: np.concatenate(v) for k, v in st.items()}) for m, st in pooled.items()}
-    return {
-        "scenario": "tracks",
-        "data": os.fspath(data_path),
-        "agents": data.n_agents,
-        "demos": s.demos.n_episodes,
-        "seed": job.seed,
-        "seeds": seeds,
-        "metric": METRIC,
-        "distances": distances,
-        "distances_std": distances_sd,
-        "normalised_distances": normalised,
-        "normalised_distances_std": normalised_sd,
-        "mean_normalised_distance": mean_norm,
-        "mean_normalised_distance_std": {m: mean_std(v)[1] for m, v in per_mean.items()},
-        "ranking": sorted(mean_norm, key=mean_norm.get),
-        "turning_side": {
-            "horizon_s": pairs.horizon * clean.dt, "horizon_steps": pairs.horizon, "pairs": pairs.n_pairs,
-            "frames": int(pairs.frames.size), "chance": 0.5, "majority": pairs.majority,
-            "accuracy": {m: mean_std(v)[0] for m, v in per_acc.items()},
-            "accuracy_std": {m: mean_std(v)[1] for m, v in per_acc.items()},
-        },  # fmt: skip
-        "verdict": {"distance": verdict(per_mean, lower_is_better=True),
-                    "turning_side": verdict(per_acc, lower_is_better=False)},  # fmt: skip
-        "dropped_statistics": sorted({k for r in per_seed for k in r["dropped_statistics"]}),
-        "real_statistics": _summaries(s.real_stats),
-        "simulated_statistics": sim_stats,
-        "per_seed": per_seed,
-        "data_info": {
-            "frames": int(clean.positions.shape[0] * clean.frame_step),
-            "fps": float(clean.frame_step / clean.dt),
-            "subsample": clean.frame_step,
-            "dt": clean.dt,
-            "units": clean.units,
-            "ids": list(clean.ids),
-            "dropped_individuals": list(clean.dropped),
-            "missing": data.missing,
-            "max_gap": options.max_gap,
-            "masked_fraction": float(1.0 - s.demos.mask.mean()),
-            "train_frames": data.train.n_frames,
-            "test_frames": data.test.n_frames,
-            "train_start_frames": int(data.train_starts.shape[0]),
-            "test_start_frames": int(data.test_starts.shape[0]),
-            "arena": data.arena_source,
-            "v_max": data.v_max,
-            "omega_max": data.omega_max,
-            "speed_percentile": options.speed_percentile,
-            "omega_percentile": options.omega_percentile,
-            "episode_steps": options.episode_steps,
-            "eval_steps": options.eval_steps or options.episode_steps,
-            "eval_episodes": job.eval_seeds * job.eval_episodes,
-        },
-        "timings_s": timings,
-        "config": {
-            "job": job.to_dict(),
-            "tracks": options.to_dict(),
-            "ps_airl": s.cfg.to_dict(),
-            "arena": scalar_params(s.params),
-            "arena_polygon": data.polygon.tolist(),
-        },
-    }

@@ -199,3 +199,88 @@ def write_plots(out: str, data, env, test_params, first: dict, stats: dict, real
         plot_reward_map(os.path.join(out, "reward_map_g.png"), v, w, vals, pos=np.asarray(state.pos),
                         heading=np.asarray(state.heading), bounds=bounds, focal=0,
                         title="learned reward g on a held-out frame", label="learned g")  # fmt: skip
+
+
+def _summaries(stats: dict) -> dict:
+    return {
+        k: {"mean": float(np.mean(v)), "std": float(np.std(v)), "n": int(v.size)} for k, v in stats.items() if v.size
+    }
+
+
+def build_results(s, data_path, seeds: list, per_seed: list, pooled: dict, timings: dict, metric: str) -> dict:
+    """results.json: means and stds over seeds, the turning side, the verdict, the data and the settings.
+
+    s: the job's shared state (tracks_pipeline._Job); per_seed: each seed's results; pooled: {method:
+    {statistic: [samples per seed]}} of the rollouts; timings: seconds per stage."""
+    from psairl_jax.envs.arena import scalar_params
+
+    data, options, clean, job = s.data, s.options, s.data.clean, s.job
+    distances, distances_sd = over_seeds(per_seed, "distances")
+    normalised, normalised_sd = over_seeds(per_seed, "normalised_distances")
+    methods = list(per_seed[0]["mean_normalised_distance"])
+    per_mean = {m: [r["mean_normalised_distance"][m] for r in per_seed] for m in methods}
+    mean_norm = {m: mean_std(v)[0] for m, v in per_mean.items()}
+    acc_methods = list(per_seed[0]["turning_side_accuracy"])
+    per_acc = {m: [r["turning_side_accuracy"][m] for r in per_seed] for m in acc_methods}
+    pairs = s.turn_pairs
+    sim_stats = {m: _summaries({k: np.concatenate(v) for k, v in st.items()}) for m, st in pooled.items()}
+    return {
+        "scenario": "tracks",
+        "data": os.fspath(data_path),
+        "agents": data.n_agents,
+        "demos": s.demos.n_episodes,
+        "seed": job.seed,
+        "seeds": seeds,
+        "metric": metric,
+        "distances": distances,
+        "distances_std": distances_sd,
+        "normalised_distances": normalised,
+        "normalised_distances_std": normalised_sd,
+        "mean_normalised_distance": mean_norm,
+        "mean_normalised_distance_std": {m: mean_std(v)[1] for m, v in per_mean.items()},
+        "ranking": sorted(mean_norm, key=mean_norm.get),
+        "turning_side": {
+            "horizon_s": pairs.horizon * clean.dt, "horizon_steps": pairs.horizon, "pairs": pairs.n_pairs,
+            "frames": int(pairs.frames.size), "chance": 0.5, "majority": pairs.majority,
+            "accuracy": {m: mean_std(v)[0] for m, v in per_acc.items()},
+            "accuracy_std": {m: mean_std(v)[1] for m, v in per_acc.items()},
+        },  # fmt: skip
+        "verdict": {"distance": verdict(per_mean, lower_is_better=True),
+                    "turning_side": verdict(per_acc, lower_is_better=False)},  # fmt: skip
+        "dropped_statistics": sorted({k for r in per_seed for k in r["dropped_statistics"]}),
+        "real_statistics": _summaries(s.real_stats),
+        "simulated_statistics": sim_stats,
+        "per_seed": per_seed,
+        "data_info": {
+            "frames": int(clean.positions.shape[0] * clean.frame_step),
+            "fps": float(clean.frame_step / clean.dt),
+            "subsample": clean.frame_step,
+            "dt": clean.dt,
+            "units": clean.units,
+            "ids": list(clean.ids),
+            "dropped_individuals": list(clean.dropped),
+            "missing": data.missing,
+            "max_gap": options.max_gap,
+            "masked_fraction": float(1.0 - s.demos.mask.mean()),
+            "train_frames": data.train.n_frames,
+            "test_frames": data.test.n_frames,
+            "train_start_frames": int(data.train_starts.shape[0]),
+            "test_start_frames": int(data.test_starts.shape[0]),
+            "arena": data.arena_source,
+            "v_max": data.v_max,
+            "omega_max": data.omega_max,
+            "speed_percentile": options.speed_percentile,
+            "omega_percentile": options.omega_percentile,
+            "episode_steps": options.episode_steps,
+            "eval_steps": options.eval_steps or options.episode_steps,
+            "eval_episodes": job.eval_seeds * job.eval_episodes,
+        },
+        "timings_s": timings,
+        "config": {
+            "job": job.to_dict(),
+            "tracks": options.to_dict(),
+            "ps_airl": s.cfg.to_dict(),
+            "arena": scalar_params(s.params),
+            "arena_polygon": data.polygon.tolist(),
+        },
+    }
