@@ -16,6 +16,7 @@ Axes: B runs, M episodes, T time, N agents, D observation features, J episodes p
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import os
@@ -40,6 +41,17 @@ def prefix_expert(demos, env_params) -> Expert:
 
 def rows_of(n_episodes: int, n_steps: int, n_agents: int) -> int:
     return n_episodes * n_steps * n_agents
+
+
+class UsageError(ValueError):
+    """A bad flag of an experiment script: one sentence, exit status 2."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse that raises UsageError instead of printing usage and exiting."""
+
+    def error(self, message):
+        raise UsageError(message)
 
 
 def log_to_stderr(msg: str) -> None:

@@ -16,7 +16,6 @@ to DIR/large_swarm.json and DIR/large_swarm.md.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import os
@@ -38,13 +37,7 @@ DEFAULTS = {"agents": 1000, "demos": 2, "n_steps": 16, "budget": 3_200_000, "eva
 QUICK = {"agents": 300, "demos": 1, "n_steps": 4, "budget": 2_400, "eval_episodes": 1, "disc_batch": 512}
 
 
-class UsageError(ValueError):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise UsageError(message)
+UsageError, _Parser = common.UsageError, common.Parser
 
 
 def build_parser():

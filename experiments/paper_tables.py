@@ -51,13 +51,7 @@ PAPER = {
 }
 
 
-class UsageError(ValueError):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise UsageError(message)
+UsageError, _Parser = common.UsageError, common.Parser
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -27,7 +27,6 @@ Writes DIR/reward_recovery.json and DIR/reward_recovery.md.
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 
@@ -49,13 +48,7 @@ DEFAULTS = {"agents": 10, "demos": 150, "seeds": 2, "budget": None, "retrain_bud
             "eval_episodes": 10, "rollouts": 8, "epic_transitions": 4096, "epic_samples": 256}  # fmt: skip
 
 
-class UsageError(ValueError):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise UsageError(message)
+UsageError, _Parser = common.UsageError, common.Parser
 
 
 def build_parser():

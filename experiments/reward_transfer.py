@@ -23,7 +23,6 @@ over the seeds' means.
 
 from __future__ import annotations
 
-import argparse
 import glob
 import json
 import math
@@ -47,13 +46,7 @@ DEFAULTS = {"train_agents": 10, "eval_agents": [20, 50, 100], "densities": [1, 2
             "budget": None, "retrain_budget": 1_600_000, "eval_episodes": 10, "bc_steps": common.BC_STEPS}  # fmt: skip
 
 
-class UsageError(ValueError):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise UsageError(message)
+UsageError, _Parser = common.UsageError, common.Parser
 
 
 def build_parser():

@@ -25,7 +25,6 @@ Writes DIR/transfer.json and DIR/transfer.md.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import os
@@ -50,13 +49,7 @@ DEFAULTS = {"train_agents": 10, "eval_agents": [5, 20, 50, 100], "demos": 150, "
             "expert_budget": None, "eval_episodes": 10, "rollouts": 4}  # fmt: skip
 
 
-class UsageError(ValueError):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise UsageError(message)
+UsageError, _Parser = common.UsageError, common.Parser
 
 
 def build_parser():
