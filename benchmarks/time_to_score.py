@@ -44,14 +44,15 @@ def main(argv=None) -> int:
         except json.JSONDecodeError:
             p.error(f"--set {item!r}: the value is not JSON")
 
+    from psairl_jax.config import apply_overrides, default_airl_config, with_budget
     from psairl_jax.evaluate import evaluate, expert_act, normalised, random_act
-    from psairl_jax.pipeline import _with_budget, apply_overrides, collect_demos, default_airl_config
+    from psairl_jax.pipeline import collect_demos
     from psairl_jax.train import Trainer, expert_from_demos
 
     demos_n = 5 if args.quick else args.demos
     cfg = default_airl_config("vicsek", args.agents, budget=160_000 if args.quick else None)
     budget = cfg.n_iterations * cfg.agent_steps_per_iteration  # the default budget (its lr schedule too)
-    cfg = _with_budget(apply_overrides(cfg, overrides), budget)
+    cfg = with_budget(apply_overrides(cfg, overrides), budget)
     trainer = Trainer(cfg)
     env, params = trainer.env, trainer.env_params
     key = jax.random.key(args.seed)

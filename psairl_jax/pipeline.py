@@ -38,7 +38,6 @@ from psairl_jax.loop import fit
 from psairl_jax.rollout import from_env_action, run_episodes
 from psairl_jax.train import TrainConfig, Trainer, expert_from_demos
 
-_with_budget = with_budget  # the old private name, still used by experiments
 
 def collect_demos(env, params, act, key, n_episodes: int, *, seed: int, score: float | None, source: str):
     """Run the expert for `n_episodes` full episodes and package them as Demonstrations."""
