@@ -89,7 +89,7 @@ def train_many(trainer: Trainer, keys, expert=None, n_valid=None, *, log=log_to_
 
     keys [B] typed keys; expert: Expert (shared by all runs; n_valid [B] int32 per run) or
     None for PPO on the environment's reward. disc_params (leading [B] axis), when given, replace
-    the initial discriminator parameters (LearnedRewardTrainer keeps its reward there).
+    the initial discriminator parameters (a learned-reward trainer keeps its reward there).
     Returns (runners with a leading [B] axis, metrics
     {name: numpy [B, n_iterations]}, timings {compile_s, run_s, cpu_s}).
     """
@@ -275,35 +275,16 @@ def load_models(path: str, trainer: Trainer, n_runs: int) -> Models | None:
 
 
 # --------------------------------------------------------------------------- PPO on a learned reward
-class LearnedRewardTrainer(Trainer):
-    """PS-PPO (config.algo "ppo") on a frozen learned reward; only the reward of the rollouts changes.
+def learned_reward_trainer(config, airl_trainer: Trainer) -> Trainer:
+    """PS-PPO (config.algo "ppo") on a frozen learned reward of `airl_trainer`'s discriminator.
 
-    The reward's parameters ride in `RunnerState.disc_params`, which PS-PPO never updates, as
-    {"disc": discriminator params of `airl_trainer`, "scale": [], "shaping": []}:
+    The reward's parameters ride in `RunnerState.disc_params` (see `Trainer`'s `reward_fn`) as
+    {"disc": discriminator params, "scale": [], "shaping": []}:
         r = scale * (g(o, a) + shaping * (gamma h(o') - h(o)))
     so shaping 0 trains on g alone and 1 on f, and runs with different learned rewards (seeds, g or
-    f) share one vmapped program; `env` stays the original scenario, for scoring. The rollout's
-    rewards are relabelled in `_collect` (the rollout `iteration` runs), from each transition's
-    observation, clipped normalised action and true next observation; `mean_return` and
-    `true_reward` in the training metrics are then the true episode return and the learned reward.
+    f) share one vmapped program. The environment stays the original scenario, for scoring.
     """
-
-    def __init__(self, config, airl_trainer: Trainer):
-        if config.algo != "ppo":
-            raise ValueError("a learned-reward trainer runs PS-PPO (algo='ppo')")
-        super().__init__(config)
-        self.airl_trainer = airl_trainer
-
-    def reward(self, rp, obs, u, next_obs):
-        """Learned reward [B] for obs [B, D], u [B, 2], next_obs [B, D] under reward params rp."""
-        return learned_reward(self.airl_trainer, rp, obs, u, next_obs)
-
-    def _collect(self, r, key):
-        r, traj, final_values = super()._collect(r, key)
-        t, e, n, d = traj.obs.shape
-        u = jnp.clip(traj.u, -1.0, 1.0).reshape(-1, 2)
-        learned = self.reward(r.disc_params, traj.obs.reshape(-1, d), u, traj.next_obs.reshape(-1, d))
-        return r, traj._replace(reward=learned.reshape(t, e, n)), final_values
+    return Trainer(config, reward_fn=lambda rp, obs, u, next_obs: learned_reward(airl_trainer, rp, obs, u, next_obs))
 
 
 def retrain_config(scenario: str, n: int, budget: int | None, world_size: float | None = None):

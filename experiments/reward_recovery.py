@@ -7,7 +7,7 @@
     once on g(o, a) alone and once on f = g + gamma h(o') - h(o), and scored with the true reward
     (rendezvous) or the order parameter (Vicsek); normalised: random 0, expert 1. The learned
     reward is scaled by 1 / std of g over the demonstrations (PPO sees no reward normalisation).
-    One program trains every (seed, g or f) pair: see common.LearnedRewardTrainer. PPO settings:
+    One program trains every (seed, g or f) pair: see common.learned_reward_trainer. PPO settings:
     pipeline.default_expert_config (the rendezvous expert's), with the scenario swapped.
 
 (b) Rendezvous only: agreement of the learned g and f with the true per-step reward on held-out
@@ -288,7 +288,7 @@ def run_scenario(st: dict, scenario: str, log) -> dict:
 
     # (a) re-train PS-PPO on the frozen g and f
     pcfg = common.retrain_config(scenario, n, st["retrain_budget"])
-    rtrainer = common.LearnedRewardTrainer(pcfg, trainer)
+    rtrainer = common.learned_reward_trainer(pcfg, trainer)
     obs, actions, _ = demos.flat()
     u = jnp.clip(from_env_action(jnp.asarray(actions), ep), -1.0, 1.0)
     g_std = jax.jit(jax.vmap(lambda dp: jnp.std(trainer.reward_g(dp, jnp.asarray(obs), u))))(models.disc_params)

@@ -131,7 +131,7 @@ def run_row(st: dict, n: int, k: int, trainer: Trainer, models, bc_params, g_std
                                    st["eval_episodes"]), lo, hi)  # fmt: skip
 
     pcfg = common.retrain_config("vicsek", n, st["retrain_budget"], world)
-    rtrainer = common.LearnedRewardTrainer(pcfg, trainer)
+    rtrainer = common.learned_reward_trainer(pcfg, trainer)
     shaping = 1.0 if st["reward"] == "f" else 0.0
     rp = common.stack_trees([common.reward_params(common.index_tree(models.disc_params, s), 1.0 / (g_std[s] + 1e-8),
                                                   shaping) for s in range(seeds)])  # fmt: skip

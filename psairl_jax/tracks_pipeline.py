@@ -44,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from psairl_jax import demos as demos_io
-from psairl_jax import networks, normalizer, swarm_stats
+from psairl_jax import normalizer, swarm_stats
 from psairl_jax.envs.arena import Arena, ArenaParams
 from psairl_jax.evaluate import expert_act, random_act
 from psairl_jax.io import atomic_write, write_json
@@ -76,23 +76,6 @@ DEFAULT_ITERATIONS = 160
 # --------------------------------------------------------------------------------------------------
 # Learners in the arena
 # --------------------------------------------------------------------------------------------------
-
-
-class ArenaTrainer(Trainer):
-    """A Trainer whose environment is a given arena (Trainer itself builds its env through envs.make)."""
-
-    def __init__(self, config: TrainConfig, env: Arena, env_params: ArenaParams):
-        config.validate()
-        if (config.n_agents, config.n_neighbours) != (env.n_agents, env.n_neighbours):
-            raise ValueError(
-                f"the training config is for N={config.n_agents}, K={config.n_neighbours} but the arena has "
-                f"N={env.n_agents}, K={env.n_neighbours}"
-            )
-        self.config = config
-        self.env, self.env_params = env, env_params
-        self.policy = networks.PolicyNet(config.hidden, 2, config.init_log_std)
-        self.value = networks.ValueNet(config.hidden)
-        self.disc = networks.Discriminator(config.g_hidden, config.h_hidden)
 
 
 def airl_config_for(job, n_agents: int, n_neighbours: int) -> TrainConfig:
@@ -264,7 +247,7 @@ def _shared(data_path, out, job, options: TracksOptions) -> _Job:
     dt = data.clean.dt
     pairs = turning_pairs(data.test, dt, options.turn_horizon, options.turn_pairs)
     replay = park_absent(data.test.frames, data.test.present, test_params)
-    pol = ArenaTrainer(cfg, env, params)
+    pol = Trainer(cfg, env, params)
     eval_steps = options.eval_steps or options.episode_steps
     policy_rollout = jax.jit(lambda p, nrm, k, s: rollout_positions(
         env, test_params, pol.act_fn(p, nrm, job.eval_deterministic), k, s, eval_steps))  # fmt: skip
@@ -289,7 +272,7 @@ def _seed_run(s: _Job, seed: int, *, resume: bool, progress: bool, log) -> tuple
     where = os.path.join(s.out, "ps_airl", f"seed{seed}")
     if "ps-airl" in job.algos:
         t = time.perf_counter()
-        trainer = ArenaTrainer(s.cfg, env, s.params)
+        trainer = Trainer(s.cfg, env, s.params)
         log(f"[ps-airl seed {seed}] {s.cfg.n_iterations} iterations of {s.cfg.agent_steps_per_iteration} agent-steps")
         runner, _, tm = fit(
             trainer, k_airl, None, expert_from_demos(s.demos, s.params), ckpt_dir=os.path.join(where, "ckpt"),

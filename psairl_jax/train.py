@@ -12,7 +12,6 @@ without recompiling lives in the `HParams` pytree.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import Any, NamedTuple
 
@@ -24,143 +23,10 @@ from flax import struct
 from psairl_jax import airl, networks, normalizer, ppo
 from psairl_jax.envs import make
 from psairl_jax.rollout import from_env_action, to_env_action
+from psairl_jax.train_config import ALGOS, HPARAM_FIELDS, HParams, TrainConfig, check_hparams
 
-ALGOS = ("ppo", "airl")
-
-
-@struct.dataclass
-class HParams:
-    """Traced hyperparameters (every leaf may carry a leading sweep axis).
-
-    ent_coef defaults to 0: in PS-AIRL the reward f - log pi already contains the entropy term.
-    vf_clip <= 0 disables value clipping. reward_scale multiplies the reward PPO sees.
-    """
-
-    lr: Any = 3e-4
-    clip_eps: Any = 0.2
-    ent_coef: Any = 0.0
-    vf_coef: Any = 0.5
-    vf_clip: Any = 0.0
-    gamma: Any = 0.99
-    lam: Any = 0.95
-    max_grad_norm: Any = 0.5
-    disc_lr: Any = 3e-4
-    grad_penalty: Any = 0.0
-    reward_scale: Any = 1.0
-
-
-HPARAM_FIELDS = tuple(f.name for f in dataclasses.fields(HParams))
-
-
-@dataclasses.dataclass(frozen=True)
-class TrainConfig:
-    """Static training configuration. Batch per iteration: n_steps x n_envs x n_agents transitions."""
-
-    scenario: str = "rendezvous"
-    n_agents: int = 10
-    n_neighbours: int = 10
-    env_overrides: tuple = ()  # ((name, value), ...) passed to envs.make
-    algo: str = "ppo"
-    n_envs: int = 8
-    n_steps: int = 128
-    n_iterations: int = 100
-    n_epochs: int = 4
-    n_minibatches: int = 4
-    hidden: tuple = (64, 64)
-    init_log_std: float = -0.5
-    normalize_obs: bool = True
-    disc_steps: int = 4
-    disc_batch: int = 2048
-    g_hidden: tuple = ()
-    h_hidden: tuple = (64, 64)
-    normalize_reward: bool = True
-    anneal_lr: bool = False  # policy/value lr decays linearly to 0 over the n_iterations
-    # how the policy, the discriminator and BC score an action (networks.ACTION_LIKELIHOODS)
-    action_likelihood: str = "gaussian"
-    # PS-AIRL only: Adam steps of behavioural cloning on the expert transitions that initialise the
-    # policy (and the observation statistics, from the expert's observations) in `init`; 0 = none
-    bc_warm_start: int = 0
-    bc_batch: int = 1024
-    bc_lr: float = 1e-3
-    # PS-AIRL only: first iterations in which the policy is frozen while the discriminator and the
-    # value function train on its rollouts (so the reward and the advantages mean something first)
-    policy_freeze: int = 0
-    hparams: HParams = dataclasses.field(default_factory=HParams)
-
-    @property
-    def batch_size(self) -> int:
-        return self.n_steps * self.n_envs * self.n_agents
-
-    @property
-    def agent_steps_per_iteration(self) -> int:
-        return self.batch_size
-
-    def to_dict(self) -> dict:
-        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "hparams"}
-        d["env_overrides"] = dict(self.env_overrides)
-        for k in ("hidden", "g_hidden", "h_hidden"):
-            d[k] = list(d[k])
-        d["hparams"] = {k: float(getattr(self.hparams, k)) for k in HPARAM_FIELDS}
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> TrainConfig:
-        d = dict(d)
-        hp = HParams(**{k: float(v) for k, v in d.pop("hparams", {}).items()})
-        d["env_overrides"] = tuple(sorted(dict(d.get("env_overrides", {})).items()))
-        for k in ("hidden", "g_hidden", "h_hidden"):
-            if k in d:
-                d[k] = tuple(int(x) for x in d[k])
-        return cls(hparams=hp, **d)
-
-    def validate(self) -> None:
-        """Raise ValueError (one sentence) for a setting out of range."""
-        if self.algo not in ALGOS:
-            raise ValueError(f"unknown algorithm {self.algo!r}; choose one of {', '.join(ALGOS)}")
-        for k in ("n_envs", "n_steps", "n_iterations", "n_epochs", "n_minibatches", "disc_steps", "disc_batch",
-                  "bc_batch"):
-            if getattr(self, k) < 1:
-                raise ValueError(f"{k} must be at least 1, got {getattr(self, k)}")
-        for k in ("bc_warm_start", "policy_freeze"):
-            if getattr(self, k) < 0:
-                raise ValueError(f"{k} must be at least 0, got {getattr(self, k)}")
-        if self.action_likelihood not in networks.ACTION_LIKELIHOODS:
-            raise ValueError(f"action_likelihood must be one of {', '.join(networks.ACTION_LIKELIHOODS)}, "
-                             f"got {self.action_likelihood!r}")
-        if not (0.0 < self.bc_lr < 1.0):
-            raise ValueError(f"bc_lr must be between 0 and 1, got {self.bc_lr}")
-        if self.batch_size % self.n_minibatches:
-            raise ValueError(
-                f"the batch of {self.batch_size} transitions does not split into {self.n_minibatches} minibatches"
-            )
-        if any(w < 1 for w in self.hidden + self.g_hidden + self.h_hidden):
-            raise ValueError("layer widths must be positive")
-        check_hparams(self.hparams)
-
-
-def check_hparams(hp: HParams) -> None:
-    """Range checks on concrete hyperparameters (skips traced / batched values)."""
-    import numpy as np
-
-    rules = {
-        "lr": (0, 1, False),
-        "disc_lr": (0, 1, False),
-        "clip_eps": (0, 1, False),
-        "gamma": (0, 1, True),
-        "lam": (0, 1, True),
-        "max_grad_norm": (0, None, False),
-    }
-    for k in HPARAM_FIELDS:
-        v = np.asarray(getattr(hp, k), dtype=float)
-        if not np.all(np.isfinite(v)):
-            raise ValueError(f"hyperparameter {k} must be finite, got {v}")
-        lo, hi, hi_inclusive = rules.get(k, (None, None, True))
-        if lo is not None and np.any(v <= lo):
-            raise ValueError(f"hyperparameter {k} must be > {lo}, got {v}")
-        if hi is not None and (np.any(v > hi) if hi_inclusive else np.any(v >= hi)):
-            raise ValueError(f"hyperparameter {k} must be {'<=' if hi_inclusive else '<'} {hi}, got {v}")
-        if k in ("ent_coef", "vf_coef", "grad_penalty", "reward_scale") and np.any(v < 0):
-            raise ValueError(f"hyperparameter {k} must be >= 0, got {v}")
+__all__ = ["ALGOS", "HPARAM_FIELDS", "HParams", "TrainConfig", "check_hparams", "Expert", "Trainer", "Transition",
+           "RunnerState", "expert_from_demos", "make_train"]
 
 
 class Expert(NamedTuple):
@@ -193,7 +59,7 @@ class Transition(NamedTuple):
     mean: jax.Array
     log_prob: jax.Array
     value: jax.Array
-    reward: jax.Array  # true environment reward [E, N]
+    reward: jax.Array  # environment reward [E, N] (the frozen reward_fn's when the Trainer has one)
     truncated: jax.Array  # [E]
     next_obs: jax.Array  # true next observation (final one at a time limit)
 
@@ -268,14 +134,38 @@ class Trainer:
     `init(key, hp, expert) -> RunnerState`, `iteration(runner, hp, expert) -> (runner, metrics)`,
     `run(runner, hp, expert, length) -> (runner, metrics [length])` and
     `train(key, hp, expert) -> (runner, metrics [n_iterations])` are all pure and jittable.
+
+    What varies between uses is passed in, not overridden:
+    - `env`, `env_params`: the environment (default: `envs.make` of the config's scenario); any
+      object with the `envs` interface whose N and K match the config (e.g. a tracks arena);
+    - `reward_fn`: PS-PPO only, a frozen reward in place of the environment's,
+      `reward_fn(params, obs [B, D], u [B, 2] clipped, next_obs [B, D]) -> [B]`, its parameters
+      carried in `RunnerState.disc_params` (PS-PPO never updates them), so runs with different
+      learned rewards share one vmapped program. `mean_return` stays the environment's return;
+      `true_reward` in the metrics is then the mean of this reward.
+    PS-AIRL's reward is its discriminator's, r = f - log pi; the expert sampler is the `Expert`
+    argument of `init`, `iteration`, `run` and `train`.
     """
 
-    def __init__(self, config: TrainConfig):
+    def __init__(self, config: TrainConfig, env=None, env_params=None, reward_fn=None):
         config.validate()
+        if (env is None) != (env_params is None):
+            raise ValueError("pass both env and env_params, or neither")
+        if reward_fn is not None and config.algo != "ppo":
+            raise ValueError("a frozen reward_fn replaces the environment's reward in PS-PPO (algo='ppo') only")
+        if env is None:
+            env, env_params = make(
+                config.scenario, n_agents=config.n_agents, n_neighbours=config.n_neighbours,
+                **dict(config.env_overrides),
+            )  # fmt: skip
+        elif (config.n_agents, config.n_neighbours) != (env.n_agents, env.n_neighbours):
+            raise ValueError(
+                f"the training config is for N={config.n_agents}, K={config.n_neighbours} but the environment has "
+                f"N={env.n_agents}, K={env.n_neighbours}"
+            )
         self.config = config
-        self.env, self.env_params = make(
-            config.scenario, n_agents=config.n_agents, n_neighbours=config.n_neighbours, **dict(config.env_overrides)
-        )
+        self.env, self.env_params = env, env_params
+        self.reward_fn = reward_fn
         self.policy = networks.PolicyNet(config.hidden, 2, config.init_log_std)
         self.value = networks.ValueNet(config.hidden)
         self.disc = networks.Discriminator(config.g_hidden, config.h_hidden)
@@ -437,6 +327,10 @@ class Trainer:
         carry, (traj, final_values) = jax.lax.scan(body, carry, jax.random.split(key, cfg.n_steps))
         env_state, obs, ep_ret, last_ret, episodes = carry
         r = r.replace(env_state=env_state, obs=obs, ep_return=ep_ret, last_return=last_ret, episodes=episodes)
+        if self.reward_fn is not None:  # relabel with the frozen reward, from what the env executed
+            u = jnp.clip(traj.u, -1.0, 1.0).reshape(-1, 2)
+            learned = self.reward_fn(r.disc_params, traj.obs.reshape(-1, d), u, traj.next_obs.reshape(-1, d))
+            traj = traj._replace(reward=learned.reshape(cfg.n_steps, e, n))
         return r, traj, final_values
 
     def _next_values(self, r: RunnerState, traj: Transition, final_values) -> jax.Array:

@@ -172,7 +172,7 @@ def test_the_learned_reward_trainer_trains_on_the_learned_reward_not_the_true_on
                       n_epochs=1, n_minibatches=1, hidden=(8,))  # fmt: skip
     airl = Trainer(dataclasses.replace(cfg, algo="airl", g_hidden=(8,), h_hidden=(8,)))
     disc = airl.init(jax.random.key(1)).disc_params
-    trainer = common.LearnedRewardTrainer(cfg, airl)
+    trainer = common.learned_reward_trainer(cfg, airl)
     base = trainer.init(jax.random.key(0))
     step = jax.jit(trainer.iteration)
 
