@@ -1,0 +1,155 @@
+"""What every figure shares: lazy pyplot, argument checks that raise one-sentence ValueErrors,
+atomic saving, the swarm's world axes, heading arrows and the focal star, torus-aware lines.
+
+Package-internal (the leading underscores say so to callers outside `psairl_jax.plots`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+
+import numpy as np
+
+_DPI = 110
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+# --------------------------------------------------------------------------- argument checks
+
+
+def _array(name: str, x, shape: tuple) -> np.ndarray:
+    """x as float array; ``shape`` holds ints (exact) or None (any), e.g. (None, 2)."""
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape, strict=True)):
+        want = "[" + ", ".join("?" if s is None else str(s) for s in shape) + "]"
+        raise ValueError(f"{name} must have shape {want}, got {a.shape}.")
+    return a
+
+
+def _pair(where: str, value, what: str = "(x, y)") -> None:
+    """Raise unless value is a 2-tuple or 2-list, e.g. curves[name] = (x, y)."""
+    if not isinstance(value, (tuple, list)) or len(value) != 2:
+        raise ValueError(f"{where} must be a pair {what}.")
+
+
+def _bounds(bounds) -> tuple[float, float, float, float]:
+    try:
+        b = tuple(float(v) for v in bounds)
+    except (TypeError, ValueError):
+        raise ValueError(f"bounds must be (xmin, xmax, ymin, ymax), got {bounds!r}.") from None
+    if len(b) != 4 or not all(math.isfinite(v) for v in b) or b[0] >= b[1] or b[2] >= b[3]:
+        raise ValueError(f"bounds must be finite (xmin, xmax, ymin, ymax) with min < max, got {bounds!r}.")
+    return b  # type: ignore[return-value]
+
+
+def _focal(focal, n: int):
+    if focal is None:
+        return None
+    if isinstance(focal, bool) or not isinstance(focal, (int, np.integer)):
+        raise ValueError(f"focal must be an agent index or None, got {focal!r}.")
+    if not 0 <= int(focal) < n:
+        raise ValueError(f"focal index {focal} is out of range for {n} agents.")
+    return int(focal)
+
+
+def _need_path(path) -> str:
+    if path is None:
+        raise ValueError("path must be given when no axes are passed in.")
+    return os.fspath(path)
+
+
+# --------------------------------------------------------------------------- saving
+
+
+def _replace_atomically(path: str, ext: str, write) -> str:
+    """Call write(tmp) on a fresh temporary file `.<name>.*.tmp.<ext>` beside path, then move it
+    over path (os.replace); the temporary file is removed if anything fails. Returns path."""
+    directory, base = os.path.split(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{base}.", suffix=f".tmp.{ext}", dir=directory)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+    return path
+
+
+def _save(fig, path, plt) -> str:
+    """Write fig atomically to path (format from its extension, PNG when none); close it."""
+    path = _need_path(path)
+    ext = os.path.splitext(os.path.basename(os.path.abspath(path)))[1].lstrip(".").lower() or "png"
+    try:
+        return _replace_atomically(path, ext, lambda tmp: fig.savefig(tmp, format=ext, dpi=_DPI, bbox_inches="tight"))
+    finally:
+        plt.close(fig)
+
+
+def _finish(fig, ax, title):
+    if title:
+        if ax is not None:
+            ax.set_title(title)
+        else:
+            fig.suptitle(title)
+
+
+# --------------------------------------------------------------------------- the swarm's world
+
+
+def _extent(bounds) -> float:
+    return max(bounds[1] - bounds[0], bounds[3] - bounds[2])
+
+
+def _world_axes(ax, b, *, ylabel: str | None = "y") -> None:
+    """Limits b (xmin, xmax, ymin, ymax), equal aspect, axis labels."""
+    ax.set_xlim(b[0], b[1])
+    ax.set_ylim(b[2], b[3])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x")
+    if ylabel:
+        ax.set_ylabel(ylabel)
+
+
+def _arrows(ax, xy, heading, length: float, **style):
+    """Heading arrows of `length` data units from xy [..., 2] along heading [...] radians (quiver)."""
+    return ax.quiver(xy[..., 0], xy[..., 1], length * np.cos(heading), length * np.sin(heading),
+                     angles="xy", scale_units="xy", scale=1.0, **style)  # fmt: skip
+
+
+def _star(ax, xy, size: float, **style):
+    """The focal agent at xy [2] as a yellow star with a black edge."""
+    return ax.scatter(xy[0], xy[1], marker="*", s=size, color="yellow", edgecolors="black", linewidths=1.0, **style)
+
+
+def _break_jumps(xy: np.ndarray, bounds) -> np.ndarray:
+    """Trajectories xy [T, ..., 2] as float, with NaN gaps where a step exceeds half the world
+    (a wrap-around on the torus), so lines are not drawn across the whole plot."""
+    xy = np.array(xy, dtype=np.float64)
+    if xy.shape[0] < 2:
+        return xy
+    half = 0.5 * np.array([bounds[1] - bounds[0], bounds[3] - bounds[2]])
+    jump = np.any(np.abs(np.diff(xy, axis=0)) > half, axis=-1)  # [T-1, ...]
+    if not jump.any():
+        return xy
+    # insert a NaN point before each jump
+    out = []
+    for t in range(xy.shape[0]):
+        if t > 0 and jump[t - 1].any():
+            gap = xy[t].copy()
+            gap[jump[t - 1]] = np.nan
+            out.append(gap)
+        out.append(xy[t])
+    return np.stack(out)
