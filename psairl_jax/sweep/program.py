@@ -1,0 +1,294 @@
+"""The sweep's programs: one run as pure pieces (start, run, finish), vmapped over the batch of
+configurations x seeds, sharded over the devices and split into chunks that fit in memory.
+
+Devices: the batch axis is sharded with a one-axis `Mesh` and `NamedSharding(mesh,
+PartitionSpec("batch"))`; the batch is padded to a multiple of the device count (the padding runs
+are dropped) and the expert data is replicated. Memory: a run's memory is estimated from the batch
+sizes, checked against XLA's `compiled.memory_analysis()`, and the batch is split into chunks that
+fit the budget; chunks reuse the programs. Multi-host: each process supplies only its own shards
+(`jax.make_array_from_callback`) and results are gathered with `multihost_utils.process_allgather`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import numpy as np
+
+from psairl_jax.train_config import HPARAM_FIELDS, HParams, TrainConfig
+
+# --------------------------------------------------------------------------- one run
+
+
+class Pieces:
+    """The pure functions of one run, for one static config (each is vmapped by `run_group`).
+
+    start(key_data [2] uint32, hp) -> (runner, k_eval_data [2]); k_train, k_eval = split(key).
+    run(runner, hp, expert) -> (runner, metrics [length]): `length` iterations (Trainer.run).
+    finish(runner, k_eval_data) -> {score_<mode> [], policy_norm []}: the final policy scored on
+    `eval_episodes` fresh episodes per evaluation mode (deterministic: the mean action).
+    """
+
+    def __init__(self, trainer, eval_modes: tuple = ("stochastic",), eval_episodes: int = 10):
+        self.trainer, self.eval_modes, self.eval_episodes = trainer, tuple(eval_modes), eval_episodes
+
+    def start(self, key_data, hp):
+        import jax
+
+        k_train, k_eval = jax.random.split(jax.random.wrap_key_data(key_data))
+        return self.trainer.init(k_train, hp), jax.random.key_data(k_eval)
+
+    def run(self, runner, hp, expert, length: int):
+        return self.trainer.run(runner, hp, expert, length)
+
+    def finish(self, runner, k_eval_data):
+        import jax
+        import jax.numpy as jnp
+        import optax
+
+        from psairl_jax.rollout import score_episodes
+
+        tr = self.trainer
+        k_eval = jax.random.wrap_key_data(k_eval_data)
+        out = {"policy_norm": optax.global_norm(runner.params["policy"])}
+        for mode in self.eval_modes:
+            act = tr.act_fn(runner.params, runner.norm, deterministic=mode == "deterministic")
+            out[f"score_{mode}"] = jnp.mean(score_episodes(tr.env, tr.env_params, act, k_eval, self.eval_episodes))
+        return out
+
+
+def summarise_metrics(metrics: dict) -> dict:
+    """Per-run outputs from training metrics [..., I]: curve, finite, policy_loss (last iteration)."""
+    import jax.numpy as jnp
+
+    return {
+        "curve": metrics["mean_return"],
+        "finite": jnp.all(metrics["finite"], axis=-1),
+        "policy_loss": metrics["policy_loss"][..., -1],
+    }
+
+
+def make_program(trainer, eval_modes: tuple = ("stochastic",), eval_episodes: int = 10):
+    """`program(key_data [2] uint32, hp: HParams, expert) -> dict` for one whole run (train + score).
+
+    The reference a sweep's batched result must equal: `trainer.train` with k_train, then
+    `Pieces.finish`. Outputs: curve [n_iterations] (mean true episode return during training),
+    finite [], policy_loss [] (last iteration), policy_norm [] (final policy), score_<mode> [].
+    """
+    pieces = Pieces(trainer, eval_modes, eval_episodes)
+
+    def program(key_data, hp, expert):
+        runner, k_eval = pieces.start(key_data, hp)
+        runner, metrics = pieces.run(runner, hp, expert, trainer.config.n_iterations)
+        return {**summarise_metrics(metrics), **pieces.finish(runner, k_eval)}
+
+    return program
+
+
+def run_keys(seeds) -> np.ndarray:
+    """Raw key data [S, 2] uint32 for `jax.random.key(seed)` of each seed."""
+    import jax
+
+    return np.stack([np.asarray(jax.random.key_data(jax.random.key(int(s)))) for s in seeds])
+
+
+# --------------------------------------------------------------------------- memory and chunks
+
+
+def estimate_run_bytes(cfg: TrainConfig, obs_size: int, eval_episodes: int) -> int:
+    """Rough peak memory of one run: the rollout [T, E, N] with its copies in GAE, PPO and the
+    discriminator (about six observation-sized arrays per transition), plus evaluation."""
+    transitions = cfg.n_steps * cfg.n_envs * cfg.n_agents
+    floats = transitions * (6 * obs_size + 24)
+    floats += cfg.disc_batch * 4 * (2 * obs_size + 8)
+    floats += eval_episodes * cfg.n_agents * (4 * obs_size + cfg.n_agents * 4)
+    return int(1.5 * 4 * floats) + (8 << 20)
+
+
+def default_memory_budget(devices) -> int:
+    """Bytes one chunk may use over the local devices: 80 % of accelerator memory, else half the free RAM."""
+    local = [d for d in devices if d.process_index == devices[0].client.process_index()]
+    if local and local[0].platform != "cpu":
+        try:
+            limits = [d.memory_stats()["bytes_limit"] for d in local]
+            return int(0.8 * sum(limits))
+        except Exception:  # noqa: BLE001 - memory_stats is optional on some platforms
+            pass
+    try:
+        avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        avail = 8 << 30
+    return int(0.5 * avail)
+
+
+def _compiled_bytes(compiled) -> int | None:
+    try:
+        m = compiled.memory_analysis()
+        total = m.temp_size_in_bytes + m.argument_size_in_bytes + m.output_size_in_bytes - m.alias_size_in_bytes
+        return int(total)
+    except Exception:  # noqa: BLE001 - not every backend reports it
+        return None
+
+
+def _chunking(n_runs: int, per_device: int, n_dev: int) -> tuple[int, int]:
+    """(chunk size, number of chunks): chunks of at most per_device * n_dev runs, padding minimised."""
+    cap = max(1, per_device) * n_dev
+    n_chunks = max(1, math.ceil(n_runs / cap))
+    size = math.ceil(math.ceil(n_runs / n_chunks) / n_dev) * n_dev
+    return size, n_chunks
+
+
+# --------------------------------------------------------------------------- the batched, sharded runs
+
+
+def _global_array(x: np.ndarray, sharding):
+    import jax
+
+    return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
+
+
+def _fetch(tree):
+    import jax
+
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        return jax.tree.map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
+    return jax.tree.map(np.asarray, jax.device_get(tree))
+
+
+def run_group(
+    trainer,
+    hp: dict,
+    keys: np.ndarray,
+    expert=None,
+    *,
+    eval_modes: tuple = ("stochastic",),
+    eval_episodes: int = 10,
+    devices=None,
+    max_memory_bytes: int | None = None,
+    iterations_per_call: int | None = None,
+    log=None,
+) -> tuple[dict, dict]:
+    """Train and evaluate B runs of one static config, vmapped and sharded, in memory-sized chunks.
+
+    hp: {HParams field: float32 [B]}; keys: uint32 [B, 2] (see run_keys); expert: Expert or None.
+    Each chunk runs start (initialisation) -> run -> finish (evaluation): the whole training is one
+    `jit(vmap(Trainer.run))` call whose batch axis is sharded over `devices`, or a host loop of
+    calls of `iterations_per_call` iterations each (progress lines); chunks reuse the programs.
+    Returns ({output: numpy [B, ...]}, info: chunk size, chunks, compile and run seconds, memory).
+    """
+    import jax
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    log = log or (lambda m: None)
+    devices = list(devices if devices is not None else jax.devices())
+    n_dev = len(devices)
+    n_runs = keys.shape[0]
+    cfg = trainer.config
+    per_call = iterations_per_call or cfg.n_iterations
+    per_call = max(d for d in range(1, min(per_call, cfg.n_iterations) + 1) if cfg.n_iterations % d == 0)
+    n_calls = cfg.n_iterations // per_call
+    mesh = Mesh(np.asarray(devices), ("batch",))
+    batch = NamedSharding(mesh, PartitionSpec("batch"))
+    repl = NamedSharding(mesh, PartitionSpec())
+    pieces = Pieces(trainer, eval_modes, eval_episodes)
+    # Network initialisation runs run by run (lax.map on each device's shard), not vmapped: a
+    # vmapped orthogonal init is a batched LAPACK QR (geqrf), whose ParallelBatchMap blocks
+    # XLA:CPU's intra-op threads waiting on work queued behind them; with 2 threads two concurrent
+    # QRs deadlocked for good (seen with jaxlib 0.10.2). Per run it is cheap and identical.
+    start_local = jax.shard_map(
+        lambda k, h: jax.lax.map(lambda a: pieces.start(*a), (k, h)),
+        mesh=mesh,
+        in_specs=(PartitionSpec("batch"), PartitionSpec("batch")),
+        out_specs=PartitionSpec("batch"),
+    )
+    start = jax.jit(start_local, in_shardings=(batch, batch), out_shardings=batch)
+    step = jax.jit(
+        jax.vmap(lambda r, h, e: pieces.run(r, h, e, per_call), in_axes=(0, 0, None)),
+        in_shardings=(batch, batch, repl),
+        out_shardings=batch,
+        donate_argnums=0,
+    )
+    finish = jax.jit(jax.vmap(pieces.finish), in_shardings=(batch, batch), out_shardings=batch)
+
+    n_local = sum(1 for d in devices if d.process_index == jax.process_index())
+    budget = max_memory_bytes if max_memory_bytes is not None else default_memory_budget(devices)
+    per_device_budget = budget / max(n_local, 1)
+    per_run = estimate_run_bytes(cfg, trainer.env.obs_size, eval_episodes)
+    size, n_chunks = _chunking(n_runs, max(1, int(per_device_budget // per_run)), n_dev)
+    if expert is not None:
+        expert = jax.tree.map(lambda x: _global_array(np.asarray(x), repl), expert)
+
+    def compile_all(size):
+        k = jax.ShapeDtypeStruct((size, keys.shape[1]), keys.dtype, sharding=batch)
+        h = HParams(**{f: jax.ShapeDtypeStruct((size,), np.float32, sharding=batch) for f in HPARAM_FIELDS})
+        c_start = start.lower(k, h).compile()
+        r_shape, k_shape = jax.eval_shape(start, k, h)
+        r_abs = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=batch), r_shape)
+        c_step = step.lower(r_abs, h, expert).compile()
+        k_abs = jax.ShapeDtypeStruct(k_shape.shape, k_shape.dtype, sharding=batch)
+        c_finish = finish.lower(r_abs, k_abs).compile()
+        sizes = [_compiled_bytes(c) for c in (c_step, c_finish)]
+        measured = None if None in sizes else max(sizes)
+        return (c_start, c_step, c_finish), measured
+
+    t0 = time.perf_counter()
+    programs, measured = compile_all(size)
+    for _ in range(4):  # XLA's figure overrides the estimate when a chunk does not fit
+        per_dev_runs = size // n_dev
+        if measured is None or measured <= per_device_budget or per_dev_runs <= 1:
+            break
+        new = min(per_dev_runs - 1, max(1, int(per_dev_runs * per_device_budget / measured)))
+        log(f"[sweep]   {measured / 2**20:.0f} MiB per device exceeds the budget; chunks of {new * n_dev} runs")
+        size, n_chunks = _chunking(n_runs, new, n_dev)
+        programs, measured = compile_all(size)
+    if measured is not None and measured > per_device_budget:
+        log(f"[sweep]   warning: one run per device needs ~{measured / 2**20:.0f} MiB, above the memory budget")
+    compile_s = time.perf_counter() - t0
+    mem = f"{measured / 2**20:.0f} MiB per device (XLA)" if measured is not None else "memory unknown"
+    log(
+        f"[sweep]   compiled in {compile_s:.1f} s; {n_chunks} chunk(s) of {size} runs on {n_dev} device(s), "
+        f"{n_calls} call(s) of {per_call} iteration(s) each; {mem}"
+    )
+    c_start, c_step, c_finish = programs
+
+    pad = size * n_chunks - n_runs
+    keys_p = np.concatenate([keys, np.repeat(keys[-1:], pad, 0)]) if pad else keys
+    hp_p = {k: (np.concatenate([v, np.repeat(v[-1:], pad)]) if pad else v) for k, v in hp.items()}
+    outs = []
+    t_run = time.perf_counter()
+    for c in range(n_chunks):
+        t = time.perf_counter()
+        sl = slice(c * size, (c + 1) * size)
+        k = _global_array(np.ascontiguousarray(keys_p[sl]), batch)
+        h = HParams(**{f: _global_array(np.ascontiguousarray(hp_p[f][sl]), batch) for f in HPARAM_FIELDS})
+        runner, k_eval = c_start(k, h)
+        metrics = []
+        for i in range(n_calls):
+            runner, m = c_step(runner, h, expert)
+            metrics.append(_fetch(summarise_metrics(m)))
+            if n_calls > 1 and (i + 1) % max(1, n_calls // 4) == 0 and i + 1 < n_calls:
+                log(f"[sweep]   chunk {c + 1}/{n_chunks}: iteration {(i + 1) * per_call}/{cfg.n_iterations}")
+        out = _fetch(c_finish(runner, k_eval))
+        out["curve"] = np.concatenate([m["curve"] for m in metrics], axis=-1)
+        out["finite"] = np.all(np.stack([m["finite"] for m in metrics]), axis=0)
+        out["policy_loss"] = metrics[-1]["policy_loss"]
+        outs.append(out)
+        log(f"[sweep]   chunk {c + 1}/{n_chunks} ({size} runs) in {time.perf_counter() - t:.1f} s")
+    run_s = time.perf_counter() - t_run
+    result = {k: np.concatenate([o[k] for o in outs])[:n_runs] for k in outs[0]}
+    info = {
+        "chunk_size": size,
+        "chunks": n_chunks,
+        "devices": n_dev,
+        "iterations_per_call": per_call,
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "estimated_run_mib": per_run / 2**20,
+        "xla_chunk_mib_per_device": None if measured is None else measured / 2**20,
+        "memory_budget_mib": budget / 2**20,
+    }
+    return result, info
