@@ -1,0 +1,499 @@
+"""The benchmark and experiment tables of README.md and experiments/README.md, rendered from the
+committed result files (benchmarks/results/, experiments/results/).
+
+    python benchmarks/report.py           # rewrite every table in the two READMEs from the result files
+    python benchmarks/report.py --check   # change nothing; exit 1 naming each table that differs
+
+Each table sits in its README between `<!-- report:NAME -->` and `<!-- /report:NAME -->`; TABLES (at
+the end) maps NAME to its README, its result files and its render function (one per kind of table).
+Result files are read as strict JSON. Each table's caption names its command, machine, date and
+files: from the files where they record them (a `date` field is used where there is one), else from
+PINNED, tied to a digest of the files' bytes, so a re-run file shows "not recorded" (and the script
+prints the digest to pin) rather than the old run's date.
+"""
+
+from __future__ import annotations
+
+import argparse
+import difflib
+import glob
+import hashlib
+import json
+import os
+import re
+import sys
+from pathlib import Path
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+sys.path[:0] = [p for p in (HERE, os.path.join(ROOT, "experiments")) if p not in sys.path]
+import scaling  # noqa: E402  (benchmarks/scaling.py: its README tables and targets; imports no jax)
+import tracks_tables  # noqa: E402  (experiments/tracks_tables.py: the tracks tables)
+
+DEV = "the 2-core development machine (no GPU)"
+SHARED = f"{DEV}, shared with other jobs (load average 4-9)"
+PINNED = {  # table: (digest of its files, date, machine) for files that record neither: as the README said
+    "tracks": ("c5539f1a159a", "2026-12-15", f"{DEV}, each job under `nice -n 10` beside other jobs (load 3.5-6)"),
+    "sweep_speedup": ("923e640b4b4e", "2026-12-14", f"{DEV}, under heavy load from other jobs"),
+    "main_results": ("af461079cfe7", "2026-12-15", SHARED),
+    "vicsek_seeds": ("094c5fd4fdce", "2026-12-15", SHARED),
+    "vicsek_large_n": ("4a8d2904fc03", "2026-12-15", SHARED),
+    "expert_seeds": ("de44556509ea", "2026-12-15", f"{DEV}, two runs at a time, one core each, beside other jobs"),
+    "train_throughput": ("e136112a85b1", "2026-12-14", f"{DEV}, quiet at the time"),
+    "time_to_score": ("0866ec7387d3", "2026-12-15", f"{DEV}, shared with other jobs (about a quarter of a core)"),
+    "scaling": ("961aa4d3d93b", "2026-12-15", f"{DEV}, shared with other jobs"),
+    "table2": ("940543b4ebcb", "2026-12-15", f"{SHARED}, two processes side by side"),
+    "reward_transfer": ("87913fe2dd7c", "2026-12-15", SHARED),
+}
+RUN_DEFAULTS = {"agents": 10, "neighbours": 10, "demos": 100, "seed": 0, "algos": ["ps-airl", "bc"], "budget": None,
+                "expert_budget": None, "demos_file": None, "eval_seeds": 5, "eval_episodes": 10}
+TRACKS_DEFAULTS = {"fps": None, "subsample": 2, "max_gap": 5, "min_tracked": 0.8, "holdout": 0.3,
+                   "episode_steps": 40, "seeds": 3, "turn_horizon": 0.5}
+
+
+# --- reading and formatting ------------------------------------------------------------------------------
+
+
+def _refuse(token):
+    raise ValueError(f"{token} is not JSON")
+
+
+def load(path: str):
+    """Strict JSON of ROOT/path; a .jsonl file gives the list of its lines."""
+    with open(os.path.join(ROOT, path), encoding="utf-8") as f:
+        text = f.read()
+    if path.endswith(".jsonl"):
+        return [json.loads(line, parse_constant=_refuse) for line in text.splitlines() if line.strip()]
+    return json.loads(text, parse_constant=_refuse)
+
+
+num = lambda x, digits=2: f"{x:.{digits}f}".replace("-", "−")  # a typographic minus
+pm = lambda mean, std, digits=2: num(mean, digits) + ("" if std is None else f" ± {std:.{digits}f}")
+kilo = lambda rate: f"{rate / 1e3:.1f} k"
+met = lambda ok: "met" if ok else "missed"
+
+
+def span(values, digits: int = 3) -> str:
+    lo, hi = num(min(values), digits), num(max(values), digits)
+    return lo if lo == hi else f"{lo}–{hi}"
+
+
+def md_table(head: list, rows: list[list], align: str) -> str:
+    """A markdown table; align: one letter per column, l (left) or r (right)."""
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---:" if a == "r" else "---" for a in align) + "|"]
+    return "\n".join(lines + ["| " + " | ".join(str(c) for c in row) + " |" for row in rows])
+
+
+def bench_machine(rec: dict) -> str:
+    """The machine a benchmark record names (bench_io.run_info)."""
+    out = f"{rec['machine']}, {rec['cpus']} CPUs, jax {rec['jax']}"
+    return out + (f", load average {rec['load_average']:.1f}" if rec.get("load_average") is not None else "")
+
+
+def run_command(job: dict, vary: dict) -> str:
+    """The `psairl_jax.run` command of a results.json job config; vary: {key: placeholder}."""
+    parts = ["python -m psairl_jax.run", f"--scenario {job['scenario']}"]
+    for key, default in RUN_DEFAULTS.items():
+        value = vary.get(key, job.get(key, default))
+        if key in vary or value != default:
+            parts.append(f"--{key.replace('_', '-')} {','.join(value) if isinstance(value, list) else value}")
+    return " ".join(parts + (["--config C"] if job.get("airl_overrides") else []))
+
+
+def one_command(runs: list, vary: dict) -> str:
+    """The command shared by runs [(path, results.json)] that differ only in the `vary` keys."""
+    commands = {run_command(r["config"]["job"], vary) for _, r in runs}
+    if len(commands) != 1:
+        raise ValueError(f"the runs of one table were made with different commands: {sorted(commands)}")
+    return f"`{commands.pop()}`"
+
+
+def seed_grid(values: dict, extra: dict | None = None) -> str:
+    """{N: {seed: normalised}} as a table, one column per seed, the minimum, and `extra` {head: {N: cell}}."""
+    seeds = sorted({s for row in values.values() for s in row})
+    extra = extra or {}
+    rows = [[n] + [f"{row[s]:.3f}" if s in row else "-" for s in seeds] + [f"**{min(row.values()):.3f}**"]
+            + [col[n] for col in extra.values()] for n, row in sorted(values.items())]
+    return md_table(["N"] + [f"seed {s}" for s in seeds] + ["min", *extra], rows, "r" * (len(seeds) + 2 + len(extra)))
+
+
+lowest = lambda values: min((x, n, s) for n, row in values.items() for s, x in row.items())  # (value, N, seed)
+
+
+# --- README.md -------------------------------------------------------------------------------------------
+
+
+def tracks(docs: dict):
+    """The tracks runs, as experiments/tracks_tables.py prints them, below the commands that made them."""
+    runs = sorted(docs["runs"], key=lambda pr: ("trajectorytools" not in pr[1]["data"], pr[1]["agents"]))
+    commands = []
+    for path, r in runs:
+        data = ("$D/" if "trajectorytools" in r["data"] else "") + os.path.basename(r["data"])
+        opts, budget = r["config"]["tracks"], r["config"]["job"].get("budget")
+        flags = "".join(f" --{k.replace('_', '-')} {opts[k]:g}" for k, d in TRACKS_DEFAULTS.items() if opts[k] != d)
+        flags += f" --budget {budget}" if budget else ""
+        out = os.path.basename(os.path.dirname(path))
+        commands.append(f"python -m psairl_jax.run --scenario tracks --data {data}{flags} --out {out}")
+    tables = [tracks_tables.table(os.path.join(ROOT, os.path.dirname(path))) for path, _ in runs]
+    return "```bash\n" + "\n".join(commands) + "\n```\n\n" + "\n\n".join(tables), "the commands above", None
+
+
+def sweep_speedup(docs: dict):
+    rows, commands = [], []
+    for _, r in docs["runs"]:
+        q = r["quick"]
+        defaults = {"agents": 10, "iterations": 2 if q else 4, "n_envs": 8, "n_steps": 100, "repeats": 1 if q else 2}
+        flags = " --quick" * q + "".join(f" --{k.replace('_', '-')} {r[k]}" for k, d in defaults.items() if r[k] != d)
+        commands.append(f"`python benchmarks/sweep_speedup.py{flags}`")
+        rows.append([f"{r['n_envs']} envs × {r['n_steps']} steps", r["configs"], f"{r['agent_steps_per_config']:,}",
+                     f"{r['vmapped_s']:.1f}", f"{r['sequential_s']:.1f}", f"**{r['speedup']:.2f}×**",
+                     f"{r['speedup_with_compile']:.2f}×", f"{r['max_score_difference']:.2f}"])
+    head = ["batch per configuration", "configurations", "agent-steps each", "vmapped s", "one after another s",
+            "speed-up", "with compile", "max score difference"]
+    r = docs["runs"][0][1]
+    machine = f"{r['device']}, {r['cpu_count']} CPUs, jax {r['jax']}"
+    return md_table(head, rows, "lrrrrrrr"), "; ".join(commands), machine
+
+
+def main_results(docs: dict):
+    out = []
+    for key in ("rendezvous", "vicsek"):
+        r = docs[key]
+        t, job = r["timings_s"], r["config"]["job"]
+        labels = {"expert": "Expert (PS-PPO, stochastic)" if key == "rendezvous" else "Expert (rule)", "ps_airl":
+                  "PS-AIRL", "bc": "Behavioural cloning", "random": "Random", "scripted": "Scripted centroid"}
+        norm = {"expert": "1", "random": "0", "scripted": ""} | {
+            a: "n/a" if x is None else f"{x:.3f}" for a, x in r["normalised"].items()}
+        rows = [[labels[a], pm(r[a]["mean"], r[a]["std"]), f"**{norm[a]}**" if a == "ps_airl" else norm[a]]
+                for a in labels if r.get(a) is not None]
+        stages = ([f"expert {t['expert']:.0f} s"] if t.get("expert", 0) >= 1 else []) + [
+            f"PS-AIRL {t['ps_airl_train']:.0f} s of which {t['ps_airl_compile']:.0f} s compile", f"BC {t['bc']:.0f} s"]
+        metric = "episode return" if key == "rendezvous" else "episode order parameter"
+        head = ["Algorithm", f"{metric} ({job['eval_seeds']} seeds × {job['eval_episodes']} episodes)", "normalised"]
+        out.append(f"`{run_command(job, {})}` (N = {r['agents']}, {r['demos']} demonstrations, seed {r['seed']}): "
+                   f"**{t['total']:.0f} s wall** in all ({', '.join(stages)}; evaluations and demonstrations the "
+                   "rest).\n\n" + md_table(head, rows, "lll"))
+        if r.get("scripted"):
+            s, e, rnd = r["scripted"]["mean"], r["expert"]["mean"], r["random"]["mean"]
+            out[-1] += f"\n\nThe expert normalised between random (0) and the scripted controller (1): " \
+                       f"{(e - rnd) / (s - rnd):.3f}."
+    return "\n\n".join(out), "as stated above each table", None
+
+
+def seed_norms(runs: list) -> dict:
+    """{N: {seed: PS-AIRL normalised}} of results.json files [(path, results)]."""
+    out: dict = {}
+    for _, r in runs:
+        out.setdefault(r["agents"], {})[r["seed"]] = r["normalised"]["ps_airl"]
+    return out
+
+
+def vicsek_seeds(docs: dict):
+    norms = seed_norms(docs["runs"])
+    low = lowest(norms)[0]
+    text = seed_grid(norms) + f"\n\nTarget (≥ 0.9 on every seed): {met(low >= 0.9)} (lowest {low:.3f})."
+    over = {json.dumps(r["config"]["job"]["airl_overrides"], sort_keys=True) for _, r in docs["runs"]} - {"{}"}
+    text += f' The file C: `{{"ps_airl": {over.pop()}}}`.' if len(over) == 1 else ""
+    return text, one_command(docs["runs"], {"agents": "N", "seed": "S"}), None
+
+
+def vicsek_large_n(docs: dict):
+    norms, extra = seed_norms(docs["runs"]), {"world side W": {}, "expert (mean)": {}, "random (mean)": {}}
+    for n in norms:
+        runs = [r for _, r in docs["runs"] if r["agents"] == n]
+        world = {dict(r["config"]["job"]["airl_overrides"]["env_overrides"])["world_size"] for r in runs}
+        if len(world) != 1:
+            raise ValueError(f"N = {n}: runs in different worlds {sorted(world)}")
+        mean = [f"{sum(r[k]['mean'] for r in runs) / len(runs):.1f}" for k in ("expert", "random")]
+        for head, cell in zip(extra, [f"{world.pop():.3f}", *mean], strict=True):
+            extra[head][n] = cell
+    text = seed_grid(norms, extra) + f"\n\nTarget (≥ 0.9 on every seed): {met(lowest(norms)[0] >= 0.9)}."
+    text += ' The file C: `{"ps_airl": {"env_overrides": {"world_size": W}}}`.'
+    return text, one_command(docs["runs"], {"agents": "N", "seed": "S"}), None
+
+
+def expert_seeds(docs: dict):
+    norms, walls = {}, {}
+    for r in docs["rows"]:
+        norms.setdefault(r["N"], {})[r["seed"]] = r["norm"]
+        walls.setdefault(r["N"], []).append(r["wall"])
+    low, n, s = lowest(norms)
+    text = seed_grid(norms, {"wall s per seed": {k: span(v, 0) for k, v in walls.items()}})
+    text += f"\n\nTarget (≥ 0.9 of the scripted controller on every seed): {met(low >= 0.9)} (lowest {low:.3f}, " \
+            f"N = {n}, seed {s})."
+    return text, "`python -m psairl_jax.run --scenario rendezvous --algo expert --agents N --seed S --out DIR`", None
+
+
+def train_throughput(docs: dict):
+    recs = docs["records"]
+    tr = [r for r in recs if r["benchmark"] == "train_throughput"]
+    ms = lambda x: "–" if x is None else f"{1e3 * x:.0f}"
+    rows = [["PS-PPO" if r["algo"] == "ppo" else "PS-AIRL", r["n_agents"], f"{r['n_envs']} × {r['n_steps']}",
+             kilo(r["agent_steps_per_s"]), f"{r['compile_s']:.1f}",
+             f"{ms(r['iteration_s'])} ({ms(r['rollout_s'])} / {ms(r['disc_s'])} / {ms(r['ppo_update_s'])})",
+             f"{100 * r['flops_fraction']:.0f} %", f"{r['peak_rss_mb']:.0f}"] for r in tr]
+    head = ["algo", "N", "E × T", "agent-steps/s", "compile s", "iteration ms (rollout / disc / PPO)",
+            "PPO update FLOP/s vs matmul", "peak RSS MB"]
+    at20 = {r["algo"]: r["agent_steps_per_s"] for r in tr if r["n_agents"] == 20}
+    comp, frac = [r["compile_s"] for r in tr], [r["flops_fraction"] for r in tr]
+    v = next(r for r in recs if r["benchmark"] == "vmap_seeds")
+    targets = [
+        ["≥ 100 k agent-steps/s at N = 20, PS-PPO and PS-AIRL (discriminator included)",
+         f"{kilo(at20['ppo'])} and {kilo(at20['ps-airl'])}", met(min(at20.values()) >= 1e5)],
+        ["the whole training program compiles in ≤ 20 s", f"{span(comp, 1)} s", met(max(comp) <= 20)],
+        ["PPO update ≥ 35 % of the dense-matmul rate", f"{100 * min(frac):.0f}–{100 * max(frac):.0f} %",
+         met(min(frac) >= 0.35)],
+        [f"vmapping {v['seeds']} seeds costs ≤ 3 × the wall time of one seed", f"{v['ratio']:.2f} × (CPU time "
+         f"{v['cpu_ratio']:.2f} ×); {kilo(v['agent_steps_per_s'])} agent-steps/s in all", met(v["ratio"] <= 3)]]
+    m = next(r for r in recs if r["benchmark"] == "matmul_peak")
+    text = (md_table(head, rows, "lrrrrrrr") + "\n\n" + md_table(["target", "measured", ""], targets, "lll")
+            + f"\n\nDense float32 matmul reference ({m['size']}³, jitted, same process): {m['flop_per_s'] / 1e9:.0f}"
+            f" GFLOP/s; {m['total_s']:.0f} s in all.")
+    flags = " --quick" * m["quick"] + (f" --xla-flags={m['xla_flags']}" if m["xla_flags"] else "")
+    return text, f"`python benchmarks/train_throughput.py{flags} --json PATH`", bench_machine(m)
+
+
+def time_to_score(docs: dict):
+    r = docs["records"][0]
+    flags = "".join(f" --{k} {r[key]:g}" for k, key, d in (("agents", "n_agents", 10), ("demos", "demos", 100),
+                                                           ("target", "target", 0.9)) if r[key] != d)
+    flags += "".join(f" --set {k}={json.dumps(v)}" for k, v in r["overrides"].items()) + " --quick" * r["quick"]
+    row = [r["scenario"], r["n_agents"], r["demos"], r["target"], "yes" if r["reached"] else "no",
+           f"**{r['agent_steps']:,}**", f"{r['train_wall_s']:.0f}", f"{r['compile_s']:.0f}"]
+    head = ["scenario", "N", "demos", "target", "reached", "agent-steps to the target", "wall s", "of which compile s"]
+    curve = ", ".join(f"{c['normalised']:.2f}" for c in r["curve"])
+    text = md_table(head, [row], "lrrrlrrr") + \
+        f"\n\nNormalised score every {r['curve'][0]['agent_steps'] / 1e3:g} k agent-steps: {curve}."
+    return text, f"`python benchmarks/time_to_score.py{flags} --json PATH`", None
+
+
+def scaling_tables(docs: dict):
+    d = docs["scaling"]
+    return scaling.markdown(d["records"], d["meta"]).strip(), f"`{d['meta']['command']}`", bench_machine(d["meta"])
+
+
+# --- experiments/README.md -------------------------------------------------------------------------------
+
+
+cell_index = lambda cells: {(c["scenario"], c["agents"], c["demos"], c["algo"]): c for c in cells}
+
+
+def seeds_normalised(cells: dict, n: int, m: int) -> list[float]:
+    """PS-AIRL's seed means at (Vicsek, N, M), normalised by the cell's expert and random means."""
+    e, r = cells[("vicsek", n, None, "expert")]["mean"], cells[("vicsek", n, None, "random")]["mean"]
+    return [(x - r) / (e - r) for x in cells[("vicsek", n, m, "ps-airl")]["seed_means"]]
+
+
+def table2_ms(cells: dict) -> dict:
+    """{M: [N]} of the Vicsek PS-AIRL cells."""
+    out: dict = {}
+    for scen, n, m, algo in sorted(cells, key=lambda k: (k[2] or 0, k[1])):
+        if scen == "vicsek" and algo == "ps-airl":
+            out.setdefault(m, []).append(n)
+    return out
+
+
+def processes(timings: dict) -> list[tuple[list[int], dict]]:
+    """paper_tables.py's timings.json: ([N], {wall_s, cpu_s}) of each process (`<p>_this_invocation`)."""
+    procs = sorted(k[: -len("_this_invocation")] for k in timings if k.endswith("_this_invocation"))
+    return [(sorted(int(k.rsplit("N", 1)[1]) for k in timings if k.startswith(p + "_vicsek_N")),
+             timings[p + "_this_invocation"]) for p in procs]
+
+
+def table2(docs: dict):
+    cells, out = cell_index(docs["cells"]), []
+    c = lambda n, m, algo: cells[("vicsek", n, m, algo)]
+    for m, ns in table2_ms(cells).items():
+        rows = [[n, pm(c(n, None, "expert")["mean"], c(n, None, "expert")["std"]),
+                 pm(c(n, None, "random")["mean"], c(n, None, "random")["std"]),
+                 pm(c(n, m, "ps-airl")["mean"], c(n, m, "ps-airl")["std"]),
+                 f"**{c(n, m, 'ps-airl')['normalised']:.3f}**",
+                 ", ".join(f"{x:.3f}" for x in seeds_normalised(cells, n, m)),
+                 pm(c(n, m, "bc")["mean"], c(n, m, "bc")["std"]), f"{c(n, m, 'bc')['normalised']:.3f}"] for n in ns]
+        head = ["N", "expert", "random", f"PS-AIRL (M = {m})", "normalised", "seeds (normalised)", "BC", "normalised"]
+        out.append(md_table(head, rows, "rlllllll"))
+    procs = processes(docs["timings"])
+    parts = [f"{t['wall_s']:,.0f} s (N = {', '.join(map(str, ns))}; {t['cpu_s']:,.0f} s CPU)" for ns, t in procs]
+    out.append(f"Wall time: the {len(procs)} processes took {' and '.join(parts)} side by side, "
+               f"{sum(t['cpu_s'] for _, t in procs):,.0f} CPU-s in all.")
+    cell, join = docs["cells"][0], lambda xs: ",".join(str(x) for x in sorted(xs))
+    command = (f"python experiments/paper_tables.py --scenarios {join({k[0] for k in cells})} --profile "
+               f"{cell['settings']['profile']} --demos {join(table2_ms(cells))} --seeds {cell['seeds']} --agents "
+               f"{join({k[1] for k in cells})}")
+    return "\n\n".join(out), f"`{command}`, in the processes above", None
+
+
+def reward_transfer(docs: dict):
+    d = docs["transfer"]
+    rows = sorted(d["rows"], key=lambda r: (r["density_factor"], r["agents"]))
+    ref = lambda r, k: pm(r[k]["mean"], r[k]["std"])
+    norm = lambda r, k: f"{r[k]['normalised']:.2f} ({ref(r, k)})"
+    body = [[r["agents"], r["density_factor"], ref(r, "expert"), ref(r, "random"), norm(r, "ps_airl_transferred"),
+             norm(r, "bc_transferred"), norm(r, "ppo_on_learned_g")] for r in rows]
+    head = ["N", "density ×", "expert", "random", "PS-AIRL transferred", "BC transferred",
+            "PS-PPO on the learned reward"]
+    commands, sums = [], []
+    for k in sorted({r["density_factor"] for r in rows}):
+        at = [r for r in rows if r["density_factor"] == k]
+        agents = ",".join(str(r["agents"]) for r in at)
+        commands.append(f"`python experiments/reward_transfer.py --eval-agents {agents} --densities {k}`")
+        wall, cpu = (sum(r["timings"][t] for r in at) for t in ("wall_s", "cpu_s"))
+        sums.append(f"{wall:,.0f} s wall ({cpu:,.0f} s CPU) at density × {k}")
+    s = d["settings"]
+    text = md_table(head, body, "rrlllll") + (
+        f"\n\nLearned at N = {s['train_agents']} from {s['demos']} demonstrations, {s['seeds']} seeds; re-training "
+        f"budget {rows[0]['retrain_budget']:,} agent-steps. The rows' timings add up to {' and '.join(sums)}.")
+    return text, "; ".join(commands), None
+
+
+def experiment_targets(docs: dict):
+    """The experiments' targets, met or not, from the files of the tables that measure them."""
+    cells, yes, rows = cell_index(docs["cells"]), lambda ok: "yes" if ok else "**no**", []
+    ms = table2_ms(cells)
+    for m, ns in ms.items():
+        norm = [cells[("vicsek", n, m, "ps-airl")]["normalised"] for n in ns]
+        seeds = [x for n in ns for x in seeds_normalised(cells, n, m)]
+        diff = [p - cells[("vicsek", n, m, "bc")]["normalised"] for n, p in zip(ns, norm, strict=True)]
+        rest = ", ".join(str(x) for x in (50, 80, 100, 150) if x not in ms)
+        rows.append(["Table II, shipped defaults: every cell ≥ 0.95, no seed < 0.85, ≤ 0.02 below BC",
+                     f"M = {m}, N = {ns[0]}–{ns[-1]}, {cells[('vicsek', ns[0], m, 'ps-airl')]['seeds']} seeds: "
+                     f"{span(norm, 2)}, lowest seed {min(seeds):.2f}, PS-AIRL − BC = "
+                     + " / ".join(num(x, 3) if x < 0 else f"+{x:.3f}" for x in diff),
+                     f"{yes(min(norm) >= 0.95 and min(seeds) >= 0.85 and min(diff) >= -0.02)} at M = {m}"
+                     + (f"; M = {rest} not re-measured" if rest else "")])
+    if not any(k[0] == "rendezvous" for k in cells):  # the main command at N = 10 stands in
+        main = f"not re-measured (the main command, N = 10: {docs['rendezvous']['normalised']['ps_airl']:.3f})"
+        rows.append(["Table I ≥ 0.95 in every cell", main, "not shown"])
+    procs = processes(docs["timings"])
+    rows.append(["whole grid (both tables, 5 seeds) ≤ 30 min", f"Table II at M = {', '.join(map(str, ms))} alone: "
+                 + " and ".join(f"{t['wall_s']:,.0f} s" for _, t in procs) + f" wall in {len(procs)} processes side by "
+                 "side under load (" + " + ".join(f"{t['cpu_s']:.0f} s" for _, t in procs) + " CPU)",
+                 "**no**" if max(t["wall_s"] for _, t in procs) > 1800 else "not measured"])
+    for what, key in (("`run --scenario vicsek --agents N --seed S` ≥ 0.9 for every seed", "seeds"),
+                      ("Vicsek N = 50 and 100 at the training density ≥ 0.9", "large")):
+        norms = seed_norms(docs[key])
+        rows.append([what, ", ".join(f"{span(v.values())} (N = {n})" for n, v in sorted(norms.items()))
+                     + f", seeds {min(min(v) for v in norms.values())}–{max(max(v) for v in norms.values())} "
+                     "(main README)", yes(lowest(norms)[0] >= 0.9)])
+    low = min(docs["experts"], key=lambda r: r["norm"])
+    rows.append(["rendezvous PS-PPO expert ≥ 0.9 of scripted on every seed, N = 5…20",
+                 f"lowest {low['norm']:.3f} (N = {low['N']}, seed {low['seed']}) (main README)",
+                 yes(low["norm"] >= 0.9)])
+    tr = {(r["agents"], r["density_factor"]): r for r in docs["transfer"]["rows"]}
+    g = tr[(10, 1)]["ppo_on_learned_g"]["normalised"]
+    rows.append(["a policy re-trained on the learned Vicsek reward ≥ 0.9",
+                 f"{g:.2f} (g, N = 10, {docs['transfer']['settings']['seeds']} seeds; section 2)", yes(g >= 0.9)])
+    far = [tr[(n, 1)] for n in (50, 100)]
+    at = lambda k: ", ".join(f"{r[k]['normalised']:.2f}" for r in far)
+    rows.append(["transfer via the learned reward ≥ 0.8 at N = 50, 100 (training density)",
+                 f"{at('ppo_on_learned_g')} (transferred PS-AIRL policy: {at('ps_airl_transferred')}; BC "
+                 f"{at('bc_transferred')})", yes(min(r["ppo_on_learned_g"]["normalised"] for r in far) >= 0.8)])
+    return md_table(["target", "measured", "met?"], rows, "lll"), None, None
+
+
+# --- the tables, the READMEs and the command line --------------------------------------------------------
+
+R, X, B, E = "README.md", "experiments/README.md", "benchmarks/results/", "experiments/results/"
+TABLES = {  # name: (README, {key: a file (its JSON) or a glob ([(path, JSON)])}, render function)
+    "tracks": (R, {"runs": E + "tracks/*/results.json"}, tracks),
+    "sweep_speedup": (R, {"runs": B + "sweep_speedup*.json"}, sweep_speedup),
+    "main_results": (R, {"rendezvous": E + "main_rendezvous/results.json", "vicsek": E + "main_vicsek/results.json"},
+                     main_results),
+    "vicsek_seeds": (R, {"runs": E + "main_vicsek_seeds/*.json"}, vicsek_seeds),
+    "vicsek_large_n": (R, {"runs": E + "main_vicsek_large_n/*.json"}, vicsek_large_n),
+    "expert_seeds": (R, {"rows": E + "experts/expert_seeds.jsonl"}, expert_seeds),
+    "train_throughput": (R, {"records": B + "train_throughput.json"}, train_throughput),
+    "time_to_score": (R, {"records": B + "time_to_score.json"}, time_to_score),
+    "scaling": (R, {"scaling": B + "scaling.json"}, scaling_tables),
+    "targets": (X, {"cells": E + "paper_tables/cells.json", "timings": E + "paper_tables/timings.json",
+                    "rendezvous": E + "main_rendezvous/results.json", "seeds": E + "main_vicsek_seeds/*.json",
+                    "experts": E + "experts/expert_seeds.jsonl", "large": E + "main_vicsek_large_n/*.json",
+                    "transfer": E + "reward_transfer/reward_transfer.json"}, experiment_targets),
+    "table2": (X, {"cells": E + "paper_tables/cells.json", "timings": E + "paper_tables/timings.json"}, table2),
+    "reward_transfer": (X, {"transfer": E + "reward_transfer/reward_transfer.json"}, reward_transfer),
+}
+MARKER = re.compile(r"<!-- report:([\w-]+) -->\n(.*?)<!-- /report:\1 -->", re.S)
+
+
+def digest(paths) -> str:
+    """12 hex digits of the sha256 of the files' names and bytes."""
+    data = b"".join(p.encode() + b"\0" + Path(ROOT, p).read_bytes() for p in sorted(set(paths)))
+    return hashlib.sha256(data).hexdigest()[:12]
+
+
+def render(name: str, warn=lambda msg: print(msg, file=sys.stderr)) -> str:
+    """The markdown between the markers of table `name`: the table(s), then a caption naming the command, the
+    machine, the date and the files."""
+    _, sources, fn = TABLES[name]
+    docs, paths, dicts = {}, [], []
+    for key, pattern in sources.items():
+        found = sorted(os.path.relpath(p, ROOT) for p in glob.glob(os.path.join(ROOT, pattern)))
+        if not found:
+            raise FileNotFoundError(f"benchmarks/report.py: no result file {pattern}")
+        loaded = [(p, load(p)) for p in found]
+        docs[key] = loaded if glob.has_magic(pattern) else loaded[0][1]
+        paths += found
+        dicts += [x for _, d in loaded for x in (d if isinstance(d, list) else [d, d.get("meta")])
+                  if isinstance(x, dict)]
+    text, command, machine = fn(docs)
+    where = "Files: " + ", ".join(f"`{p}`" for p in sources.values()) + "."
+    if command is None:
+        return f"{text}\n\n{where} Commands, machines and dates: those of the tables the figures come from.\n"
+    sha, (pin_sha, pin_date, pin_machine) = digest(paths), PINNED.get(name, (None, None, None))
+    if pin_sha not in (None, sha):
+        warn(f"report: {name}: the result files changed since their date and machine were pinned; when known, set "
+             f'PINNED["{name}"] = ("{sha}", "YYYY-MM-DD", "machine") in benchmarks/report.py')
+    dates = sorted({str(d["date"]) for d in dicts if d.get("date")})
+    date = " to ".join(dict.fromkeys([dates[0], dates[-1]])) if dates else (
+        f"{pin_date} (not recorded in the files: the day they were committed)" if sha == pin_sha else "not recorded")
+    machine = "; ".join(m for m in (machine and f"{machine} (recorded)", sha == pin_sha and pin_machine) if m)
+    return f"{text}\n\nCommand: {command}. Machine: {machine or 'not recorded'}. Date: {date}. {where}\n"
+
+
+def update(text: str, readme: str, warn) -> tuple[str, list[str], list[str]]:
+    """(text with its tables rendered, the names of those that changed, problems with the markers)."""
+    changed, problems, seen = [], [], set()
+
+    def sub(m):
+        name = m.group(1)
+        seen.add(name)
+        if TABLES.get(name, (None,))[0] != readme:
+            problems.append(f"{readme}: no table {name!r} belongs here (TABLES in benchmarks/report.py)")
+            return m.group(0)
+        new = render(name, warn)
+        if new != m.group(2):
+            changed.append(name)
+        return f"<!-- report:{name} -->\n{new}<!-- /report:{name} -->"
+
+    out = MARKER.sub(sub, text)
+    problems += [f"{readme}: the markers of table {n!r} are missing" for n, t in TABLES.items()
+                 if t[0] == readme and n not in seen]
+    return out, changed, problems
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--check", action="store_true", help="change nothing; exit 1 if a README table is stale")
+    args = p.parse_args(argv)
+    say, bad = lambda msg: print(msg, file=sys.stderr), False
+    for readme in (R, X):
+        path = os.path.join(ROOT, readme)
+        with open(path, encoding="utf-8") as f:
+            old = f.read()
+        new, changed, problems = update(old, readme, say)
+        if args.check:
+            problems += [f"{readme}: table {n!r} differs from what its result files give (python benchmarks/report.py "
+                         "rewrites it):" for n in changed]
+            problems += list(difflib.unified_diff(old.splitlines(), new.splitlines(), n=0, lineterm=""))[2:40]
+        if problems:
+            say("\n".join(problems))
+        bad |= bool(problems)
+        if changed and not args.check:
+            with open(path, "w", encoding="utf-8") as f:
+                f.write(new)
+            print(f"{readme}: rewrote {', '.join(changed)}")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,234 @@
+"""benchmarks/report.py: the README tables are what the committed result files render (CI fails on a
+stale table), and the rendering itself on small hand-made inputs with hand-computed markdown."""
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import report  # noqa: E402
+
+# --- the committed tree ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("readme", [report.R, report.X])
+def test_every_readme_table_is_what_its_result_files_render(readme):
+    text = (ROOT / readme).read_text(encoding="utf-8")
+    new, changed, problems = report.update(text, readme, warn=lambda msg: None)
+    assert not problems, problems
+    assert not changed, f"{readme}: tables {changed} differ from their result files; run python benchmarks/report.py"
+    assert new == text
+
+
+def test_every_table_names_its_command_machine_and_date():
+    warnings = []
+    for name in report.TABLES:
+        caption = report.render(name, warn=warnings.append).rstrip("\n").rsplit("\n", 1)[1]
+        if caption.startswith("Files:"):  # a summary of other tables: theirs name them
+            continue
+        assert caption.startswith("Command: ") and "Machine: not recorded" not in caption, (name, caption)
+        assert "Date: not recorded" not in caption, (name, caption)
+    assert not warnings, warnings  # a re-run file: record its date and machine (PINNED, or a `date` field)
+
+
+def test_check_exits_1_and_names_the_stale_table_and_the_write_mode_repairs_it(tmp_path, monkeypatch, capsys):
+    for d in ("benchmarks", "experiments"):  # the result files through links; README.md a stale copy
+        (tmp_path / d).symlink_to(ROOT / d)
+    good = (ROOT / "README.md").read_text(encoding="utf-8")
+    stale = good.replace("| PS-AIRL | 20 | 16 × 128 | 111.9 k |", "| PS-AIRL | 20 | 16 × 128 | 150.0 k |")
+    assert stale != good
+    (tmp_path / "README.md").write_text(stale, encoding="utf-8")
+    monkeypatch.setattr(report, "ROOT", str(tmp_path))
+    assert report.main(["--check"]) == 1
+    err = capsys.readouterr().err
+    assert "README.md: table 'train_throughput' differs" in err and "+| PS-AIRL | 20 | 16 × 128 | 111.9 k |" in err
+    assert (tmp_path / "README.md").read_text(encoding="utf-8") == stale  # --check writes nothing
+    assert report.main([]) == 0 and (tmp_path / "README.md").read_text(encoding="utf-8") == good
+    assert report.main(["--check"]) == 0
+
+
+def test_markers_that_name_no_table_or_are_missing_are_reported():
+    text = "a\n<!-- report:nonsense -->\nx\n<!-- /report:nonsense -->\n"
+    out, changed, problems = report.update(text, report.X, warn=lambda msg: None)
+    assert out == text and changed == []
+    assert problems[0] == "experiments/README.md: no table 'nonsense' belongs here (TABLES in benchmarks/report.py)"
+    assert {p.split("'")[1] for p in problems[1:]} == {n for n, t in report.TABLES.items() if t[0] == report.X}
+
+
+# --- reading and formatting ------------------------------------------------------------------------------
+
+
+def test_load_is_strict_json_and_reads_json_lines(tmp_path):
+    (tmp_path / "a.json").write_text('{"x": NaN}')
+    (tmp_path / "b.jsonl").write_text('{"x": 1}\n\n{"x": null}\n')
+    with pytest.raises(ValueError, match="NaN is not JSON"):
+        report.load(str(tmp_path / "a.json"))
+    assert report.load(str(tmp_path / "b.jsonl")) == [{"x": 1}, {"x": None}]
+
+
+def test_numbers_and_tables():
+    assert report.pm(-24.1289, 9.8991) == "−24.13 ± 9.90" and report.pm(0.4091, None, 3) == "0.409"
+    assert report.span([0.9601, 0.988, 0.97]) == "0.960–0.988" and report.span([1.0, 1.0001]) == "1.000"
+    assert report.md_table(["a", "b"], [[1, "x"]], "rl") == "| a | b |\n|---:|---|\n| 1 | x |"
+    assert report.seed_grid({20: {1: 1.0}, 10: {0: 0.95, 1: 0.9}}, {"w": {10: "a", 20: "b"}}) == (
+        "| N | seed 0 | seed 1 | min | w |\n"
+        "|---:|---:|---:|---:|---:|\n"
+        "| 10 | 0.950 | 0.900 | **0.900** | a |\n"
+        "| 20 | - | 1.000 | **1.000** | b |")
+
+
+def test_run_command_names_the_flags_that_differ_from_the_defaults():
+    job = {"scenario": "vicsek", "agents": 10, "neighbours": 10, "demos": 50, "seed": 3, "algos": ["ps-airl"],
+           "budget": 200000, "airl_overrides": {"bc_warm_start": 0}}
+    assert report.run_command(job, {}) == ("python -m psairl_jax.run --scenario vicsek --demos 50 --seed 3 "
+                                           "--algos ps-airl --budget 200000 --config C")
+    assert report.run_command(job, {"agents": "N", "seed": "S"}) == (
+        "python -m psairl_jax.run --scenario vicsek --agents N --demos 50 --seed S --algos ps-airl --budget 200000 "
+        "--config C")
+    with pytest.raises(ValueError, match="different commands"):
+        report.one_command([("a", {"config": {"job": job}}), ("b", {"config": {"job": {**job, "demos": 80}}})],
+                           {"agents": "N", "seed": "S"})
+
+
+# --- render functions on hand-made result files ----------------------------------------------------------
+
+
+def run_result(agents, seed, norm, overrides=None):
+    job = {"scenario": "vicsek", "agents": agents, "seed": seed, "algos": ["ps-airl"],
+           "airl_overrides": overrides or {}}
+    return {"agents": agents, "seed": seed, "normalised": {"ps_airl": norm}, "config": {"job": job}}
+
+
+def test_vicsek_seeds():
+    runs = [("f", run_result(10, 1, 0.85)), ("f", run_result(10, 0, 0.9514)), ("f", run_result(20, 0, 1.0))]
+    text, command, machine = report.vicsek_seeds({"runs": runs})
+    assert text == ("| N | seed 0 | seed 1 | min |\n|---:|---:|---:|---:|\n| 10 | 0.951 | 0.850 | **0.850** |\n"
+                    "| 20 | 1.000 | - | **1.000** |\n\nTarget (≥ 0.9 on every seed): missed (lowest 0.850).")
+    assert command == "`python -m psairl_jax.run --scenario vicsek --agents N --seed S --algos ps-airl`"
+    assert machine is None
+    runs = [("f", run_result(10, s, 0.95, {"policy_freeze": 10})) for s in (0, 1)]
+    text, command, _ = report.vicsek_seeds({"runs": runs})
+    assert text.endswith('met (lowest 0.950). The file C: `{"ps_airl": {"policy_freeze": 10}}`.')
+    assert command.endswith("--algos ps-airl --config C`")
+
+
+def test_main_results():
+    ref = lambda m, s: {"mean": m, "std": s}
+    rdv = {"agents": 10, "demos": 100, "seed": 0, "expert": ref(-20, 1), "ps_airl": ref(-30, 2), "bc": ref(-40, 3),
+           "random": ref(-220, 4), "scripted": ref(-10, 0.5), "normalised": {"ps_airl": 0.95, "bc": None},
+           "timings_s": {"expert": 100.4, "ps_airl_train": 200.6, "ps_airl_compile": 50.2, "bc": 80, "total": 500},
+           "config": {"job": {"scenario": "rendezvous", "eval_seeds": 5, "eval_episodes": 10}}}
+    vic = {**rdv, "scripted": None, "agents": 20, "expert": ref(296, 1), "random": ref(85, 2), "ps_airl": ref(290, 3),
+           "bc": ref(294, 4), "normalised": {"ps_airl": 0.97156, "bc": 0.99052},
+           "timings_s": {"expert": 0.0, "ps_airl_train": 150, "ps_airl_compile": 36, "bc": 62, "total": 240.5},
+           "config": {"job": {"scenario": "vicsek", "agents": 20, "eval_seeds": 5, "eval_episodes": 10}}}
+    text, command, machine = report.main_results({"rendezvous": rdv, "vicsek": vic})
+    assert text == (
+        "`python -m psairl_jax.run --scenario rendezvous` (N = 10, 100 demonstrations, seed 0): **500 s wall** in "
+        "all (expert 100 s, PS-AIRL 201 s of which 50 s compile, BC 80 s; evaluations and demonstrations the rest)."
+        "\n\n| Algorithm | episode return (5 seeds × 10 episodes) | normalised |\n|---|---|---|\n"
+        "| Expert (PS-PPO, stochastic) | −20.00 ± 1.00 | 1 |\n| PS-AIRL | −30.00 ± 2.00 | **0.950** |\n"
+        "| Behavioural cloning | −40.00 ± 3.00 | n/a |\n| Random | −220.00 ± 4.00 | 0 |\n"
+        "| Scripted centroid | −10.00 ± 0.50 |  |\n\n"
+        "The expert normalised between random (0) and the scripted controller (1): 0.952.\n\n"
+        "`python -m psairl_jax.run --scenario vicsek --agents 20` (N = 20, 100 demonstrations, seed 0): "
+        "**240 s wall** in all (PS-AIRL 150 s of which 36 s compile, BC 62 s; evaluations and demonstrations the "
+        "rest).\n\n| Algorithm | episode order parameter (5 seeds × 10 episodes) | normalised |\n|---|---|---|\n"
+        "| Expert (rule) | 296.00 ± 1.00 | 1 |\n| PS-AIRL | 290.00 ± 3.00 | **0.972** |\n"
+        "| Behavioural cloning | 294.00 ± 4.00 | 0.991 |\n| Random | 85.00 ± 2.00 | 0 |")
+    assert command == "as stated above each table" and machine is None
+
+
+def test_reward_transfer():
+    cell = lambda m, s, n=None: {"mean": m, "std": s} | ({} if n is None else {"normalised": n})
+    row = {"agents": 50, "density_factor": 2, "expert": cell(291.19, 1.29), "random": cell(37.74, 0.41),
+           "ps_airl_transferred": cell(221.87, 56.39, 0.7265), "bc_transferred": cell(230.34, 29.48, 0.759),
+           "ppo_on_learned_g": cell(207.91, 16.28, 0.6714), "retrain_budget": 1600000,
+           "timings": {"wall_s": 400.4, "cpu_s": 120.6}}
+    doc = {"settings": {"train_agents": 10, "demos": 100, "seeds": 5}, "rows": [row]}
+    text, command, _ = report.reward_transfer({"transfer": doc})
+    assert text == (
+        "| N | density × | expert | random | PS-AIRL transferred | BC transferred | PS-PPO on the learned reward |\n"
+        "|---:|---:|---|---|---|---|---|\n"
+        "| 50 | 2 | 291.19 ± 1.29 | 37.74 ± 0.41 | 0.73 (221.87 ± 56.39) | 0.76 (230.34 ± 29.48) | "
+        "0.67 (207.91 ± 16.28) |\n\n"
+        "Learned at N = 10 from 100 demonstrations, 5 seeds; re-training budget 1,600,000 agent-steps. The rows' "
+        "timings add up to 400 s wall (121 s CPU) at density × 2.")
+    assert command == "`python experiments/reward_transfer.py --eval-agents 50 --densities 2`"
+
+
+def test_table2_and_its_wall_times():
+    def cell(n, algo, m, mean, std, norm, seeds):
+        return {"scenario": "vicsek", "agents": n, "demos": m, "algo": algo, "mean": mean, "std": std,
+                "normalised": norm, "seed_means": seeds, "seeds": 2, "settings": {"profile": "pipeline"}}
+
+    cells = [cell(5, "expert", None, 300.0, 1.0, 1.0, [299, 301]), cell(5, "random", None, 100.0, 0.5, 0.0, [100, 100]),
+             cell(5, "ps-airl", 100, 290.0, 2.0, 0.95, [280, 300]), cell(5, "bc", 100, 295.0, 3.0, 0.975, [295, 295])]
+    timings = {"a_vicsek_N5": {}, "a_this_invocation": {"wall_s": 1955.5, "cpu_s": 645.4}}
+    text, command, _ = report.table2({"cells": cells, "timings": timings})
+    assert text == (
+        "| N | expert | random | PS-AIRL (M = 100) | normalised | seeds (normalised) | BC | normalised |\n"
+        "|---:|---|---|---|---|---|---|---|\n"
+        "| 5 | 300.00 ± 1.00 | 100.00 ± 0.50 | 290.00 ± 2.00 | **0.950** | 0.900, 1.000 | 295.00 ± 3.00 | 0.975 |\n\n"
+        "Wall time: the 1 processes took 1,956 s (N = 5; 645 s CPU) side by side, 645 CPU-s in all.")
+    assert command == ("`python experiments/paper_tables.py --scenarios vicsek --profile pipeline --demos 100 "
+                       "--seeds 2 --agents 5`, in the processes above")
+
+
+def test_time_to_score_and_sweep_speedup():
+    rec = {"scenario": "vicsek", "n_agents": 10, "demos": 50, "target": 0.9, "reached": False, "agent_steps": 80000,
+           "train_wall_s": 30.44, "compile_s": 10.5, "overrides": {"policy_freeze": 20}, "quick": False,
+           "curve": [{"agent_steps": 40000, "normalised": 0.5}, {"agent_steps": 80000, "normalised": 0.8549}]}
+    text, command, _ = report.time_to_score({"records": [rec]})
+    assert text == (
+        "| scenario | N | demos | target | reached | agent-steps to the target | wall s | of which compile s |\n"
+        "|---|---:|---:|---:|---|---:|---:|---:|\n| vicsek | 10 | 50 | 0.9 | no | **80,000** | 30 | 10 |\n\n"
+        "Normalised score every 40 k agent-steps: 0.50, 0.85.")
+    assert command == "`python benchmarks/time_to_score.py --demos 50 --set policy_freeze=20 --json PATH`"
+    run = {"quick": True, "agents": 10, "iterations": 2, "n_envs": 8, "n_steps": 100, "repeats": 1, "configs": 16,
+           "agent_steps_per_config": 16000, "vmapped_s": 46.28, "sequential_s": 25.72, "speedup": 0.5558,
+           "speedup_with_compile": 0.559, "max_score_difference": 3.971, "device": "1 x cpu", "cpu_count": 2,
+           "jax": "0.10.2"}
+    text, command, machine = report.sweep_speedup({"runs": [("f", run), ("g", {**run, "quick": False, "n_envs": 2})]})
+    assert text.splitlines()[2:] == ["| 8 envs × 100 steps | 16 | 16,000 | 46.3 | 25.7 | **0.56×** | 0.56× | 3.97 |",
+                                     "| 2 envs × 100 steps | 16 | 16,000 | 46.3 | 25.7 | **0.56×** | 0.56× | 3.97 |"]
+    assert command == ("`python benchmarks/sweep_speedup.py --quick`; "
+                       "`python benchmarks/sweep_speedup.py --iterations 2 --n-envs 2 --repeats 1`")
+    assert machine == "1 x cpu, 2 CPUs, jax 0.10.2"
+
+
+# --- captions: command, machine, date ---------------------------------------------------------------------
+
+
+@pytest.fixture
+def one_table(tmp_path, monkeypatch):
+    """A table `t` in README.md rendered from tmp_path/r.json, whose render names a command and a machine."""
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps({"x": 1.5}))
+    fn = lambda docs: (f"x = {docs['doc']['x']}", "`cmd`", "box, 2 CPUs")
+    monkeypatch.setattr(report, "TABLES", {"t": (report.R, {"doc": str(path)}, fn)})
+    monkeypatch.setattr(report, "PINNED", {"t": (report.digest([os.path.relpath(path, report.ROOT)]), "2026-01-02",
+                                                 "the lab machine")})
+    return path
+
+
+def test_the_caption_takes_date_and_machine_from_the_pin_while_the_file_is_unchanged(one_table):
+    warnings = []
+    assert report.render("t", warnings.append) == (
+        "x = 1.5\n\nCommand: `cmd`. Machine: box, 2 CPUs (recorded); the lab machine. Date: 2026-01-02 (not "
+        f"recorded in the files: the day they were committed). Files: `{one_table}`.\n")
+    assert warnings == []
+
+
+def test_a_changed_file_says_not_recorded_and_asks_for_a_pin_unless_it_records_its_date(one_table):
+    one_table.write_text(json.dumps({"x": 2.5}))
+    warnings = []
+    assert report.render("t", warnings.append) == (
+        f"x = 2.5\n\nCommand: `cmd`. Machine: box, 2 CPUs (recorded). Date: not recorded. Files: `{one_table}`.\n")
+    assert len(warnings) == 1 and 'PINNED["t"] = ("' in warnings[0]
+    one_table.write_text(json.dumps({"x": 2.5, "meta": {"date": "2027-03-04"}}))
+    assert "Date: 2027-03-04. Files" in report.render("t", lambda msg: None)
