@@ -102,18 +102,22 @@ class Discriminator(nn.Module):
     `g_hidden=()` g is linear in concat(obs, act), as in the paper's appendix B.
     `__call__` touches both g and h, so `init` through it creates every parameter and
     `apply(params, obs, act, method=Discriminator.g)` works afterwards.
+    With `state_only`, g(o) ignores the action: the disentangled reward of AIRL (Fu et al. 2018,
+    section 5), which a policy trained on it later cannot exploit through actions the
+    demonstrations never took.
     """
 
     g_hidden: Sequence[int] = ()
     h_hidden: Sequence[int] = (64, 64)
+    state_only: bool = False
 
     def setup(self) -> None:
         self.g_net = MLP(self.g_hidden, 1, out_scale=1.0)
         self.h_net = MLP(self.h_hidden, 1, out_scale=1.0)
 
     def g(self, obs: jnp.ndarray, act: jnp.ndarray) -> jnp.ndarray:
-        """Reward estimator. obs [B, D], act [B, A] -> [B]."""
-        return self.g_net(jnp.concatenate([obs, act], axis=-1))[..., 0]
+        """Reward estimator. obs [B, D], act [B, A] -> [B] (act unused when state_only)."""
+        return self.g_net(obs if self.state_only else jnp.concatenate([obs, act], axis=-1))[..., 0]
 
     def h(self, obs: jnp.ndarray) -> jnp.ndarray:
         """Shaping potential. obs [B, D] -> [B]."""

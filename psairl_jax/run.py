@@ -19,12 +19,11 @@ import argparse
 import dataclasses
 import importlib.util
 import json
-import math
-import numbers
 import os
 import shutil
 import sys
 
+from psairl_jax.cli import Parser, bool_value, int_value, real_value
 from psairl_jax.errors import (  # noqa: F401  (EXIT_* re-exported: the tests and scripts read them here)
     EXIT_BAD_INPUT,
     EXIT_DIVERGED,
@@ -41,18 +40,12 @@ from psairl_jax.errors import (  # noqa: F401  (EXIT_* re-exported: the tests an
 SCENARIOS = ("rendezvous", "vicsek", "tracks")
 MAX_SEED = 2**32 - 1  # larger seeds alias smaller ones in a 32-bit PRNG key
 MAX_ITERATIONS = 2**31 - 1  # the iteration counter is int32
-FLOAT32_MAX = 3.4028234663852886e38
 # Job fields a run may change on --resume (they do not change any result).
 RESUMABLE_CHANGES = ("checkpoint_every",)
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one sentence, exit 2, no usage dump
-        raise UsageError(message)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="python -m psairl_jax.run", description=__doc__.split("\n\n")[0])
+    p = Parser(prog="python -m psairl_jax.run", description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", required=True, help=f"one of {', '.join(SCENARIOS)}")
     p.add_argument("--agents", type=int, default=None, help="swarm size N (default 10)")
     p.add_argument("--neighbours", type=int, default=None,
@@ -88,43 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
 # --- value checks ----------------------------------------------------------------------------------
 
 
-def _is_int(v) -> bool:
-    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
-
-
-def _is_real(v) -> bool:
-    return isinstance(v, numbers.Real) and not isinstance(v, bool)
-
-
-def _int_value(name: str, v, minimum: int, maximum: int | None = None) -> int:
-    """An integer in [minimum, maximum]; integral floats (1e6 in JSON) are accepted."""
-    if _is_real(v) and not _is_int(v) and math.isfinite(v) and float(v).is_integer():
-        v = int(v)
-    if not _is_int(v):
-        raise UsageError(f"{name} must be an integer, got {v!r}")
-    if v < minimum:
-        raise UsageError(f"{name} must be at least {minimum}, got {v}")
-    if maximum is not None and v > maximum:
-        raise UsageError(f"{name} must be at most {maximum}, got {v}")
-    return int(v)
-
-
-def _real_value(name: str, v) -> float:
-    if not _is_real(v) or not math.isfinite(v) or abs(v) > FLOAT32_MAX:
-        raise UsageError(f"{name} must be a finite number within float32 range, got {v!r}")
-    return float(v)
-
-
-def _bool_value(name: str, v) -> bool:
-    if not isinstance(v, bool):
-        raise UsageError(f"{name} must be true or false, got {v!r}")
-    return v
-
-
 def _widths(name: str, v) -> tuple:
     if not isinstance(v, list | tuple):
         raise UsageError(f"{name} must be a list of layer widths, got {v!r}")
-    return tuple(_int_value(f"{name}[{i}]", w, 1) for i, w in enumerate(v))
+    return tuple(int_value(f"{name}[{i}]", w, 1) for i, w in enumerate(v))
 
 
 def _algos(name: str, v) -> tuple:
@@ -143,18 +103,18 @@ def _algos(name: str, v) -> tuple:
 # JobConfig field -> checker(name, value) returning the value to use.
 JOB_FIELDS = {
     "scenario": lambda n, v: v if isinstance(v, str) else _raise(f"{n} must be a string, got {v!r}"),
-    "agents": lambda n, v: _int_value(n, v, 2),
-    "neighbours": lambda n, v: _int_value(n, v, 1),
-    "demos": lambda n, v: _int_value(n, v, 1),
-    "seed": lambda n, v: _int_value(n, v, 0, MAX_SEED),
+    "agents": lambda n, v: int_value(n, v, 2),
+    "neighbours": lambda n, v: int_value(n, v, 1),
+    "demos": lambda n, v: int_value(n, v, 1),
+    "seed": lambda n, v: int_value(n, v, 0, MAX_SEED),
     "algos": _algos,
-    "budget": lambda n, v: None if v is None else _int_value(n, v, 1),
-    "expert_budget": lambda n, v: None if v is None else _int_value(n, v, 1),
+    "budget": lambda n, v: None if v is None else int_value(n, v, 1),
+    "expert_budget": lambda n, v: None if v is None else int_value(n, v, 1),
     "demos_file": lambda n, v: v if v is None or isinstance(v, str) else _raise(f"{n} must be a path, got {v!r}"),
-    "eval_seeds": lambda n, v: _int_value(n, v, 1),
-    "eval_episodes": lambda n, v: _int_value(n, v, 1),
-    "eval_deterministic": _bool_value,
-    "checkpoint_every": lambda n, v: _int_value(n, v, 1),
+    "eval_seeds": lambda n, v: int_value(n, v, 1),
+    "eval_episodes": lambda n, v: int_value(n, v, 1),
+    "eval_deterministic": bool_value,
+    "checkpoint_every": lambda n, v: int_value(n, v, 1),
 }
 FLAG_FIELDS = ("agents", "neighbours", "demos", "seed", "budget", "expert_budget", "demos_file", "eval_seeds",
                "eval_episodes", "checkpoint_every")  # fmt: skip
@@ -179,7 +139,7 @@ def _training_overrides(where: str, overrides: dict) -> dict:
     for k, v in overrides.items():
         name = f"{where} field {k}"
         if k in HPARAM_FIELDS or k in ("init_log_std", "bc_lr"):
-            out[k] = _real_value(name, v)
+            out[k] = real_value(name, v)
         elif k == "action_likelihood":
             from psairl_jax.networks import ACTION_LIKELIHOODS
 
@@ -187,11 +147,11 @@ def _training_overrides(where: str, overrides: dict) -> dict:
                 raise UsageError(f"{name} must be one of {', '.join(ACTION_LIKELIHOODS)}, got {v!r}")
             out[k] = v
         elif k in ("bc_warm_start", "policy_freeze"):
-            out[k] = _int_value(name, v, 0)
+            out[k] = int_value(name, v, 0)
         elif k in ("hidden", "g_hidden", "h_hidden"):
             out[k] = _widths(name, v)
-        elif k in ("normalize_obs", "normalize_reward"):
-            out[k] = _bool_value(name, v)
+        elif k in ("normalize_obs", "normalize_reward", "anneal_lr", "g_state_only"):
+            out[k] = bool_value(name, v)
         elif k == "env_overrides":
             if isinstance(v, list | tuple):  # the stored form: [[name, value], ...]
                 try:
@@ -212,12 +172,12 @@ def _training_overrides(where: str, overrides: dict) -> dict:
                 if ek in ("neighbour_method", "reward_split"):
                     env[ek] = ev if isinstance(ev, str) else _raise(f"{name}.{ek} must be a string, got {ev!r}")
                 elif ek in STATIC_FIELDS:
-                    env[ek] = _int_value(f"{name}.{ek}", ev, 1)
+                    env[ek] = int_value(f"{name}.{ek}", ev, 1)
                 else:
-                    env[ek] = _real_value(f"{name}.{ek}", ev)
+                    env[ek] = real_value(f"{name}.{ek}", ev)
             out[k] = tuple(sorted(env.items()))
         else:  # the integer counts of TrainConfig
-            out[k] = _int_value(name, v, 1)
+            out[k] = int_value(name, v, 1)
     return out
 
 

@@ -12,7 +12,6 @@ without recompiling lives in the `HParams` pytree.
 
 from __future__ import annotations
 
-import math
 from typing import Any, NamedTuple
 
 import jax
@@ -22,6 +21,7 @@ from flax import struct
 
 from psairl_jax import airl, networks, normalizer, ppo
 from psairl_jax.envs import make
+from psairl_jax.optim import _all_finite, _optimizer, _permutation
 from psairl_jax.rollout import from_env_action, to_env_action
 from psairl_jax.train_config import ALGOS, HPARAM_FIELDS, HParams, TrainConfig, check_hparams
 
@@ -87,47 +87,6 @@ def expert_from_demos(demos, env_params) -> Expert:
     return Expert(jnp.asarray(obs), u, jnp.asarray(next_obs), jnp.asarray(obs.shape[0], jnp.int32))
 
 
-def _optimizer(lr, max_grad_norm, anneal_over: int | None = None):
-    """Adam after global-norm clipping; with `anneal_over` updates, lr decays linearly to 0 over them."""
-    if anneal_over is None:
-        return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(lr, eps=1e-5))
-    frac = lambda count: jnp.maximum(1.0 - count / anneal_over, 0.0)  # noqa: E731
-    return optax.chain(
-        optax.clip_by_global_norm(max_grad_norm),
-        optax.scale_by_adam(eps=1e-5),
-        optax.scale_by_schedule(lambda count: -lr * frac(count)),
-    )
-
-
-def _all_finite(tree) -> jax.Array:
-    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)]
-    return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
-
-
-def _permutation(key, n: int) -> jax.Array:
-    """A uniformly random permutation of range(n), int32 [n], built from single-operand sorts.
-
-    XLA:CPU sorts a plain uint32 array several times faster than the (key, index) pair that
-    `jax.random.permutation` sorts, so each round sorts packed words (random high bits | position)
-    and reads the position back from the low bits. Round r sorts by its random bits with ties kept
-    in the order of round r - 1, so the result is ordered by all rounds' random bits
-    lexicographically; rounds are added until they hold 3 log2(n) random bits, the criterion
-    `jax.random.permutation` uses (an unresolved tie then has probability below 1/n).
-    Falls back to `jax.random.permutation` when n needs more than 24 index bits.
-    """
-    idx_bits = max(1, (n - 1).bit_length())
-    if idx_bits > 24:
-        return jax.random.permutation(key, n).astype(jnp.int32)
-    rounds = max(1, math.ceil(3 * math.log2(max(n, 2)) / (32 - idx_bits)))
-    mask = jnp.uint32((1 << idx_bits) - 1)
-    pos = jnp.arange(n, dtype=jnp.uint32)
-    perm = None
-    for k in jax.random.split(key, rounds):
-        order = jnp.sort((jax.random.bits(k, (n,), jnp.uint32) & ~mask) | pos) & mask
-        perm = order if perm is None else perm[order]
-    return perm.astype(jnp.int32)
-
-
 class Trainer:
     """Builds the pure functions of one training configuration.
 
@@ -168,7 +127,7 @@ class Trainer:
         self.reward_fn = reward_fn
         self.policy = networks.PolicyNet(config.hidden, 2, config.init_log_std)
         self.value = networks.ValueNet(config.hidden)
-        self.disc = networks.Discriminator(config.g_hidden, config.h_hidden)
+        self.disc = networks.Discriminator(config.g_hidden, config.h_hidden, config.g_state_only)
 
     # --- pieces -------------------------------------------------------------------------------
     @property

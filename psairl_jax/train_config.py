@@ -57,6 +57,7 @@ class TrainConfig:
     disc_steps: int = 4
     disc_batch: int = 2048
     g_hidden: tuple = ()
+    g_state_only: bool = False  # g(o) instead of g(o, a) (networks.Discriminator.state_only)
     h_hidden: tuple = (64, 64)
     normalize_reward: bool = True
     anneal_lr: bool = False  # policy/value lr decays linearly to 0 over the n_iterations
@@ -109,6 +110,8 @@ class TrainConfig:
         for k in ("bc_warm_start", "policy_freeze"):
             if getattr(self, k) < 0:
                 raise ValueError(f"{k} must be at least 0, got {getattr(self, k)}")
+        if not isinstance(self.g_state_only, bool):
+            raise ValueError(f"g_state_only must be true or false, got {self.g_state_only!r}")
         if self.action_likelihood not in networks.ACTION_LIKELIHOODS:
             raise ValueError(f"action_likelihood must be one of {', '.join(networks.ACTION_LIKELIHOODS)}, "
                              f"got {self.action_likelihood!r}")
