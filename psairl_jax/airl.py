@@ -17,6 +17,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from psairl_jax.networks import BOUND_TOL
+
 Params = Any
 
 
@@ -109,3 +111,23 @@ def disc_loss(
         "grad_penalty": penalty,
     }
     return loss, metrics
+
+
+def mixture_log_pi(log_pi: jnp.ndarray, actions: jnp.ndarray, uniform_frac, on_bound_mass: bool) -> jnp.ndarray:
+    """log of m(a|o) = (1 - alpha) pi(a|o) + alpha q(a), q uniform on the box [-1, 1]^A.
+
+    The discriminator's negatives are a mixture when a fraction alpha of them are transitions under
+    uniform random actions; D = exp f / (exp f + m) keeps AIRL's optimum f = log pi_E(a|o) (up to a
+    state term) over the whole action box, not only where the policy acts. With `on_bound_mass`
+    (the censored likelihood, where an action on a bound is scored by a probability mass) q has no
+    mass on a bound, so there m = (1 - alpha) pi. alpha = 0 gives log_pi unchanged.
+    log_pi [B], actions [B, A], uniform_frac scalar in [0, 1) -> [B].
+    """
+    a = actions.shape[-1]
+    log_q = jnp.full(log_pi.shape, -a * jnp.log(2.0))
+    if on_bound_mass:
+        on_bound = jnp.any(jnp.abs(actions) >= 1.0 - BOUND_TOL, axis=-1)
+        log_q = jnp.where(on_bound, -jnp.inf, log_q)
+    alpha = jnp.asarray(uniform_frac, log_pi.dtype)
+    mixed = jnp.logaddexp(jnp.log1p(-alpha) + log_pi, jnp.log(alpha) + log_q)
+    return jnp.where(alpha > 0, mixed, log_pi)

@@ -138,7 +138,7 @@ def _training_overrides(where: str, overrides: dict) -> dict:
     out = {}
     for k, v in overrides.items():
         name = f"{where} field {k}"
-        if k in HPARAM_FIELDS or k in ("init_log_std", "bc_lr"):
+        if k in HPARAM_FIELDS or k in ("init_log_std", "bc_lr", "disc_uniform_frac"):
             out[k] = real_value(name, v)
         elif k == "action_likelihood":
             from psairl_jax.networks import ACTION_LIKELIHOODS

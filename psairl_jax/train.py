@@ -62,6 +62,10 @@ class Transition(NamedTuple):
     reward: jax.Array  # environment reward [E, N] (the frozen reward_fn's when the Trainer has one)
     truncated: jax.Array  # [E]
     next_obs: jax.Array  # true next observation (final one at a time limit)
+    # with disc_uniform_frac > 0: uniform random actions [E, N, 2] from the same states and the
+    # observation [E, N, D] they would have led to (a counterfactual env step); None otherwise
+    u_uniform: jax.Array | None = None
+    next_obs_uniform: jax.Array | None = None
 
 
 @struct.dataclass
@@ -256,6 +260,8 @@ class Trainer:
         def body(carry, k):
             env_state, obs, ep_ret, last_ret, episodes = carry
             k_act, k_env = jax.random.split(k)
+            uniform = self.airl and cfg.disc_uniform_frac > 0
+            counterfactual = self._uniform_step(jax.random.fold_in(k, 7), env_state) if uniform else {}
             flat = self.normalize(r.norm, obs).reshape(e * n, d)
             mean, log_std = self.policy_apply(r.params["policy"], flat)
             value = self.value_apply(r.params["value"], flat)
@@ -279,6 +285,7 @@ class Trainer:
                 reward,
                 trunc,
                 final_obs,
+                **counterfactual,
             )
             return (env_state, next_obs, ep_ret, last_ret, episodes), (tr, final_value)
 
@@ -292,6 +299,17 @@ class Trainer:
             traj = traj._replace(reward=learned.reshape(cfg.n_steps, e, n))
         return r, traj, final_values
 
+    def _uniform_step(self, key, env_state) -> dict:
+        """Uniform random actions u [E, N, 2] in the box from `env_state` and the observations
+        [E, N, D] one env step under them gives (the state itself is discarded)."""
+        cfg, ep = self.config, self.env_params
+        k_u, k_step = jax.random.split(key)
+        u = jax.random.uniform(k_u, (cfg.n_envs, cfg.n_agents, 2), minval=-1.0, maxval=1.0)
+        obs, _, _, _ = jax.vmap(self.env.step_env, (0, 0, 0, None))(
+            jax.random.split(k_step, cfg.n_envs), env_state, to_env_action(u, ep), ep
+        )
+        return {"u_uniform": u, "next_obs_uniform": obs}
+
     def _next_values(self, r: RunnerState, traj: Transition, final_values) -> jax.Array:
         """V(o_{t+1}) [T, E, N] for GAE: the next step's value, V(final obs) at a truncation.
 
@@ -302,11 +320,14 @@ class Trainer:
         shifted = jnp.concatenate([traj.value[1:], last.reshape(1, cfg.n_envs, cfg.n_agents)], axis=0)
         return jnp.where(traj.truncated[:, :, None], final_values, shifted)
 
-    def _disc_update(self, r: RunnerState, hp: HParams, expert: Expert, policy_flat, key):
+    def _disc_update(self, r: RunnerState, hp: HParams, expert: Expert, policy_flat, key, uniform_flat=None):
         """`disc_steps` Adam steps of balanced logistic regression, expert vs policy samples.
 
         policy_flat: (obs [B, D], clipped u [B, 2], next_obs [B, D]) and optionally log pi(u|obs)
         [B] under the current policy (then the policy network is not run again on policy samples).
+        uniform_flat: (obs [B, D], u [B, 2], next_obs [B, D]) counterfactual uniform-action
+        transitions; with `disc_uniform_frac` > 0 they make up that fraction of each negative batch
+        and every logit uses the mixture density (airl.mixture_log_pi) in place of pi.
         """
         cfg = self.config
         opt = optax.adam(hp.disc_lr)
@@ -317,16 +338,26 @@ class Trainer:
             mean, log_std = self.policy_apply(r.params["policy"], self.normalize(r.norm, obs))
             return jax.lax.stop_gradient(self.log_prob(mean, log_std, u))
 
+        alpha = cfg.disc_uniform_frac
+        n_uniform = round(alpha * cfg.disc_batch) if uniform_flat is not None else 0
+        censored = cfg.action_likelihood == "censored"
+        mixed = lambda lp, u: airl.mixture_log_pi(lp, u, alpha, censored) if n_uniform else lp  # noqa: E731
+
         def step(carry, k):
             dp, ds = carry
-            k_p, k_e = jax.random.split(k)
-            ip = jax.random.randint(k_p, (cfg.disc_batch,), 0, n_policy)
+            k_p, k_e, k_u = jax.random.split(k, 3)
+            ip = jax.random.randint(k_p, (cfg.disc_batch - n_uniform,), 0, n_policy)
             ie = jax.random.randint(k_e, (cfg.disc_batch,), 0, n_expert)
             po, pu, pno = (x[ip] for x in policy_flat[:3])
             plp = policy_flat[3][ip] if len(policy_flat) > 3 else log_pi(po, pu)
+            if n_uniform:  # negatives: policy rows then uniform-action rows, all scored by the mixture
+                iu = jax.random.randint(k_u, (n_uniform,), 0, uniform_flat[0].shape[0])
+                uo, uu, uno = (x[iu] for x in uniform_flat)
+                po, pu, pno = (jnp.concatenate(p, 0) for p in ((po, uo), (pu, uu), (pno, uno)))
+                plp = jnp.concatenate([plp, log_pi(uo, uu)], 0)
             eo, eu, eno = expert.obs[ie], expert.actions[ie], expert.next_obs[ie]
-            pb = airl.DiscBatch(po, pu, pno, plp)
-            eb = airl.DiscBatch(eo, eu, eno, log_pi(eo, eu))
+            pb = airl.DiscBatch(po, pu, pno, mixed(plp, pu))
+            eb = airl.DiscBatch(eo, eu, eno, mixed(log_pi(eo, eu), eu))
             (_, m), g = jax.value_and_grad(airl.disc_loss, has_aux=True)(
                 dp, self.disc_apply, eb, pb, hp.gamma, hp.grad_penalty
             )
@@ -390,7 +421,10 @@ class Trainer:
             else:  # log pi of the clipped actions from the rollout's means: no second policy pass
                 log_std = self.policy_apply(r.params["policy"], obs_n[:1])[1]
                 logp_c = self.log_prob(traj.mean.reshape(-1, 2), jnp.broadcast_to(log_std, (t * e * n, 2)), u_c)
-            dp, ds, dm = self._disc_update(r, hp, expert, (raw_obs, u_c, raw_next, logp_c), k_disc)
+            uniform_flat = None
+            if traj.u_uniform is not None:
+                uniform_flat = (raw_obs, traj.u_uniform.reshape(-1, 2), traj.next_obs_uniform.reshape(-1, d))
+            dp, ds, dm = self._disc_update(r, hp, expert, (raw_obs, u_c, raw_next, logp_c), k_disc, uniform_flat)
             r = r.replace(disc_params=dp, disc_opt_state=ds)
             f = self.disc_apply(dp, raw_obs, u_c, raw_next, hp.gamma)
             reward = airl.airl_reward(f, logp_c)

@@ -71,6 +71,10 @@ class TrainConfig:
     # PS-AIRL only: first iterations in which the policy is frozen while the discriminator and the
     # value function train on its rollouts (so the reward and the advantages mean something first)
     policy_freeze: int = 0
+    # PS-AIRL only: fraction of the discriminator's negatives that are counterfactual transitions under
+    # uniform random actions from the rollout's states (one extra env step per rollout step), so the
+    # learned reward is trained over the whole action box (airl.mixture_log_pi); 0 = the paper's form
+    disc_uniform_frac: float = 0.0
     hparams: HParams = dataclasses.field(default_factory=HParams)
 
     @property
@@ -110,6 +114,8 @@ class TrainConfig:
         for k in ("bc_warm_start", "policy_freeze"):
             if getattr(self, k) < 0:
                 raise ValueError(f"{k} must be at least 0, got {getattr(self, k)}")
+        if not (0.0 <= self.disc_uniform_frac < 1.0):
+            raise ValueError(f"disc_uniform_frac must be in [0, 1), got {self.disc_uniform_frac}")
         if not isinstance(self.g_state_only, bool):
             raise ValueError(f"g_state_only must be true or false, got {self.g_state_only!r}")
         if self.action_likelihood not in networks.ACTION_LIKELIHOODS:

@@ -41,3 +41,41 @@ def test_the_trainer_builds_a_state_only_discriminator_from_its_config():
 def test_g_state_only_must_be_a_bool(bad):
     with pytest.raises(ValueError, match="g_state_only must be true or false"):
         TrainConfig(g_state_only=bad).validate()
+
+
+def test_the_mixture_density_of_policy_and_uniform_negatives_is_hand_computed():
+    from psairl_jax.airl import mixture_log_pi
+
+    log_pi = jnp.log(jnp.array([0.5, 2.0, 0.3]))
+    u = jnp.array([[0.1, -0.2], [0.9, 0.0], [1.0, 0.3]])  # the last one sits on the speed bound
+    got = mixture_log_pi(log_pi, u, 0.25, on_bound_mass=True)
+    # m = 0.75 pi + 0.25 * (1/2)^2 inside the box; on a bound the uniform part has no mass
+    want = jnp.log(jnp.array([0.75 * 0.5 + 0.0625, 0.75 * 2.0 + 0.0625, 0.75 * 0.3]))
+    assert jnp.allclose(got, want, atol=1e-6)
+    # scored as densities (the Gaussian likelihood) the bound is not special
+    dens = mixture_log_pi(log_pi, u, 0.25, on_bound_mass=False)
+    assert float(dens[2]) == pytest.approx(float(jnp.log(0.75 * 0.3 + 0.0625)), abs=1e-6)
+    assert jnp.array_equal(mixture_log_pi(log_pi, u, 0.0, True), log_pi)
+
+
+def test_uniform_negatives_are_counterfactual_steps_from_the_rollouts_states():
+    cfg = TrainConfig(scenario="vicsek", n_agents=3, n_neighbours=2, algo="airl", n_envs=2, n_steps=5,
+                      n_iterations=1, n_epochs=1, n_minibatches=1, hidden=(8,), g_hidden=(8,),
+                      h_hidden=(8,), disc_uniform_frac=0.5)  # fmt: skip
+    tr = Trainer(cfg)
+    r = tr.init(jax.random.key(0))
+    _, traj, _ = tr._collect(r, jax.random.key(1))
+    assert traj.u_uniform.shape == (5, 2, 3, 2) and traj.next_obs_uniform.shape == traj.next_obs.shape
+    assert float(jnp.max(jnp.abs(traj.u_uniform))) <= 1.0 and float(jnp.std(traj.u_uniform)) > 0.4
+    # the first step's counterfactual starts from the runner's state: redo it by hand
+    state0 = jax.tree.map(lambda x: x, r.env_state)
+    from psairl_jax.rollout import to_env_action
+
+    obs, *_ = jax.vmap(tr.env.step_env, (0, 0, 0, None))(jax.random.split(jax.random.key(2), 2), state0,
+                                                          to_env_action(traj.u_uniform[0], tr.env_params),
+                                                          tr.env_params)  # fmt: skip
+    # Vicsek steps are deterministic given the action, so the key does not matter
+    assert jnp.allclose(obs, traj.next_obs_uniform[0], atol=1e-5)
+    assert not jnp.allclose(traj.next_obs_uniform[0], traj.next_obs[0], atol=1e-3)
+    # without the option nothing extra is stored
+    assert Trainer(dataclasses.replace(cfg, disc_uniform_frac=0.0))._collect(r, jax.random.key(1))[1].u_uniform is None
