@@ -16,7 +16,6 @@ Axes: B runs, M episodes, T time, N agents, D observation features, J episodes p
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -28,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from psairl_jax.cli import Parser, UsageError  # noqa: F401  (re-exported: the scripts read common.Parser)
 from psairl_jax.loop import chunk_length
 from psairl_jax.rollout import from_env_action, score_episodes
 from psairl_jax.train import Expert, Trainer, expert_from_demos
@@ -41,17 +41,6 @@ def prefix_expert(demos, env_params) -> Expert:
 
 def rows_of(n_episodes: int, n_steps: int, n_agents: int) -> int:
     return n_episodes * n_steps * n_agents
-
-
-class UsageError(ValueError):
-    """A bad flag of an experiment script: one sentence, exit status 2."""
-
-
-class Parser(argparse.ArgumentParser):
-    """argparse that raises UsageError instead of printing usage and exiting."""
-
-    def error(self, message):
-        raise UsageError(message)
 
 
 def log_to_stderr(msg: str) -> None:

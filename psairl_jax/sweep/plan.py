@@ -10,6 +10,7 @@ import dataclasses
 import math
 import os
 
+from psairl_jax.cli import Parser, at_least
 from psairl_jax.sweep.grid import DISC_ONLY, SweepError, describe, expand, group_configs, parse_grid, train_config
 from psairl_jax.train_config import TrainConfig
 
@@ -18,13 +19,8 @@ EVAL_MODES = ("stochastic", "deterministic", "both")
 DESCRIPTION = "`python -m psairl_jax.sweep`: hyperparameter sweeps as jitted, vmapped, sharded programs."
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one sentence, exit 2, no usage dump
-        raise SweepError(message)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="python -m psairl_jax.sweep", description=DESCRIPTION)
+    p = Parser(prog="python -m psairl_jax.sweep", description=DESCRIPTION, error=SweepError)
     p.add_argument("--scenario", required=True, help=f"one of {', '.join(SCENARIOS)}")
     p.add_argument("--agents", type=int, default=10, help="swarm size N (default 10)")
     p.add_argument("--neighbours", type=int, default=10, help="neighbours K in each observation (default 10)")
@@ -79,7 +75,8 @@ class Plan:
 
 
 def plan_from_args(args) -> Plan:
-    """Validate every flag and configuration; raise SweepError (one sentence) for bad input."""
+    """Validate every flag and configuration; raise a UsageError (one sentence; a SweepError for what
+    only a sweep checks) for bad input."""
     if args.scenario not in SCENARIOS:
         raise SweepError(f"unknown scenario {args.scenario!r}; choose one of {', '.join(SCENARIOS)}")
     if args.algo not in ("airl", "ppo"):
@@ -88,8 +85,7 @@ def plan_from_args(args) -> Plan:
         n_seeds = int(args.seeds)
     except ValueError:
         raise SweepError(f"--seeds must be a whole number of seeds, got {args.seeds!r}") from None
-    if n_seeds < 1:
-        raise SweepError(f"--seeds must be at least 1, got {n_seeds}")
+    at_least("--seeds", n_seeds, 1)
     for flag, v, lo in (
         ("agents", args.agents, 2),
         ("neighbours", args.neighbours, 1),
@@ -101,8 +97,7 @@ def plan_from_args(args) -> Plan:
         ("seed", args.seed, 0),
         ("iterations-per-call", args.iterations_per_call, 1),
     ):
-        if v is not None and v < lo:
-            raise SweepError(f"--{flag} must be at least {lo}, got {v}")
+        at_least(f"--{flag}", v, lo)
     if args.max_memory_gb is not None and not (math.isfinite(args.max_memory_gb) and args.max_memory_gb > 0):
         raise SweepError(f"--max-memory-gb must be a positive number, got {args.max_memory_gb}")
     if args.eval not in EVAL_MODES:
