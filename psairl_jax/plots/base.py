@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 
 import numpy as np
+
+from psairl_jax.io import atomic_path
 
 _DPI = 110
 
@@ -72,19 +73,13 @@ def _need_path(path) -> str:
 
 
 def _replace_atomically(path: str, ext: str, write) -> str:
-    """Call write(tmp) on a fresh temporary file `.<name>.*.tmp.<ext>` beside path, then move it
-    over path (os.replace); the temporary file is removed if anything fails. Returns path."""
-    directory, base = os.path.split(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{base}.", suffix=f".tmp.{ext}", dir=directory)
-    os.close(fd)
-    try:
+    """Call write(tmp) on a fresh temporary file `.<name>.*.tmp.<ext>` beside path (the directory is
+    made if missing), then sync it and move it over path: `io.atomic_path`, so a figure has the
+    mode of any result file (0666 minus the umask) and the temporary file goes if anything fails.
+    Returns path."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with atomic_path(path, f".{ext}") as tmp:
         write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
     return path
 
 
