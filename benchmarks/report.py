@@ -346,6 +346,20 @@ def reward_transfer(docs: dict):
     return text, "; ".join(commands), None
 
 
+def retrain_screen(docs: dict):
+    """PS-PPO re-trained from scratch on the learned Vicsek reward, one row per screened setting."""
+    cell = lambda r, k: " / ".join(f"{v:.2f}" for v in r[k]) if k in r else "–"  # noqa: E731
+    opts = lambda d: ", ".join(f"{k}={json.dumps(v)}" for k, v in d.items()) or "shipped"  # noqa: E731
+    body = [[opts(r["airl_set"]), opts(r["retrain_set"]), f"{r['retrain_budget'] / 1e6:.1f} M", cell(r, "ps_airl"),
+             cell(r, "true"), cell(r, "g"), cell(r, "f")] for r in docs["rows"]]
+    head = ["PS-AIRL options", "PS-PPO settings", "PS-PPO budget", "PS-AIRL policy", "PPO on the true reward",
+            "PPO on learned g", "PPO on learned f"]
+    machines = sorted({r["machine"] for r in docs["rows"] if r.get("machine")})
+    command = ("`python experiments/retrain_screen.py --out FILE --airl-set A --retrain-set R --retrain-budget B` "
+               "(normalised per seed, seeds 0, 1, 2)")
+    return md_table(head, body, "lllllll"), command, "; ".join(machines) or None
+
+
 def experiment_targets(docs: dict):
     """The experiments' targets, met or not, from the files of the tables that measure them."""
     cells, yes, rows = cell_index(docs["cells"]), lambda ok: "yes" if ok else "**no**", []
@@ -411,6 +425,7 @@ TABLES = {  # name: (README, {key: a file (its JSON) or a glob ([(path, JSON)])}
                     "transfer": E + "reward_transfer/reward_transfer.json"}, experiment_targets),
     "table2": (X, {"cells": E + "paper_tables/cells.json", "timings": E + "paper_tables/timings.json"}, table2),
     "reward_transfer": (X, {"transfer": E + "reward_transfer/reward_transfer.json"}, reward_transfer),
+    "retrain_screen": (X, {"rows": E + "retrain_screen/retrain_screen.jsonl"}, retrain_screen),
 }
 MARKER = re.compile(r"<!-- report:([\w-]+) -->\n(.*?)<!-- /report:\1 -->", re.S)
 

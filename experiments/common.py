@@ -276,16 +276,30 @@ def learned_reward_trainer(config, airl_trainer: Trainer) -> Trainer:
     return Trainer(config, reward_fn=lambda rp, obs, u, next_obs: learned_reward(airl_trainer, rp, obs, u, next_obs))
 
 
+# PS-PPO settings on a learned Vicsek reward (measured, N = 10, 3 PS-AIRL seeds, PPO on g from scratch;
+# /tmp scripts of 2026-12-15, summarised in experiments/README.md): the rendezvous expert's lr 3e-4
+# left PPO at 0.64 on g (0.68 on the true order parameter) after 1.6 M agent-steps; lr 3e-3 decaying to
+# 0 reached 0.92 on the true reward but let PPO exploit g (0.24); lr 1e-3 decaying to 0 gave 0.85 at
+# 1.6 M and 0.92-0.98 at 3.2 M.
+VICSEK_RETRAIN = {"lr": 1e-3, "anneal_lr": True}
+VICSEK_RETRAIN_BUDGET = 3_200_000
+
+
 def retrain_config(scenario: str, n: int, budget: int | None, world_size: float | None = None):
     """PS-PPO settings for training on a learned reward: the rendezvous expert's
-    (pipeline.default_expert_config) with the scenario swapped. The expert's rendezvous-only
-    reward split is dropped (the learned reward is per agent anyway); `world_size` overrides the
-    scenario's world."""
+    (pipeline.default_expert_config) with the scenario swapped; for Vicsek, VICSEK_RETRAIN (lr 1e-3
+    decaying linearly to 0) and a default budget of VICSEK_RETRAIN_BUDGET agent-steps. The
+    expert's rendezvous-only reward split is dropped (the learned reward is per agent anyway);
+    `world_size` overrides the scenario's world."""
+    from psairl_jax.config import apply_overrides, with_budget
     from psairl_jax.pipeline import default_expert_config
 
     cfg = default_expert_config(n, budget=budget)
     env = (("world_size", float(world_size)),) if world_size is not None else ()
-    return dataclasses.replace(cfg, scenario=scenario, env_overrides=env)
+    cfg = dataclasses.replace(cfg, scenario=scenario, env_overrides=env)
+    if scenario == "vicsek":
+        cfg = with_budget(apply_overrides(cfg, VICSEK_RETRAIN), budget or VICSEK_RETRAIN_BUDGET)
+    return cfg
 
 
 def reward_params(disc_params, scale, shaping) -> dict:

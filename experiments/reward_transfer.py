@@ -43,7 +43,7 @@ from psairl_jax.train import Trainer  # noqa: E402
 QUICK = {"train_agents": 4, "eval_agents": [6], "densities": [1], "demos": 2, "seeds": 1, "budget": 4_000,
          "retrain_budget": 4_000, "eval_episodes": 2, "bc_steps": 50}  # fmt: skip
 DEFAULTS = {"train_agents": 10, "eval_agents": [20, 50, 100], "densities": [1, 2], "demos": 100, "seeds": 5,
-            "budget": None, "retrain_budget": 1_600_000, "eval_episodes": 10, "bc_steps": common.BC_STEPS}  # fmt: skip
+            "budget": None, "retrain_budget": None, "eval_episodes": 10, "bc_steps": common.BC_STEPS}  # fmt: skip
 
 
 UsageError, _Parser = common.UsageError, common.Parser
@@ -59,7 +59,7 @@ def build_parser():
     for k, h in (("train-agents", "N0 of the demonstrations"), ("demos", "M demonstrations at N0"),
                  ("seeds", "seeds (one PS-AIRL, BC and re-training each)"),
                  ("budget", "PS-AIRL agent-steps (default: the shipped 1.6M)"),
-                 ("retrain-budget", "PS-PPO agent-steps on the learned reward (default 1.6M)"),
+                 ("retrain-budget", "PS-PPO agent-steps on the learned reward (default 3.2M)"),
                  ("eval-episodes", "episodes per seed"), ("bc-steps", "BC Adam steps")):  # fmt: skip
         p.add_argument(f"--{k}", type=int, default=None, help=h)
     p.add_argument("--cache", default=None, help="PS-AIRL models (default DIR/cache)")
