@@ -218,6 +218,12 @@ class Demonstrations:
         keep = self.mask.reshape(-1)
         return tuple(x[keep] for x in flat)
 
+    def flat_episode_ids(self) -> np.ndarray:
+        """The episode index [R] of each row of `flat()` (the same rows, masked ones left out)."""
+        m, t, n = self.obs.shape[:3]
+        ids = np.repeat(np.arange(m), t * n)
+        return ids if self.mask is None else ids[self.mask.reshape(-1)]
+
     def subset(self, n_episodes: int) -> Demonstrations:
         """The first ``n_episodes`` episodes (views, not copies); meta is unchanged."""
         if not _is_int(n_episodes) or not 1 <= n_episodes <= self.n_episodes:

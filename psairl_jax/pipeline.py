@@ -75,8 +75,8 @@ def train_bc_policy(demos, env_params, key, out_dir: str | None, hidden=(64, 64)
                 params, _, extra = ck.restore(template)
                 return params, extra
     u = np.asarray(from_env_action(jnp.asarray(actions), env_params))
-    m, t, n = demos.obs.shape[:3]
-    episode_ids = np.repeat(np.arange(m), t * n)  # demos.flat() folds [M, T, N] in that order
+    m = demos.obs.shape[0]
+    episode_ids = demos.flat_episode_ids()  # aligned with demos.flat(), masked rows left out
     # large demonstration sets: bigger minibatches and fewer epochs keep BC to seconds, not minutes
     params, info = train_bc(key, obs, u, hidden=tuple(hidden), batch_size=1024, max_epochs=60, patience=5,
                             likelihood=likelihood, episode_ids=episode_ids if m >= 2 else None)  # fmt: skip
