@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import time
@@ -13,11 +12,13 @@ def run_info(quick: bool, started: float, **extra) -> dict:
     import jax
 
     return dict(jax=jax.__version__, python=platform.python_version(), machine=platform.machine(),
-                cpus=os.cpu_count(), quick=quick, **extra, total_s=time.perf_counter() - started)  # fmt: skip
+                cpus=os.cpu_count(), quick=quick, date=time.strftime("%Y-%m-%d", time.gmtime()),
+                load_average=os.getloadavg()[0], **extra, total_s=time.perf_counter() - started)  # fmt: skip
 
 
 def write_json(path: str, obj, indent: int = 1) -> None:
-    """Write obj to path as JSON, creating the folder."""
+    """Write obj to path as strict JSON (no NaN), atomically, creating the folder."""
+    from psairl_jax import io
+
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path, "w") as fh:
-        json.dump(obj, fh, indent=indent)
+    io.write_json(path, obj, indent=indent)

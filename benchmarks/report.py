@@ -40,7 +40,7 @@ PINNED = {  # table: (digest of its files, date, machine) for files that record 
     "vicsek_large_n": ("4a8d2904fc03", "2026-12-15", SHARED),
     "expert_seeds": ("de44556509ea", "2026-12-15", f"{DEV}, two runs at a time, one core each, beside other jobs"),
     "train_throughput": ("e136112a85b1", "2026-12-14", f"{DEV}, quiet at the time"),
-    "time_to_score": ("0866ec7387d3", "2026-12-15", f"{DEV}, shared with other jobs (about a quarter of a core)"),
+    "time_to_score": ("87250b5aaaed", "2026-12-15", f"{DEV}, load average 6-12 from other jobs"),
     "scaling": ("961aa4d3d93b", "2026-12-15", f"{DEV}, shared with other jobs"),
     "table2": ("940543b4ebcb", "2026-12-15", f"{SHARED}, two processes side by side"),
     "reward_transfer": ("87913fe2dd7c", "2026-12-15", SHARED),

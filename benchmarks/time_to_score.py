@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 
 import jax
@@ -88,6 +89,7 @@ def main(argv=None) -> int:
         "target": args.target, "reached": reached_s is not None, "train_wall_s": reached_s,
         "agent_steps": reached_steps, "compile_s": compile_s, "expert_score": expert_score,
         "random_score": random_score, "overrides": overrides, "curve": curve, "quick": args.quick,
+        "date": time.strftime("%Y-%m-%d", time.gmtime()), "load_average": os.getloadavg()[0],
     }  # fmt: skip
     print(json.dumps({k: v for k, v in record.items() if k != "curve"}, indent=2))
     if args.json:
