@@ -11,18 +11,23 @@ and largest value given for each field) is trained for every seed. Traced fields
 leaves: lr, clip_eps, ent_coef, vf_coef, vf_clip, gamma, lam, max_grad_norm, disc_lr,
 grad_penalty, reward_scale; prefixes `ppo.` and `airl.` are accepted and dropped) become the batch
 axis over configurations x seeds: the whole training is one `jax.jit(jax.vmap(Trainer.run))`
-program, followed by a vmapped evaluation of the final policies. Network initialisation runs run
-by run (`lax.map`, see `run_group`: a vmapped orthogonal init deadlocked XLA:CPU). Fields that
+program, followed by a vmapped evaluation of the final policies. Each run starts as `run` starts
+it, `Trainer.init` with the expert (the BC warm start of `bc_warm_start` steps included), run by
+run on its own device by a single-device program (`BatchedStart`), so a sweep's run and a `run`
+with the same configuration and key start from the same policy. Fields that
 change shapes or loop counts (n_envs, n_steps, n_epochs, n_minibatches, disc_steps, disc_batch,
 hidden, g_hidden, h_hidden, agents, neighbours) are grouped: one compiled set of programs per
 distinct combination. Widths are written `64x64` (`linear` for an empty g_hidden).
 
 Devices: the batch axis is sharded over `jax.devices()` with a one-axis `Mesh` and
 `NamedSharding(mesh, PartitionSpec("batch"))`; the batch is padded to a multiple of the device
-count (the padding runs are dropped) and the expert data is replicated. Results do not depend on
-the device count. Memory: the memory of one run is estimated from the batch sizes, checked against
-XLA's `compiled.memory_analysis()`, and the batch is split into chunks that fit `--max-memory-gb`
-(default: half the available RAM, or 80 % of the accelerators' memory); chunks reuse the programs.
+count (the padding runs are dropped) and the expert data is replicated. The device count changes
+results only through the float reduction order of the batched training and evaluation: the trained
+parameters agree to about 1e-6 (relative), while the scores of a few stochastic 300-step episodes
+of a warm-started (aligning) swarm can differ by about as much as between seeds. Memory: the memory
+of one run is estimated from the batch sizes, checked against XLA's `compiled.memory_analysis()`,
+and the batch is split into chunks that fit `--max-memory-gb` (default: half the available RAM, or
+80 % of the accelerators' memory); chunks reuse the programs.
 
 Multi-host: start the same command on every host with `--distributed`, which calls
 `jax.distributed.initialize(...)` before any backend starts, with `--coordinator HOST:PORT

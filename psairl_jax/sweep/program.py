@@ -1,5 +1,7 @@
 """The sweep's programs: one run as pure pieces (start, run, finish), vmapped over the batch of
-configurations x seeds, sharded over the devices and split into chunks that fit in memory.
+configurations x seeds, sharded over the devices and split into chunks that fit in memory. The
+start (`Trainer.init` with the expert: the BC warm start) runs run by run on each device
+(`BatchedStart`), so every run starts exactly as `run` starts it.
 
 Devices: the batch axis is sharded with a one-axis `Mesh` and `NamedSharding(mesh,
 PartitionSpec("batch"))`; the batch is padded to a multiple of the device count (the padding runs
@@ -11,6 +13,7 @@ fit the budget; chunks reuse the programs. Multi-host: each process supplies onl
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import time
@@ -25,7 +28,9 @@ from psairl_jax.train_config import HPARAM_FIELDS, HParams, TrainConfig
 class Pieces:
     """The pure functions of one run, for one static config (each is vmapped by `run_group`).
 
-    start(key_data [2] uint32, hp) -> (runner, k_eval_data [2]); k_train, k_eval = split(key).
+    start(key_data [2] uint32, hp, expert) -> (runner, k_eval_data [2]); k_train, k_eval = split(key),
+    the runner is `Trainer.init(k_train, hp, expert)`: with `bc_warm_start` and an expert, the
+    policy starts from BC on it, as in `run` (`loop.fit`).
     run(runner, hp, expert) -> (runner, metrics [length]): `length` iterations (Trainer.run).
     finish(runner, k_eval_data) -> {score_<mode> [], policy_norm []}: the final policy scored on
     `eval_episodes` fresh episodes per evaluation mode (deterministic: the mean action).
@@ -34,11 +39,11 @@ class Pieces:
     def __init__(self, trainer, eval_modes: tuple = ("stochastic",), eval_episodes: int = 10):
         self.trainer, self.eval_modes, self.eval_episodes = trainer, tuple(eval_modes), eval_episodes
 
-    def start(self, key_data, hp):
+    def start(self, key_data, hp, expert):
         import jax
 
         k_train, k_eval = jax.random.split(jax.random.wrap_key_data(key_data))
-        return self.trainer.init(k_train, hp), jax.random.key_data(k_eval)
+        return self.trainer.init(k_train, hp, expert), jax.random.key_data(k_eval)
 
     def run(self, runner, hp, expert, length: int):
         return self.trainer.run(runner, hp, expert, length)
@@ -80,7 +85,7 @@ def make_program(trainer, eval_modes: tuple = ("stochastic",), eval_episodes: in
     pieces = Pieces(trainer, eval_modes, eval_episodes)
 
     def program(key_data, hp, expert):
-        runner, k_eval = pieces.start(key_data, hp)
+        runner, k_eval = pieces.start(key_data, hp, expert)
         runner, metrics = pieces.run(runner, hp, expert, trainer.config.n_iterations)
         return {**summarise_metrics(metrics), **pieces.finish(runner, k_eval)}
 
@@ -159,6 +164,82 @@ def _fetch(tree):
     return jax.tree.map(np.asarray, jax.device_get(tree))
 
 
+class BatchedStart:
+    """Starts the runs of a chunk, `Pieces.start` (`Trainer.init` with the expert, BC warm start
+    included) for each, as global arrays sharded over the mesh's "batch" axis.
+
+    Each addressable device starts its own runs with a single-device program that starts them one
+    after another (lax.map), so a run's initial state is what `jax.jit(Trainer.init)` gives it alone,
+    as in `run`, whatever the batch and the device count. One SPMD program (shard_map) does not
+    give that: on 2 CPU devices with one run each, the BC warm start differed from the single-device
+    one after its first Adam step (2e-3 on a bias: near-zero gradients that change sign) and by 5 %
+    in the policy's norm after 2,000 steps. Run by run rather than vmapped: a vmapped orthogonal
+    init was a batched LAPACK QR that deadlocked XLA:CPU's intra-op threads (jaxlib 0.10.2).
+
+    compile(size, expert) compiles the program for each addressable device and returns the
+    abstract (runners, k_eval data) of a chunk of `size` runs; calling the object with keys
+    [size, 2] uint32, hp {HParams field: [size]} (numpy) and the expert starts them.
+    """
+
+    def __init__(self, pieces: Pieces, mesh):
+        import jax
+        from jax.sharding import NamedSharding, PartitionSpec
+
+        self.mesh, self.batch = mesh, NamedSharding(mesh, PartitionSpec("batch"))
+        self.program = jax.jit(lambda k, h, e: jax.lax.map(lambda a: pieces.start(*a, e), (k, h)))
+        self.compiled: dict = {}  # (device, runs on it) -> compiled program
+        self.experts: dict = {}  # device -> the expert there
+
+    def _expert_on(self, device, expert):
+        import jax
+
+        if device not in self.experts:
+            self.experts[device] = jax.device_put(expert, device)
+        return self.experts[device]
+
+    def _shards(self, size: int):
+        """(device, rows, number of rows) of each addressable device's part of a chunk of `size` runs."""
+        for d, (rows,) in self.batch.addressable_devices_indices_map((size,)).items():
+            yield d, rows, len(range(*rows.indices(size)))
+
+    def compile(self, size: int, expert):
+        import jax
+        from jax.sharding import SingleDeviceSharding
+
+        for d, _, n in self._shards(size):
+            if (d, n) in self.compiled:
+                continue
+            on = SingleDeviceSharding(d)
+            like = functools.partial(lambda x, on: jax.ShapeDtypeStruct(np.shape(x), x.dtype, sharding=on), on=on)
+            k = jax.ShapeDtypeStruct((n, 2), np.uint32, sharding=on)
+            h = HParams(**{f: jax.ShapeDtypeStruct((n,), np.float32, sharding=on) for f in HPARAM_FIELDS})
+            self.compiled[d, n] = self.program.lower(k, h, jax.tree.map(like, expert)).compile()
+        k = jax.ShapeDtypeStruct((size, 2), np.uint32)
+        h = HParams(**{f: jax.ShapeDtypeStruct((size,), np.float32) for f in HPARAM_FIELDS})
+        return jax.eval_shape(self.program, k, h, expert)
+
+    def __call__(self, keys: np.ndarray, hp, expert):
+        import jax
+
+        size = keys.shape[0]
+        hp = hp._asdict() if isinstance(hp, HParams) else hp
+        if any((d, n) not in self.compiled for d, _, n in self._shards(size)):
+            self.compile(size, expert)
+        parts = []
+        for d, rows, n in self._shards(size):
+            put = functools.partial(lambda x, rows, d: jax.device_put(np.ascontiguousarray(np.asarray(x)[rows]), d),
+                                    rows=rows, d=d)  # fmt: skip
+            h = HParams(**{f: put(hp[f]) for f in HPARAM_FIELDS})
+            parts.append(self.compiled[d, n](put(keys), h, self._expert_on(d, expert)))  # dispatched, not awaited
+        leaves = [jax.tree.leaves(p) for p in parts]
+        treedef = jax.tree.structure(parts[0])
+        glued = [
+            jax.make_array_from_single_device_arrays((size,) + leaf[0].shape[1:], self.batch, list(leaf))
+            for leaf in zip(*leaves, strict=True)
+        ]
+        return jax.tree.unflatten(treedef, glued)
+
+
 def run_group(
     trainer,
     hp: dict,
@@ -195,17 +276,7 @@ def run_group(
     batch = NamedSharding(mesh, PartitionSpec("batch"))
     repl = NamedSharding(mesh, PartitionSpec())
     pieces = Pieces(trainer, eval_modes, eval_episodes)
-    # Network initialisation runs run by run (lax.map on each device's shard), not vmapped: a
-    # vmapped orthogonal init is a batched LAPACK QR (geqrf), whose ParallelBatchMap blocks
-    # XLA:CPU's intra-op threads waiting on work queued behind them; with 2 threads two concurrent
-    # QRs deadlocked for good (seen with jaxlib 0.10.2). Per run it is cheap and identical.
-    start_local = jax.shard_map(
-        lambda k, h: jax.lax.map(lambda a: pieces.start(*a), (k, h)),
-        mesh=mesh,
-        in_specs=(PartitionSpec("batch"), PartitionSpec("batch")),
-        out_specs=PartitionSpec("batch"),
-    )
-    start = jax.jit(start_local, in_shardings=(batch, batch), out_shardings=batch)
+    start = BatchedStart(pieces, mesh)
     step = jax.jit(
         jax.vmap(lambda r, h, e: pieces.run(r, h, e, per_call), in_axes=(0, 0, None)),
         in_shardings=(batch, batch, repl),
@@ -219,21 +290,20 @@ def run_group(
     per_device_budget = budget / max(n_local, 1)
     per_run = estimate_run_bytes(cfg, trainer.env.obs_size, eval_episodes)
     size, n_chunks = _chunking(n_runs, max(1, int(per_device_budget // per_run)), n_dev)
+    expert_host = expert  # each device's start takes its own copy (BatchedStart)
     if expert is not None:
         expert = jax.tree.map(lambda x: _global_array(np.asarray(x), repl), expert)
 
     def compile_all(size):
-        k = jax.ShapeDtypeStruct((size, keys.shape[1]), keys.dtype, sharding=batch)
         h = HParams(**{f: jax.ShapeDtypeStruct((size,), np.float32, sharding=batch) for f in HPARAM_FIELDS})
-        c_start = start.lower(k, h).compile()
-        r_shape, k_shape = jax.eval_shape(start, k, h)
+        r_shape, k_shape = start.compile(size, expert_host)
         r_abs = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=batch), r_shape)
         c_step = step.lower(r_abs, h, expert).compile()
         k_abs = jax.ShapeDtypeStruct(k_shape.shape, k_shape.dtype, sharding=batch)
         c_finish = finish.lower(r_abs, k_abs).compile()
         sizes = [_compiled_bytes(c) for c in (c_step, c_finish)]
         measured = None if None in sizes else max(sizes)
-        return (c_start, c_step, c_finish), measured
+        return (c_step, c_finish), measured
 
     t0 = time.perf_counter()
     programs, measured = compile_all(size)
@@ -253,7 +323,7 @@ def run_group(
         f"[sweep]   compiled in {compile_s:.1f} s; {n_chunks} chunk(s) of {size} runs on {n_dev} device(s), "
         f"{n_calls} call(s) of {per_call} iteration(s) each; {mem}"
     )
-    c_start, c_step, c_finish = programs
+    c_step, c_finish = programs
 
     pad = size * n_chunks - n_runs
     keys_p = np.concatenate([keys, np.repeat(keys[-1:], pad, 0)]) if pad else keys
@@ -263,9 +333,8 @@ def run_group(
     for c in range(n_chunks):
         t = time.perf_counter()
         sl = slice(c * size, (c + 1) * size)
-        k = _global_array(np.ascontiguousarray(keys_p[sl]), batch)
         h = HParams(**{f: _global_array(np.ascontiguousarray(hp_p[f][sl]), batch) for f in HPARAM_FIELDS})
-        runner, k_eval = c_start(k, h)
+        runner, k_eval = start(keys_p[sl], {f: hp_p[f][sl] for f in HPARAM_FIELDS}, expert_host)
         metrics = []
         for i in range(n_calls):
             runner, m = c_step(runner, h, expert)
