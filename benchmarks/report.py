@@ -43,7 +43,7 @@ PINNED = {  # table: (digest of its files, date, machine) for files that record 
     "time_to_score": ("87250b5aaaed", "2026-12-15", f"{DEV}, load average 6-12 from other jobs"),
     "scaling": ("961aa4d3d93b", "2026-12-15", f"{DEV}, shared with other jobs"),
     "table2": ("940543b4ebcb", "2026-12-15", f"{SHARED}, two processes side by side"),
-    "reward_transfer": ("87913fe2dd7c", "2026-12-15", SHARED),
+    "reward_transfer": ("b1d6864f8a1b", "2026-12-15", f"{DEV}, load average 6-12 from other jobs"),
 }
 RUN_DEFAULTS = {"agents": 10, "neighbours": 10, "demos": 100, "seed": 0, "algos": ["ps-airl", "bc"], "budget": None,
                 "expert_budget": None, "demos_file": None, "eval_seeds": 5, "eval_episodes": 10}
@@ -328,10 +328,14 @@ def reward_transfer(docs: dict):
     rows = sorted(d["rows"], key=lambda r: (r["density_factor"], r["agents"]))
     ref = lambda r, k: pm(r[k]["mean"], r[k]["std"])
     norm = lambda r, k: f"{r[k]['normalised']:.2f} ({ref(r, k)})"
+    def seeds(r, k):  # each seed's mean, normalised by the row's expert and random means
+        lo, hi = r["random"]["mean"], r["expert"]["mean"]
+        return " / ".join(f"{(x - lo) / (hi - lo):.2f}" for x in r[k]["seed_means"])
+
     body = [[r["agents"], r["density_factor"], ref(r, "expert"), ref(r, "random"), norm(r, "ps_airl_transferred"),
-             norm(r, "bc_transferred"), norm(r, "ppo_on_learned_g")] for r in rows]
+             norm(r, "bc_transferred"), norm(r, "ppo_on_learned_g"), seeds(r, "ppo_on_learned_g")] for r in rows]
     head = ["N", "density ×", "expert", "random", "PS-AIRL transferred", "BC transferred",
-            "PS-PPO on the learned reward"]
+            "PS-PPO on the learned reward", "PS-PPO per seed"]
     commands, sums = [], []
     for k in sorted({r["density_factor"] for r in rows}):
         at = [r for r in rows if r["density_factor"] == k]
@@ -340,7 +344,7 @@ def reward_transfer(docs: dict):
         wall, cpu = (sum(r["timings"][t] for r in at) for t in ("wall_s", "cpu_s"))
         sums.append(f"{wall:,.0f} s wall ({cpu:,.0f} s CPU) at density × {k}")
     s = d["settings"]
-    text = md_table(head, body, "rrlllll") + (
+    text = md_table(head, body, "rrllllll") + (
         f"\n\nLearned at N = {s['train_agents']} from {s['demos']} demonstrations, {s['seeds']} seeds; re-training "
         f"budget {rows[0]['retrain_budget']:,} agent-steps. The rows' timings add up to {' and '.join(sums)}.")
     return text, "; ".join(commands), None
@@ -399,9 +403,17 @@ def experiment_targets(docs: dict):
                  f"{g:.2f} (g, N = 10, {docs['transfer']['settings']['seeds']} seeds; section 2)", yes(g >= 0.9)])
     far = [tr[(n, 1)] for n in (50, 100)]
     at = lambda k: ", ".join(f"{r[k]['normalised']:.2f}" for r in far)
+    def lowest_seed(r, k):  # the lowest seed mean, normalised by the row's expert and random means
+        lo, hi = r["random"]["mean"], r["expert"]["mean"]
+        return (min(r[k]["seed_means"]) - lo) / (hi - lo)
+
+    low = ", ".join(f"{lowest_seed(r, 'ppo_on_learned_g'):.2f}" for r in far)
+    mean_met = min(r["ppo_on_learned_g"]["normalised"] for r in far) >= 0.8
+    every = min(lowest_seed(r, "ppo_on_learned_g") for r in far) >= 0.8
     rows.append(["transfer via the learned reward ≥ 0.8 at N = 50, 100 (training density)",
-                 f"{at('ppo_on_learned_g')} (transferred PS-AIRL policy: {at('ps_airl_transferred')}; BC "
-                 f"{at('bc_transferred')})", yes(min(r["ppo_on_learned_g"]["normalised"] for r in far) >= 0.8)])
+                 f"{at('ppo_on_learned_g')}, lowest seed {low} (transferred PS-AIRL policy: "
+                 f"{at('ps_airl_transferred')}; BC {at('bc_transferred')})",
+                 "yes" if every else ("on the mean, not on every seed" if mean_met else "**no**")])
     return md_table(["target", "measured", "met?"], rows, "lll"), None, None
 
 

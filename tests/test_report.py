@@ -147,15 +147,17 @@ def test_reward_transfer():
     cell = lambda m, s, n=None: {"mean": m, "std": s} | ({} if n is None else {"normalised": n})
     row = {"agents": 50, "density_factor": 2, "expert": cell(291.19, 1.29), "random": cell(37.74, 0.41),
            "ps_airl_transferred": cell(221.87, 56.39, 0.7265), "bc_transferred": cell(230.34, 29.48, 0.759),
-           "ppo_on_learned_g": cell(207.91, 16.28, 0.6714), "retrain_budget": 1600000,
+           "ppo_on_learned_g": cell(207.91, 16.28, 0.6714) | {"seed_means": [37.74, 291.19, 164.465]},
+           "retrain_budget": 1600000,
            "timings": {"wall_s": 400.4, "cpu_s": 120.6}}
     doc = {"settings": {"train_agents": 10, "demos": 100, "seeds": 5}, "rows": [row]}
     text, command, _ = report.reward_transfer({"transfer": doc})
     assert text == (
-        "| N | density × | expert | random | PS-AIRL transferred | BC transferred | PS-PPO on the learned reward |\n"
-        "|---:|---:|---|---|---|---|---|\n"
+        "| N | density × | expert | random | PS-AIRL transferred | BC transferred | PS-PPO on the learned reward "
+        "| PS-PPO per seed |\n"
+        "|---:|---:|---|---|---|---|---|---|\n"
         "| 50 | 2 | 291.19 ± 1.29 | 37.74 ± 0.41 | 0.73 (221.87 ± 56.39) | 0.76 (230.34 ± 29.48) | "
-        "0.67 (207.91 ± 16.28) |\n\n"
+        "0.67 (207.91 ± 16.28) | 0.00 / 1.00 / 0.50 |\n\n"
         "Learned at N = 10 from 100 demonstrations, 5 seeds; re-training budget 1,600,000 agent-steps. The rows' "
         "timings add up to 400 s wall (121 s CPU) at density × 2.")
     assert command == "`python experiments/reward_transfer.py --eval-agents 50 --densities 2`"
