@@ -207,3 +207,16 @@ def test_gae_keeps_the_dtype_of_its_inputs():
     adv, ret = gae(r, r, r, f, ~f, jnp.float16(0.5), jnp.float16(0.5))
     assert adv.dtype == ret.dtype == jnp.float16
     np.testing.assert_allclose(np.asarray(adv, np.float32), [1.0 + 0.5 * 1 - 1.0, 2.0 - 2.0], atol=1e-3)
+
+
+def test_an_action_exactly_bound_tol_inside_a_bound_is_on_the_bound():
+    # kills ">= 1 - BOUND_TOL" -> "> ..." and "<= -1 + BOUND_TOL" -> "< ..." in censored_log_prob (and the
+    # same comparison in mixture_log_pi): the tolerance is inclusive
+    tol = networks.BOUND_TOL
+    edge = jnp.array([[1.0 - tol, -1.0 + tol]], jnp.float32)  # the same float32 rounding as the code's test
+    mean, log_std = jnp.zeros((1, 2)), jnp.zeros((1, 2))
+    phi1 = 0.5 * (1 + math.erf(-1 / math.sqrt(2)))  # P(u >= 1) = P(u <= -1) for a standard normal
+    np.testing.assert_allclose(float(networks.censored_log_prob(mean, log_std, edge)[0]), 2 * math.log(phi1),
+                               rtol=1e-5)  # fmt: skip
+    got = mixture_log_pi(jnp.log(jnp.array([0.5, 0.5])), jnp.array([[1.0 - tol, 0.0], [0.0, -1.0 + tol]]), 0.2, True)
+    np.testing.assert_allclose(np.asarray(got), [math.log(0.4)] * 2, rtol=1e-6)
