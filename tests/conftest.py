@@ -1,7 +1,10 @@
-"""Helpers shared by the test files."""
+"""Helpers shared by the test files: strict JSON, and the command-line runs several files share."""
 
 import json
 import os
+import subprocess
+import sys
+from types import SimpleNamespace
 
 import pytest
 
@@ -43,3 +46,48 @@ def strict_json_files(root) -> list[str]:
 def strict_json():
     """strict_json(root) -> the JSON files under root, each parsed strictly (see strict_json_files)."""
     return strict_json_files
+
+
+# The tiny Vicsek job of the command-line tests (test_cli, test_reliability, test_resume_stages): PS-AIRL and BC,
+# 4 iterations of 8 envs x 100 steps x 5 agents, one iteration per chunk and a checkpoint after each.
+VICSEK_RUN = ["--scenario", "vicsek", "--agents", "5", "--budget", "16000", "--demos", "2", "--eval-seeds", "1",
+              "--eval-episodes", "2", "--checkpoint-every", "1", "--no-progress"]  # fmt: skip
+
+
+def _session_root(tmp_path_factory):
+    """A directory of this test session shared by its pytest-xdist workers (each has its own basetemp below it)."""
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+
+@pytest.fixture(scope="session")
+def cli_env(tmp_path_factory):
+    """The environment of `python -m psairl_jax.run` children: CPU, and one persistent XLA compilation cache for
+    the whole session (every worker), so only the first child to build a program compiles it. A cached executable
+    is the same program; the bitwise comparisons of the resume tests would catch it if it were not."""
+    cache = _session_root(tmp_path_factory) / "xla_cache"
+    cache.mkdir(exist_ok=True)
+    return dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(cache),
+                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+                JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")  # fmt: skip
+
+
+@pytest.fixture(scope="session")
+def command(cli_env):
+    """command(*args, timeout=600) -> CompletedProcess of `python -m psairl_jax.run ARGS` (text, captured)."""
+
+    def run(*args, timeout=600):
+        return subprocess.run([sys.executable, "-m", "psairl_jax.run", *args], capture_output=True, text=True,
+                              env=cli_env, timeout=timeout)  # fmt: skip
+
+    return run
+
+
+@pytest.fixture(scope="session")
+def vicsek_run(command, tmp_path_factory):
+    """One uninterrupted run of VICSEK_RUN, shared read-only by the files that need a finished run:
+    .args (the flags, without --out), .out (its directory), .stdout and .stderr of the command."""
+    out = tmp_path_factory.mktemp("vicsek_run") / "run"
+    proc = command(*VICSEK_RUN, "--out", str(out))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return SimpleNamespace(args=list(VICSEK_RUN), out=out, stdout=proc.stdout, stderr=proc.stderr)

@@ -1,12 +1,13 @@
 """Reliability: determinism, kill -9 and --resume, and the divergence guard.
 
-The command-line runs share a persistent XLA compilation cache (a temporary directory), so only
-the first one pays for compiling; a cached executable is the same program, and the bitwise
-comparisons below would catch it if it were not. KILL_TRIALS is the count reported in the README.
+The command-line runs share the session's persistent XLA compilation cache (conftest's `cli_env`),
+so only the first one pays for compiling; a cached executable is the same program, and the bitwise
+comparisons below would catch it if it were not. The first uninterrupted run is conftest's
+`vicsek_run` (shared with test_cli.py and test_resume_stages.py). KILL_TRIALS is the count reported
+in the README.
 """
 
 import json
-import os
 import re
 import signal
 import subprocess
@@ -22,10 +23,8 @@ from flax import struct
 from psairl_jax.checkpoint import Checkpointer
 from psairl_jax.loop import DivergenceError, fit, load_policy
 
-# PS-AIRL only: behavioural cloning has no training loop to interrupt and would add a compile per run.
-RUN = ["--scenario", "vicsek", "--agents", "5", "--budget", "16000", "--demos", "2", "--eval-seeds", "1",
-       "--eval-episodes", "2", "--checkpoint-every", "1", "--algos", "ps-airl"]  # fmt: skip
-N_ITER = 4  # 16000 agent-steps / (8 envs x 100 steps x 5 agents); one iteration per chunk
+# The runs are conftest's VICSEK_RUN: 16000 agent-steps / (8 envs x 100 steps x 5 agents); one iteration per chunk
+N_ITER = 4
 KILL_AFTER = (1, 2)  # kill as soon as the first / the second checkpoint has appeared
 KILL_TRIALS = len(KILL_AFTER)
 VOLATILE = ("timings_s", "ps_airl_agent_steps_per_s")  # wall-clock measurements
@@ -117,32 +116,23 @@ def test_checkpoints_land_on_the_same_iterations_after_a_resume(tmp_path):
 # --- the command: determinism, kill -9 / --resume, divergence --------------------------------------
 
 
-@pytest.fixture(scope="module")
-def cli_env(tmp_path_factory):
-    cache = tmp_path_factory.mktemp("xla_cache")
-    return dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(cache),
-                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
-                JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")  # fmt: skip
-
-
 def _cmd(*args):
     return [sys.executable, "-m", "psairl_jax.run", *args]
 
 
-def run_cli(env, *args):
-    return subprocess.run(_cmd(*args), capture_output=True, text=True, env=env, timeout=600)
+@pytest.fixture(scope="module")
+def job_args(vicsek_run):
+    """The job's flags with progress bars on (the runs add --no-progress where they want it off)."""
+    return [a for a in vicsek_run.args if a != "--no-progress"]
 
 
 @pytest.fixture(scope="module")
-def runs(cli_env, tmp_path_factory):
-    """Two uninterrupted runs of the same job, one after the other."""
-    root = tmp_path_factory.mktemp("runs")
-    outs = []
-    for name in ("first", "second"):
-        proc = run_cli(cli_env, *RUN, "--no-progress", "--out", str(root / name))
-        assert proc.returncode == 0, proc.stderr[-3000:]
-        outs.append(root / name)
-    return outs
+def runs(vicsek_run, job_args, command, tmp_path_factory):
+    """Two uninterrupted runs of the same job, one after the other (the first is the shared `vicsek_run`)."""
+    second = tmp_path_factory.mktemp("runs") / "second"
+    proc = command(*job_args, "--no-progress", "--out", str(second))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return [vicsek_run.out, second]
 
 
 def final_state(out):
@@ -167,11 +157,11 @@ def test_two_identical_runs_give_bitwise_identical_parameters_and_results(runs):
         assert ck.latest_step() == N_ITER
 
 
-def _kill_after_checkpoints(env, out, n):
+def _kill_after_checkpoints(env, run, out, n):
     """Start the run, SIGKILL it once n checkpoints have appeared; return the latest complete step."""
     ckpt = out / "ps_airl" / "ckpt"
     with open(out.parent / f"{out.name}.stderr", "w") as err:
-        proc = subprocess.Popen(_cmd(*RUN, "--no-progress", "--out", str(out)), env=env,
+        proc = subprocess.Popen(_cmd(*run, "--no-progress", "--out", str(out)), env=env,
                                 stdout=subprocess.DEVNULL, stderr=err)  # fmt: skip
         seen: set[int] = set()
         deadline = time.monotonic() + 600
@@ -189,14 +179,14 @@ def _kill_after_checkpoints(env, out, n):
 
 
 @pytest.mark.parametrize("after", KILL_AFTER, ids=[f"after-checkpoint-{n}" for n in KILL_AFTER])
-def test_a_killed_run_resumes_from_its_last_checkpoint_to_the_same_final_parameters(runs, cli_env, tmp_path,
-                                                                                      after):  # fmt: skip
+def test_a_killed_run_resumes_from_its_last_checkpoint_to_the_same_final_parameters(runs, job_args, cli_env, command,
+                                                                                      tmp_path, after):  # fmt: skip
     reference = runs[0]
     out = tmp_path / "killed"
-    last = _kill_after_checkpoints(cli_env, out, after)
+    last = _kill_after_checkpoints(cli_env, job_args, out, after)
     assert last >= after
     # progress bars on: the PS-AIRL bar must start at the checkpoint, not at 0
-    proc = run_cli(cli_env, *RUN, "--resume", "--out", str(out))
+    proc = command(*job_args, "--resume", "--out", str(out))
     assert proc.returncode == 0, proc.stderr[-3000:]
     starts = re.findall(rf"ps-airl:\s+\d+%\|[^|]*\|\s*(\d+)/{N_ITER}", proc.stderr)
     assert starts and int(starts[0]) == last, proc.stderr[-2000:]
@@ -205,11 +195,11 @@ def test_a_killed_run_resumes_from_its_last_checkpoint_to_the_same_final_paramet
     assert results(out) == results(reference)
 
 
-def test_a_diverging_run_exits_with_status_3_naming_the_quantity_and_iteration(cli_env, tmp_path):
+def test_a_diverging_run_exits_with_status_3_naming_the_quantity_and_iteration(job_args, command, tmp_path):
     config = tmp_path / "huge_reward.json"
     config.write_text(json.dumps({"ps_airl": {"reward_scale": 1e30}}))  # finite, but squared losses overflow
     out = tmp_path / "diverged"
-    proc = run_cli(cli_env, *RUN, "--no-progress", "--config", str(config), "--out", str(out))
+    proc = command(*job_args, "--no-progress", "--config", str(config), "--out", str(out))
     assert proc.returncode == 3, proc.stderr[-3000:]
     assert "Traceback" not in proc.stderr and proc.stdout == ""
     last = proc.stderr.strip().splitlines()[-1]

@@ -4,12 +4,12 @@ Each killed run is the command itself in a child process in which one pipeline f
 reached, ends the process with os._exit: no cleanup, no finally blocks, no flushing, as with
 kill -9, but at a chosen point of a chosen stage instead of wherever a timer lands. The run is
 then resumed with the plain command and must give the uninterrupted run's results.json (timings
-aside), final PS-AIRL parameters and metrics. The runs share a persistent XLA compilation cache,
-as in test_reliability.py.
+aside), final PS-AIRL parameters and metrics. The uninterrupted run is conftest's `vicsek_run` (shared
+with test_cli.py and test_reliability.py), and every child uses the session's persistent XLA
+compilation cache (conftest's `cli_env`).
 """
 
 import json
-import os
 import re
 import subprocess
 import sys
@@ -21,10 +21,9 @@ import pytest
 
 from psairl_jax.checkpoint import Checkpointer
 from psairl_jax.loop import load_policy
+from psairl_jax.run import main
 
-RUN = ["--scenario", "vicsek", "--agents", "5", "--budget", "16000", "--demos", "2", "--eval-seeds", "1",
-       "--eval-episodes", "2", "--checkpoint-every", "1", "--no-progress"]  # fmt: skip
-N_ITER = 4  # 16000 agent-steps / (8 envs x 100 steps x 5 agents), one iteration per chunk
+# conftest's VICSEK_RUN (the `vicsek_run` fixture): PS-AIRL and BC, four iterations, one chunk and checkpoint each
 # --algos bc: the expert stage without a PS-AIRL training after it
 RENDEZVOUS = ["--scenario", "rendezvous", "--agents", "3", "--neighbours", "2", "--expert-budget", "4800", "--demos",
               "2", "--algos", "bc", "--eval-seeds", "1", "--eval-episodes", "2", "--no-progress"]  # fmt: skip
@@ -77,30 +76,19 @@ sys.exit(run.main(argv))
 """
 
 
-@pytest.fixture(scope="module")
-def cli_env(tmp_path_factory):
-    cache = tmp_path_factory.mktemp("xla_cache")
-    return dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(cache),
-                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
-                JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")  # fmt: skip
-
-
-def command(env, *args):
-    return subprocess.run([sys.executable, "-m", "psairl_jax.run", *args], capture_output=True, text=True, env=env,
-                          timeout=600)  # fmt: skip
-
-
 def end_at(env, stage, *args):
     return subprocess.run([sys.executable, "-c", HARNESS, stage, *args], capture_output=True, text=True, env=env,
                           timeout=600)  # fmt: skip
 
 
 @pytest.fixture(scope="module")
-def reference(cli_env, tmp_path_factory):
-    out = tmp_path_factory.mktemp("reference") / "run"
-    proc = command(cli_env, *RUN, "--out", str(out))
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return out
+def reference(vicsek_run):
+    return vicsek_run.out
+
+
+@pytest.fixture(scope="module")
+def run_args(vicsek_run):
+    return vicsek_run.args
 
 
 def results(out):
@@ -136,26 +124,26 @@ LEFT = {
 
 
 @pytest.mark.parametrize("stage", list(LEFT))
-def test_a_run_ended_abruptly_in_any_stage_resumes_to_the_same_results(stage, reference, cli_env, tmp_path,
-                                                                        strict_json):  # fmt: skip
+def test_a_run_ended_abruptly_in_any_stage_resumes_to_the_same_results(stage, reference, run_args, cli_env, command,
+                                                                        tmp_path, strict_json):  # fmt: skip
     out = tmp_path / "run"
-    proc = end_at(cli_env, stage, *RUN, "--out", str(out))
+    proc = end_at(cli_env, stage, *run_args, "--out", str(out))
     assert proc.returncode == KILLED, proc.stderr[-3000:]
     present, absent = LEFT[stage]
     for name in present:
         assert (out / name).exists(), name
     for name in absent + ["results.json"]:
         assert not (out / name).exists(), name
-    proc = command(cli_env, *RUN, "--resume", "--out", str(out))
+    proc = command(*run_args, "--resume", "--out", str(out))
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert_same_run(out, reference)
     assert {"results.json", "config.json", "ps_airl/metrics.jsonl"} <= set(strict_json(out))
 
 
-def test_a_failure_mid_run_exits_1_with_a_log_and_resumes_to_the_same_results(reference, cli_env, tmp_path,
-                                                                               strict_json):  # fmt: skip
+def test_a_failure_mid_run_exits_1_with_a_log_and_resumes_to_the_same_results(reference, run_args, cli_env, command,
+                                                                               tmp_path, strict_json):  # fmt: skip
     out = tmp_path / "run"
-    proc = end_at(cli_env, "disk-full", *RUN, "--out", str(out))
+    proc = end_at(cli_env, "disk-full", *run_args, "--out", str(out))
     assert proc.returncode == 1, proc.stderr[-3000:]
     lines = proc.stderr.strip().splitlines()
     log = out / "error.log"
@@ -167,25 +155,26 @@ def test_a_failure_mid_run_exits_1_with_a_log_and_resumes_to_the_same_results(re
     assert "Traceback (most recent call last)" in text and "OSError: [Errno 28]" in text
     with Checkpointer(out / "ps_airl" / "ckpt") as ck:
         assert ck.latest_step() == 2
-    proc = command(cli_env, *RUN, "--resume", "--out", str(out))
+    proc = command(*run_args, "--resume", "--out", str(out))
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert_same_run(out, reference)
     strict_json(out)
 
 
-def test_resume_on_a_finished_run_only_reports(reference, cli_env, tmp_path):
+def test_resume_on_a_finished_run_only_reports(reference, run_args, capsys):
+    # in-process: the command's main() reads results.json and prints; nothing is trained or compiled
     before = {p: p.read_bytes() for p in reference.rglob("*") if p.is_file()}
-    proc = command(cli_env, *RUN, "--resume", "--out", str(reference))
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert main([*run_args, "--resume", "--out", str(reference)]) == 0
     summary = (reference / "summary.md").read_text().rstrip("\n")
-    assert proc.stdout == f"{summary}\n\nresults in {reference / 'results.json'} (all files in {reference})\n"
-    proc = command(cli_env, *RUN, "--resume", "--json", "--out", str(reference))
-    assert proc.returncode == 0 and json.loads(proc.stdout) == json.loads((reference / "results.json").read_text())
+    where = f"results in {reference / 'results.json'} (all files in {reference})"
+    assert capsys.readouterr().out == f"{summary}\n\n{where}\n"
+    assert main([*run_args, "--resume", "--json", "--out", str(reference)]) == 0
+    assert json.loads(capsys.readouterr().out) == json.loads((reference / "results.json").read_text())
     assert {p: p.read_bytes() for p in reference.rglob("*") if p.is_file()} == before
 
 
 @pytest.mark.slow
-def test_a_run_ended_during_expert_training_resumes_to_the_same_results(cli_env, tmp_path, strict_json):
+def test_a_run_ended_during_expert_training_resumes_to_the_same_results(cli_env, command, tmp_path, strict_json):
     runs = {}
     for name in ("reference", "killed"):
         out = tmp_path / name / "run"
@@ -196,7 +185,7 @@ def test_a_run_ended_during_expert_training_resumes_to_the_same_results(cli_env,
             with Checkpointer(tmp_path / name / "expert" / "ckpt") as ck:
                 assert ck.latest_step() == 1
             args.append("--resume")
-        proc = command(cli_env, *args)
+        proc = command(*args)
         assert proc.returncode == 0, proc.stderr[-3000:]
         runs[name] = out
     assert results(runs["killed"]) == results(runs["reference"])
