@@ -31,11 +31,18 @@ def _gauss_logpdf(x: float, mean: float, std: float) -> float:
     return -0.5 * ((x - mean) / std) ** 2 - math.log(std) - 0.5 * math.log(2.0 * math.pi)
 
 
+_EXPERTS: dict = {}  # the configurations of one environment share its demonstrations (one compiled rollout)
+
+
 def _expert(trainer: Trainer, episodes: int = 2, key: int = 5):
-    env, params = trainer.env, trainer.env_params
-    demos = collect_demos(env, params, expert_act(env, params), jax.random.key(key), episodes, seed=0, score=None,
-                          source="rule")  # fmt: skip
-    return demos, expert_from_demos(demos, params)
+    c = trainer.config
+    which = (c.scenario, c.n_agents, c.n_neighbours, c.env_overrides, episodes, key)
+    if which not in _EXPERTS:
+        env, params = trainer.env, trainer.env_params
+        demos = collect_demos(env, params, expert_act(env, params), jax.random.key(key), episodes, seed=0,
+                              score=None, source="rule")  # fmt: skip
+        _EXPERTS[which] = (demos, expert_from_demos(demos, params))
+    return _EXPERTS[which]
 
 
 # --- the likelihood ------------------------------------------------------------------------------
@@ -122,8 +129,8 @@ def _captured_iteration(cfg: TrainConfig, seed: int = 0):
     return trainer, r0, r1, seen, metrics
 
 
-@pytest.mark.parametrize("normalize_reward", [False, True])
-@pytest.mark.parametrize("likelihood", ["censored", "gaussian"])
+# each likelihood branch and each normalisation branch once (train.py: the two are separate branches)
+@pytest.mark.parametrize(("likelihood", "normalize_reward"), [("censored", False), ("gaussian", True)])
 def test_ppo_is_trained_on_f_minus_log_pi_of_the_transitions_it_collected(normalize_reward, likelihood):
     cfg = dataclasses.replace(TINY_AIRL, normalize_reward=normalize_reward, action_likelihood=likelihood)
     trainer, r0, r1, seen, metrics = _captured_iteration(cfg)
