@@ -3,6 +3,7 @@ on a synthetic school of 60 animals with missing detections and a tiny budget ov
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -94,7 +95,15 @@ def _strict(text: str):
     return json.loads(text, parse_constant=refuse)
 
 
-def test_sixty_animals_with_missing_detections_run_end_to_end_over_two_seeds(tmp_path, capsys, school):
+def test_sixty_animals_with_missing_detections_run_end_to_end_over_two_seeds(tmp_path, capsys, school, monkeypatch):
+    # The command's options with a smaller Vicsek grid (8 points, 2 fitting episodes, not 280 and 8): the grid
+    # search is the same vmapped program, and its size is not what this test is about (it was 40 % of its time).
+    from psairl_jax.tracks import options
+
+    small_grid = dict(vicsek_radius_factors=(1.0, float("inf")), vicsek_noises=(0.25, 1.0), vicsek_align_rates=(1.0,),
+                      vicsek_wall_factors=(0.0, 1.0), vicsek_fit_episodes=2)  # fmt: skip
+    full = options.tracks_options
+    monkeypatch.setattr(options, "tracks_options", lambda args: dataclasses.replace(full(args), **small_grid))
     out = tmp_path / "school"
     code = main(["--scenario", "tracks", "--data", school, "--out", str(out), "--seeds", "2", "--episode-steps", "30",
                  "--turn-horizon", "0.2", *TINY_JOB])  # fmt: skip
@@ -125,4 +134,5 @@ def test_sixty_animals_with_missing_detections_run_end_to_end_over_two_seeds(tmp
 
     demos = load_demos(out / "demos.npz")
     assert demos.mask is not None and demos.meta["format_version"] == 2
-    assert _strict((out / "config.json").read_text())["tracks"]["seeds"] == 2
+    config = _strict((out / "config.json").read_text())["tracks"]
+    assert config["seeds"] == 2 and config["vicsek_fit_episodes"] == 2  # the options the command ran with
