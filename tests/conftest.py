@@ -8,6 +8,32 @@ from types import SimpleNamespace
 
 import pytest
 
+# Measured CPU seconds of the heaviest files (2 cores, under load, 2026-12-15); the rest take under 20 s each.
+# Heaviest first: with `pytest -n 2 --dist loadfile` each file goes whole to the next free worker, and xdist's
+# default order (most tests first) would start these few-test files last, leaving one worker alone at the end.
+HEAVY_FILES = {
+    "test_experiments.py": 376, "test_resume_stages.py": 280, "test_robust_airl.py": 230, "test_train.py": 130,
+    "test_sweep.py": 108, "test_reliability.py": 80, "test_cli.py": 70, "test_tracks_job.py": 65,
+    "test_tracks_pipeline.py": 64, "test_loop.py": 50, "test_envs.py": 40, "test_composition.py": 35,
+    "test_knn.py": 30, "test_reward_options.py": 25,
+}  # fmt: skip
+
+
+def pytest_collection_modifyitems(config, items):
+    """The heaviest files first (HEAVY_FILES), each file's tests in their own order, the others after them."""
+    cost = {}
+    for item in items:
+        cost.setdefault(item.path, HEAVY_FILES.get(item.path.name, 0))
+    items.sort(key=lambda item: -cost[item.path])  # stable: files stay contiguous and in order
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_make_scheduler(config, log):
+    """Under --dist loadfile, hand out the files in the collection order above instead of by test count."""
+    if config.getvalue("dist") == "loadfile":
+        config.option.loadscopereorder = False
+    return None  # xdist's own scheduler, with that order
+
 
 def _refuse(token):
     raise ValueError(f"{token} is not JSON")
