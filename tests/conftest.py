@@ -86,14 +86,28 @@ def _session_root(tmp_path_factory):
     return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
 
 
-@pytest.fixture(scope="session")
-def cli_env(tmp_path_factory):
-    """The environment of `python -m psairl_jax.run` children: CPU, and one persistent XLA compilation cache for
-    the whole session (every worker), so only the first child to build a program compiles it. A cached executable
-    is the same program; the bitwise comparisons of the resume tests would catch it if it were not."""
+@pytest.fixture(scope="session", autouse=True)
+def xla_cache(tmp_path_factory):
+    """One persistent XLA compilation cache for the whole session: the tests' own compiles, every worker's, and the
+    command-line children's (cli_env), so a program built twice (a fresh Trainer, a resumed run, another file's
+    identical job) compiles once. A cached executable is the same program; the bitwise comparisons of the resume
+    and determinism tests would catch it if it were not."""
+    import jax
+    from jax.experimental.compilation_cache import compilation_cache
+
     cache = _session_root(tmp_path_factory) / "xla_cache"
     cache.mkdir(exist_ok=True)
-    return dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(cache),
+    jax.config.update("jax_compilation_cache_dir", str(cache))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    compilation_cache.reset_cache()  # in case something compiled before: the next compile opens this cache
+    return cache
+
+
+@pytest.fixture(scope="session")
+def cli_env(xla_cache):
+    """The environment of `python -m psairl_jax.run` children: CPU, and the session's XLA compilation cache."""
+    return dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(xla_cache),
                 JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
                 JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")  # fmt: skip
 

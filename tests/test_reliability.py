@@ -22,6 +22,7 @@ from flax import struct
 
 from psairl_jax.checkpoint import Checkpointer
 from psairl_jax.loop import DivergenceError, fit, load_policy
+from psairl_jax.run import main
 
 # The runs are conftest's VICSEK_RUN: 16000 agent-steps / (8 envs x 100 steps x 5 agents); one iteration per chunk
 N_ITER = 4
@@ -179,17 +180,18 @@ def _kill_after_checkpoints(env, run, out, n):
 
 
 @pytest.mark.parametrize("after", KILL_AFTER, ids=[f"after-checkpoint-{n}" for n in KILL_AFTER])
-def test_a_killed_run_resumes_from_its_last_checkpoint_to_the_same_final_parameters(runs, job_args, cli_env, command,
-                                                                                      tmp_path, after):  # fmt: skip
+def test_a_killed_run_resumes_from_its_last_checkpoint_to_the_same_final_parameters(runs, job_args, cli_env, tmp_path,
+                                                                                      capsys, after):  # fmt: skip
     reference = runs[0]
     out = tmp_path / "killed"
     last = _kill_after_checkpoints(cli_env, job_args, out, after)
     assert last >= after
-    # progress bars on: the PS-AIRL bar must start at the checkpoint, not at 0
-    proc = command(*job_args, "--resume", "--out", str(out))
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    starts = re.findall(rf"ps-airl:\s+\d+%\|[^|]*\|\s*(\d+)/{N_ITER}", proc.stderr)
-    assert starts and int(starts[0]) == last, proc.stderr[-2000:]
+    # the resume is the command's main() in-process (what it reads is the run directory), progress bars on:
+    # the PS-AIRL bar must start at the checkpoint, not at 0
+    assert main([*job_args, "--resume", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    starts = re.findall(rf"ps-airl:\s+\d+%\|[^|]*\|\s*(\d+)/{N_ITER}", err)
+    assert starts and int(starts[0]) == last, err[-2000:]
     assert final_state(out) == final_state(reference)
     assert (out / "ps_airl" / "metrics.jsonl").read_text() == (reference / "ps_airl" / "metrics.jsonl").read_text()
     assert results(out) == results(reference)

@@ -3,10 +3,11 @@
 Each killed run is the command itself in a child process in which one pipeline function, once
 reached, ends the process with os._exit: no cleanup, no finally blocks, no flushing, as with
 kill -9, but at a chosen point of a chosen stage instead of wherever a timer lands. The run is
-then resumed with the plain command and must give the uninterrupted run's results.json (timings
+then resumed with the command's main() (in-process: a fresh interpreter adds nothing to what a
+resume reads, which is the run directory) and must give the uninterrupted run's results.json (timings
 aside), final PS-AIRL parameters and metrics. The uninterrupted run is conftest's `vicsek_run` (shared
-with test_cli.py and test_reliability.py), and every child uses the session's persistent XLA
-compilation cache (conftest's `cli_env`).
+with test_cli.py and test_reliability.py); the children and the resumes share the session's
+persistent XLA compilation cache (conftest's `xla_cache`).
 """
 
 import json
@@ -81,6 +82,11 @@ def end_at(env, stage, *args):
                           timeout=600)  # fmt: skip
 
 
+def resume(*args):
+    """`python -m psairl_jax.run ARGS --resume`, in-process; its exit status."""
+    return main([*args, "--resume"])
+
+
 @pytest.fixture(scope="module")
 def reference(vicsek_run):
     return vicsek_run.out
@@ -124,8 +130,8 @@ LEFT = {
 
 
 @pytest.mark.parametrize("stage", list(LEFT))
-def test_a_run_ended_abruptly_in_any_stage_resumes_to_the_same_results(stage, reference, run_args, cli_env, command,
-                                                                        tmp_path, strict_json):  # fmt: skip
+def test_a_run_ended_abruptly_in_any_stage_resumes_to_the_same_results(stage, reference, run_args, cli_env, tmp_path,
+                                                                        strict_json):  # fmt: skip
     out = tmp_path / "run"
     proc = end_at(cli_env, stage, *run_args, "--out", str(out))
     assert proc.returncode == KILLED, proc.stderr[-3000:]
@@ -134,14 +140,13 @@ def test_a_run_ended_abruptly_in_any_stage_resumes_to_the_same_results(stage, re
         assert (out / name).exists(), name
     for name in absent + ["results.json"]:
         assert not (out / name).exists(), name
-    proc = command(*run_args, "--resume", "--out", str(out))
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert resume(*run_args, "--out", str(out)) == 0
     assert_same_run(out, reference)
     assert {"results.json", "config.json", "ps_airl/metrics.jsonl"} <= set(strict_json(out))
 
 
-def test_a_failure_mid_run_exits_1_with_a_log_and_resumes_to_the_same_results(reference, run_args, cli_env, command,
-                                                                               tmp_path, strict_json):  # fmt: skip
+def test_a_failure_mid_run_exits_1_with_a_log_and_resumes_to_the_same_results(reference, run_args, cli_env, tmp_path,
+                                                                               strict_json):  # fmt: skip
     out = tmp_path / "run"
     proc = end_at(cli_env, "disk-full", *run_args, "--out", str(out))
     assert proc.returncode == 1, proc.stderr[-3000:]
@@ -155,8 +160,7 @@ def test_a_failure_mid_run_exits_1_with_a_log_and_resumes_to_the_same_results(re
     assert "Traceback (most recent call last)" in text and "OSError: [Errno 28]" in text
     with Checkpointer(out / "ps_airl" / "ckpt") as ck:
         assert ck.latest_step() == 2
-    proc = command(*run_args, "--resume", "--out", str(out))
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert resume(*run_args, "--out", str(out)) == 0
     assert_same_run(out, reference)
     strict_json(out)
 
@@ -174,7 +178,7 @@ def test_resume_on_a_finished_run_only_reports(reference, run_args, capsys):
 
 
 @pytest.mark.slow
-def test_a_run_ended_during_expert_training_resumes_to_the_same_results(cli_env, command, tmp_path, strict_json):
+def test_a_run_ended_during_expert_training_resumes_to_the_same_results(cli_env, tmp_path, strict_json):
     runs = {}
     for name in ("reference", "killed"):
         out = tmp_path / name / "run"
@@ -184,9 +188,9 @@ def test_a_run_ended_during_expert_training_resumes_to_the_same_results(cli_env,
             assert proc.returncode == KILLED, proc.stderr[-3000:]
             with Checkpointer(tmp_path / name / "expert" / "ckpt") as ck:
                 assert ck.latest_step() == 1
-            args.append("--resume")
-        proc = command(*args)
-        assert proc.returncode == 0, proc.stderr[-3000:]
+            assert resume(*args) == 0
+        else:
+            assert main(args) == 0  # the uninterrupted run, in-process too
         runs[name] = out
     assert results(runs["killed"]) == results(runs["reference"])
     assert (tmp_path / "killed" / "expert" / "metrics.jsonl").read_text() == (
