@@ -14,7 +14,11 @@ on both cores):
   hashing, JAX) at the same N, density 10, R = 0.3, speed 0.03, noise 0.3, at equal threads.
 - ``train``: PS-PPO (rendezvous, true reward) and PS-AIRL (Vicsek, rule-expert demonstrations)
   rollout + update, steady state, through `train_throughput.bench_config` (which also gives the PPO
-  update's FLOP rate against this machine's dense matmul, measured in alternation).
+  update's FLOP rate against this machine's dense matmul, measured in alternation). PS-AIRL's
+  Vicsek world has the training density (10 agents per unit area, side sqrt(N / 10)) and its
+  demonstrations are bounded to about DEMO_ROWS transitions (episodes cut short at large N: 2 of
+  10 steps at N = 10,000), which keeps the training process's memory bounded; the discriminator
+  samples its expert batches from them as from full episodes.
 The step_obs and dynamics measurements run at 1 and at 2 threads (``--threads``): the comparison
 behind the threading policy of xla_threads.py.
 
@@ -48,7 +52,9 @@ QUICK_BATCHED = ((20, 64),)
 REWARD_MAX = 10_000  # rendezvous step_env (all-pairs reward) up to this N
 TRAIN = {10: (32, 128), 100: (4, 128), 1000: (1, 64), 10_000: (1, 8)}  # N: (E, T)
 QUICK_TRAIN = {10: (8, 32)}
-TRAIN_MAX = {"ppo": 10_000, "ps-airl": 1000}  # PS-AIRL at 10,000 needs bounded demonstrations (issue item 4)
+TRAIN_MAX = {"ppo": 10_000, "ps-airl": 10_000}
+TRAIN_DENSITY = 10.0  # PS-AIRL's Vicsek world: the training density, side sqrt(N / 10) (experiments/large_swarm.py)
+DEMO_ROWS = 200_000  # PS-AIRL's demonstrations: at most about this many transitions (bounded memory)
 THREADS = (1, 2)
 CHILD_TIMEOUT = 600
 
@@ -159,7 +165,8 @@ def bench_esquilax(n: int, steps: int) -> dict:
 def bench_train(algo: str, n: int, e: int, t: int, quick: bool) -> dict:
     from train_throughput import bench_config
 
-    rec = bench_config(algo, n, e, t, reps=2, chunk=1 if n >= 10_000 else 2, parts=False)
+    rec = bench_config(algo, n, e, t, reps=2, chunk=1 if n >= 10_000 else 2, parts=False, density=TRAIN_DENSITY,
+                       demo_rows=DEMO_ROWS)
     rec["benchmark"] = "train"
     rec["impl"] = "psairl_jax"
     return rec
@@ -323,7 +330,7 @@ def targets(records: list[dict], threads: int = 1) -> list[tuple[str, str, str]]
         ok = a["agent_steps_per_s"] >= 5e4 and a["peak_rss_bytes"] <= 4 * 2**30
         got = f"{fmt_rate(a['agent_steps_per_s'])}, {a['peak_rss_bytes'] / 2**30:.1f} GiB"
     else:
-        ok, got = False, "not measured (needs bounded demonstrations: issue item 4)"
+        ok, got = False, "not measured"
     out.append(("PS-AIRL training at N = 10,000: >= 50 k agent-steps/s, <= 4 GiB", got, "met" if ok else "missed"))
     upd = sorted((r for r in find(records, benchmark="train") if r.get("flops_fraction")),
                  key=lambda r: r["flops_fraction"])  # fmt: skip

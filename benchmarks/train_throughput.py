@@ -51,6 +51,7 @@ QUICK_SIZES = (20,)
 SHAPES = {5: (64, 128), 20: (16, 128), 100: (4, 128), 1000: (1, 64)}
 QUICK_SHAPES = {20: (16, 64)}
 VMAP_SEEDS = 8
+VICSEK_DENSITY = 20.0  # agents per unit area of PS-AIRL's Vicsek world here (its N = 20 default)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -96,19 +97,33 @@ def flops_of(compiled) -> float:
     return float(cost.get("flops", float("nan")))
 
 
-def make_config(algo: str, n: int, e: int, t: int):
+def make_config(algo: str, n: int, e: int, t: int, density: float = VICSEK_DENSITY):
+    """The pipeline's configuration with E envs of T steps; Vicsek's world side sqrt(N / density),
+    never below 1 (its default)."""
     from psairl_jax.pipeline import default_airl_config, default_expert_config
 
     if algo == "ppo":
         cfg = default_expert_config(n)
     else:
         cfg = default_airl_config("vicsek", n)
-        if n > 20:
-            cfg = dataclasses.replace(cfg, env_overrides=(("world_size", math.sqrt(n / 20)),))
+        if n > density:
+            cfg = dataclasses.replace(cfg, env_overrides=(("world_size", math.sqrt(n / density)),))
     return dataclasses.replace(cfg, n_envs=e, n_steps=t, n_epochs=4, n_minibatches=4, hidden=(64, 64))
 
 
-def make_expert(trainer, n_episodes: int):
+def demo_shape(n: int, max_steps: int, rows: int | None = None) -> tuple[int, int]:
+    """(episodes, steps per episode) of the rule expert's demonstrations for N agents: 2 to 10
+    episodes of about 20,000 agent-steps' worth (the pipeline's usual sets), full length; with `rows`,
+    episodes cut short so that the set holds at most about `rows` transitions (bounded memory:
+    each transition is 2 observations)."""
+    episodes = max(2, min(10, 20_000 // n))
+    steps = max_steps if rows is None else max(1, min(max_steps, rows // (episodes * n)))
+    return episodes, steps
+
+
+def make_expert(trainer, n_episodes: int, steps: int | None = None):
+    """Rule-expert demonstrations of `n_episodes` episodes of `steps` steps (default: the
+    environment's full episode), folded into the discriminator's expert sampler."""
     import jax
 
     from psairl_jax.evaluate import expert_act
@@ -116,6 +131,8 @@ def make_expert(trainer, n_episodes: int):
     from psairl_jax.train import expert_from_demos
 
     env, params = trainer.env, trainer.env_params
+    if steps is not None and steps != env.max_steps:  # same dynamics and observation, shorter episodes
+        env = dataclasses.replace(env, max_steps=steps)
     demos = collect_demos(env, params, expert_act(env, params), jax.random.key(1), n_episodes, seed=0, score=None,
                           source="rule")  # fmt: skip
     return expert_from_demos(demos, params)
@@ -128,8 +145,13 @@ def peak_rss_mb() -> float:
 # --------------------------------------------------------------------------- subprocess bodies
 
 
-def bench_config(algo: str, n: int, e: int, t: int, reps: int, chunk: int, parts: bool) -> dict:
-    """One configuration: compile, steady-state throughput, parts, FLOPs, peak memory."""
+def bench_config(algo: str, n: int, e: int, t: int, reps: int, chunk: int, parts: bool,
+                 density: float = VICSEK_DENSITY, demo_rows: int | None = None) -> dict:
+    """One configuration: compile, steady-state throughput, parts, FLOPs, peak memory.
+
+    PS-AIRL's Vicsek world has `density` agents per unit area; its demonstrations (`demo_shape`)
+    are bounded to about `demo_rows` transitions when given.
+    """
     import jax
     import jax.numpy as jnp
     import optax
@@ -137,10 +159,11 @@ def bench_config(algo: str, n: int, e: int, t: int, reps: int, chunk: int, parts
     from psairl_jax import ppo
     from psairl_jax.train import Trainer
 
-    cfg = make_config(algo, n, e, t)
+    cfg = make_config(algo, n, e, t, density)
     trainer = Trainer(cfg)
     hp = cfg.hparams
-    expert = make_expert(trainer, max(2, min(10, 20_000 // n))) if trainer.airl else None
+    episodes, steps = demo_shape(n, trainer.env.max_steps, demo_rows)
+    expert = make_expert(trainer, episodes, steps) if trainer.airl else None
     runner = jax.jit(trainer.init)(jax.random.key(0), hp, expert)
 
     t0 = time.perf_counter()
@@ -158,6 +181,9 @@ def bench_config(algo: str, n: int, e: int, t: int, reps: int, chunk: int, parts
         batch=cfg.batch_size, n_epochs=cfg.n_epochs, n_minibatches=cfg.n_minibatches, hidden=list(cfg.hidden),
         disc_steps=cfg.disc_steps if trainer.airl else None, disc_batch=cfg.disc_batch if trainer.airl else None,
         neighbour_method=trainer.env.neighbour_method, iterations_per_call=chunk,
+        world_size=float(trainer.env_params.world_size),
+        demo_episodes=episodes if trainer.airl else None, demo_steps=steps if trainer.airl else None,
+        demo_rows=int(expert.rows()) if trainer.airl else None,
         agent_steps_per_s=chunk * cfg.batch_size / run_s, iteration_s=run_s / chunk, compile_s=compile_s,
         iteration_cpu_s=cpu_s / chunk, agent_steps_per_cpu_s=chunk * cfg.batch_size / cpu_s,
     )  # fmt: skip
