@@ -56,6 +56,7 @@ from psairl_jax.tracks.data import (  # noqa: F401  (re-exported: the job's data
     episode_windows,
     park_absent,
     prepare_tracks,
+    track_positions,
     tracks_demos,
 )
 from psairl_jax.tracks.options import TracksOptions
@@ -78,12 +79,18 @@ DEFAULT_ITERATIONS = 160
 # --------------------------------------------------------------------------------------------------
 
 
+# The tracks job's own PS-AIRL settings on top of pipeline.default_airl_config (short recordings: a
+# few thousand demonstration animal-steps); job.airl_overrides (--config) win over these.
+TRACKS_AIRL_DEFAULTS: dict = {}
+
+
 def airl_config_for(job, n_agents: int, n_neighbours: int) -> TrainConfig:
-    """pipeline.default_airl_config for the arena, then job.airl_overrides; the budget is job.budget
-    agent-steps when given, else n_iterations from the overrides, else DEFAULT_ITERATIONS."""
+    """pipeline.default_airl_config for the arena, then TRACKS_AIRL_DEFAULTS, then job.airl_overrides;
+    the budget is job.budget agent-steps when given, else n_iterations from the overrides, else
+    DEFAULT_ITERATIONS."""
     from psairl_jax.pipeline import apply_overrides, default_airl_config
 
-    overrides = dict(job.airl_overrides)
+    overrides = {**TRACKS_AIRL_DEFAULTS, **dict(job.airl_overrides)}
     cfg = apply_overrides(default_airl_config("arena", n_agents, n_neighbours, 1), overrides)
     if job.budget is not None:
         iterations = max(1, math.ceil(job.budget / cfg.agent_steps_per_iteration))
@@ -255,7 +262,7 @@ def _shared(data_path, out, job, options: TracksOptions) -> _Job:
                                                          pol.act_fn(p, nrm, deterministic=True)))  # fmt: skip
     rule_turns = jax.jit(lambda p: simulate_turns(env, p, replay, pairs.frames, pairs.horizon, expert_act(env, p)))
     return _Job(job, options, out, data, env, params, test_params, demos, cfg,
-                statistics([data.test.positions], dt), statistics([data.train.positions], dt), pairs,
+                statistics([track_positions(data.test)], dt), statistics([track_positions(data.train)], dt), pairs,
                 policy_rollout, policy_turns, rule_turns)  # fmt: skip
 
 
@@ -335,6 +342,8 @@ def _check_resume(out: str, job, options: TracksOptions) -> None:
     except (OSError, ValueError, AttributeError):
         return  # nothing (readable) written yet: the run starts from scratch
     now = json.loads(json.dumps(options.to_dict()))
+    if isinstance(saved, dict):  # a setting added since the run was started has its default there
+        saved = {**json.loads(json.dumps(TracksOptions().to_dict())), **saved}
     if saved is not None and saved != now:
         differ = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
         raise ResumeError(f"cannot resume {out} with different tracks settings ({', '.join(differ[:4])}); "

@@ -19,7 +19,8 @@ from psairl_jax import demos as demos_io
 from psairl_jax import swarm_stats
 from psairl_jax.envs.arena import make_arena
 from psairl_jax.tracks import fill_absent, load_tracks, part_kinematics, segment_frames
-from psairl_jax.tracks.data import build_arena, observe_part, prepare_tracks, tracks_demos
+from psairl_jax.tracks.data import build_arena, observe_part, part_tracks, prepare_tracks, tracks_demos
+from psairl_jax.tracks.identity import split_columns
 from psairl_jax.tracks.options import TracksOptions
 from psairl_jax.tracks.stats import masked_statistics
 from psairl_jax.tracks.synthetic import knock_out, synthetic_school
@@ -159,10 +160,15 @@ def test_knocked_out_detections_become_masked_transitions(knocked15):
     demos = tracks_demos(data, env, params, episode_steps=40, seed=0)
     m = demos.mask
     assert m.shape == demos.obs.shape[:3] and 0.0 < 1.0 - m.mean() < 0.5
-    # every transition learned from has the animal at t and t + 1; every absent one is masked, with zero rows
+    # re-found after more than --max-gap frames, each a new track (its own column): fish 3 at raw frame
+    # 400 (row 200), fish 6 at 536 (the file's own 8-frame gap, row 268), fish 7 at 690 (row 345)
     kin, starts = data.train, tracks_demos_starts(data, 40)
+    np.testing.assert_array_equal(np.argwhere(kin.breaks), [[200, 3], [268, 6], [345, 7]])
+    assert m.shape[2] == 15 + 3
+    present = split_columns(kin.present, part_tracks(kin), False)  # [T, J]: each track inside its stretch
+    # every transition learned from has the animal at t and t + 1; every absent one is masked, with zero rows
     for e, w in enumerate(starts):
-        pres_t, pres_t1 = kin.present[w : w + 40], kin.present[w + 1 : w + 41]
+        pres_t, pres_t1 = present[w : w + 40], present[w + 1 : w + 41]
         assert not (m[e] & ~(pres_t & pres_t1)).any()
         np.testing.assert_array_equal(demos.obs[e][~pres_t], 0.0)
     obs, acts, next_obs = demos.flat()

@@ -100,9 +100,12 @@ def test_tracks_become_demonstrations_in_the_simulated_schema():
     env, params, _ = build_arena(data, 10, 40)
     demos = tracks_demos(data, env, params, episode_steps=40, seed=0)
     m = demos.n_episodes
-    assert demos.obs.shape == (m, 40, 8, env.obs_size) and m >= 2
+    # one column per track: fish 7, 3 and 1 are lost for more than --max-gap 5 frames in the training
+    # part (raw frames 224-232, 246-254, 239-261) and re-found at rows 117, 128, 131 (every 2nd frame)
+    np.testing.assert_array_equal(np.argwhere(data.train.breaks), [[117, 7], [128, 3], [131, 1]])
+    assert demos.obs.shape == (m, 40, 11, env.obs_size) and m >= 2
     assert demos.meta["source"] == "tracks" and demos.meta["scenario"] == "arena"
-    assert demos.meta["n_agents"] == 8 and demos.meta["obs_size"] == env.obs_size
+    assert demos.meta["n_agents"] == 11 and demos.meta["obs_size"] == env.obs_size
     np.testing.assert_array_equal(demos.truncated[:, -1], True)
     assert not demos.truncated[:, :-1].any()
     np.testing.assert_array_equal(demos.next_obs[:, :-1], demos.obs[:, 1:])  # obs of t + 1

@@ -8,19 +8,23 @@ import numbers
 import numpy as np
 
 from psairl_jax.tracks.core import BODY_LENGTH, PX, CleanTracks, Tracks, TracksError, _runs
+from psairl_jax.tracks.identity import gap_breaks, split_columns, subsample_breaks, track_stretches
 
 
-def interpolate_gaps(positions: np.ndarray, max_gap: int) -> np.ndarray:
+def interpolate_gaps(positions: np.ndarray, max_gap: int, breaks: np.ndarray | None = None) -> np.ndarray:
     """Fill interior NaN gaps of at most max_gap frames linearly, per individual; a new array.
 
-    positions [T, N, 2]. Gaps touching the first or last frame, and longer gaps, stay NaN.
+    positions [T, N, 2]. Gaps touching the first or last frame, longer gaps, and gaps at or before a
+    track break (breaks [T, N], True in the gap or at the detection that ends it) stay NaN.
     Example: x = 0, NaN, NaN, 3 -> 0, 1, 2, 3 when max_gap >= 2.
     """
     pos = np.array(positions, dtype=np.float64)
     t = np.arange(pos.shape[0])
+    cut = np.zeros(pos.shape[:2], bool) if breaks is None else np.asarray(breaks, bool)
     for n in range(pos.shape[1]):
         missing = np.isnan(pos[:, n, 0])
-        gaps = [np.arange(s, e) for s, e in _runs(missing) if s > 0 and e < len(t) and e - s <= max_gap]
+        gaps = [np.arange(s, e) for s, e in _runs(missing)
+                if s > 0 and e < len(t) and e - s <= max_gap and not cut[s : e + 1, n].any()]  # fmt: skip
         if gaps:
             fill, ok = np.concatenate(gaps), ~missing
             for c in range(2):
@@ -74,6 +78,9 @@ def clean_tracks(
     to_body_lengths and a known body length, positions and setup points are divided by the body
     length (units "body_length"; otherwise the units are unchanged).
     dt = subsample / fps seconds. Raises TracksError when fewer than 2 individuals survive (2).
+    Track breaks (`breaks`): the file's (tracks.breaks; no gap is filled across one) and the first
+    detection after every gap still open after (1); smoothing runs per track, and a break in frames
+    skipped by the subsampling moves to the next kept row.
     """
     max_gap = _check_int(max_gap, "max_gap", 0)
     smooth = _check_int(smooth, "smooth", 1)
@@ -83,8 +90,9 @@ def clean_tracks(
     if not (isinstance(min_valid_fraction, numbers.Real) and 0.0 <= min_valid_fraction <= 1.0):
         raise ValueError(f"min_valid_fraction must be in [0, 1], got {min_valid_fraction!r}.")
 
-    pos = interpolate_gaps(tracks.positions, max_gap)
+    pos = interpolate_gaps(tracks.positions, max_gap, tracks.breaks)
     present = ~np.isnan(pos[..., 0])
+    breaks = gap_breaks(present) if tracks.breaks is None else gap_breaks(present) | tracks.breaks
     frac = present.mean(axis=0)
     keep = (frac >= min_valid_fraction) & (frac > 0)
     coverage = {i: float(f) for i, f in zip(tracks.ids, frac, strict=True)}
@@ -94,7 +102,13 @@ def clean_tracks(
             f"are present in at least {min_valid_fraction:.0%} of the frames after filling gaps of up to "
             f"{max_gap} frames, and at least 2 are needed; lower --min-tracked or raise --max-gap."
         )
-    pos = moving_average(pos[:, keep], smooth)[::subsample]
+    pos, breaks = pos[:, keep], breaks[:, keep]
+    if smooth > 1:  # per track: no average mixes two tracks of an individual
+        stretches = track_stretches(breaks, present[:, keep])
+        smoothed = moving_average(split_columns(pos, stretches, np.nan), smooth)
+        for j, (c, s, e) in enumerate(stretches):
+            pos[s:e, c] = smoothed[s:e, j]
+    pos, breaks = pos[::subsample], subsample_breaks(breaks, subsample)
     valid = ~np.isnan(pos).any(axis=(1, 2))
     units, points = tracks.units, tracks.setup_points
     if to_body_lengths and tracks.body_length is not None and units == PX:
@@ -116,6 +130,7 @@ def clean_tracks(
         source=tracks.source,
         first_frame=tracks.start_frame,
         frame_step=subsample,
+        breaks=breaks,
     )
 
 
@@ -128,7 +143,8 @@ def split_train_test(clean: CleanTracks, test_fraction: float = 0.3) -> tuple[Cl
     if not 1 <= k <= t - 1:
         raise ValueError(f"test_fraction {test_fraction} leaves an empty part of {t} frames.")
     part = lambda sl, first: dataclasses.replace(
-        clean, positions=clean.positions[sl].copy(), valid=clean.valid[sl].copy(), first_frame=first
+        clean, positions=clean.positions[sl].copy(), valid=clean.valid[sl].copy(), first_frame=first,
+        breaks=None if clean.breaks is None else clean.breaks[sl].copy(),
     )
     return part(slice(0, k), clean.first_frame), part(slice(k, t), clean.first_frame + k * clean.frame_step)
 

@@ -19,6 +19,7 @@ UNITS = (PX, BODY_LENGTH)
 
 NPY_MAGIC = b"\x93NUMPY"
 CSV_COLUMNS = ("frame", "id", "x", "y")
+CSV_TRACK_COLUMNS = ("track", "track_id", "tracklet")  # optional: a new track of an id where it changes
 _MISSING_CELLS = frozenset({"", "nan", "na", "n/a", "none", "null"})
 
 class TracksError(ValueError):
@@ -44,6 +45,9 @@ class Tracks:
     units: "px" or "body_length". source: where the data came from (used in error messages).
     ids: one label per individual (column order); "0".."N-1" for arrays, the CSV's ids for CSV.
     start_frame: frame number of positions[0] in the original recording.
+    breaks [T, N] bool, or None (none): True where the file says the individual's identity was lost
+    and re-found, so a new track of it starts at that frame (a CSV track column that changes, an
+    idtracker.ai identity probability below the threshold; tracks.identity).
     """
 
     positions: np.ndarray
@@ -54,6 +58,7 @@ class Tracks:
     source: str = "<array>"
     ids: tuple[str, ...] = ()
     start_frame: int = 0
+    breaks: np.ndarray | None = None
 
     def __post_init__(self):
         src = self.source
@@ -72,6 +77,11 @@ class Tracks:
             raise _fail(src, f"expected {n} distinct ids, got {len(ids)} ({len(set(ids))} distinct)")
         set_("ids", ids)
         set_("start_frame", int(self.start_frame))
+        if self.breaks is not None:
+            b = np.asarray(self.breaks)
+            if b.shape != pos.shape[:2] or b.dtype != bool:
+                raise _fail(src, f"track breaks must be a [T, N] = {pos.shape[:2]} bool array, got {b.dtype} {b.shape}")
+            set_("breaks", b.copy())
 
     @property
     def n_frames(self) -> int:
@@ -99,6 +109,9 @@ class CleanTracks:
     coverage: {id: fraction of raw frames present after gap filling} for every original individual.
     setup_points: {name: [P, 2]} in `units`, or None. first_frame: original frame number of
     positions[0]; frame_step: original frames per row (the subsampling factor).
+    breaks [T, N] bool: a new track of the individual starts at that row (the file says its identity
+    was lost and re-found, or it was absent longer than the gaps filled); None = none. Each track is
+    handled as a separate individual's stretch (tracks.identity).
     """
 
     positions: np.ndarray
@@ -112,6 +125,7 @@ class CleanTracks:
     source: str = "<array>"
     first_frame: int = 0
     frame_step: int = 1
+    breaks: np.ndarray | None = None
 
     @property
     def present(self) -> np.ndarray:

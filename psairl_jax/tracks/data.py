@@ -32,6 +32,7 @@ from psairl_jax.tracks import (
     part_kinematics,
     split_train_test,
 )
+from psairl_jax.tracks.identity import split_columns, track_stretches
 from psairl_jax.tracks.options import TracksOptions
 
 PARK_DIAMETERS = 100.0  # absent individuals wait this many arena diameters away: beyond any radius used
@@ -76,7 +77,8 @@ def _start_frames(kin: PartKinematics, filled: np.ndarray, skip: int) -> tuple[n
 def prepare_tracks(data_path, options: TracksOptions | None = None) -> TracksData:
     """Load, clean and split the recording; kinematics, action box, arena and start frames. Raises TracksError."""
     options = options or TracksOptions()
-    tracks = load_tracks(data_path, fps=options.fps, body_length=options.body_length)
+    tracks = load_tracks(data_path, fps=options.fps, body_length=options.body_length,
+                         min_id_probability=options.min_id_probability)  # fmt: skip
     clean = clean_tracks(tracks, max_gap=options.max_gap, smooth=options.smooth, subsample=options.subsample,
                          min_valid_fraction=options.min_tracked)  # fmt: skip
     src = tracks.source
@@ -92,7 +94,7 @@ def prepare_tracks(data_path, options: TracksOptions | None = None) -> TracksDat
             raise TracksError(f"Cannot use the tracks from {src}: the {name} part has {part.positions.shape[0]} "
                               f"frames, fewer than {skip + 2}; pass another --holdout or a smaller "
                               "--subsample.")  # fmt: skip
-        kin = part_kinematics(part.positions, clean.dt, skip)
+        kin = part_kinematics(part.positions, clean.dt, skip, part.breaks)
         if not kin.valid.any():
             raise TracksError(f"Cannot use the tracks from {src}: no individual is tracked for {skip + 2} frames "
                               f"in a row in the {name} part; raise --max-gap or pass another --holdout.")  # fmt: skip
@@ -144,6 +146,17 @@ def park_absent(frames, present, params: ArenaParams) -> np.ndarray:
     return f
 
 
+def part_tracks(kin: PartKinematics) -> list[tuple[int, int, int]]:
+    """The part's tracks, (column, start, stop) each (tracks.identity.track_stretches)."""
+    return track_stretches(kin.breaks, kin.present)
+
+
+def track_positions(kin: PartKinematics) -> np.ndarray:
+    """Positions [T, J, 2] of the part's tracks, NaN outside each track's stretch: the data as the
+    statistics see it (no speed or turn spans a track break)."""
+    return split_columns(kin.positions, part_tracks(kin), np.nan)
+
+
 def observe_part(env: Arena, params: ArenaParams, kin: PartKinematics) -> np.ndarray:
     """Observations [T, N, D] of a part's frames: absent individuals are no one's neighbour and their rows are 0."""
     frames = jnp.asarray(park_absent(kin.frames, kin.present, params))
@@ -161,21 +174,26 @@ def episode_windows(n_transitions: int, length: int) -> list[int]:
 
 def tracks_demos(data: TracksData, env: Arena, params: ArenaParams, *, episode_steps: int, seed: int,
                  max_episodes: int | None = None) -> demos_io.Demonstrations:  # fmt: skip
-    """The training part -> Demonstrations [M, episode_steps, N, ...] in the simulated schema, with a mask.
+    """The training part -> Demonstrations [M, episode_steps, J, ...] in the simulated schema, with a mask.
 
-    Episodes are windows spread evenly over the part's transitions (episode_windows); mask[m, t, n]
-    is the transition's validity (PartKinematics.valid: present at t and t + 1, past the first
-    skip_first transitions of its run). Masked rows hold zeros where the individual is absent. Windows
-    without any valid transition are left out.
+    One column per track (J >= N: an individual whose identity was lost and re-found has one per
+    stretch, tracks.identity; observations are the arena's over the individuals, so a track is no
+    one's neighbour outside its stretch). Episodes are windows spread evenly over the part's
+    transitions (episode_windows); mask[m, t, j] is the transition's validity (PartKinematics.valid:
+    present at t and t + 1 in the same track, past the first skip_first transitions of its run),
+    False outside the track's stretch. Masked rows hold zeros. Windows without any valid transition
+    are left out. meta n_agents is J.
     """
     kin = data.train
-    obs_all = observe_part(env, params, kin)
+    tracks = part_tracks(kin)
+    obs_all = split_columns(observe_part(env, params, kin), tracks, 0.0)
     box = np.array([data.v_max, data.omega_max])
     a = kin.actions
     acts = np.stack([np.clip(a[..., 0], 0.0, box[0]), np.clip(a[..., 1], -box[1], box[1])], -1)
-    acts = np.where(kin.valid[..., None], acts, 0.0)
-    states = np.where(kin.present[..., None], kin.frames[..., :4], 0.0)
-    starts = [w for w in episode_windows(kin.n_frames - 1, episode_steps) if kin.valid[w : w + episode_steps].any()]
+    valid = split_columns(kin.valid, tracks, False)
+    acts = np.where(valid[..., None], split_columns(acts, tracks, 0.0), 0.0)
+    states = split_columns(np.where(kin.present[..., None], kin.frames[..., :4], 0.0), tracks, 0.0)
+    starts = [w for w in episode_windows(kin.n_frames - 1, episode_steps) if valid[w : w + episode_steps].any()]
     if not starts:
         raise TracksError(
             f"Cannot use the tracks from {data.clean.source}: the training part has {kin.n_frames - 1} transitions, "
@@ -187,10 +205,10 @@ def tracks_demos(data: TracksData, env: Arena, params: ArenaParams, *, episode_s
     m = len(starts)
     trunc = np.zeros((m, episode_steps), bool)
     trunc[:, -1] = True
-    meta = demos_io.make_meta(scenario=env.name, n_agents=env.n_agents, n_neighbours=env.n_neighbours,
+    meta = demos_io.make_meta(scenario=env.name, n_agents=len(tracks), n_neighbours=env.n_neighbours,
                               obs_size=env.obs_size, env_params=scalar_params(params), seed=seed, expert_score=None,
                               source="tracks")  # fmt: skip
     f32 = lambda x: x.astype(np.float32)  # noqa: E731
     return demos_io.Demonstrations(obs=f32(take(obs_all, 0)), actions=f32(take(acts, 0)),
                                    next_obs=f32(take(obs_all, 1)), states=f32(take(states, 0)), truncated=trunc,
-                                   meta=meta, mask=take(kin.valid, 0))  # fmt: skip
+                                   meta=meta, mask=take(valid, 0))  # fmt: skip

@@ -98,7 +98,8 @@ class PartKinematics:
     segment_frames, zero where absent; present [T, N]: the individual has a position and a heading
     there; actions [T-1, N, 2] (v_t, omega_t) taking frame t to t + 1, zero where not valid;
     valid [T-1, N]: transition t is a measured one (the individual is present at t and t + 1, in
-    the same run of detections, at least `skip_first` frames into it).
+    the same run of detections, at least `skip_first` frames into it). breaks [T, N] bool or None:
+    the track breaks (tracks.identity) that cut the runs.
     """
 
     positions: np.ndarray
@@ -106,17 +107,19 @@ class PartKinematics:
     present: np.ndarray
     actions: np.ndarray
     valid: np.ndarray
+    breaks: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
         return self.positions.shape[0]
 
 
-def part_kinematics(positions, dt: float, skip_first: int = 2) -> PartKinematics:
+def part_kinematics(positions, dt: float, skip_first: int = 2, breaks=None) -> PartKinematics:
     """Per-individual kinematics of positions [T >= 2, N, 2] with NaN where an individual is absent.
 
     Each run of consecutive detections of an individual is differenced on its own (segment_frames),
-    so no velocity spans a gap. A lone detection (a run of one frame) has no heading and counts as
+    so no velocity spans a gap; a track break (breaks [T, N] bool, True where a new track starts)
+    cuts a run in two, so none spans a break either. A lone detection (a run of one frame) has no heading and counts as
     absent. The first `skip_first` transitions of a run are not valid: their previous heading and
     turning rate are conventions of the finite differences, not measurements.
     """
@@ -127,14 +130,21 @@ def part_kinematics(positions, dt: float, skip_first: int = 2) -> PartKinematics
     frames, present = np.zeros((t, n, 5)), np.zeros((t, n), bool)
     actions, valid = np.zeros((t - 1, n, 2)), np.zeros((t - 1, n), bool)
     known = np.isfinite(p).all(axis=-1)
+    cut = np.zeros((t, n), bool) if breaks is None else np.asarray(breaks, bool)
+    if cut.shape != (t, n):
+        raise ValueError(f"breaks must have shape [T, N] = {(t, n)}, got {cut.shape}.")
     for i in range(n):
-        for s, e in _runs(known[:, i]):
+        runs = _runs(known[:, i])
+        for b in np.flatnonzero(cut[:, i]):  # a break inside a run splits it
+            runs = [r for s, e in runs for r in (((s, b), (b, e)) if s < b < e else ((s, e),))]
+        for s, e in runs:
             if e - s < 2:
                 continue
             f, a = segment_frames(p[s:e, i : i + 1], dt)
             frames[s:e, i], actions[s : e - 1, i], present[s:e, i] = f[:, 0], a[:, 0], True
             valid[s + skip_first : e - 1, i] = True
-    return PartKinematics(np.where(present[..., None], p, np.nan), frames, present, actions, valid)
+    return PartKinematics(np.where(present[..., None], p, np.nan), frames, present, actions, valid,
+                          None if breaks is None else cut.copy())  # fmt: skip
 
 
 def fill_absent(frames, present) -> np.ndarray:

@@ -1,7 +1,7 @@
 """Settings of the tracks job and their command-line flags (no jax import: flags are checked first).
 
     add_tracks_flags(parser)     # --episode-steps, --max-gap, --subsample, --holdout, --min-tracked,
-                                 # --seeds, --turn-horizon
+                                 # --seeds, --turn-horizon, --min-id-probability
     tracks_options(args)         # -> TracksOptions, every value checked; UsageError names the flag
 """
 
@@ -20,6 +20,9 @@ FLAGS = {
     "--min-tracked": ("min_tracked", float, 0.0, 1.0, True, "fraction of frames an individual needs to be kept"),
     "--seeds": ("seeds", int, 1, 100, True, "train and roll out every method this many times"),
     "--turn-horizon": ("turn_horizon", float, 0.0, 60.0, False, "turning-side horizon in seconds"),
+    "--min-id-probability": ("min_id_probability", float, 0.0, 1.0, True,
+                             "idtracker.ai: drop detections whose identity probability is below this and "
+                             "start a new track after them (0: off)"),
 }
 
 
@@ -39,6 +42,7 @@ class TracksOptions:
     eval_steps: int | None = None  # None: episode_steps
     seeds: int = 3
     turn_horizon: float = 0.5  # seconds
+    min_id_probability: float = 0.0  # idtracker.ai id_probabilities threshold (tracks.identity); 0 = off
     turn_pairs: int = 4000  # at most about this many (held-out frame, focal animal) pairs are scored
     speed_percentile: float = 99.0
     omega_percentile: float = 99.0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import math
 import os
@@ -15,24 +16,30 @@ import numpy as np
 from psairl_jax.tracks.core import (
     _MISSING_CELLS,
     CSV_COLUMNS,
+    CSV_TRACK_COLUMNS,
     MAX_VALUES,
     NPY_MAGIC,
     PX,
     Tracks,
     TracksError,
     _fail,
+    _numeric,
     _positive,
 )
+from psairl_jax.tracks.identity import dropped_breaks
 from psairl_jax.tracks.unpickle import _RefusedGlobal, restricted_loads
 
+_NO_PROBABILITIES = ("an identity probability threshold (--min-id-probability, min_id_probability= in Python) "
+                     "needs an idtracker.ai file with an 'id_probabilities' entry")  # fmt: skip
 
-def _read_npy(path: Path, src: str, fps, body_length) -> Tracks:
+
+def _read_npy(path: Path, src: str, fps, body_length, min_prob: float = 0.0) -> Tracks:
     with warnings.catch_warnings():  # numpy's advice to re-save Python 2 files is noise here
         warnings.simplefilter("ignore", UserWarning)
-        return _read_npy_quietly(path, src, fps, body_length)
+        return _read_npy_quietly(path, src, fps, body_length, min_prob)
 
 
-def _read_npy_quietly(path: Path, src: str, fps, body_length) -> Tracks:
+def _read_npy_quietly(path: Path, src: str, fps, body_length, min_prob: float) -> Tracks:
     fmt = np.lib.format
     with open(path, "rb") as f:
         try:
@@ -46,7 +53,9 @@ def _read_npy_quietly(path: Path, src: str, fps, body_length) -> Tracks:
         except Exception:
             raise _fail(src, "the .npy header is damaged or of an unsupported version") from None
         if dtype.hasobject:
-            return _from_pickled(_unpickle(f.read(), src), src, fps, body_length)
+            return _from_pickled(_unpickle(f.read(), src), src, fps, body_length, min_prob)
+        if min_prob > 0:
+            raise _fail(src, _NO_PROBABILITIES)
         count = math.prod(shape)
         if dtype.kind not in "iuf" or dtype.itemsize == 0:
             raise _fail(src, f"the array must hold numbers, got dtype {dtype}")
@@ -79,8 +88,10 @@ def _unpickle(data: bytes, src: str):
     return obj
 
 
-def _from_pickled(obj, src, fps, body_length) -> Tracks:
+def _from_pickled(obj, src, fps, body_length, min_prob: float = 0.0) -> Tracks:
     if isinstance(obj, np.ndarray):  # an object array of numbers
+        if min_prob > 0:
+            raise _fail(src, _NO_PROBABILITIES)
         if fps is None:
             raise _fail(src, "a plain array carries no frame rate; pass it with --fps (fps= in Python)")
         return Tracks(obj, fps, body_length, None, PX, src)
@@ -98,7 +109,30 @@ def _from_pickled(obj, src, fps, body_length) -> Tracks:
     points = obj.get("setup_points")
     if isinstance(points, dict) and not points:
         points = None
-    return Tracks(obj["trajectories"], fps, body_length, points, PX, src)
+    tracks = Tracks(obj["trajectories"], fps, body_length, points, PX, src)
+    if min_prob > 0:
+        if "id_probabilities" not in obj:
+            raise _fail(src, _NO_PROBABILITIES)
+        tracks = _drop_uncertain(tracks, obj["id_probabilities"], min_prob)
+    return tracks
+
+
+def _drop_uncertain(tracks: Tracks, probabilities, min_prob: float) -> Tracks:
+    """Detections whose identity probability [T, N] (or [T, N, 1]) is below min_prob become absent,
+    and a new track starts at the next detection (identity.dropped_breaks); NaN probabilities keep theirs."""
+    src, pos = tracks.source, tracks.positions.copy()
+    prob = _numeric(probabilities, "the 'id_probabilities' entry", src)
+    if prob.ndim == 3 and prob.shape[2] == 1:
+        prob = prob[..., 0]
+    if prob.shape != pos.shape[:2]:
+        raise _fail(src, f"'id_probabilities' must have shape [T, N] = {pos.shape[:2]} (or [T, N, 1]), "
+                         f"got {prob.shape}")  # fmt: skip
+    drop = ~np.isnan(pos[..., 0]) & (prob < min_prob)  # NaN < p is False: an unknown probability is kept
+    pos[drop] = np.nan
+    if np.isnan(pos).all():
+        raise _fail(src, f"every detection has an identity probability below {min_prob}")
+    breaks = dropped_breaks(~np.isnan(pos[..., 0]), drop)
+    return dataclasses.replace(tracks, positions=pos, breaks=breaks)
 
 
 def _parse_frame(cell: str) -> int:
@@ -150,7 +184,11 @@ def _read_csv(path: Path, src: str, fps, body_length) -> Tracks:
         if repeated:
             raise _fail(src, f"the CSV header repeats column(s) {', '.join(repeated)}")
         cols = [header.index(c) for c in CSV_COLUMNS]
-        frames, ids, xy = [], [], []
+        named = [c for c in CSV_TRACK_COLUMNS if c in header]
+        if len(named) > 1 or any(header.count(c) > 1 for c in named):
+            raise _fail(src, f"the CSV header has more than one track column ({', '.join(named)})")
+        track_col = header.index(named[0]) if named else None
+        frames, ids, xy, track_of = [], [], [], []
         for row in reader:
             line = first + reader.line_num
             if not any(c.strip() for c in row):
@@ -166,6 +204,10 @@ def _read_csv(path: Path, src: str, fps, body_length) -> Tracks:
             if not ident:
                 raise _fail(src, f"line {line} has an empty id")
             ids.append(ident)
+            if track_col is not None:
+                track_of.append(row[track_col].strip())
+                if not track_of[-1]:
+                    raise _fail(src, f"line {line} has an empty {named[0]}")
             try:
                 xy.append((_parse_coord(cx), _parse_coord(cy)))
             except ValueError:
@@ -181,7 +223,8 @@ def _read_csv(path: Path, src: str, fps, body_length) -> Tracks:
     t, n = f1 - f0 + 1, len(order)
     if t * n * 2 > MAX_VALUES:
         raise _fail(src, f"frames {f0}..{f1} for {n} ids exceed the limit of {MAX_VALUES} values")
-    flat = (frames_a - f0) * n + np.array([index[i] for i in ids], dtype=np.int64)
+    who = np.array([index[i] for i in ids], dtype=np.int64)
+    flat = (frames_a - f0) * n + who
     uniq, counts = np.unique(flat, return_counts=True)
     if (counts > 1).any():
         dup = int(uniq[np.argmax(counts > 1)])
@@ -190,15 +233,32 @@ def _read_csv(path: Path, src: str, fps, body_length) -> Tracks:
     pos[flat] = np.array(xy, dtype=np.float64)
     if fps is None:
         raise _fail(src, "a CSV file carries no frame rate; pass it with --fps (fps= in Python)")
-    return Tracks(pos.reshape(t, n, 2), fps, body_length, None, PX, src, tuple(order), f0)
+    breaks = _track_changes(frames_a - f0, who, track_of, (t, n)) if track_of else None
+    return Tracks(pos.reshape(t, n, 2), fps, body_length, None, PX, src, tuple(order), f0, breaks)
 
 
-def load_tracks(path, *, fps: float | None = None, body_length: float | None = None) -> Tracks:
+def _track_changes(rows, who, track_of: list[str], shape) -> np.ndarray:
+    """[T, N] bool: True at each row whose track value differs from the same id's previous row (in frame order)."""
+    code = np.unique(np.array(track_of), return_inverse=True)[1]
+    order = np.lexsort((rows, who))
+    a, b = order[:-1], order[1:]
+    change = b[(who[a] == who[b]) & (code[a] != code[b])]
+    breaks = np.zeros(shape, bool)
+    breaks[rows[change], who[change]] = True
+    return breaks
+
+
+def load_tracks(path, *, fps: float | None = None, body_length: float | None = None,
+                min_id_probability: float = 0.0) -> Tracks:  # fmt: skip
     """Read tracked trajectories from an idtracker.ai .npy, a plain numeric .npy [T, N, 2] or a CSV file.
 
     fps and body_length, when given, override the file's values; plain arrays and CSV files have no
     frame rate, so fps is then required (no default: a wrong frame rate would silently rescale every
     speed). Positions stay in the file's units ("px"); clean_tracks converts to body lengths.
+    Track breaks (Tracks.breaks, tracks.identity): a CSV's optional track column (one of
+    CSV_TRACK_COLUMNS) starts a new track of an id where its value changes; with min_id_probability
+    > 0, an idtracker.ai detection whose 'id_probabilities' entry is below it is dropped (the identity
+    is uncertain there) and a new track starts at the next detection.
     Raises TracksError, and only TracksError, for any problem with the file or these values.
     """
     if not isinstance(path, str | os.PathLike):
@@ -210,6 +270,9 @@ def load_tracks(path, *, fps: float | None = None, body_length: float | None = N
             fps = _positive(fps, "the frame rate (fps)", src)
         if body_length is not None:
             body_length = _positive(body_length, "the body length", src)
+        if isinstance(min_id_probability, bool) or not (isinstance(min_id_probability, int | float)
+                                                         and 0.0 <= min_id_probability <= 1.0):  # fmt: skip
+            raise _fail(src, f"the identity probability threshold must be in [0, 1], got {min_id_probability!r}")
         if not p.exists():
             raise _fail(src, "the file does not exist")
         if not p.is_file():
@@ -217,9 +280,11 @@ def load_tracks(path, *, fps: float | None = None, body_length: float | None = N
         with open(p, "rb") as f:
             magic = f.read(len(NPY_MAGIC))
         if magic == NPY_MAGIC:
-            return _read_npy(p, src, fps, body_length)
+            return _read_npy(p, src, fps, body_length, min_id_probability)
         if p.suffix.lower() in (".npy", ".npz"):
             raise _fail(src, "it is not a NumPy .npy file (only .npy arrays and CSV files are read)")
+        if min_id_probability > 0:
+            raise _fail(src, _NO_PROBABILITIES)
         return _read_csv(p, src, fps, body_length)
     except TracksError:
         raise

@@ -262,6 +262,8 @@ def build_results(s, data_path, seeds: list, per_seed: list, pooled: dict, timin
             "missing": data.missing,
             "max_gap": options.max_gap,
             "masked_fraction": float(1.0 - s.demos.mask.mean()),
+            "demo_tracks": s.demos.n_agents,  # demonstration columns: one per track (tracks.identity)
+            "track_breaks": int(0 if clean.breaks is None else clean.breaks.sum()),
             "train_frames": data.train.n_frames,
             "test_frames": data.test.n_frames,
             "train_start_frames": int(data.train_starts.shape[0]),
