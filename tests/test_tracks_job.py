@@ -33,9 +33,10 @@ def _options(*flags) -> TracksOptions:
 def test_every_tracks_flag_reaches_the_options_with_defaults_that_work():
     assert _options() == TracksOptions() and TracksOptions().seeds == 3 and TracksOptions().turn_horizon == 0.5
     o = _options("--episode-steps", "20", "--max-gap", "3", "--subsample", "1", "--holdout", "0.25",
-                 "--min-tracked", "0.5", "--seeds", "2", "--turn-horizon", "0.25", "--fps", "30")  # fmt: skip
-    assert (o.episode_steps, o.max_gap, o.subsample, o.holdout, o.min_tracked, o.seeds, o.turn_horizon, o.fps) == (
-        20, 3, 1, 0.25, 0.5, 2, 0.25, 30.0)
+                 "--min-tracked", "0.5", "--seeds", "2", "--turn-horizon", "0.25", "--fps", "30",
+                 "--min-id-probability", "0.9")  # fmt: skip
+    assert (o.episode_steps, o.max_gap, o.subsample, o.holdout, o.min_tracked, o.seeds, o.turn_horizon, o.fps,
+            o.min_id_probability) == (20, 3, 1, 0.25, 0.5, 2, 0.25, 30.0, 0.9)  # fmt: skip
 
 
 @pytest.mark.parametrize(("flags", "named"), [
@@ -48,6 +49,7 @@ def test_every_tracks_flag_reaches_the_options_with_defaults_that_work():
     (["--subsample", "0"], "--subsample"),
     (["--turn-horizon", "0"], "--turn-horizon"),
     (["--max-gap", "2.5"], "--max-gap"),
+    (["--min-id-probability", "1.5"], "--min-id-probability"),
 ])  # fmt: skip
 def test_a_bad_tracks_flag_is_named_with_exit_status_2(tmp_path, capsys, school, flags, named):
     code = main(["--scenario", "tracks", "--data", school, "--out", str(tmp_path / "o"), *flags, "--no-progress"])
@@ -59,6 +61,7 @@ def test_a_bad_tracks_flag_is_named_with_exit_status_2(tmp_path, capsys, school,
     (["--episode-steps", "400"], "--episode-steps"),  # longer than the training part
     (["--min-tracked", "1.0", "--max-gap", "0"], "--min-tracked"),  # nobody is tracked in every frame
     (["--subsample", "200"], "--subsample"),  # too few frames left to split
+    (["--min-id-probability", "0.5"], "--min-id-probability"),  # the file has no identity probabilities
 ])  # fmt: skip
 def test_an_unusable_setting_for_this_recording_names_the_flag_that_fixes_it(tmp_path, capsys, school, flags, named):
     code = main(["--scenario", "tracks", "--data", school, "--out", str(tmp_path / "o"), *flags, *TINY_JOB])

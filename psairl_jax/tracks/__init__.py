@@ -8,17 +8,20 @@ Axes: T frames, N individuals, P setup points. Angles are radians wrapped to [-p
 
 Accepted files (the format is told by the content, not the name):
 - idtracker.ai ``.npy``: a pickled dict with ``trajectories`` [T, N, 2] (NaN = not detected),
-  ``frames_per_second``, ``body_length`` and optionally ``setup_points`` {name: [P, 2]}; other keys
-  are ignored. The pickle is read by the restricted unpickler of `tracks.unpickle`, which refuses
-  every global but the few numpy arrays and plain containers need, before anything is called.
+  ``frames_per_second``, ``body_length`` and optionally ``setup_points`` {name: [P, 2]} and
+  ``id_probabilities`` [T, N, 1] (read only with min_id_probability > 0); other keys are ignored.
+  The pickle is read by the restricted unpickler of `tracks.unpickle`, which refuses every global
+  but the few numpy arrays and plain containers need, before anything is called.
 - plain numeric ``.npy`` [T, N, 2], read without pickle support; ``fps`` must be passed.
 - CSV (comma, tab or semicolon separated, UTF-8) whose header names the columns ``frame, id, x, y``
   (any order, any case, extra columns ignored). Ids may be any strings; frames missing for an
-  individual become NaN. ``fps`` must be passed.
+  individual become NaN. ``fps`` must be passed. An optional ``track`` (``track_id``, ``tracklet``)
+  column starts a new track of an id where it changes (tracks.identity).
 
 Every problem with a file raises TracksError (a ValueError) with one sentence that names the file;
 the commands turn it into exit status 2. Modules: core (containers, checks), unpickle, readers,
-cleaning, kinematics (all numpy only: importing this package does not import jax).
+cleaning, identity (track breaks), kinematics (all numpy only: importing this package does not
+import jax).
 """
 
 from psairl_jax.tracks.cleaning import clean_tracks, interpolate_gaps, moving_average, split_train_test
