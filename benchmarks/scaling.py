@@ -54,6 +54,7 @@ TRAIN = {10: (32, 128), 100: (4, 128), 1000: (1, 64), 10_000: (1, 8)}  # N: (E, 
 QUICK_TRAIN = {10: (8, 32)}
 TRAIN_MAX = {"ppo": 10_000, "ps-airl": 10_000}
 TRAIN_DENSITY = 10.0  # PS-AIRL's Vicsek world: the training density, side sqrt(N / 10) (experiments/large_swarm.py)
+MINIBATCH_ROWS = 10_240  # PPO minibatches of about this many rows (at least 4 per epoch)
 DEMO_ROWS = 200_000  # PS-AIRL's demonstrations: at most about this many transitions (bounded memory)
 THREADS = (1, 2)
 CHILD_TIMEOUT = 600
@@ -166,7 +167,7 @@ def bench_train(algo: str, n: int, e: int, t: int, quick: bool) -> dict:
     from train_throughput import bench_config
 
     rec = bench_config(algo, n, e, t, reps=2, chunk=1 if n >= 10_000 else 2, parts=False, density=TRAIN_DENSITY,
-                       demo_rows=DEMO_ROWS)
+                       demo_rows=DEMO_ROWS, minibatch_rows=MINIBATCH_ROWS)
     rec["benchmark"] = "train"
     rec["impl"] = "psairl_jax"
     return rec

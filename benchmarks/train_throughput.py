@@ -97,9 +97,10 @@ def flops_of(compiled) -> float:
     return float(cost.get("flops", float("nan")))
 
 
-def make_config(algo: str, n: int, e: int, t: int, density: float = VICSEK_DENSITY):
+def make_config(algo: str, n: int, e: int, t: int, density: float = VICSEK_DENSITY, minibatch_rows: int | None = None):
     """The pipeline's configuration with E envs of T steps; Vicsek's world side sqrt(N / density),
-    never below 1 (its default)."""
+    never below 1 (its default); 4 PPO minibatches, or with `minibatch_rows` as many (at least 4)
+    as give minibatches of about that many rows."""
     from psairl_jax.pipeline import default_airl_config, default_expert_config
 
     if algo == "ppo":
@@ -108,7 +109,8 @@ def make_config(algo: str, n: int, e: int, t: int, density: float = VICSEK_DENSI
         cfg = default_airl_config("vicsek", n)
         if n > density:
             cfg = dataclasses.replace(cfg, env_overrides=(("world_size", math.sqrt(n / density)),))
-    return dataclasses.replace(cfg, n_envs=e, n_steps=t, n_epochs=4, n_minibatches=4, hidden=(64, 64))
+    minibatches = 4 if minibatch_rows is None else max(4, round(n * e * t / minibatch_rows))
+    return dataclasses.replace(cfg, n_envs=e, n_steps=t, n_epochs=4, n_minibatches=minibatches, hidden=(64, 64))
 
 
 def demo_shape(n: int, max_steps: int, rows: int | None = None) -> tuple[int, int]:
@@ -146,11 +148,12 @@ def peak_rss_mb() -> float:
 
 
 def bench_config(algo: str, n: int, e: int, t: int, reps: int, chunk: int, parts: bool,
-                 density: float = VICSEK_DENSITY, demo_rows: int | None = None) -> dict:
+                 density: float = VICSEK_DENSITY, demo_rows: int | None = None,
+                 minibatch_rows: int | None = None) -> dict:
     """One configuration: compile, steady-state throughput, parts, FLOPs, peak memory.
 
     PS-AIRL's Vicsek world has `density` agents per unit area; its demonstrations (`demo_shape`)
-    are bounded to about `demo_rows` transitions when given.
+    are bounded to about `demo_rows` transitions when given; `minibatch_rows`: see `make_config`.
     """
     import jax
     import jax.numpy as jnp
@@ -159,7 +162,7 @@ def bench_config(algo: str, n: int, e: int, t: int, reps: int, chunk: int, parts
     from psairl_jax import ppo
     from psairl_jax.train import Trainer
 
-    cfg = make_config(algo, n, e, t, density)
+    cfg = make_config(algo, n, e, t, density, minibatch_rows)
     trainer = Trainer(cfg)
     hp = cfg.hparams
     episodes, steps = demo_shape(n, trainer.env.max_steps, demo_rows)
