@@ -243,6 +243,23 @@ def plan(quick: bool, threads: tuple[int, ...] | None = None) -> list[tuple[str,
     return jobs
 
 
+def cpu_rate(r: dict) -> float | None:
+    """Agent-steps per second of the process's CPU time, for one-thread records: what a core of its
+    own would give (on a shared machine the wall-clock rate is lower by the time spent waiting)."""
+    if r.get("threads") != 1:
+        return None
+    if r.get("agent_steps_per_cpu_s"):
+        return r["agent_steps_per_cpu_s"]
+    if r.get("cpu_s") and r.get("steps"):
+        return r["n_agents"] * r.get("n_envs", 1) * r["steps"] / r["cpu_s"]
+    return None
+
+
+def with_cpu_rate(text: str, r: dict) -> str:
+    c = cpu_rate(r)
+    return text if c is None else f"{text} ({fmt_rate(c)} per CPU-second)"
+
+
 def cost_us(r: dict) -> float | None:
     rate = r.get("agent_steps_per_s")
     return None if not rate else 1e6 / rate
@@ -320,16 +337,17 @@ def targets(records: list[dict], threads: int = 1) -> list[tuple[str, str, str]]
         rows = find(records, benchmark="step_obs", scenario=scen, n_agents=20, threads=threads)
         rows = [r for r in rows if r["n_envs"] >= 64]
         if rows:
-            best = max(r["agent_steps_per_s"] for r in rows)
+            top = max(rows, key=lambda r: r["agent_steps_per_s"])
+            best = top["agent_steps_per_s"]
             out.append((f"{scen} step + observation, N = 20, 64+ environments: >= 3 M agent-steps/s",
-                        fmt_rate(best), "met" if best >= 3e6 else "missed"))  # fmt: skip
+                        with_cpu_rate(fmt_rate(best), top), "met" if best >= 3e6 else "missed"))  # fmt: skip
     if threads != 1:  # training is measured at one thread only
         return out
     airl = find(records, benchmark="train", algo="ps-airl", n_agents=10_000)
     if airl:
         a = airl[0]
         ok = a["agent_steps_per_s"] >= 5e4 and a["peak_rss_bytes"] <= 4 * 2**30
-        got = f"{fmt_rate(a['agent_steps_per_s'])}, {a['peak_rss_bytes'] / 2**30:.1f} GiB"
+        got = f"{with_cpu_rate(fmt_rate(a['agent_steps_per_s']), a)}, {a['peak_rss_bytes'] / 2**30:.1f} GiB"
     else:
         ok, got = False, "not measured"
     out.append(("PS-AIRL training at N = 10,000: >= 50 k agent-steps/s, <= 4 GiB", got, "met" if ok else "missed"))
