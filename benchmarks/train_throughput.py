@@ -97,10 +97,16 @@ def flops_of(compiled) -> float:
     return float(cost.get("flops", float("nan")))
 
 
+def split(batch: int, rows: int) -> int:
+    """The number of minibatches (at least 4, dividing `batch`) whose size is nearest `rows`."""
+    ways = [m for m in range(4, max(4, batch // max(1, rows // 2)) + 1) if batch % m == 0] or [4]
+    return min(ways, key=lambda m: (abs(batch / m - rows), m))
+
+
 def make_config(algo: str, n: int, e: int, t: int, density: float = VICSEK_DENSITY, minibatch_rows: int | None = None):
     """The pipeline's configuration with E envs of T steps; Vicsek's world side sqrt(N / density),
-    never below 1 (its default); 4 PPO minibatches, or with `minibatch_rows` as many (at least 4)
-    as give minibatches of about that many rows."""
+    never below 1 (its default); 4 PPO minibatches, or with `minibatch_rows` the number (`split`)
+    that gives minibatches nearest that many rows."""
     from psairl_jax.pipeline import default_airl_config, default_expert_config
 
     if algo == "ppo":
@@ -109,7 +115,7 @@ def make_config(algo: str, n: int, e: int, t: int, density: float = VICSEK_DENSI
         cfg = default_airl_config("vicsek", n)
         if n > density:
             cfg = dataclasses.replace(cfg, env_overrides=(("world_size", math.sqrt(n / density)),))
-    minibatches = 4 if minibatch_rows is None else max(4, round(n * e * t / minibatch_rows))
+    minibatches = 4 if minibatch_rows is None else split(n * e * t, minibatch_rows)
     return dataclasses.replace(cfg, n_envs=e, n_steps=t, n_epochs=4, n_minibatches=minibatches, hidden=(64, 64))
 
 

@@ -44,6 +44,15 @@ def test_minibatches_of_about_the_requested_rows_and_the_training_density():
     assert cfg.n_minibatches == 4 and dict(cfg.env_overrides)["world_size"] == pytest.approx(math.sqrt(50.0))
 
 
+@pytest.mark.parametrize(
+    "batch, expected",
+    [(40_960, 4), (51_200, 5), (80_000, 8), (64_000, 8), (1_024, 4)],  # 64,000: 6 does not divide, 5 gives 12,800
+)
+def test_minibatch_counts_divide_the_batch_nearest_the_requested_size(batch, expected):
+    m = tt.split(batch, 10_240)
+    assert m == expected and batch % m == 0
+
+
 def _airl(rate, peak_gib):
     return dict(benchmark="train", algo="ps-airl", impl="psairl_jax", scenario="vicsek", n_agents=10_000, n_envs=1,
                 threads=1, agent_steps_per_s=rate, peak_rss_bytes=int(peak_gib * 2**30))  # fmt: skip
