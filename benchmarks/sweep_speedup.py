@@ -1,13 +1,21 @@
-"""Vmapped sweep against the same configurations run one after another.
+"""The sweep's batched training against the same configurations run one after another.
 
 16 PS-AIRL configurations (4 lr x 4 disc_lr) on Vicsek with N = 10 agents, each trained and
-evaluated by `sweep.make_program`:
-  vmapped:    one `jit(vmap(program))` call over the 16 configurations (sweep.run_group, one device);
-  sequential: one `jit(program)` compiled once (all shapes are equal) and called 16 times.
-Reports run time without compile (best of --repeats) and with compile, and their ratio.
+evaluated as `sweep.run_group` trains them:
+  batched:    the sweep's CPU strategy (`psairl_jax.batch`): the runs spread over worker processes,
+              one per core (XLA on one thread each), each running its share one after another;
+  sequential: the same runs one after another in this process (`run_group(..., workers=0)`: each
+              run as `run` trains it, XLA's default threads);
+  vmapped:    one `jit(vmap(...))` program over the 16 configurations (`run_group(...,
+              strategy="vmap")`, one device), measured once.
+"With compile" is a cold start: the first call, workers started and programs compiled from
+nothing (the workers get a fresh, empty compilation cache); the run time is the best of the
+next --repeats calls, programs already compiled. `max_score_difference` compares the batched and
+the sequential score of each configuration (same key), `vmapped_max_score_difference` the vmapped
+and the sequential one.
 
-    python benchmarks/sweep_speedup.py --quick --json benchmarks/results/sweep_speedup.json
-    python benchmarks/sweep_speedup.py --iterations 10 --n-envs 8 --n-steps 100
+    python benchmarks/sweep_speedup.py --json benchmarks/results/sweep_speedup.json
+    python benchmarks/sweep_speedup.py --quick
 """
 
 from __future__ import annotations
@@ -16,17 +24,18 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import sys
+import tempfile
 import time
 
+import bench_io
 import jax
 import numpy as np
 
-from psairl_jax import sweep
+from psairl_jax import batch, sweep, workers
 from psairl_jax.evaluate import expert_act
 from psairl_jax.pipeline import collect_demos
-from psairl_jax.train import HParams, Trainer, expert_from_demos
+from psairl_jax.train import Trainer, expert_from_demos
 
 
 def main(argv=None) -> int:
@@ -40,6 +49,7 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--eval-episodes", type=int, default=4)
     a = p.parse_args(argv)
+    started = time.perf_counter()
     if a.quick:
         a.iterations, a.repeats = 2, 1
 
@@ -58,32 +68,37 @@ def main(argv=None) -> int:
     log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     print(f"{len(cfgs)} configs, N = {a.agents}, {a.iterations} iterations of {base.agent_steps_per_iteration} "
           f"agent-steps each, {jax.device_count()} {jax.devices()[0].platform} device(s)", file=sys.stderr)  # fmt: skip
-
-    # vmapped: sweep.run_group on one device (it reports compile and run time apart); best of repeats
     dev = jax.devices()[:1]
-    vm_runs, vm_compile = [], None
-    for _ in range(a.repeats):
-        res_v, info = sweep.run_group(trainer, hp, keys, expert, eval_modes=modes, eval_episodes=a.eval_episodes,
-                                      devices=dev, log=log)  # fmt: skip
-        vm_compile = info["compile_s"] if vm_compile is None else vm_compile
-        vm_runs.append(info["run_s"])
-    vmapped_s = min(vm_runs)
-    program = sweep.make_program(trainer, modes, a.eval_episodes)
+    common = dict(eval_modes=modes, eval_episodes=a.eval_episodes, devices=dev, log=log)
 
-    # sequential: one jitted single-config program, compiled once, called for each configuration
-    sfn = jax.jit(program)
-    one = lambda i: HParams(**{k: np.float32(v[i]) for k, v in hp.items()})  # noqa: E731
-    t = time.perf_counter()
-    scomp = sfn.lower(keys[0], one(0), expert).compile()
-    seq_compile = time.perf_counter() - t
-    seq_runs, scores = [], None
-    for _ in range(a.repeats):
+    def timed(repeats, **kw):
+        """(cold wall s, best warm wall s, scores [16], info of the cold call)."""
+        walls, scores, info0 = [], None, None
+        for _ in range(repeats + 1):
+            t = time.perf_counter()
+            res, info = sweep.run_group(trainer, hp, keys, expert, **common, **kw)
+            walls.append(time.perf_counter() - t)
+            scores, info0 = res["score_stochastic"], info0 or info
+        return walls[0], min(walls[1:]) if repeats else None, np.asarray(scores), info0
+
+    seq_cold, seq_s, seq_scores, _ = timed(a.repeats, strategy="batch", workers=0)
+    # the spread over seeds of one configuration (the first), for scale: 16 seeds, same programs
+    seed_hp = {k: np.repeat(v[:1], len(cfgs)) for k, v in hp.items()}
+    seed_res, _ = sweep.run_group(trainer, seed_hp, sweep.run_keys(range(len(cfgs))), expert, **common,
+                                  strategy="batch", workers=0)  # fmt: skip
+    seed_scores = np.asarray(seed_res["score_stochastic"])
+    n_workers = batch.plan_workers(base, len(cfgs))
+    with tempfile.TemporaryDirectory() as cache:
         t = time.perf_counter()
-        outs = [jax.block_until_ready(scomp(keys[i], one(i), expert)) for i in range(len(cfgs))]
-        seq_runs.append(time.perf_counter() - t)
-        scores = np.array([float(o["score_stochastic"]) for o in outs])
-    sequential_s = min(seq_runs)
-    max_diff = float(np.max(np.abs(scores - res_v["score_stochastic"])))
+        pool = workers.Pool(max(n_workers, 2), cache=cache) if n_workers >= 2 else None
+        start_s = time.perf_counter() - t
+        try:
+            b_cold, b_s, b_scores, b_info = timed(a.repeats, strategy="batch", pool=pool, workers=n_workers)
+        finally:
+            if pool is not None:
+                pool.close()
+    b_cold += start_s
+    vm_cold, _, vm_scores, vm_info = timed(0, strategy="vmap")
 
     out = {
         "configs": len(cfgs),
@@ -92,28 +107,33 @@ def main(argv=None) -> int:
         "n_envs": a.n_envs,
         "n_steps": a.n_steps,
         "agent_steps_per_config": a.iterations * base.agent_steps_per_iteration,
-        "vmapped_s": vmapped_s,
-        "sequential_s": sequential_s,
-        "speedup": sequential_s / vmapped_s,
-        "vmapped_compile_s": vm_compile,
-        "sequential_compile_s": seq_compile,
-        "vmapped_with_compile_s": vm_compile + vmapped_s,
-        "sequential_with_compile_s": seq_compile + sequential_s,
-        "speedup_with_compile": (seq_compile + sequential_s) / (vm_compile + vmapped_s),
-        "max_score_difference": max_diff,
+        "strategy": b_info["strategy"],
+        "workers": b_info["workers"],
+        "batched_s": b_s,
+        "sequential_s": seq_s,
+        "speedup": seq_s / b_s,
+        "batched_with_compile_s": b_cold,
+        "sequential_with_compile_s": seq_cold,
+        "speedup_with_compile": seq_cold / b_cold,
+        "batched_compile_s": b_cold - b_s,
+        "sequential_compile_s": seq_cold - seq_s,
+        "max_score_difference": float(np.max(np.abs(b_scores - seq_scores))),
+        "vmapped_s": vm_info["run_s"],
+        "vmapped_compile_s": vm_info["compile_s"],
+        "vmapped_with_compile_s": vm_cold,
+        "vmapped_speedup": seq_s / vm_info["run_s"],
+        "vmapped_max_score_difference": float(np.max(np.abs(vm_scores - seq_scores))),
+        "seed_std_of_scores": float(np.std(seed_scores)),
+        "seed_range_of_scores": float(np.ptp(seed_scores)),
         "repeats": a.repeats,
-        "quick": a.quick,
         "device": f"{jax.device_count()} x {jax.devices()[0].device_kind}",
         "cpu_count": os.cpu_count(),
-        "jax": jax.__version__,
-        "python": platform.python_version(),
+        "usable_cores": len(workers.usable_cores()),
+        **bench_io.run_info(a.quick, started),
     }
     print(json.dumps(out, indent=2))
     if a.json:
-        os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
-        with open(a.json, "w") as f:
-            json.dump(out, f, indent=2)
-            f.write("\n")
+        bench_io.write_json(a.json, out)
     return 0
 
 

@@ -1,13 +1,12 @@
 """Shared pieces of the experiment scripts: batched training, batched scoring, result files.
 
-Batched training. `train_many` trains B runs of one static configuration in one compiled
-program: `vmap` of `Trainer.init` (each run's BC warm start on its own demonstrations) and of
-`Trainer.run`. (The networks' orthogonal initialiser is matmul-only, so a vmapped init no longer
-meets the batched LAPACK QR that deadlocked XLA:CPU.)
+Batched training. `train_many` trains B runs of one static configuration with the project's
+batching engine (`psairl_jax.batch`: every run by the one host loop, `loop.train_run`, spread
+over worker processes on a CPU's cores), or, on an accelerator, as one vmapped program.
 
 Demonstrations of different sizes share one program: each run samples its expert rows (for the
 discriminator and the BC warm start) from the first `n_valid` rows of one shared `Expert`
-(`Expert.with_rows`), `n_valid` being a per-run (vmapped) count. Demonstrations are collected
+(`Expert.with_rows`), `n_valid` being a per-run (traced) count. Demonstrations are collected
 once with the largest M and the smaller sets are the first episodes, so the first M * T * N rows
 of the flattened array are exactly the flattened first M episodes.
 
@@ -17,6 +16,7 @@ Axes: B runs, M episodes, T time, N agents, D observation features, J episodes p
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import sys
@@ -59,29 +59,66 @@ BATCH_MODES = ("map", "vmap")
 
 
 def default_batch_mode() -> str:
-    """"map" (the runs one after another inside one program) on a CPU, "vmap" elsewhere.
+    """"map" (the engine, psairl_jax.batch: each run by the one host loop with the single-run
+    program, spread over worker processes on the cores) on a CPU, "vmap" elsewhere.
 
     Measured on the 2-core machine: 5 vmapped PS-AIRL runs at N = 15 trained at about half the
     agent-steps/s of one run alone (the working set of 5 runs falls out of cache, and a single run
-    already fills the cores); `lax.map` keeps the single-run program and compiles it once.
+    already fills the cores); benchmarks/sweep_speedup.py measures the engine against both.
     """
     return "map" if jax.default_backend() == "cpu" else "vmap"
 
 
 def train_many(trainer: Trainer, keys, expert=None, n_valid=None, *, log=log_to_stderr, desc="train",
                target_chunks: int = 5, disc_params=None, check_finite: bool = True,
-               batch_mode: str | None = None):  # fmt: skip
-    """Train B = len(keys) runs of trainer.config in one compiled program.
+               batch_mode: str | None = None, pool=None):  # fmt: skip
+    """Train B = len(keys) runs of trainer.config.
 
-    batch_mode: "vmap" trains the runs side by side, "map" one after another (`lax.map`); both give
-    each run its own keys and data (default: `default_batch_mode()`).
+    batch_mode "map" (the CPU default): `psairl_jax.batch.train_batch`, each run trained alone by
+    `loop.train_run` (worker processes on the cores by `batch.plan_workers`, or one after another
+    here), so a run's result depends only on its key, data and settings; "vmap": one vmapped
+    program for the batch (accelerators). pool: a `workers.Pool` kept open by the caller.
 
     keys [B] typed keys; expert: Expert (shared by all runs; n_valid [B] int32 per run) or
     None for PPO on the environment's reward. disc_params (leading [B] axis), when given, replace
     the initial discriminator parameters (a learned-reward trainer keeps its reward there).
     Returns (runners with a leading [B] axis, metrics
     {name: numpy [B, n_iterations]}, timings {compile_s, run_s, cpu_s}).
+    check_finite: a diverged run raises FloatingPointError naming it.
     """
+    mode = batch_mode or default_batch_mode()
+    if mode not in BATCH_MODES:
+        raise ValueError(f"batch_mode must be one of {', '.join(BATCH_MODES)}, got {mode!r}")
+    if mode == "vmap":
+        return _train_vmapped(trainer, keys, expert, n_valid, log=log, desc=desc, target_chunks=target_chunks,
+                              disc_params=disc_params, check_finite=check_finite)  # fmt: skip
+    from psairl_jax.batch import Run, hp_dict, stack_outputs, stack_runners, to_host, train_batch
+    from psairl_jax.loop import DivergenceError
+
+    cfg = trainer.config
+    b = len(keys)
+    hp = hp_dict(cfg.hparams)
+    key_data = np.asarray(jax.random.key_data(keys))
+    disc = None if disc_params is None else to_host(disc_params)
+    runs = [Run(key_data[i], hp, None if expert is None or n_valid is None else int(n_valid[i]),
+                None if disc is None else jax.tree.map(lambda x, i=i: x[i], disc)) for i in range(b)]  # fmt: skip
+    log(f"[{desc}] {b} runs x {cfg.n_iterations} iterations of {cfg.agent_steps_per_iteration} agent-steps")
+    c0 = time.process_time()
+    try:
+        outs, info = train_batch(trainer, runs, expert, chunk=chunk_length(cfg.n_iterations, target_chunks),
+                                 keep_runner=True, guard=check_finite, pool=pool, log=log, desc=desc)  # fmt: skip
+    except DivergenceError as e:
+        raise FloatingPointError(f"[{desc}] {e}") from None
+    metrics = stack_outputs(outs, "metrics")
+    timings = {"compile_s": info["compile_s"], "run_s": info["wall_s"] - info["compile_s"],
+               "cpu_s": time.process_time() - c0, "wall_s": info["wall_s"], "strategy": info["strategy"],
+               "workers": info["workers"]}  # fmt: skip
+    return stack_runners(outs), metrics, timings
+
+
+def _train_vmapped(trainer: Trainer, keys, expert=None, n_valid=None, *, log=log_to_stderr, desc="train",
+                   target_chunks: int = 5, disc_params=None, check_finite: bool = True):  # fmt: skip
+    """train_many's "vmap" mode: B runs side by side in one vmapped program (accelerators)."""
     cfg = trainer.config
     hp = cfg.hparams
     n_iter = cfg.n_iterations
@@ -89,26 +126,18 @@ def train_many(trainer: Trainer, keys, expert=None, n_valid=None, *, log=log_to_
     b = len(keys)
     if expert is not None and n_valid is None:
         n_valid = jnp.full((b,), expert.n_valid, jnp.int32)
-    nv = None if expert is None else jnp.asarray(n_valid, jnp.int32)
+    nv = jnp.zeros((b,), jnp.int32) if expert is None else jnp.asarray(n_valid, jnp.int32)
 
     def with_count(ex, count):
         return None if ex is None else ex.with_rows(count)
 
-    mode = batch_mode or default_batch_mode()
-    if mode not in BATCH_MODES:
-        raise ValueError(f"batch_mode must be one of {', '.join(BATCH_MODES)}, got {mode!r}")
-    counts = jnp.zeros((b,), jnp.int32) if nv is None else nv  # unused without an expert
-
     def batched(f):
         """f(x, count, expert) over the leading [B] axis of x and count, `expert` shared."""
-        if mode == "vmap":
-            return jax.vmap(f, in_axes=(0, 0, None))
-        return lambda xs, cs, ex: jax.lax.map(lambda xc: f(xc[0], xc[1], ex), (xs, cs))
+        return jax.vmap(f, in_axes=(0, 0, None))
 
     # each run's init sees its own rows of the expert data (the BC warm start learns from them)
     init = jax.jit(batched(lambda k, count, ex: trainer.init(k, hp, with_count(ex, count))))
     run = jax.jit(batched(lambda r, count, ex: trainer.run(r, hp, with_count(ex, count), chunk)))
-    nv = counts
     t0, c0 = time.perf_counter(), time.process_time()
     runners = init(keys, nv, expert)
     if disc_params is not None:
@@ -273,7 +302,8 @@ def learned_reward_trainer(config, airl_trainer: Trainer) -> Trainer:
     so shaping 0 trains on g alone and 1 on f, and runs with different learned rewards (seeds, g or
     f) share one vmapped program. The environment stays the original scenario, for scoring.
     """
-    return Trainer(config, reward_fn=lambda rp, obs, u, next_obs: learned_reward(airl_trainer, rp, obs, u, next_obs))
+    # a partial of a module-level function, not a lambda: the trainer pickles, so worker processes get it
+    return Trainer(config, reward_fn=functools.partial(learned_reward, airl_trainer))
 
 
 # PS-PPO settings on a learned Vicsek reward (measured, N = 10, 3 PS-AIRL seeds, PPO on g from scratch;

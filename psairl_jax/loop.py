@@ -65,28 +65,63 @@ def _strong_types(tree):
     return jax.tree.map(lambda x: jnp.asarray(x, x.dtype) if getattr(x, "weak_type", False) else x, tree)
 
 
-def fit(
+def _signature(tree) -> tuple:
+    """Structure, shapes and dtypes of a tree: what decides whether a compiled program fits it."""
+    leaves, treedef = jax.tree.flatten(tree)
+    return (treedef, tuple((np.shape(x), str(getattr(x, "dtype", type(x)))) for x in leaves))
+
+
+def _compiled(programs: dict, name: str, fn, *args):
+    """`fn` jitted and compiled for args, kept in `programs` (a run's batch-mates reuse it)."""
+    sig = (name, _signature(args))
+    if sig not in programs:
+        programs[sig] = jax.jit(fn).lower(*args).compile()
+    return programs[sig]
+
+
+def _raise_divergence(metrics, first_iteration: int, n_iter: int, ckpt, ckpt_dir, label: str) -> None:
+    bad = _first_bad(metrics)
+    if bad is None:
+        return
+    i, what = bad
+    where = ""
+    if ckpt is not None:
+        last = ckpt.latest_step()
+        ckpt.close()
+        where = (f"; the last good checkpoint (iteration {last}) is kept in {ckpt_dir}" if last is not None
+                 else "; no checkpoint had been written yet")  # fmt: skip
+    raise DivergenceError(f"training diverged{label}: non-finite {what} at iteration {first_iteration + i + 1} "
+                          f"of {n_iter}{where}")  # fmt: skip
+
+
+def train_run(
     trainer: Trainer,
     key,
     hp: HParams | None = None,
     expert=None,
     *,
+    disc_params=None,
+    chunk: int | None = None,
+    programs: dict | None = None,
     ckpt_dir: str | None = None,
     resume: bool = False,
     log_path: str | None = None,
-    progress: bool = True,
-    desc: str = "train",
     checkpoint_every: int = 1,
-    chunk: int | None = None,
-) -> tuple[RunnerState, list[dict], dict]:
-    """Train to `config.n_iterations`; returns (runner, history rows, timings).
+    on_chunk=None,
+    label: str = "",
+    guard: bool = True,
+) -> tuple[RunnerState, dict, list[dict], dict]:
+    """The host loop of one run, for `run` (through `fit`) and for every run of a batch
+    (`psairl_jax.batch`): initialise, train `config.n_iterations` in chunks of `chunk` iterations
+    (one compiled program), check for divergence after each chunk, log and checkpoint.
 
-    timings: compile_s, run_s and agent_steps_per_s (None when the checkpoint had already finished).
-
-    The runner is checkpointed after every `checkpoint_every`-th chunk (counted from iteration 0,
-    so a resumed run checkpoints at the same iterations) and after the last one. A non-finite
-    loss, parameter or reward raises DivergenceError naming it and its iteration; no checkpoint is
-    written for the diverged chunk, so the last good one is kept.
+    disc_params, when given, replace the initial discriminator parameters (a frozen learned reward);
+    programs: a dict of compiled programs to reuse (runs of one config compile once). on_chunk(
+    iteration, seconds, history row) is called after each chunk. A non-finite loss, parameter or
+    reward raises DivergenceError naming it, the iteration and `label` (which run of a batch);
+    with guard=False training goes on (a sweep records the run's `finite` flag instead).
+    Returns (runner, metrics {name: numpy [iterations trained here]}, history rows, timings:
+    compile_s, run_s, agent_steps_per_s (None when a finished checkpoint left nothing to train)).
     """
     cfg: TrainConfig = trainer.config
     hp = cfg.hparams if hp is None else hp
@@ -96,8 +131,11 @@ def fit(
         raise ValueError(f"chunk {chunk} does not divide {n_iter} iterations")
     if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int) or checkpoint_every < 1:
         raise ValueError(f"checkpoint_every must be an integer >= 1, got {checkpoint_every!r}")
+    programs = {} if programs is None else programs
     t0 = time.perf_counter()
-    runner = _strong_types(jax.jit(trainer.init)(key, hp, expert))
+    runner = _strong_types(_compiled(programs, "init", trainer.init, key, hp, expert)(key, hp, expert))
+    if disc_params is not None:
+        runner = runner.replace(disc_params=jax.tree.map(jnp.asarray, disc_params))
     history: list[dict] = []
     ckpt = Checkpointer(ckpt_dir, max_to_keep=2) if ckpt_dir else None
     if ckpt is not None and resume and ckpt.latest_step() is not None:
@@ -113,39 +151,24 @@ def fit(
         if log_path:
             write_jsonl(log_path, history)
         # nothing was trained, so there is no rate to report (None, which JSON writes as null)
-        return runner, history, {"compile_s": 0.0, "run_s": 0.0, "agent_steps_per_s": None}
-    run = jax.jit(trainer.run, static_argnums=3).lower(runner, hp, expert, chunk).compile()
+        return runner, {}, history, {"compile_s": 0.0, "run_s": 0.0, "agent_steps_per_s": None}
+    run = _compiled(programs, f"run{chunk}", lambda r, h, e: trainer.run(r, h, e, chunk), runner, hp, expert)
     compile_s = time.perf_counter() - t0
     if log_path:
         write_jsonl(log_path, history)  # drops rows a killed run logged after its last checkpoint
 
-    bar = None
     start_iter = int(runner.iteration)
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=n_iter, initial=start_iter, desc=desc, unit="it", file=sys.stderr, dynamic_ncols=True)
+    trained: list[dict] = []
     t_run = time.perf_counter()
     try:
         while int(runner.iteration) < n_iter:
             t_chunk = time.perf_counter()
             new_runner, metrics = run(runner, hp, expert)
             metrics = jax.device_get(metrics)
-            dt = time.perf_counter() - t_chunk
-            bad = _first_bad(metrics)
-            if bad is not None:
-                i, what = bad
-                where = ""
-                if ckpt is not None:
-                    last = ckpt.latest_step()
-                    ckpt.close()
-                    where = (f"; the last good checkpoint (iteration {last}) is kept in {ckpt_dir}" if last is not None
-                             else "; no checkpoint had been written yet")  # fmt: skip
-                if bar is not None:
-                    bar.close()
-                at = int(runner.iteration) + i + 1
-                raise DivergenceError(f"training diverged: non-finite {what} at iteration {at} of {n_iter}{where}")
+            if guard:
+                _raise_divergence(metrics, int(runner.iteration), n_iter, ckpt, ckpt_dir, label)
             runner = new_runner
+            trained.append(metrics)
             first = int(runner.iteration) - chunk
             for j in range(chunk):
                 row = {"iteration": first + j + 1, "agent_steps": (first + j + 1) * cfg.agent_steps_per_iteration}
@@ -158,23 +181,16 @@ def fit(
             if ckpt is not None and ((int(runner.iteration) // chunk) % checkpoint_every == 0
                                      or int(runner.iteration) >= n_iter):  # fmt: skip
                 ckpt.save(int(runner.iteration), runner, {"train": cfg.to_dict()}, {"history": history})
-            if bar is not None:
-                rate = chunk * cfg.agent_steps_per_iteration / max(dt, 1e-9)
-                ret = history[-1].get("mean_return", math.nan)
-                bar.set_postfix_str(f"agent-steps/s {rate:,.0f} return {ret:.2f}")
-                bar.update(chunk)
+            if on_chunk is not None:
+                on_chunk(int(runner.iteration), time.perf_counter() - t_chunk, history[-1])
     except DivergenceError:
-        raise  # its checkpointer and bar are already closed
+        raise  # its checkpointer is already closed
     except BaseException:
         # a failed save (a full disk) or an interrupt: release orbax's threads, keep what is on disk
-        if bar is not None:
-            bar.close()
         if ckpt is not None:
             with contextlib.suppress(Exception):
                 ckpt.close()
         raise
-    if bar is not None:
-        bar.close()
     if ckpt is not None:
         ckpt.close()
     run_s = time.perf_counter() - t_run
@@ -184,6 +200,55 @@ def fit(
         "run_s": run_s,
         "agent_steps_per_s": done * cfg.agent_steps_per_iteration / max(run_s, 1e-9),
     }
+    metrics = {k: np.concatenate([np.asarray(m[k]) for m in trained]) for k in trained[0]}
+    return runner, metrics, history, timings
+
+
+def fit(
+    trainer: Trainer,
+    key,
+    hp: HParams | None = None,
+    expert=None,
+    *,
+    ckpt_dir: str | None = None,
+    resume: bool = False,
+    log_path: str | None = None,
+    progress: bool = True,
+    desc: str = "train",
+    checkpoint_every: int = 1,
+    chunk: int | None = None,
+) -> tuple[RunnerState, list[dict], dict]:
+    """Train one run to `config.n_iterations` with a progress bar; returns (runner, history rows, timings).
+
+    `train_run` with a tqdm bar. timings: compile_s, run_s and agent_steps_per_s (None when the
+    checkpoint had already finished). The runner is checkpointed after every `checkpoint_every`-th
+    chunk (counted from iteration 0, so a resumed run checkpoints at the same iterations) and after
+    the last one. A non-finite loss, parameter or reward raises DivergenceError naming it and its
+    iteration; no checkpoint is written for the diverged chunk, so the last good one is kept.
+    """
+    cfg: TrainConfig = trainer.config
+    chunk = chunk or chunk_length(cfg.n_iterations)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=cfg.n_iterations, desc=desc, unit="it", file=sys.stderr, dynamic_ncols=True)
+
+    def on_chunk(iteration, seconds, row):
+        if bar.n == 0 and iteration > chunk:  # a resumed run: the restored iterations first
+            bar.update(iteration - chunk)
+        rate = chunk * cfg.agent_steps_per_iteration / max(seconds, 1e-9)
+        bar.set_postfix_str(f"agent-steps/s {rate:,.0f} return {row.get('mean_return', math.nan):.2f}")
+        bar.update(chunk)
+
+    try:
+        runner, _, history, timings = train_run(
+            trainer, key, hp, expert, chunk=chunk, ckpt_dir=ckpt_dir, resume=resume, log_path=log_path,
+            checkpoint_every=checkpoint_every, on_chunk=on_chunk if bar is not None else None,
+        )  # fmt: skip
+    finally:
+        if bar is not None:
+            bar.close()
     return runner, history, timings
 
 

@@ -134,7 +134,7 @@ def test_chunking_pads_to_a_multiple_of_the_device_count():
 
 @pytest.fixture(scope="module")
 def unsharded(tmp_path_factory):
-    """The TINY sweep in-process on one device, chunks of 2 forced by the memory budget."""
+    """The TINY sweep vmapped in-process on one device, chunks of 2 forced by the memory budget."""
     import jax
 
     from psairl_jax.train import Trainer
@@ -150,7 +150,8 @@ def unsharded(tmp_path_factory):
     keys = np.concatenate([sweep.run_keys(plan.seeds)] * len(idx))
     per_run = sweep.estimate_run_bytes(gcfg, trainer.env.obs_size, 2)
     res, info = sweep.run_group(trainer, hp, keys, expert, eval_modes=plan.eval_modes, eval_episodes=2,
-                                devices=jax.devices()[:1], max_memory_bytes=int(2.5 * per_run))  # fmt: skip
+                                devices=jax.devices()[:1], max_memory_bytes=int(2.5 * per_run),
+                                strategy="vmap")  # fmt: skip
     return {"plan": plan, "trainer": trainer, "expert": expert, "hp": hp, "keys": keys, "res": res, "info": info}
 
 

@@ -50,18 +50,11 @@ class Pieces:
 
     def finish(self, runner, k_eval_data):
         import jax
-        import jax.numpy as jnp
-        import optax
 
-        from psairl_jax.rollout import score_episodes
+        from psairl_jax.batch import score_final
 
-        tr = self.trainer
         k_eval = jax.random.wrap_key_data(k_eval_data)
-        out = {"policy_norm": optax.global_norm(runner.params["policy"])}
-        for mode in self.eval_modes:
-            act = tr.act_fn(runner.params, runner.norm, deterministic=mode == "deterministic")
-            out[f"score_{mode}"] = jnp.mean(score_episodes(tr.env, tr.env_params, act, k_eval, self.eval_episodes))
-        return out
+        return score_final(self.trainer, runner, k_eval, self.eval_modes, self.eval_episodes)
 
 
 def summarise_metrics(metrics: dict) -> dict:
@@ -240,6 +233,41 @@ class BatchedStart:
         return jax.tree.unflatten(treedef, glued)
 
 
+def _run_batch(trainer, hp: dict, keys: np.ndarray, expert, eval_modes, eval_episodes, per_call, log, pool, workers):
+    """run_group's "batch" strategy: each run by `batch.train_batch` (the one host loop), its keys
+    split as `Pieces.start` splits them, so a run's result depends only on its key and settings."""
+    import jax
+
+    from psairl_jax.batch import Run, stack_outputs, train_batch
+
+    runs = []
+    for i in range(keys.shape[0]):
+        k_train, k_eval = jax.random.split(jax.random.wrap_key_data(np.asarray(keys[i], np.uint32)))
+        h = {f: float(hp[f][i]) for f in HPARAM_FIELDS}
+        data = [np.asarray(jax.random.key_data(k)) for k in (k_train, k_eval)]
+        runs.append(Run(data[0], h, None, None, data[1]))
+    outs, binfo = train_batch(trainer, runs, expert, chunk=per_call, eval_modes=eval_modes,
+                              eval_episodes=eval_episodes, guard=False, pool=pool, workers=workers, log=log,
+                              desc="sweep")  # fmt: skip
+    result = {**summarise_metrics(stack_outputs(outs, "metrics")), **stack_outputs(outs, "scores")}
+    result = {k: np.asarray(v) for k, v in result.items()}
+    info = {
+        "chunk_size": 1,
+        "chunks": len(runs),
+        "devices": 1,
+        "iterations_per_call": per_call,
+        "compile_s": binfo["compile_s"],
+        "run_s": binfo["wall_s"] - binfo["compile_s"],
+        "wall_s": binfo["wall_s"],
+        "strategy": binfo["strategy"],
+        "workers": binfo["workers"],
+        "estimated_run_mib": None,
+        "xla_chunk_mib_per_device": None,
+        "memory_budget_mib": None,
+    }
+    return result, info
+
+
 def run_group(
     trainer,
     hp: dict,
@@ -252,9 +280,17 @@ def run_group(
     max_memory_bytes: int | None = None,
     iterations_per_call: int | None = None,
     log=None,
+    strategy: str | None = None,
+    pool=None,
+    workers: int | None = None,
 ) -> tuple[dict, dict]:
     """Train and evaluate B runs of one static config, vmapped and sharded, in memory-sized chunks.
 
+    strategy: "batch" (`batch.train_batch`: worker processes on the cores, or one after another
+    here, by `batch.plan_workers`), "vmap" (below), or None: "batch" on one CPU device in one
+    process (measured faster there: the module doc of psairl_jax.batch), else "vmap".
+    pool: a `workers.Pool` for "batch" (kept open across groups by the caller); workers: overrides
+    `batch.plan_workers`' choice (0: one after another in this process).
     hp: {HParams field: float32 [B]}; keys: uint32 [B, 2] (see run_keys); expert: Expert or None.
     Each chunk runs start (initialisation) -> run -> finish (evaluation): the whole training is one
     `jit(vmap(Trainer.run))` call whose batch axis is sharded over `devices`, or a host loop of
@@ -272,6 +308,13 @@ def run_group(
     per_call = iterations_per_call or cfg.n_iterations
     per_call = max(d for d in range(1, min(per_call, cfg.n_iterations) + 1) if cfg.n_iterations % d == 0)
     n_calls = cfg.n_iterations // per_call
+    if strategy is None:
+        one_cpu = n_dev == 1 and devices[0].platform == "cpu" and jax.process_count() == 1
+        strategy = "batch" if one_cpu else "vmap"
+    if strategy not in ("batch", "vmap"):
+        raise ValueError(f"strategy must be batch or vmap, got {strategy!r}")
+    if strategy == "batch":
+        return _run_batch(trainer, hp, keys, expert, eval_modes, eval_episodes, per_call, log, pool, workers)
     mesh = Mesh(np.asarray(devices), ("batch",))
     batch = NamedSharding(mesh, PartitionSpec("batch"))
     repl = NamedSharding(mesh, PartitionSpec())
