@@ -10,7 +10,10 @@ Trains with the pipeline's default PS-AIRL config in chunks; after each chunk th
 scored (stochastic, 10 episodes, same key every time) and the clock is paused while scoring, so the
 reported time is training + compilation only. Records: benchmark, scenario, n_agents, demos, target,
 reached, train_wall_s (compile included) to the first chunk at or above the target, compile_s,
-agent_steps, normalised curve.
+agent_steps, normalised curve. The run goes on to the end of its budget after reaching the target
+(`--stop-at-target` stops there), so that `min_after_reached` (the lowest score of the chunks after
+the first one at the target) and `final_normalised` say whether the score held: a warm-started
+policy that reaches the target and then falls away has not learned the task.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ def main(argv=None) -> int:
     p.add_argument("--demos", type=int, default=100)
     p.add_argument("--target", type=float, default=0.9)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--stop-at-target", action="store_true", help="stop at the first chunk at the target")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a TrainConfig / HParams field (JSON value), repeatable")  # fmt: skip
     args = p.parse_args(argv)
@@ -83,11 +87,15 @@ def main(argv=None) -> int:
         print(f"{steps:>9} agent-steps  {train_s:6.1f} s  normalised {norm:.3f}", flush=True)
         if norm >= args.target and reached_s is None:
             reached_s, reached_steps = train_s, steps
-            break
+            if args.stop_at_target:
+                break
+    after = [c["normalised"] for c in curve if reached_steps is not None and c["agent_steps"] > reached_steps]
     record = {
         "benchmark": "time_to_score", "scenario": "vicsek", "n_agents": args.agents, "demos": demos_n,
         "target": args.target, "reached": reached_s is not None, "train_wall_s": reached_s,
-        "agent_steps": reached_steps, "compile_s": compile_s, "expert_score": expert_score,
+        "agent_steps": reached_steps, "compile_s": compile_s,
+        "min_after_reached": min(after) if after else None, "final_normalised": curve[-1]["normalised"],
+        "expert_score": expert_score,
         "random_score": random_score, "overrides": overrides, "curve": curve, "quick": args.quick,
         "date": time.strftime("%Y-%m-%d", time.gmtime()), "load_average": os.getloadavg()[0],
     }  # fmt: skip

@@ -369,12 +369,12 @@ class Trainer:
         )
         return dp, ds, jax.tree.map(lambda x: x[-1], metrics)
 
-    def _ppo_update(self, r: RunnerState, hp: HParams, batch: ppo.PPOBatch, key, freeze_policy=False):
+    def _ppo_update(self, r: RunnerState, hp: HParams, batch: ppo.PPOBatch, key, policy_step=1.0):
         """`n_epochs` passes over the batch [B, ...] in `n_minibatches` shuffled minibatches.
 
         Each epoch draws one permutation (`_permutation`) and each minibatch gathers its rows.
-        `freeze_policy` (a traced bool) zeroes the policy's gradients: from zero gradients Adam makes
-        zero updates, so only the value function learns.
+        The policy's updates are scaled by `policy_step` (traced, in [0, 1]: 0 while frozen, a ramp
+        in the warm-up); at 0, or once `hp.target_kl` is exceeded, only the value function learns.
         """
         cfg = self.config
         opt = self.optimizer(hp)
@@ -382,22 +382,26 @@ class Trainer:
         mb = b // cfg.n_minibatches
 
         def minibatch(carry, idx):
-            params, opt_state = carry
+            params, opt_state, stopped = carry
             data = jax.tree.map(lambda x: x[idx], batch)
             (_, m), g = jax.value_and_grad(ppo.ppo_loss, has_aux=True)(
                 params, self.policy_apply, self.value_apply, data,
                 hp.clip_eps, hp.vf_coef, hp.ent_coef, hp.vf_clip, log_prob_fn=self.log_prob,
             )  # fmt: skip
-            keep = jnp.where(freeze_policy, 0.0, 1.0)
-            g = {**g, "policy": jax.tree.map(lambda x: x * keep, g["policy"])}
-            upd, opt_state = opt.update(g, opt_state, params)
-            return (optax.apply_updates(params, upd), opt_state), m
+            # the KL is measured before this step, so at most one step lands past the limit
+            stopped = stopped | ((hp.target_kl > 0) & (m["approx_kl"] > 1.5 * hp.target_kl))
+            keep = jnp.where(stopped, 0.0, policy_step)
+            g = {**g, "policy": jax.tree.map(lambda x: x * (keep > 0), g["policy"])}
+            upd, opt_state = opt.update(g, opt_state, params)  # Adam's momentum would move it: mask upd
+            upd = {**upd, "policy": jax.tree.map(lambda x: x * keep, upd["policy"])}
+            m["policy_updates"] = keep
+            return (optax.apply_updates(params, upd), opt_state, stopped), m
 
         def epoch(carry, k):
             return jax.lax.scan(minibatch, carry, _permutation(k, b).reshape(cfg.n_minibatches, mb))
 
-        (params, opt_state), metrics = jax.lax.scan(
-            epoch, (r.params, r.opt_state), jax.random.split(key, cfg.n_epochs)
+        (params, opt_state, _), metrics = jax.lax.scan(
+            epoch, (r.params, r.opt_state, jnp.zeros((), bool)), jax.random.split(key, cfg.n_epochs)
         )
         return params, opt_state, jax.tree.map(jnp.mean, metrics)
 
@@ -444,8 +448,7 @@ class Trainer:
             obs_n, traj.u.reshape(-1, 2), traj.log_prob.reshape(-1), adv.reshape(-1), ret.reshape(-1),
             traj.value.reshape(-1),
         )  # fmt: skip
-        frozen = (r.iteration < cfg.policy_freeze) if self.airl else False
-        params, opt_state, pm = self._ppo_update(r, hp, batch, k_ppo, frozen)
+        params, opt_state, pm = self._ppo_update(r, hp, batch, k_ppo, self._policy_step(r.iteration))
         norm = normalizer.update(r.norm, traj.obs) if cfg.normalize_obs else r.norm
         r = r.replace(params=params, opt_state=opt_state, norm=norm, key=key, iteration=r.iteration + 1)
 
@@ -456,6 +459,16 @@ class Trainer:
         metrics["finite"] = _all_finite(params) & _all_finite(r.disc_params) & jnp.all(jnp.isfinite(reward))
         metrics["finite"] = metrics["finite"] & jnp.all(jnp.isfinite(jnp.stack([pm["policy_loss"], pm["value_loss"]])))
         return r, metrics
+
+    def _policy_step(self, iteration) -> jax.Array:
+        """PS-AIRL: 0 for the first `policy_freeze` iterations, then a linear ramp to 1 over
+        `policy_warmup` iterations (a BC-warm-started policy is near its optimum; full Adam steps
+        at once knock it off: KL 1.6 in one step, measured on Vicsek N = 10). PS-PPO: always 1."""
+        cfg = self.config
+        if not self.airl:
+            return jnp.ones(())
+        after = (iteration - cfg.policy_freeze + 1).astype(jnp.float32)
+        return jnp.clip(after / max(cfg.policy_warmup, 1), 0.0, 1.0)
 
     def _advantages(self, reward, traj: Transition, next_values, hp: HParams):
         """Truncation-aware GAE per agent stream. reward [T, E*N] (what PPO is trained on),

@@ -19,6 +19,8 @@ class HParams:
 
     ent_coef defaults to 0: in PS-AIRL the reward f - log pi already contains the entropy term.
     vf_clip <= 0 disables value clipping. reward_scale multiplies the reward PPO sees.
+    target_kl > 0 stops an iteration's policy updates at the first minibatch whose approximate KL
+    from the rollout's policy exceeds 1.5 x target_kl (the value function keeps learning); 0 = off.
     """
 
     lr: Any = 3e-4
@@ -32,6 +34,7 @@ class HParams:
     disc_lr: Any = 3e-4
     grad_penalty: Any = 0.0
     reward_scale: Any = 1.0
+    target_kl: Any = 0.0
 
 
 HPARAM_FIELDS = tuple(f.name for f in dataclasses.fields(HParams))
@@ -71,6 +74,9 @@ class TrainConfig:
     # PS-AIRL only: first iterations in which the policy is frozen while the discriminator and the
     # value function train on its rollouts (so the reward and the advantages mean something first)
     policy_freeze: int = 0
+    # PS-AIRL only: after the freeze, the policy's step size ramps linearly to full over this many
+    # iterations (Trainer._policy_step); 0 = full steps at once
+    policy_warmup: int = 0
     # PS-AIRL only: fraction of the discriminator's negatives that are counterfactual transitions under
     # uniform random actions from the rollout's states (one extra env step per rollout step), so the
     # learned reward is trained over the whole action box (airl.mixture_log_pi); 0 = the paper's form
@@ -111,7 +117,7 @@ class TrainConfig:
                   "bc_batch"):
             if getattr(self, k) < 1:
                 raise ValueError(f"{k} must be at least 1, got {getattr(self, k)}")
-        for k in ("bc_warm_start", "policy_freeze"):
+        for k in ("bc_warm_start", "policy_freeze", "policy_warmup"):
             if getattr(self, k) < 0:
                 raise ValueError(f"{k} must be at least 0, got {getattr(self, k)}")
         if not (0.0 <= self.disc_uniform_frac < 1.0):
@@ -153,5 +159,5 @@ def check_hparams(hp: HParams) -> None:
             raise ValueError(f"hyperparameter {k} must be > {lo}, got {v}")
         if hi is not None and (np.any(v > hi) if hi_inclusive else np.any(v >= hi)):
             raise ValueError(f"hyperparameter {k} must be {'<=' if hi_inclusive else '<'} {hi}, got {v}")
-        if k in ("ent_coef", "vf_coef", "grad_penalty", "reward_scale") and np.any(v < 0):
+        if k in ("ent_coef", "vf_coef", "grad_penalty", "reward_scale", "target_kl") and np.any(v < 0):
             raise ValueError(f"hyperparameter {k} must be >= 0, got {v}")
