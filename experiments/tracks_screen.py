@@ -5,6 +5,7 @@ accuracy per method, and PS-AIRL's last-iteration discriminator accuracies and p
 
     python experiments/tracks_screen.py --recording fish8 --seeds 2 --out experiments/results/tracks/screen.jsonl \
         --setting base '{}' --setting gp10 '{"grad_penalty": 10}'
+    python experiments/tracks_screen.py --summary experiments/results/tracks/screen.jsonl   # the table
 
 Settings are PS-AIRL overrides (TrainConfig / HParams fields) applied on top of the tracks job's
 own defaults (tracks_pipeline.TRACKS_AIRL_DEFAULTS); a setting may reset one of them.
@@ -16,6 +17,7 @@ import argparse
 import json
 import os
 import shutil
+import sys
 import tempfile
 import time
 
@@ -35,8 +37,28 @@ def last_metrics(path: str) -> dict:
     return {k: last[k] for k in ("disc_expert_accuracy", "disc_policy_accuracy", "entropy", "iteration")}
 
 
+def summary(path: str) -> str:
+    """A markdown table of a screen file: per (recording, setting), each method's mean normalised
+    distance and turning-side accuracy averaged over the seeds, and the seeds."""
+    with open(path, encoding="utf-8") as f:
+        rows = [json.loads(line) for line in f if line.strip()]
+    out = ["| recording | setting | seeds | PS-AIRL distance (per seed) | BC | Vicsek | PS-AIRL turning side | BC |",
+           "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for r in rows:
+        ps = [e["mean_normalised_distance"]["ps_airl"] for e in r["per_seed"]]
+        get = lambda m, k="mean_normalised_distance", r=r: sum(e[k][m] for e in r["per_seed"]) / len(r["per_seed"])  # noqa: E731
+        out.append(f"| {r['recording']} | {r['setting']} `{json.dumps(r['overrides'])}` | {len(ps)} | "
+                   f"{sum(ps) / len(ps):.3f} ({', '.join(f'{x:.3f}' for x in ps)}) | {get('bc'):.3f} | "
+                   f"{get('vicsek'):.3f} | {get('ps_airl', 'turning_side_accuracy'):.3f} | "
+                   f"{get('bc', 'turning_side_accuracy'):.3f} |")  # fmt: skip
+    return "\n".join(out)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    if argv is None and len(sys.argv) == 3 and sys.argv[1] == "--summary":
+        print(summary(sys.argv[2]))
+        return
     ap.add_argument("--recording", choices=sorted(RECORDINGS), required=True)
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--out", required=True)

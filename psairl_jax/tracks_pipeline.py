@@ -80,8 +80,11 @@ DEFAULT_ITERATIONS = 160
 
 
 # The tracks job's own PS-AIRL settings on top of pipeline.default_airl_config (short recordings: a
-# few thousand demonstration animal-steps); job.airl_overrides (--config) win over these.
-TRACKS_AIRL_DEFAULTS: dict = {}
+# few thousand demonstration animal-steps); job.airl_overrides (--config) win over these. A slower
+# policy (lr 1e-3, not 3e-3) and a shorter BC warm start (500 Adam steps, not 2000: about 300 epochs
+# of 1,600 animal-steps, where 2000 overfit them) measured best in experiments/tracks_screen.py on the
+# 8-fish recording (experiments/results/tracks/screen.jsonl; discriminator regularisation was worse).
+TRACKS_AIRL_DEFAULTS: dict = {"lr": 1e-3, "bc_warm_start": 500}
 
 
 def airl_config_for(job, n_agents: int, n_neighbours: int) -> TrainConfig:
