@@ -17,10 +17,11 @@ Stages (all in the data's units: body lengths, or pixels without a body length, 
    every position. The training part is cut into episodes of `episode_steps` steps (windows spread
    evenly over it); their invalid transitions are masked (Demonstrations.mask), so the
    discriminator, the BC warm start and BC never see them. Meta: scenario "arena", source "tracks".
-5. For each of `seeds` seeds (job.seed, job.seed + 1, ...): PS-AIRL (pipeline.default_airl_config;
-   budget `job.budget` agent-steps, default DEFAULT_ITERATIONS iterations), BC (train_bc_tracks), a
-   Vicsek-style rule fitted to the training part (fit_vicsek) and random actions, each rolled out for
-   `eval_steps` steps from held-out start frames (job.eval_seeds x job.eval_episodes episodes).
+5. For each of `seeds` seeds (job.seed, job.seed + 1, ...): PS-AIRL (pipeline.default_airl_config
+   with TRACKS_AIRL_DEFAULTS, then the job's overrides; budget `job.budget` agent-steps, default
+   DEFAULT_ITERATIONS iterations), BC (train_bc_tracks), a Vicsek-style rule fitted to the training
+   part (fit_vicsek) and random actions, each rolled out for `eval_steps` steps from held-out start
+   frames (job.eval_seeds x job.eval_episodes episodes).
 6. Scores per seed: speed, turning rate, nearest-neighbour distance, polarisation and milling of the
    rollouts against the held-out data (tracks.stats.masked_statistics: only what was observed) by
    1-D Wasserstein distance, each divided by the random policy's (random = 1, lower is better),
