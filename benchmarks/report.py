@@ -41,7 +41,7 @@ PINNED = {  # table: (digest of its files, date, machine) for files that record 
     "expert_seeds": ("de44556509ea", "2026-12-15", f"{DEV}, two runs at a time, one core each, beside other jobs"),
     "train_throughput": ("e136112a85b1", "2026-12-14", f"{DEV}, quiet at the time"),
     "time_to_score": ("87250b5aaaed", "2026-12-15", f"{DEV}, load average 6-12 from other jobs"),
-    "scaling": ("961aa4d3d93b", "2026-12-15", f"{DEV}, shared with other jobs"),
+    "scaling": ("820b665f0715", "2026-12-15", f"{DEV}, shared with other jobs (load average 6.1-6.3)"),
     "table2": ("940543b4ebcb", "2026-12-15", f"{SHARED}, two processes side by side"),
     "reward_transfer": ("b1d6864f8a1b", "2026-12-15", f"{DEV}, load average 6-12 from other jobs"),
 }
