@@ -34,7 +34,6 @@ DEV = "the 2-core development machine (no GPU)"
 SHARED = f"{DEV}, shared with other jobs (load average 4-9)"
 PINNED = {  # table: (digest of its files, date, machine) for files that record neither: as the README said
     "tracks": ("c5539f1a159a", "2026-12-15", f"{DEV}, each job under `nice -n 10` beside other jobs (load 3.5-6)"),
-    "sweep_speedup": ("923e640b4b4e", "2026-12-14", f"{DEV}, under heavy load from other jobs"),
     "main_results": ("af461079cfe7", "2026-12-15", SHARED),
     "vicsek_seeds": ("094c5fd4fdce", "2026-12-15", SHARED),
     "vicsek_large_n": ("4a8d2904fc03", "2026-12-15", SHARED),
@@ -146,13 +145,18 @@ def sweep_speedup(docs: dict):
         flags = " --quick" * q + "".join(f" --{k.replace('_', '-')} {r[k]}" for k, d in defaults.items() if r[k] != d)
         commands.append(f"`python benchmarks/sweep_speedup.py{flags}`")
         rows.append([f"{r['n_envs']} envs × {r['n_steps']} steps", r["configs"], f"{r['agent_steps_per_config']:,}",
-                     f"{r['vmapped_s']:.1f}", f"{r['sequential_s']:.1f}", f"**{r['speedup']:.2f}×**",
-                     f"{r['speedup_with_compile']:.2f}×", f"{r['max_score_difference']:.2f}"])
-    head = ["batch per configuration", "configurations", "agent-steps each", "vmapped s", "one after another s",
-            "speed-up", "with compile", "max score difference"]
+                     f"{r['workers']} {r['strategy']}", f"{r['batched_s']:.1f}", f"{r['sequential_s']:.1f}",
+                     f"**{r['speedup']:.2f}×**", f"**{r['speedup_with_compile']:.2f}×**",
+                     f"{r['max_score_difference']:.2f}", f"{r['vmapped_s']:.1f} ({r['vmapped_speedup']:.2f}×)",
+                     f"{r['vmapped_max_score_difference']:.2f}", f"{r['seed_std_of_scores']:.2f}"])
+    head = ["batch per configuration", "configurations", "agent-steps each", "workers", "batched s",
+            "one after another s", "speed-up", "with compile", "max score difference", "vmapped s (speed-up)",
+            "vmapped score difference", "score std over seeds"]
     r = docs["runs"][0][1]
     machine = f"{r['device']}, {r['cpu_count']} CPUs, jax {r['jax']}"
-    return md_table(head, rows, "lrrrrrrr"), "; ".join(commands), machine
+    if r.get("load_average") is not None:
+        machine += f", load average {r['load_average']:.1f} at the end"
+    return md_table(head, rows, "lrrlrrrrrrrr"), "; ".join(commands), machine
 
 
 def main_results(docs: dict):
@@ -254,17 +258,28 @@ def train_throughput(docs: dict):
 
 
 def time_to_score(docs: dict):
-    r = docs["records"][0]
-    flags = "".join(f" --{k} {r[key]:g}" for k, key, d in (("agents", "n_agents", 10), ("demos", "demos", 100),
-                                                           ("target", "target", 0.9)) if r[key] != d)
-    flags += "".join(f" --set {k}={json.dumps(v)}" for k, v in r["overrides"].items()) + " --quick" * r["quick"]
-    row = [r["scenario"], r["n_agents"], r["demos"], r["target"], "yes" if r["reached"] else "no",
-           f"**{r['agent_steps']:,}**", f"{r['train_wall_s']:.0f}", f"{r['compile_s']:.0f}"]
-    head = ["scenario", "N", "demos", "target", "reached", "agent-steps to the target", "wall s", "of which compile s"]
-    curve = ", ".join(f"{c['normalised']:.2f}" for c in r["curve"])
-    text = md_table(head, [row], "lrrrlrrr") + \
-        f"\n\nNormalised score every {r['curve'][0]['agent_steps'] / 1e3:g} k agent-steps: {curve}."
-    return text, f"`python benchmarks/time_to_score.py{flags} --json PATH`", None
+    """One row per record (the shipped defaults first, then runs with --set overrides)."""
+    head = ["settings", "reached", "agent-steps to the target", "wall s", "of which compile s",
+            "lowest after", "final"]  # fmt: skip
+    rows, curves, commands = [], [], []
+    for r in docs["records"]:
+        flags = "".join(f" --{k} {r[key]:g}" for k, key, d in (("agents", "n_agents", 10), ("demos", "demos", 100),
+                                                               ("target", "target", 0.9)) if r[key] != d)
+        sets = "".join(f" --set {k}={json.dumps(v)}" for k, v in r["overrides"].items())
+        flags += sets + " --quick" * r["quick"]
+        held = r.get("min_after_reached")
+        rows.append([f"`{sets.strip()}`" if sets else "shipped defaults", "yes" if r["reached"] else "no",
+                     f"**{r['agent_steps']:,}**" if r["reached"] else "—",
+                     f"{r['train_wall_s']:.0f}" if r["reached"] else "—", f"{r['compile_s']:.0f}",
+                     "—" if held is None else f"{held:.2f}",
+                     f"{r['final_normalised']:.2f}" if "final_normalised" in r else "—"])  # fmt: skip
+        curves.append(", ".join(f"{c['normalised']:.2f}" for c in r["curve"]))
+        commands.append(f"`python benchmarks/time_to_score.py{flags} --json PATH`")
+    r0 = docs["records"][0]
+    text = md_table(head, rows, "llrrrrr") + f"\n\n{r0['scenario']}, N = {r0['n_agents']}, {r0['demos']} " \
+        f"demonstrations, target {r0['target']:g}; normalised score every {r0['curve'][0]['agent_steps'] / 1e3:g} k " \
+        "agent-steps:\n" + "\n".join(f"- {row[0]}: {c}." for row, c in zip(rows, curves, strict=True))
+    return text, "; ".join(commands), None
 
 
 def scaling_tables(docs: dict):

@@ -160,8 +160,8 @@ def _one_run(payload: dict, run: Run, cache: dict, chan) -> dict:
         expert = expert.with_rows(np.int32(run.n_valid))
     label = f" (run {run.index} of the batch)"
     runner, metrics, _, tm = train_run(trainer, key, hp, expert, disc_params=run.disc_params,
-                                       chunk=payload["chunk"], programs=cache, label=label, guard=payload["guard"],
-                                       on_chunk=lambda *_: chan.ready())  # fmt: skip
+                                       chunk=payload["chunk"], programs=cache, label=label,
+                                       guard=payload["guard"])  # fmt: skip
     out = {"metrics": metrics, "compile_s": tm["compile_s"], "run_s": tm["run_s"]}
     if run.eval_key is not None and payload["eval_modes"]:
         if "finish" not in cache:

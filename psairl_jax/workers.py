@@ -14,9 +14,9 @@ whichever worker is free (load balancing; a run's result does not depend on whic
 The workers share a persistent XLA compilation cache, so programs compiled once are read back by
 later workers and later commands instead of being recompiled.
 
-Messages on each worker's pipe: parent -> worker ("context", token, payload), ("item", token, fn,
-index, item), ("stop",); worker -> parent ("log", text), ("result", index, value), ("error", index,
-exception, traceback text).
+Messages on each worker's socket: parent -> worker ("path", sys.path) first, then ("context",
+token, payload), ("item", token, fn, index, item), ("stop",); worker -> parent ("log", text),
+("result", index, value), ("error", index, exception, traceback text).
 """
 
 from __future__ import annotations
@@ -62,11 +62,11 @@ def _has_fileno(stream) -> bool:
 
 
 class Channel:
-    """What a worker's function may tell the parent: log(text) a progress line; ready() that its
-    programs are compiled (and so in the shared cache), which lets the parent start the others."""
+    """What a worker's function may tell the parent: log(text), a progress line (in this process,
+    without a connection: passed to `log`)."""
 
     def __init__(self, conn=None, log=None):
-        self.conn, self._log, self.told = conn, log, False
+        self.conn, self._log = conn, log
 
     def log(self, text: str) -> None:
         if self.conn is not None:
@@ -74,10 +74,6 @@ class Channel:
         elif self._log is not None:
             self._log(text)
 
-    def ready(self) -> None:
-        if self.conn is not None and not self.told:
-            self.conn.send(("ready",))
-        self.told = True
 
 
 def _serve(conn, core: int | None, cache: str) -> None:
@@ -105,7 +101,6 @@ def _serve(conn, core: int | None, cache: str) -> None:
         if msg[0] == "context":
             contexts.clear()  # one context at a time: drop the last one's data and programs
             contexts[msg[1]] = {"payload": msg[2], "cache": {}}
-            chan.told = False  # new programs: the parent waits for this worker's first compile again
             continue
         _, token, fn, index, item = msg
         try:
@@ -185,8 +180,8 @@ class Pool:
         todo = list(range(len(items)))[::-1]
         busy: dict = {}  # conn -> item index
         idle = list(self.conns)
-        # with new programs the first worker compiles alone; the others start when it is ready and
-        # read its programs from the shared cache (one compile's CPU instead of n, on a shared machine)
+        # with new programs the first worker runs its first item alone; the others start when it
+        # returns and read its programs from the shared cache (one compile's CPU instead of n)
         started = not fresh
 
         def hand_out():
@@ -206,10 +201,6 @@ class Pool:
                     raise RuntimeError(f"a worker process died while running item {busy[c]}") from None
                 if msg[0] == "log":
                     log(msg[1])
-                    continue
-                if msg[0] == "ready":
-                    started = True
-                    hand_out()
                     continue
                 del busy[c]
                 idle.append(c)

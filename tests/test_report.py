@@ -185,22 +185,28 @@ def test_time_to_score_and_sweep_speedup():
     rec = {"scenario": "vicsek", "n_agents": 10, "demos": 50, "target": 0.9, "reached": False, "agent_steps": 80000,
            "train_wall_s": 30.44, "compile_s": 10.5, "overrides": {"policy_freeze": 20}, "quick": False,
            "curve": [{"agent_steps": 40000, "normalised": 0.5}, {"agent_steps": 80000, "normalised": 0.8549}]}
-    text, command, _ = report.time_to_score({"records": [rec]})
+    held = {**rec, "overrides": {}, "reached": True, "min_after_reached": 0.8812, "final_normalised": 0.9549}
+    text, command, _ = report.time_to_score({"records": [held, rec]})
     assert text == (
-        "| scenario | N | demos | target | reached | agent-steps to the target | wall s | of which compile s |\n"
-        "|---|---:|---:|---:|---|---:|---:|---:|\n| vicsek | 10 | 50 | 0.9 | no | **80,000** | 30 | 10 |\n\n"
-        "Normalised score every 40 k agent-steps: 0.50, 0.85.")
-    assert command == "`python benchmarks/time_to_score.py --demos 50 --set policy_freeze=20 --json PATH`"
+        "| settings | reached | agent-steps to the target | wall s | of which compile s | lowest after | final |\n"
+        "|---|---|---:|---:|---:|---:|---:|\n"
+        "| shipped defaults | yes | **80,000** | 30 | 10 | 0.88 | 0.95 |\n"
+        "| `--set policy_freeze=20` | no | — | — | 10 | — | — |\n\n"
+        "vicsek, N = 10, 50 demonstrations, target 0.9; normalised score every 40 k agent-steps:\n"
+        "- shipped defaults: 0.50, 0.85.\n- `--set policy_freeze=20`: 0.50, 0.85.")
+    assert command == ("`python benchmarks/time_to_score.py --demos 50 --json PATH`; "
+                       "`python benchmarks/time_to_score.py --demos 50 --set policy_freeze=20 --json PATH`")
     run = {"quick": True, "agents": 10, "iterations": 2, "n_envs": 8, "n_steps": 100, "repeats": 1, "configs": 16,
-           "agent_steps_per_config": 16000, "vmapped_s": 46.28, "sequential_s": 25.72, "speedup": 0.5558,
-           "speedup_with_compile": 0.559, "max_score_difference": 3.971, "device": "1 x cpu", "cpu_count": 2,
-           "jax": "0.10.2"}
+           "agent_steps_per_config": 16000, "strategy": "processes", "workers": 2, "batched_s": 12.34,
+           "sequential_s": 25.72, "speedup": 2.0843, "speedup_with_compile": 1.051, "max_score_difference": 0.0,
+           "vmapped_s": 46.28, "vmapped_speedup": 0.5558, "vmapped_max_score_difference": 3.971,
+           "seed_std_of_scores": 2.345, "device": "1 x cpu", "cpu_count": 2, "jax": "0.10.2", "load_average": 7.25}
     text, command, machine = report.sweep_speedup({"runs": [("f", run), ("g", {**run, "quick": False, "n_envs": 2})]})
-    assert text.splitlines()[2:] == ["| 8 envs × 100 steps | 16 | 16,000 | 46.3 | 25.7 | **0.56×** | 0.56× | 3.97 |",
-                                     "| 2 envs × 100 steps | 16 | 16,000 | 46.3 | 25.7 | **0.56×** | 0.56× | 3.97 |"]
+    row = "| 16 | 16,000 | 2 processes | 12.3 | 25.7 | **2.08×** | **1.05×** | 0.00 | 46.3 (0.56×) | 3.97 | 2.35 |"
+    assert text.splitlines()[2:] == [f"| 8 envs × 100 steps {row}", f"| 2 envs × 100 steps {row}"]
     assert command == ("`python benchmarks/sweep_speedup.py --quick`; "
                        "`python benchmarks/sweep_speedup.py --iterations 2 --n-envs 2 --repeats 1`")
-    assert machine == "1 x cpu, 2 CPUs, jax 0.10.2"
+    assert machine == "1 x cpu, 2 CPUs, jax 0.10.2, load average 7.2 at the end"
 
 
 # --- captions: command, machine, date ---------------------------------------------------------------------
