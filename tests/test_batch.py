@@ -12,7 +12,7 @@ import pytest
 
 from psairl_jax import batch, workers
 from psairl_jax.config import default_airl_config
-from psairl_jax.train import Expert, Trainer
+from psairl_jax.train import Expert, TrainConfig, Trainer
 
 
 def _config(**kw):
@@ -23,7 +23,9 @@ def _config(**kw):
 
 
 TRAINER = Trainer(_config())
-IN_PROCESS = dict(eval_modes=("stochastic",), eval_episodes=1, keep_runner=True)
+# PS-PPO on a 3-agent rendezvous with 12-step episodes: the smallest program, for the worker processes
+PPO = Trainer(TrainConfig(scenario="rendezvous", n_agents=3, n_neighbours=2, env_overrides=(("max_steps", 12),),
+                          n_envs=2, n_steps=8, n_iterations=2, n_epochs=1, n_minibatches=1, hidden=(8,)))  # fmt: skip
 
 
 def _expert(rows=64):
@@ -34,8 +36,8 @@ def _expert(rows=64):
                   np.asarray(jax.random.normal(k_n, (rows, d))))  # fmt: skip
 
 
-def _run(seed: int, n_valid: int) -> batch.Run:
-    hp = batch.hp_dict(TRAINER.config.hparams)
+def _run(seed: int, n_valid: int | None, trainer=TRAINER) -> batch.Run:
+    hp = batch.hp_dict(trainer.config.hparams)
     k_train, k_eval = jax.random.split(jax.random.key(seed))
     return batch.Run(np.asarray(jax.random.key_data(k_train)), hp, n_valid, None,
                      np.asarray(jax.random.key_data(k_eval)))  # fmt: skip
@@ -62,41 +64,39 @@ def _boom(payload, item, cache, chan):
 
 
 def test_a_run_alone_and_inside_a_batch_of_worker_processes_gets_the_same_result():
-    """Run A (seed 5, 40 expert rows) trained alone by a worker process, then third of four in a
-    batch spread over two workers, beside runs with other seeds and other row counts: the same
-    metrics and final state, bit for bit (the second worker reads the first one's programs from the
-    shared compilation cache). Fails if a run's keys or data depended on its place (index-derived
-    keys, another run's n_valid) or on which worker ran it. Against this process (XLA's default
-    threads, another reduction order) the run agrees to float precision."""
-    expert = _expert()
-    kw = dict(keep_runner=True)
-    runs = [_run(1, 64), _run(2, 20), _run(5, 40), _run(3, 40)]
+    """Run A (seed 5) trained alone by a worker process, then third of four in a batch spread over
+    two workers beside other seeds: the same metrics and final state, bit for bit (the second worker
+    reads the first one's programs from the shared compilation cache). Fails if a run's keys
+    depended on its place (index-derived keys) or on which worker ran it. Against this process
+    (XLA's default threads, maybe another reduction order) the run agrees to float precision."""
+    runs = [_run(1, None, PPO), _run(2, None, PPO), _run(5, None, PPO), _run(3, None, PPO)]
     with workers.Pool(2) as pool:
-        (alone,), info = batch.train_batch(TRAINER, [_run(5, 40)], expert, pool=pool, **kw)
-        outs, info = batch.train_batch(TRAINER, runs, expert, pool=pool, **kw)
+        (alone,), info = batch.train_batch(PPO, [runs[2]], pool=pool, keep_runner=True)
+        outs, info = batch.train_batch(PPO, runs, pool=pool, keep_runner=True)
         assert (info["strategy"], info["workers"]) == ("processes", 2)
         with pytest.raises(ValueError, match="item 1 refused"):
             pool.map(_boom, None, [1])
     alone["scores"] = outs[2]["scores"] = {}
     assert_same_run(alone, outs[2])
-    # another seed or another row count does give another run (the comparison can fail)
-    assert not np.array_equal(outs[3]["metrics"]["disc_loss"], outs[2]["metrics"]["disc_loss"])
-    assert not np.array_equal(outs[1]["metrics"]["disc_loss"], outs[0]["metrics"]["disc_loss"])
-    (here,), _ = batch.train_batch(TRAINER, [_run(5, 40)], expert, workers=0, **IN_PROCESS)
-    for k in ("disc_loss", "policy_loss", "mean_return"):
+    assert not np.array_equal(outs[3]["metrics"]["policy_loss"], outs[2]["metrics"]["policy_loss"])  # seeds matter
+    (here,), _ = batch.train_batch(PPO, [runs[2]], workers=0)
+    for k in ("policy_loss", "value_loss", "mean_return"):
         np.testing.assert_allclose(here["metrics"][k], alone["metrics"][k], rtol=1e-4, atol=1e-6, err_msg=k)
 
 
 def test_a_run_of_a_batch_in_process_equals_the_run_alone():
-    """In this process too (the accelerator-less default for short batches): place in the batch and
-    batch-mates change nothing; the stacked outputs keep the batch order."""
+    """PS-AIRL in this process (the default for short batches): run A (seed 5, 40 expert rows) alone
+    and second in a batch beside a run on 20 rows: bit-identical metrics, evaluation and final state
+    (fails if a run sampled another run's rows or its key came from its index); the stacked outputs
+    keep the batch order; the same seed on other rows is another run."""
     expert = _expert()
-    kw = dict(IN_PROCESS, workers=0)  # the programs of the test above (same payload: no recompile)
+    kw = dict(eval_modes=("stochastic",), eval_episodes=1, keep_runner=True, workers=0)
     (alone,), _ = batch.train_batch(TRAINER, [_run(5, 40)], expert, **kw)
-    outs, _ = batch.train_batch(TRAINER, [_run(2, 20), _run(5, 40)], expert, **kw)
+    outs, _ = batch.train_batch(TRAINER, [_run(2, 20), _run(5, 40), _run(5, 64)], expert, **kw)
     assert_same_run(alone, outs[1])
+    assert not np.array_equal(outs[2]["metrics"]["disc_loss"], outs[1]["metrics"]["disc_loss"])
     stacked = batch.stack_outputs(outs, "metrics")
-    assert stacked["disc_loss"].shape == (2, TRAINER.config.n_iterations)
+    assert stacked["disc_loss"].shape == (3, TRAINER.config.n_iterations)
     np.testing.assert_array_equal(stacked["disc_loss"][1], alone["metrics"]["disc_loss"])
 
 

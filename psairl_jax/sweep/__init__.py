@@ -9,9 +9,12 @@
 Every combination of the `--grid` values (or `--random K` samples, log-uniform between the smallest
 and largest value given for each field) is trained for every seed. Traced fields (the `HParams`
 leaves: lr, clip_eps, ent_coef, vf_coef, vf_clip, gamma, lam, max_grad_norm, disc_lr,
-grad_penalty, reward_scale; prefixes `ppo.` and `airl.` are accepted and dropped) become the batch
-axis over configurations x seeds: the whole training is one `jax.jit(jax.vmap(Trainer.run))`
-program, followed by a vmapped evaluation of the final policies. Each run starts as `run` starts
+grad_penalty, reward_scale; prefixes `ppo.` and `airl.` are accepted and dropped) become a batch
+of runs over configurations x seeds. On one CPU device the batch goes to the batching engine
+(`psairl_jax.batch`: each run by the one host loop with the single-run program, spread over worker
+processes, one per core; measured faster there, benchmarks/sweep_speedup.py); with several devices
+or on an accelerator the whole training is one `jax.jit(jax.vmap(Trainer.run))` program, followed
+by a vmapped evaluation of the final policies. Each run starts as `run` starts
 it, `Trainer.init` with the expert (the BC warm start of `bc_warm_start` steps included), run by
 run on its own device by a single-device program (`BatchedStart`), so a sweep's run and a `run`
 with the same configuration and key start from the same policy. Fields that
@@ -19,7 +22,7 @@ change shapes or loop counts (n_envs, n_steps, n_epochs, n_minibatches, disc_ste
 hidden, g_hidden, h_hidden, agents, neighbours) are grouped: one compiled set of programs per
 distinct combination. Widths are written `64x64` (`linear` for an empty g_hidden).
 
-Devices: the batch axis is sharded over `jax.devices()` with a one-axis `Mesh` and
+Devices (the vmapped strategy): the batch axis is sharded over `jax.devices()` with a one-axis `Mesh` and
 `NamedSharding(mesh, PartitionSpec("batch"))`; the batch is padded to a multiple of the device
 count (the padding runs are dropped) and the expert data is replicated. The device count changes
 results only through the float reduction order of the batched training and evaluation: the trained

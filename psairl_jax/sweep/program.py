@@ -1,5 +1,6 @@
-"""The sweep's programs: one run as pure pieces (start, run, finish), vmapped over the batch of
-configurations x seeds, sharded over the devices and split into chunks that fit in memory. The
+"""The sweep's programs: on one CPU device the runs go to the batching engine (`psairl_jax.batch`,
+`run_group(strategy="batch")`); otherwise one run as pure pieces (start, run, finish), vmapped over
+the batch of configurations x seeds, sharded over the devices and split into chunks that fit in memory. The
 start (`Trainer.init` with the expert: the BC warm start) runs run by run on each device
 (`BatchedStart`), so every run starts exactly as `run` starts it.
 
