@@ -28,6 +28,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path[:0] = [p for p in (HERE, os.path.join(ROOT, "experiments")) if p not in sys.path]
 import scaling  # noqa: E402  (benchmarks/scaling.py: its README tables and targets; imports no jax)
+import thread_policy  # noqa: E402  (benchmarks/thread_policy.py: its README table; imports no jax)
 import tracks_tables  # noqa: E402  (experiments/tracks_tables.py: the tracks tables)
 
 DEV = "the 2-core development machine (no GPU)"
@@ -282,6 +283,12 @@ def time_to_score(docs: dict):
     return text, "; ".join(commands), None
 
 
+def thread_policy_table(docs: dict):
+    d = docs["thread_policy"]
+    best = {(b["mode"], b["config"]): b["agent_steps_per_s"] for b in d["best"]}
+    return thread_policy.table(best), f"`{d['meta']['command']}`", bench_machine(d["meta"])
+
+
 def scaling_tables(docs: dict):
     d = docs["scaling"]
     return scaling.markdown(d["records"], d["meta"]).strip(), f"`{d['meta']['command']}`", bench_machine(d["meta"])
@@ -446,6 +453,7 @@ TABLES = {  # name: (README, {key: a file (its JSON) or a glob ([(path, JSON)])}
     "train_throughput": (R, {"records": B + "train_throughput.json"}, train_throughput),
     "time_to_score": (R, {"records": B + "time_to_score.json"}, time_to_score),
     "scaling": (R, {"scaling": B + "scaling.json"}, scaling_tables),
+    "thread_policy": (R, {"thread_policy": B + "thread_policy.json"}, thread_policy_table),
     "targets": (X, {"cells": E + "paper_tables/cells.json", "timings": E + "paper_tables/timings.json",
                     "rendezvous": E + "main_rendezvous/results.json", "seeds": E + "main_vicsek_seeds/*.json",
                     "experts": E + "experts/expert_seeds.jsonl", "large": E + "main_vicsek_large_n/*.json",

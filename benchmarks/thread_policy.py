@@ -44,15 +44,25 @@ def child(mode: str, configs: list[str]) -> None:
         print(json.dumps(rec), flush=True)
 
 
+HEADS = {"1-pinned": "1 thread, pinned", "1-free": "1 thread, unpinned", "2": "2 threads"}
+
+
 def table(best: dict) -> str:
-    lines = ["| step + observation | " + " | ".join(MODES) + " | best |", "|---|" + "---:|" * (len(MODES) + 1)]
-    for c in CONFIGS:
+    """Markdown: one row per configuration (single swarms first), agent-steps/s per mode, the best in bold.
+    best: {(mode, "scenario:N:E"): agent-steps/s}."""
+    configs = sorted({c for _, c in best}, key=lambda c: (c.split(":")[2] != "1", c.split(":")[0] != "vicsek",
+                                                         int(c.split(":")[1])))  # fmt: skip
+    lines = ["| step + observation | " + " | ".join(HEADS[m] for m in MODES) + " |", "|---|" + "---:|" * len(MODES)]
+    for c in configs:
         rates = {m: best.get((m, c)) for m in MODES}
-        top = max((m for m in MODES if rates[m]), key=lambda m: rates[m], default="-")
-        cells = [f"{rates[m] / 1e6:.2f} M" if rates[m] else "-" for m in MODES]
+        top = max((m for m in MODES if rates[m]), key=lambda m: rates[m], default=None)
+        cells = ["-" if not rates[m] else f"**{rates[m] / 1e6:.2f} M**" if m == top else f"{rates[m] / 1e6:.2f} M"
+                 for m in MODES]  # fmt: skip
         scenario, n, e = c.split(":")
-        lines.append(f"| {scenario} N = {int(n):,} x {e} env{'s' if e != '1' else ''} | " + " | ".join(cells)
-                     + f" | {top} |")  # fmt: skip
+        env = "1 env" if e == "1" else f"{e} envs"
+        name = "Vicsek" if scenario == "vicsek" else scenario
+        lines.append(f"| {name} N = {int(n):,}{', ' if e == '1' else ' × '}{env if e == '1' else env} | "
+                     + " | ".join(cells) + " |")  # fmt: skip
     return "\n".join(lines)
 
 
