@@ -33,12 +33,14 @@ import numpy as np
 from psairl_jax.train_config import HPARAM_FIELDS, TrainConfig
 
 WORKERS_ENV = "PSAIRL_WORKERS"
-# One-core training rates used to estimate a batch's time (agent-steps/s, conservative: measured on
-# the 2-core machine, benchmarks/train_throughput.py and benchmarks/sweep_speedup.py), and the time
-# the workers take to start (spawn, import jax, receive the expert): processes only pay for batches
-# whose parallel saving exceeds it.
+# One-core training rates used to estimate a batch's time (agent-steps/s, conservative, on the 2-core
+# machine: PS-PPO 125 k on one core in benchmarks/train_throughput.py; PS-AIRL about 27 k in a worker
+# of benchmarks/sweep_speedup.py, BC warm start excluded), and what starting the workers costs: 6.6 s
+# in that benchmark's cold start (batched cold minus warm minus the compile of the sequential run:
+# start, import, the expert sent, the second worker waiting for the first one's programs).
+# Processes only pay for batches whose parallel saving exceeds it.
 CPU_RATE = {"ppo": 100_000, "airl": 25_000}
-WORKER_START_S = 5.0
+WORKER_START_S = 7.0
 
 
 class Run(NamedTuple):

@@ -104,10 +104,10 @@ def test_the_rule_uses_one_process_per_core_only_where_the_batch_repays_their_st
     monkeypatch.delenv(batch.WORKERS_ENV, raising=False)
     monkeypatch.setattr(workers, "usable_cores", lambda: [0, 1])
     long_cfg = dataclasses.replace(_config(), n_iterations=100)  # 100 x 20 x 4 = 8,000 agent-steps per run
-    # 16 runs at 25 k agent-steps/s: 5.12 s on one core; 2.56 s + 5 s start on two: not worth it
+    # 16 runs at 25 k agent-steps/s: 5.12 s on one core; 2.56 s + 7 s start on two: not worth it
     assert batch.estimate_seconds(long_cfg, 16) == pytest.approx(16 * 8_000 / 25_000)
     assert batch.plan_workers(long_cfg, 16, platform="cpu") == 0
-    # 64 runs: 20.5 s against 10.2 + 5 s: two workers
+    # 64 runs: 20.5 s against 10.2 + 7 s: two workers
     assert batch.plan_workers(long_cfg, 64, platform="cpu") == 2
     monkeypatch.setattr(workers, "usable_cores", lambda: [0, 1, 2, 3])
     assert batch.plan_workers(long_cfg, 64, platform="cpu") == 4
