@@ -76,10 +76,27 @@ class Channel:
 
 
 
+def _exit_with_parent() -> None:
+    """A thread that ends this worker when its parent dies (a killed command must not leave workers
+    training on): the socket's end-of-file is only seen between items."""
+    import threading
+    import time
+
+    parent = os.getppid()
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
+
+
 def _serve(conn, core: int | None, cache: str) -> None:
     """A worker's life: pin, configure jax, then answer messages until ("stop",) or a closed pipe."""
     if core is not None and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {core})
+    _exit_with_parent()
     kind, path = conn.recv()
     if kind == "path":
         sys.path[:] = path
