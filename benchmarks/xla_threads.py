@@ -11,6 +11,11 @@ Vicsek dynamics N = 10: 3.89 M vs 3.65 M; rendezvous N = 10 and 20 x 64: equal w
 search's range) and the default pool above; `use_threads` applies a choice: one XLA thread
 (ONE_THREAD) with the process pinned to one core, or XLA's default pool on the allowed cores.
 
+Re-measured with the three settings in alternation (`benchmarks/thread_policy.py`, load 7-8,
+benchmarks/results/thread_policy.json): for one small swarm (Vicsek N = 10, 100, 1,000) one pinned
+thread was the fastest of pinned, unpinned and two threads; for batches of small swarms (N = 20 x 64
+envs) the order changed between sittings, so the policy leaves them at one thread as before.
+
 XLA reads XLA_FLAGS once, when jax initialises its CPU backend, so `use_threads` must run before
 jax is imported (a child process can get the same environment from `thread_env`).
 """
