@@ -40,7 +40,6 @@ PINNED = {  # table: (digest of its files, date, machine) for files that record 
     "vicsek_large_n": ("4a8d2904fc03", "2026-12-15", SHARED),
     "expert_seeds": ("de44556509ea", "2026-12-15", f"{DEV}, two runs at a time, one core each, beside other jobs"),
     "train_throughput": ("e136112a85b1", "2026-12-14", f"{DEV}, quiet at the time"),
-    "time_to_score": ("87250b5aaaed", "2026-12-15", f"{DEV}, load average 6-12 from other jobs"),
     "scaling": ("820b665f0715", "2026-12-15", f"{DEV}, shared with other jobs (load average 6.1-6.3)"),
     "table2": ("940543b4ebcb", "2026-12-15", f"{SHARED}, two processes side by side"),
     "reward_transfer": ("b1d6864f8a1b", "2026-12-15", f"{DEV}, load average 6-12 from other jobs"),
@@ -280,7 +279,9 @@ def time_to_score(docs: dict):
     text = md_table(head, rows, "llrrrrr") + f"\n\n{r0['scenario']}, N = {r0['n_agents']}, {r0['demos']} " \
         f"demonstrations, target {r0['target']:g}; normalised score every {r0['curve'][0]['agent_steps'] / 1e3:g} k " \
         "agent-steps:\n" + "\n".join(f"- {row[0]}: {c}." for row, c in zip(rows, curves, strict=True))
-    return text, "; ".join(commands), None
+    loads = [r["load_average"] for r in docs["records"] if r.get("load_average") is not None]
+    machine = f"{DEV}, load average {min(loads):.1f}–{max(loads):.1f}" if loads else None
+    return text, "; ".join(commands), machine
 
 
 def thread_policy_table(docs: dict):

@@ -96,3 +96,25 @@ def test_negative_policy_warmup_and_target_kl_are_refused():
         dataclasses.replace(TINY, policy_warmup=-1).validate()
     with pytest.raises(ValueError, match="target_kl"):
         dataclasses.replace(TINY, hparams=dataclasses.replace(TINY.hparams, target_kl=-0.1)).validate()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--seeds", "0,x"], "--seeds takes integers"),
+    (["--set", "lr"], "expected FIELD=VALUE"),
+    (["--set", "lr={"], "the value is not JSON"),
+    (["--set", "no_such_field=1"], "unknown training setting"),
+    (["--set", "policy_warmup=-2"], "policy_warmup must be at least 0"),
+    (["--agents", "1"], "--agents must be at least 2"),
+])  # fmt: skip
+def test_the_screen_refuses_bad_input_in_one_sentence_before_training(tmp_path, capsys, argv, message):
+    import os
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments"))
+    import policy_step_screen
+
+    out = tmp_path / "screen.jsonl"
+    assert policy_step_screen.main(["--out", str(out), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1, err
+    assert not out.exists()
