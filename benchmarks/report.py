@@ -34,7 +34,8 @@ import tracks_tables  # noqa: E402  (experiments/tracks_tables.py: the tracks ta
 DEV = "the 2-core development machine (no GPU)"
 SHARED = f"{DEV}, shared with other jobs (load average 4-9)"
 PINNED = {  # table: (digest of its files, date, machine) for files that record neither: as the README said
-    "tracks": ("c5539f1a159a", "2026-12-15", f"{DEV}, each job under `nice -n 10` beside other jobs (load 3.5-6)"),
+    "tracks": ("77f19d88a795", "2026-12-15", f"{DEV}, each job beside other jobs: fish8 and fish15 under `nice -n 15` "
+               "(load 6-10), fish100 and school80 under `nice -n 10` (load 3.5-6)"),
     "main_results": ("af461079cfe7", "2026-12-15", SHARED),
     "vicsek_seeds": ("094c5fd4fdce", "2026-12-15", SHARED),
     "vicsek_large_n": ("4a8d2904fc03", "2026-12-15", SHARED),
