@@ -108,6 +108,7 @@ def train_run(
     log_path: str | None = None,
     checkpoint_every: int = 1,
     on_chunk=None,
+    on_start=None,
     label: str = "",
     guard: bool = True,
 ) -> tuple[RunnerState, dict, list[dict], dict]:
@@ -116,8 +117,9 @@ def train_run(
     (one compiled program), check for divergence after each chunk, log and checkpoint.
 
     disc_params, when given, replace the initial discriminator parameters (a frozen learned reward);
-    programs: a dict of compiled programs to reuse (runs of one config compile once). on_chunk(
-    iteration, seconds, history row) is called after each chunk. A non-finite loss, parameter or
+    programs: a dict of compiled programs to reuse (runs of one config compile once). on_start(
+    iteration) is called once training starts (a resumed run: at its checkpoint), on_chunk(
+    iteration, seconds, history row) after each chunk. A non-finite loss, parameter or
     reward raises DivergenceError naming it, the iteration and `label` (which run of a batch);
     with guard=False training goes on (a sweep records the run's `finite` flag instead).
     Returns (runner, metrics {name: numpy [iterations trained here]}, history rows, timings:
@@ -158,6 +160,8 @@ def train_run(
         write_jsonl(log_path, history)  # drops rows a killed run logged after its last checkpoint
 
     start_iter = int(runner.iteration)
+    if on_start is not None:
+        on_start(start_iter)
     trained: list[dict] = []
     t_run = time.perf_counter()
     try:
@@ -228,26 +232,27 @@ def fit(
     """
     cfg: TrainConfig = trainer.config
     chunk = chunk or chunk_length(cfg.n_iterations)
-    bar = None
-    if progress:
+    bars: list = []
+
+    def on_start(iteration):
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=cfg.n_iterations, desc=desc, unit="it", file=sys.stderr, dynamic_ncols=True)
+        bars.append(tqdm(total=cfg.n_iterations, initial=iteration, desc=desc, unit="it", file=sys.stderr,
+                         dynamic_ncols=True))  # fmt: skip
 
     def on_chunk(iteration, seconds, row):
-        if bar.n == 0 and iteration > chunk:  # a resumed run: the restored iterations first
-            bar.update(iteration - chunk)
         rate = chunk * cfg.agent_steps_per_iteration / max(seconds, 1e-9)
-        bar.set_postfix_str(f"agent-steps/s {rate:,.0f} return {row.get('mean_return', math.nan):.2f}")
-        bar.update(chunk)
+        bars[0].set_postfix_str(f"agent-steps/s {rate:,.0f} return {row.get('mean_return', math.nan):.2f}")
+        bars[0].update(chunk)
 
     try:
         runner, _, history, timings = train_run(
             trainer, key, hp, expert, chunk=chunk, ckpt_dir=ckpt_dir, resume=resume, log_path=log_path,
-            checkpoint_every=checkpoint_every, on_chunk=on_chunk if bar is not None else None,
+            checkpoint_every=checkpoint_every, on_start=on_start if progress else None,
+            on_chunk=on_chunk if progress else None,
         )  # fmt: skip
     finally:
-        if bar is not None:
+        for bar in bars:
             bar.close()
     return runner, history, timings
 
