@@ -5,9 +5,7 @@ one shared network sees [E*N, D]) -> [PS-AIRL: discriminator update, reward rela
 r = f(o, a, o') - log pi(a|o)] -> truncation-aware GAE -> PPO epochs x minibatches.
 The whole training is a `lax.scan` of that iteration: `jax.jit(train)` compiles once, and
 `jax.vmap(train)` over keys and/or `HParams` trains many seeds / settings in one program.
-
-Static configuration (shapes, loop counts) lives in `TrainConfig`; everything a sweep may vary
-without recompiling lives in the `HParams` pytree.
+Shapes and loop counts live in `TrainConfig`; what a sweep may vary without recompiling in `HParams`.
 """
 
 from __future__ import annotations
@@ -21,7 +19,7 @@ from flax import struct
 
 from psairl_jax import airl, networks, normalizer, ppo
 from psairl_jax.envs import make
-from psairl_jax.optim import _all_finite, _optimizer, _permutation
+from psairl_jax.optim import _all_finite, _optimizer, _permutation, policy_step
 from psairl_jax.rollout import from_env_action, to_env_action
 from psairl_jax.train_config import ALGOS, HPARAM_FIELDS, HParams, TrainConfig, check_hparams
 
@@ -104,10 +102,8 @@ class Trainer:
     - `reward_fn`: PS-PPO only, a frozen reward in place of the environment's,
       `reward_fn(params, obs [B, D], u [B, 2] clipped, next_obs [B, D]) -> [B]`, its parameters
       carried in `RunnerState.disc_params` (PS-PPO never updates them), so runs with different
-      learned rewards share one vmapped program. `mean_return` stays the environment's return;
-      `true_reward` in the metrics is then the mean of this reward.
-    PS-AIRL's reward is its discriminator's, r = f - log pi; the expert sampler is the `Expert`
-    argument of `init`, `iteration`, `run` and `train`.
+      learned rewards share one vmapped program (`true_reward` in the metrics is then its mean).
+    PS-AIRL's reward is r = f - log pi; the expert sampler is the `Expert` argument of each.
     """
 
     def __init__(self, config: TrainConfig, env=None, env_params=None, reward_fn=None):
@@ -221,14 +217,10 @@ class Trainer:
         return normalizer.normalize(norm, obs, self.config.normalize_obs)
 
     def _step_envs(self, keys, env_state, action):
-        """`jax.vmap(env.step)` over the E envs, but the reset is only computed when it is used.
-
-        `env.step` observes a fresh reset state on every step and then selects it per env; here the
-        reset (state and observation) runs under `lax.cond` only on steps where some env reached its
-        time limit, which removes about half of a rollout's observation work. The key split and the
-        per-env selection are those of `env.step`, so the results are the same (up to float rounding:
-        XLA fuses the two programs differently; tested against `vmap(env.step)`). Under a vmap over
-        seeds the predicate is batched and `lax.cond` becomes a select: the cost of `env.step`.
+        """`jax.vmap(env.step)` over the E envs, with the reset (state and observation) under
+        `lax.cond`, computed only on steps where some env reached its time limit (about half of a
+        rollout's observation work saved). Key split and per-env selection are `env.step`'s: the same
+        results up to float rounding (tested). Under a vmap over seeds the cond becomes a select.
         keys [E], env_state leaves [E, ...], action [E, N, 2] ->
         (obs [E, N, D], env_state, reward [E, N], truncated [E], final_obs [E, N, D]).
         """
@@ -452,23 +444,16 @@ class Trainer:
         norm = normalizer.update(r.norm, traj.obs) if cfg.normalize_obs else r.norm
         r = r.replace(params=params, opt_state=opt_state, norm=norm, key=key, iteration=r.iteration + 1)
 
-        metrics.update(pm)
-        metrics["mean_return"] = jnp.mean(r.last_return)
-        metrics["episodes"] = r.episodes
-        metrics["true_reward"] = jnp.mean(traj.reward)
-        metrics["finite"] = _all_finite(params) & _all_finite(r.disc_params) & jnp.all(jnp.isfinite(reward))
-        metrics["finite"] = metrics["finite"] & jnp.all(jnp.isfinite(jnp.stack([pm["policy_loss"], pm["value_loss"]])))
+        metrics.update(pm, mean_return=jnp.mean(r.last_return), episodes=r.episodes, true_reward=jnp.mean(traj.reward))
+        losses = jnp.stack([pm["policy_loss"], pm["value_loss"]])
+        metrics["finite"] = _all_finite(params) & _all_finite(r.disc_params) & jnp.all(jnp.isfinite(reward)) & \
+            jnp.all(jnp.isfinite(losses))
         return r, metrics
 
     def _policy_step(self, iteration) -> jax.Array:
-        """PS-AIRL: 0 for the first `policy_freeze` iterations, then a linear ramp to 1 over
-        `policy_warmup` iterations (a BC-warm-started policy is near its optimum; full Adam steps
-        at once knock it off: KL 1.6 in one step, measured on Vicsek N = 10). PS-PPO: always 1."""
+        """The scale of the policy's updates this iteration (optim.policy_step; PS-PPO: always 1)."""
         cfg = self.config
-        if not self.airl:
-            return jnp.ones(())
-        after = (iteration - cfg.policy_freeze + 1).astype(jnp.float32)
-        return jnp.clip(after / max(cfg.policy_warmup, 1), 0.0, 1.0)
+        return policy_step(iteration, cfg.policy_freeze, cfg.policy_warmup) if self.airl else jnp.ones(())
 
     def _advantages(self, reward, traj: Transition, next_values, hp: HParams):
         """Truncation-aware GAE per agent stream. reward [T, E*N] (what PPO is trained on),
