@@ -302,10 +302,10 @@ def scaling_tables(docs: dict):
 cell_index = lambda cells: {(c["scenario"], c["agents"], c["demos"], c["algo"]): c for c in cells}
 
 
-def seeds_normalised(cells: dict, n: int, m: int) -> list[float]:
-    """PS-AIRL's seed means at (Vicsek, N, M), normalised by the cell's expert and random means."""
-    e, r = cells[("vicsek", n, None, "expert")]["mean"], cells[("vicsek", n, None, "random")]["mean"]
-    return [(x - r) / (e - r) for x in cells[("vicsek", n, m, "ps-airl")]["seed_means"]]
+def seeds_normalised(cells: dict, n: int, m: int, scenario: str = "vicsek") -> list[float]:
+    """PS-AIRL's seed means at (scenario, N, M), normalised by the cell's expert and random means."""
+    e, r = cells[(scenario, n, None, "expert")]["mean"], cells[(scenario, n, None, "random")]["mean"]
+    return [(x - r) / (e - r) for x in cells[(scenario, n, m, "ps-airl")]["seed_means"]]
 
 
 def table2_ms(cells: dict) -> dict:
@@ -403,9 +403,18 @@ def experiment_targets(docs: dict):
                      + " / ".join(num(x, 3) if x < 0 else f"+{x:.3f}" for x in diff),
                      f"{yes(min(norm) >= 0.95 and min(seeds) >= 0.85 and min(diff) >= -0.02)} at M = {m}"
                      + (f"; M = {rest} not re-measured" if rest else "")])
-    if not any(k[0] == "rendezvous" for k in cells):  # the main command at N = 10 stands in
-        main = f"not re-measured (the main command, N = 10: {docs['rendezvous']['normalised']['ps_airl']:.3f})"
-        rows.append(["Table I ≥ 0.95 in every cell", main, "not shown"])
+    t1 = cell_index(docs["table1"])
+    for m in sorted({k[2] for k in t1 if k[3] == "ps-airl"}):
+        ns = sorted(k[1] for k in t1 if k[3] == "ps-airl" and k[2] == m)
+        norm = [t1[("rendezvous", n, m, "ps-airl")]["normalised"] for n in ns]
+        seeds = [x for n in ns for x in seeds_normalised(t1, n, m, "rendezvous")]
+        diff = [p - t1[("rendezvous", n, m, "bc")]["normalised"] for n, p in zip(ns, norm, strict=True)]
+        rest = ", ".join(str(x) for x in (50, 80, 100, 150) if x != m)
+        gaps = " / ".join(num(x, 3) if x < 0 else f"+{x:.3f}" for x in diff)
+        rows.append(["Table I ≥ 0.95 in every cell", f"M = {m}, N = {ns[0]}–{ns[-1]}, "
+                     f"{t1[('rendezvous', ns[0], m, 'ps-airl')]['seeds']} seeds: {span(norm, 2)}, lowest seed "
+                     f"{min(seeds):.2f}, PS-AIRL − BC = {gaps}",
+                     f"{yes(min(norm) >= 0.95)} at M = {m}; M = {rest} not re-measured"])
     procs = processes(docs["timings"])
     rows.append(["whole grid (both tables, 5 seeds) ≤ 30 min", f"Table II at M = {', '.join(map(str, ms))} alone: "
                  + " and ".join(f"{t['wall_s']:,.0f} s" for _, t in procs) + f" wall in {len(procs)} processes side by "
@@ -459,7 +468,8 @@ TABLES = {  # name: (README, {key: a file (its JSON) or a glob ([(path, JSON)])}
     "targets": (X, {"cells": E + "paper_tables/cells.json", "timings": E + "paper_tables/timings.json",
                     "rendezvous": E + "main_rendezvous/results.json", "seeds": E + "main_vicsek_seeds/*.json",
                     "experts": E + "experts/expert_seeds.jsonl", "large": E + "main_vicsek_large_n/*.json",
-                    "transfer": E + "reward_transfer/reward_transfer.json"}, experiment_targets),
+                    "transfer": E + "reward_transfer/reward_transfer.json",
+                    "table1": E + "paper_tables_rendezvous/cells.json"}, experiment_targets),
     "table2": (X, {"cells": E + "paper_tables/cells.json", "timings": E + "paper_tables/timings.json"}, table2),
     "reward_transfer": (X, {"transfer": E + "reward_transfer/reward_transfer.json"}, reward_transfer),
     "retrain_screen": (X, {"rows": E + "retrain_screen/retrain_screen.jsonl"}, retrain_screen),
