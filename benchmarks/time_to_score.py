@@ -39,15 +39,12 @@ def main(argv=None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a TrainConfig / HParams field (JSON value), repeatable")  # fmt: skip
     args = p.parse_args(argv)
-    overrides = {}
-    for item in args.set:
-        field, sep, value = item.partition("=")
-        if not sep:
-            p.error(f"--set {item!r}: expected FIELD=VALUE")
-        try:
-            overrides[field] = json.loads(value)
-        except json.JSONDecodeError:
-            p.error(f"--set {item!r}: the value is not JSON")
+    from psairl_jax.cli import UsageError, field_overrides
+
+    try:
+        overrides = field_overrides(args.set)
+    except UsageError as e:
+        p.error(str(e))
 
     from psairl_jax.config import apply_overrides, default_airl_config, with_budget
     from psairl_jax.evaluate import evaluate, expert_act, normalised, random_act

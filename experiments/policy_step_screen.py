@@ -21,7 +21,7 @@ import time
 import jax
 import numpy as np
 
-from psairl_jax.cli import Parser, UsageError
+from psairl_jax.cli import Parser, UsageError, field_overrides
 from psairl_jax.config import apply_overrides, default_airl_config, with_budget
 from psairl_jax.evaluate import evaluate, expert_act, normalised, random_act
 from psairl_jax.pipeline import collect_demos
@@ -39,15 +39,7 @@ def parse(argv=None):
         args.seeds = [int(s) for s in args.seeds.split(",")]
     except ValueError:
         raise UsageError(f"--seeds takes integers separated by commas, got {args.seeds!r}") from None
-    args.overrides = {}
-    for item in args.set:
-        field, sep, value = item.partition("=")
-        try:
-            args.overrides[field] = json.loads(value) if sep else None
-        except json.JSONDecodeError:
-            raise UsageError(f"--set {item!r}: the value is not JSON") from None
-        if not sep:
-            raise UsageError(f"--set {item!r}: expected FIELD=VALUE")
+    args.overrides = field_overrides(args.set)
     return args
 
 

@@ -14,8 +14,8 @@ import numbers
 
 from psairl_jax.errors import UsageError
 
-__all__ = ["FLOAT32_MAX", "Parser", "UsageError", "at_least", "bool_value", "int_value", "is_int", "is_real",
-           "real_value"]  # fmt: skip
+__all__ = ["FLOAT32_MAX", "Parser", "UsageError", "at_least", "bool_value", "field_overrides", "int_value", "is_int",
+           "is_real", "real_value"]  # fmt: skip
 
 FLOAT32_MAX = 3.4028234663852886e38
 
@@ -72,3 +72,19 @@ def bool_value(name: str, v) -> bool:
     if not isinstance(v, bool):
         raise UsageError(f"{name} must be true or false, got {v!r}")
     return v
+
+
+def field_overrides(items) -> dict:
+    """{field: JSON value} from repeated `--set FIELD=VALUE` flags; a malformed one is a UsageError."""
+    import json
+
+    out = {}
+    for item in items:
+        field, sep, value = item.partition("=")
+        if not sep:
+            raise UsageError(f"--set {item!r}: expected FIELD=VALUE")
+        try:
+            out[field] = json.loads(value)
+        except json.JSONDecodeError:
+            raise UsageError(f"--set {item!r}: the value is not JSON") from None
+    return out

@@ -75,7 +75,7 @@ class TrainConfig:
     # value function train on its rollouts (so the reward and the advantages mean something first)
     policy_freeze: int = 0
     # PS-AIRL only: after the freeze, the policy's step size ramps linearly to full over this many
-    # iterations (Trainer._policy_step); 0 = full steps at once
+    # iterations (optim.policy_step); 0 = full steps at once
     policy_warmup: int = 0
     # PS-AIRL only: fraction of the discriminator's negatives that are counterfactual transitions under
     # uniform random actions from the rollout's states (one extra env step per rollout step), so the
