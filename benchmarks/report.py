@@ -42,6 +42,7 @@ PINNED = {  # table: (digest of its files, date, machine) for files that record 
     "expert_seeds": ("de44556509ea", "2026-12-15", f"{DEV}, two runs at a time, one core each, beside other jobs"),
     "train_throughput": ("e136112a85b1", "2026-12-14", f"{DEV}, quiet at the time"),
     "scaling": ("820b665f0715", "2026-12-15", f"{DEV}, shared with other jobs (load average 6.1-6.3)"),
+    "table1": ("424a8329439c", "2026-12-15", f"{DEV}, the batching engine's 2 workers, other jobs under `nice -n 15`"),
     "table2": ("940543b4ebcb", "2026-12-15", f"{SHARED}, two processes side by side"),
     "reward_transfer": ("b1d6864f8a1b", "2026-12-15", f"{DEV}, load average 6-12 from other jobs"),
 }
@@ -308,43 +309,61 @@ def seeds_normalised(cells: dict, n: int, m: int, scenario: str = "vicsek") -> l
     return [(x - r) / (e - r) for x in cells[(scenario, n, m, "ps-airl")]["seed_means"]]
 
 
-def table2_ms(cells: dict) -> dict:
-    """{M: [N]} of the Vicsek PS-AIRL cells."""
+def table2_ms(cells: dict, scenario: str = "vicsek") -> dict:
+    """{M: [N]} of the scenario's PS-AIRL cells."""
     out: dict = {}
     for scen, n, m, algo in sorted(cells, key=lambda k: (k[2] or 0, k[1])):
-        if scen == "vicsek" and algo == "ps-airl":
+        if scen == scenario and algo == "ps-airl":
             out.setdefault(m, []).append(n)
     return out
 
 
 def processes(timings: dict) -> list[tuple[list[int], dict]]:
-    """paper_tables.py's timings.json: ([N], {wall_s, cpu_s}) of each process (`<p>_this_invocation`)."""
+    """paper_tables.py's timings.json: ([N], {wall_s, cpu_s}) of each invocation: `<p>_this_invocation` with its
+    `<p>_<scenario>_N<n>` groups where several processes ran side by side, else the one `this_invocation`."""
     procs = sorted(k[: -len("_this_invocation")] for k in timings if k.endswith("_this_invocation"))
-    return [(sorted(int(k.rsplit("N", 1)[1]) for k in timings if k.startswith(p + "_vicsek_N")),
+    if not procs:
+        return [(sorted(int(k.rsplit("N", 1)[1]) for k in timings if "_N" in k), timings["this_invocation"])]
+    return [(sorted(int(k.rsplit("N", 1)[1]) for k in timings if k.startswith(p + "_") and "_N" in k),
              timings[p + "_this_invocation"]) for p in procs]
 
 
-def table2(docs: dict):
+def wall_line(timings: dict) -> str:
+    procs = processes(timings)
+    if len(procs) == 1:
+        (ns, t), = procs
+        return (f"Wall time: {t['wall_s']:,.0f} s in one process (N = {', '.join(map(str, ns))}) on the batching "
+                f"engine's worker processes; {t['cpu_s']:,.0f} CPU-s in the main process (the workers' not counted).")
+    parts = [f"{t['wall_s']:,.0f} s (N = {', '.join(map(str, ns))}; {t['cpu_s']:,.0f} s CPU)" for ns, t in procs]
+    return (f"Wall time: the {len(procs)} processes took {' and '.join(parts)} side by side, "
+            f"{sum(t['cpu_s'] for _, t in procs):,.0f} CPU-s in all.")
+
+
+def paper_table(docs: dict, scenario: str):
+    """Table I (rendezvous) or II (Vicsek): one table per M, the seeds normalised, and the command."""
     cells, out = cell_index(docs["cells"]), []
-    c = lambda n, m, algo: cells[("vicsek", n, m, algo)]
-    for m, ns in table2_ms(cells).items():
+    c = lambda n, m, algo: cells[(scenario, n, m, algo)]
+    ms = table2_ms(cells, scenario)
+    for m, ns in ms.items():
         rows = [[n, pm(c(n, None, "expert")["mean"], c(n, None, "expert")["std"]),
                  pm(c(n, None, "random")["mean"], c(n, None, "random")["std"]),
                  pm(c(n, m, "ps-airl")["mean"], c(n, m, "ps-airl")["std"]),
                  f"**{c(n, m, 'ps-airl')['normalised']:.3f}**",
-                 ", ".join(f"{x:.3f}" for x in seeds_normalised(cells, n, m)),
+                 ", ".join(f"{x:.3f}" for x in seeds_normalised(cells, n, m, scenario)),
                  pm(c(n, m, "bc")["mean"], c(n, m, "bc")["std"]), f"{c(n, m, 'bc')['normalised']:.3f}"] for n in ns]
         head = ["N", "expert", "random", f"PS-AIRL (M = {m})", "normalised", "seeds (normalised)", "BC", "normalised"]
         out.append(md_table(head, rows, "rlllllll"))
-    procs = processes(docs["timings"])
-    parts = [f"{t['wall_s']:,.0f} s (N = {', '.join(map(str, ns))}; {t['cpu_s']:,.0f} s CPU)" for ns, t in procs]
-    out.append(f"Wall time: the {len(procs)} processes took {' and '.join(parts)} side by side, "
-               f"{sum(t['cpu_s'] for _, t in procs):,.0f} CPU-s in all.")
+    out.append(wall_line(docs["timings"]))
     cell, join = docs["cells"][0], lambda xs: ",".join(str(x) for x in sorted(xs))
-    command = (f"python experiments/paper_tables.py --scenarios {join({k[0] for k in cells})} --profile "
-               f"{cell['settings']['profile']} --demos {join(table2_ms(cells))} --seeds {cell['seeds']} --agents "
-               f"{join({k[1] for k in cells})}")
-    return "\n\n".join(out), f"`{command}`, in the processes above", None
+    command = (f"python experiments/paper_tables.py --scenarios {scenario} --profile "
+               f"{cell['settings']['profile']} --demos {join(ms)} --seeds {cell['seeds']} --agents "
+               f"{join({k[1] for k in cells if k[0] == scenario})}")
+    return "\n\n".join(out), f"`{command}`" + (", in the processes above" if len(processes(docs["timings"])) > 1
+                                                else ""), None
+
+
+table1 = lambda docs: paper_table(docs, "rendezvous")  # noqa: E731
+table2 = lambda docs: paper_table(docs, "vicsek")  # noqa: E731
 
 
 def reward_transfer(docs: dict):
@@ -409,17 +428,21 @@ def experiment_targets(docs: dict):
         norm = [t1[("rendezvous", n, m, "ps-airl")]["normalised"] for n in ns]
         seeds = [x for n in ns for x in seeds_normalised(t1, n, m, "rendezvous")]
         diff = [p - t1[("rendezvous", n, m, "bc")]["normalised"] for n, p in zip(ns, norm, strict=True)]
-        rest = ", ".join(str(x) for x in (50, 80, 100, 150) if x != m)
+        rest = ", ".join(str(x) for x in (50, 80, 100, 150) if x not in table2_ms(t1, "rendezvous"))
         gaps = " / ".join(num(x, 3) if x < 0 else f"+{x:.3f}" for x in diff)
         rows.append(["Table I ≥ 0.95 in every cell", f"M = {m}, N = {ns[0]}–{ns[-1]}, "
                      f"{t1[('rendezvous', ns[0], m, 'ps-airl')]['seeds']} seeds: {span(norm, 2)}, lowest seed "
                      f"{min(seeds):.2f}, PS-AIRL − BC = {gaps}",
-                     f"{yes(min(norm) >= 0.95)} at M = {m}; M = {rest} not re-measured"])
-    procs = processes(docs["timings"])
-    rows.append(["whole grid (both tables, 5 seeds) ≤ 30 min", f"Table II at M = {', '.join(map(str, ms))} alone: "
-                 + " and ".join(f"{t['wall_s']:,.0f} s" for _, t in procs) + f" wall in {len(procs)} processes side by "
-                 "side under load (" + " + ".join(f"{t['cpu_s']:.0f} s" for _, t in procs) + " CPU)",
-                 "**no**" if max(t["wall_s"] for _, t in procs) > 1800 else "not measured"])
+                     f"{yes(min(norm) >= 0.95)} at M = {m}" + (f"; M = {rest} not re-measured" if rest else "")])
+    parts, total = [], 0.0
+    for name, key, ms_of in (("Table II", "timings", ms), ("Table I", "timings1", table2_ms(t1, "rendezvous"))):
+        procs = processes(docs[key])
+        total += max(t["wall_s"] for _, t in procs)  # processes side by side: the longest
+        how = f"{len(procs)} processes side by side" if len(procs) > 1 else "one process"
+        parts.append(f"{name} (M = {', '.join(map(str, ms_of))}) " + " and ".join(f"{t['wall_s']:,.0f} s"
+                                                                                   for _, t in procs) + f" ({how})")
+    rows.append(["whole grid (both tables, 5 seeds) ≤ 30 min", "wall of the invocations that wrote the cells: "
+                 + "; ".join(parts) + f"; {total:,.0f} s in all", yes(total <= 1800)])
     for what, key in (("`run --scenario vicsek --agents N --seed S` ≥ 0.9 for every seed", "seeds"),
                       ("Vicsek N = 50 and 100 at the training density ≥ 0.9", "large")):
         norms = seed_norms(docs[key])
@@ -469,7 +492,10 @@ TABLES = {  # name: (README, {key: a file (its JSON) or a glob ([(path, JSON)])}
                     "rendezvous": E + "main_rendezvous/results.json", "seeds": E + "main_vicsek_seeds/*.json",
                     "experts": E + "experts/expert_seeds.jsonl", "large": E + "main_vicsek_large_n/*.json",
                     "transfer": E + "reward_transfer/reward_transfer.json",
-                    "table1": E + "paper_tables_rendezvous/cells.json"}, experiment_targets),
+                    "table1": E + "paper_tables_rendezvous/cells.json",
+                    "timings1": E + "paper_tables_rendezvous/timings.json"}, experiment_targets),
+    "table1": (X, {"cells": E + "paper_tables_rendezvous/cells.json",
+                   "timings": E + "paper_tables_rendezvous/timings.json"}, table1),
     "table2": (X, {"cells": E + "paper_tables/cells.json", "timings": E + "paper_tables/timings.json"}, table2),
     "reward_transfer": (X, {"transfer": E + "reward_transfer/reward_transfer.json"}, reward_transfer),
     "retrain_screen": (X, {"rows": E + "retrain_screen/retrain_screen.jsonl"}, retrain_screen),

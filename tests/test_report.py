@@ -170,15 +170,27 @@ def test_table2_and_its_wall_times():
 
     cells = [cell(5, "expert", None, 300.0, 1.0, 1.0, [299, 301]), cell(5, "random", None, 100.0, 0.5, 0.0, [100, 100]),
              cell(5, "ps-airl", 100, 290.0, 2.0, 0.95, [280, 300]), cell(5, "bc", 100, 295.0, 3.0, 0.975, [295, 295])]
-    timings = {"a_vicsek_N5": {}, "a_this_invocation": {"wall_s": 1955.5, "cpu_s": 645.4}}
-    text, command, _ = report.table2({"cells": cells, "timings": timings})
-    assert text == (
-        "| N | expert | random | PS-AIRL (M = 100) | normalised | seeds (normalised) | BC | normalised |\n"
-        "|---:|---|---|---|---|---|---|---|\n"
-        "| 5 | 300.00 ± 1.00 | 100.00 ± 0.50 | 290.00 ± 2.00 | **0.950** | 0.900, 1.000 | 295.00 ± 3.00 | 0.975 |\n\n"
-        "Wall time: the 1 processes took 1,956 s (N = 5; 645 s CPU) side by side, 645 CPU-s in all.")
+    row = ("| N | expert | random | PS-AIRL (M = 100) | normalised | seeds (normalised) | BC | normalised |\n"
+           "|---:|---|---|---|---|---|---|---|\n"
+           "| 5 | 300.00 ± 1.00 | 100.00 ± 0.50 | 290.00 ± 2.00 | **0.950** | 0.900, 1.000 | 295.00 ± 3.00 | 0.975 |"
+           "\n\n")
+    two = {"a_vicsek_N5": {}, "a_this_invocation": {"wall_s": 1955.5, "cpu_s": 645.4},
+           "b_vicsek_N10": {}, "b_this_invocation": {"wall_s": 1620.2, "cpu_s": 546.0}}
+    text, command, _ = report.table2({"cells": cells, "timings": two})
+    assert text == row + ("Wall time: the 2 processes took 1,956 s (N = 5; 645 s CPU) and 1,620 s (N = 10; 546 s CPU) "
+                          "side by side, 1,191 CPU-s in all.")
     assert command == ("`python experiments/paper_tables.py --scenarios vicsek --profile pipeline --demos 100 "
                        "--seeds 2 --agents 5`, in the processes above")
+    # one invocation (the batching engine's workers): its own wording, and no "processes above"
+    one = {"vicsek_N5": {}, "vicsek_N20": {}, "this_invocation": {"wall_s": 3001.4, "cpu_s": 800.0}}
+    text, command, _ = report.table2({"cells": cells, "timings": one})
+    assert text == row + ("Wall time: 3,001 s in one process (N = 5, 20) on the batching engine's worker processes; "
+                          "800 CPU-s in the main process (the workers' not counted).")
+    assert command.endswith("--seeds 2 --agents 5`")
+    # Table I renders the rendezvous cells of its own file the same way
+    rdv = [dict(c, scenario="rendezvous") for c in cells]
+    text, command, _ = report.table1({"cells": rdv, "timings": one})
+    assert text.startswith(row) and "--scenarios rendezvous" in command
 
 
 def test_time_to_score_and_sweep_speedup():
