@@ -118,47 +118,39 @@ def train_many(trainer: Trainer, keys, expert=None, n_valid=None, *, log=log_to_
 
 def _train_vmapped(trainer: Trainer, keys, expert=None, n_valid=None, *, log=log_to_stderr, desc="train",
                    target_chunks: int = 5, disc_params=None, check_finite: bool = True):  # fmt: skip
-    """train_many's "vmap" mode: B runs side by side in one vmapped program (accelerators)."""
+    """train_many's "vmap" mode: B runs side by side in one vmapped program on one device
+    (accelerators), by the vmapped strategy's host loop (`psairl_jax.vmap_loop`, shared with
+    `sweep.run_group`): each run started alone (`BatchedStart`, its own expert rows for the BC warm
+    start), then chunks of `Trainer.run` over the batch; a diverged run raises FloatingPointError
+    naming it and the iteration."""
+    from psairl_jax import vmap_loop as vl
+    from psairl_jax.loop import DivergenceError
+
     cfg = trainer.config
-    hp = cfg.hparams
     n_iter = cfg.n_iterations
     chunk = chunk_length(n_iter, target_chunks)
     b = len(keys)
-    if expert is not None and n_valid is None:
-        n_valid = jnp.full((b,), expert.n_valid, jnp.int32)
-    nv = jnp.zeros((b,), jnp.int32) if expert is None else jnp.asarray(n_valid, jnp.int32)
-
-    def with_count(ex, count):
-        return None if ex is None else ex.with_rows(count)
-
-    def batched(f):
-        """f(x, count, expert) over the leading [B] axis of x and count, `expert` shared."""
-        return jax.vmap(f, in_axes=(0, 0, None))
-
-    # each run's init sees its own rows of the expert data (the BC warm start learns from them)
-    init = jax.jit(batched(lambda k, count, ex: trainer.init(k, hp, with_count(ex, count))))
-    run = jax.jit(batched(lambda r, count, ex: trainer.run(r, hp, with_count(ex, count), chunk)))
+    mesh = vl.batch_mesh(jax.devices()[:1])
+    batch = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+    hp = vl.stacked_hparams(cfg.hparams, b)
+    nv = vl.row_counts(expert, b, n_valid)
     t0, c0 = time.perf_counter(), time.process_time()
-    runners = init(keys, nv, expert)
+    start = vl.BatchedStart(lambda k, h, ex: trainer.init(jax.random.wrap_key_data(k), h, ex), mesh)
+    runners = start(np.asarray(jax.random.key_data(keys)), hp, expert, nv)
     if disc_params is not None:
-        runners = runners.replace(disc_params=disc_params)
-    compiled = run.lower(runners, nv, expert).compile()
+        runners = runners.replace(disc_params=jax.device_put(disc_params, batch))
+    hp_b = type(cfg.hparams)(**{f: vl.global_array(v, batch) for f, v in hp.items()})
+    args = (hp_b, vl.global_array(nv, batch), expert)
+    compiled = vl.step_program(trainer, chunk, mesh).lower(runners, *args).compile()
     compile_s = time.perf_counter() - t0
     log(f"[{desc}] {b} runs x {n_iter} iterations of {cfg.agent_steps_per_iteration} agent-steps; "
         f"compiled in {compile_s:.1f} s")  # fmt: skip
-    t1 = time.perf_counter()
-    history = []
-    for i in range(n_iter // chunk):
-        runners, metrics = compiled(runners, nv, expert)
-        history.append(jax.device_get(metrics))
-        done = (i + 1) * chunk
-        ret = np.asarray(history[-1]["mean_return"])[:, -1]
-        log(f"[{desc}]   {done}/{n_iter} iterations, {time.perf_counter() - t1:.0f} s, "
-            f"mean training return {np.mean(ret):.2f}")  # fmt: skip
-    metrics = {k: np.concatenate([np.asarray(h[k]) for h in history], axis=1) for k in history[0]}
-    if check_finite and not np.all(metrics["finite"]):
-        raise FloatingPointError(f"[{desc}] training diverged: a non-finite loss, parameter or reward")
-    timings = {"compile_s": compile_s, "run_s": time.perf_counter() - t1, "cpu_s": time.process_time() - c0}
+    try:
+        runners, metrics, run_s = vl.train_chunks(compiled, runners, args, n_iterations=n_iter, chunk=chunk,
+                                                  guard=check_finite, log=log, desc=desc)  # fmt: skip
+    except DivergenceError as e:
+        raise FloatingPointError(f"[{desc}] {e}") from None
+    timings = {"compile_s": compile_s, "run_s": run_s, "cpu_s": time.process_time() - c0}
     return runners, metrics, timings
 
 

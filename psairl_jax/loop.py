@@ -121,19 +121,28 @@ def _abstract_runner(trainer: Trainer, key, hp, expert):
     return jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype), shapes)
 
 
-def _raise_divergence(metrics, first_iteration: int, n_iter: int, ckpt, ckpt_dir, label: str) -> None:
+def divergence_message(metrics, first_iteration: int, n_iter: int, label: str = "") -> tuple[int, str] | None:
+    """(iteration, message) of a chunk's first non-finite iteration (`_first_bad`; metrics {name:
+    [chunk]} of one run, trained from first_iteration), or None when the chunk is finite."""
     bad = _first_bad(metrics)
     if bad is None:
-        return
+        return None
     i, what = bad
+    it = first_iteration + i + 1
+    return it, f"training diverged{label}: non-finite {what} at iteration {it} of {n_iter}"
+
+
+def _raise_divergence(metrics, first_iteration: int, n_iter: int, ckpt, ckpt_dir, label: str) -> None:
+    bad = divergence_message(metrics, first_iteration, n_iter, label)
+    if bad is None:
+        return
     where = ""
     if ckpt is not None:
         last = ckpt.latest_step()
         ckpt.close()
         where = (f"; the last good checkpoint (iteration {last}) is kept in {ckpt_dir}" if last is not None
                  else "; no checkpoint had been written yet")  # fmt: skip
-    raise DivergenceError(f"training diverged{label}: non-finite {what} at iteration {first_iteration + i + 1} "
-                          f"of {n_iter}{where}")  # fmt: skip
+    raise DivergenceError(bad[1] + where)
 
 
 def train_run(

@@ -14,7 +14,6 @@ fit the budget; chunks reuse the programs. Multi-host: each process supplies onl
 
 from __future__ import annotations
 
-import functools
 import math
 import os
 import time
@@ -22,6 +21,7 @@ import time
 import numpy as np
 
 from psairl_jax.train_config import HPARAM_FIELDS, HParams, TrainConfig
+from psairl_jax.vmap_loop import BatchedStart, batch_mesh, fetch, global_array, row_counts, step_program, train_chunks
 
 # --------------------------------------------------------------------------- one run
 
@@ -142,98 +142,6 @@ def _chunking(n_runs: int, per_device: int, n_dev: int) -> tuple[int, int]:
 # --------------------------------------------------------------------------- the batched, sharded runs
 
 
-def _global_array(x: np.ndarray, sharding):
-    import jax
-
-    return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
-
-
-def _fetch(tree):
-    import jax
-
-    if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
-
-        return jax.tree.map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
-    return jax.tree.map(np.asarray, jax.device_get(tree))
-
-
-class BatchedStart:
-    """Starts the runs of a chunk, `Pieces.start` (`Trainer.init` with the expert, BC warm start
-    included) for each, as global arrays sharded over the mesh's "batch" axis.
-
-    Each addressable device starts its own runs with a single-device program that starts them one
-    after another (lax.map), so a run's initial state is what `jax.jit(Trainer.init)` gives it alone,
-    as in `run`, whatever the batch and the device count. One SPMD program (shard_map) does not
-    give that: on 2 CPU devices with one run each, the BC warm start differed from the single-device
-    one after its first Adam step (2e-3 on a bias: near-zero gradients that change sign) and by 5 %
-    in the policy's norm after 2,000 steps. Run by run rather than vmapped: a vmapped orthogonal
-    init was a batched LAPACK QR that deadlocked XLA:CPU's intra-op threads (jaxlib 0.10.2).
-
-    compile(size, expert) compiles the program for each addressable device and returns the
-    abstract (runners, k_eval data) of a chunk of `size` runs; calling the object with keys
-    [size, 2] uint32, hp {HParams field: [size]} (numpy) and the expert starts them.
-    """
-
-    def __init__(self, pieces: Pieces, mesh):
-        import jax
-        from jax.sharding import NamedSharding, PartitionSpec
-
-        self.mesh, self.batch = mesh, NamedSharding(mesh, PartitionSpec("batch"))
-        self.program = jax.jit(lambda k, h, e: jax.lax.map(lambda a: pieces.start(*a, e), (k, h)))
-        self.compiled: dict = {}  # (device, runs on it) -> compiled program
-        self.experts: dict = {}  # device -> the expert there
-
-    def _expert_on(self, device, expert):
-        import jax
-
-        if device not in self.experts:
-            self.experts[device] = jax.device_put(expert, device)
-        return self.experts[device]
-
-    def _shards(self, size: int):
-        """(device, rows, number of rows) of each addressable device's part of a chunk of `size` runs."""
-        for d, (rows,) in self.batch.addressable_devices_indices_map((size,)).items():
-            yield d, rows, len(range(*rows.indices(size)))
-
-    def compile(self, size: int, expert):
-        import jax
-        from jax.sharding import SingleDeviceSharding
-
-        for d, _, n in self._shards(size):
-            if (d, n) in self.compiled:
-                continue
-            on = SingleDeviceSharding(d)
-            like = functools.partial(lambda x, on: jax.ShapeDtypeStruct(np.shape(x), x.dtype, sharding=on), on=on)
-            k = jax.ShapeDtypeStruct((n, 2), np.uint32, sharding=on)
-            h = HParams(**{f: jax.ShapeDtypeStruct((n,), np.float32, sharding=on) for f in HPARAM_FIELDS})
-            self.compiled[d, n] = self.program.lower(k, h, jax.tree.map(like, expert)).compile()
-        k = jax.ShapeDtypeStruct((size, 2), np.uint32)
-        h = HParams(**{f: jax.ShapeDtypeStruct((size,), np.float32) for f in HPARAM_FIELDS})
-        return jax.eval_shape(self.program, k, h, expert)
-
-    def __call__(self, keys: np.ndarray, hp, expert):
-        import jax
-
-        size = keys.shape[0]
-        hp = hp._asdict() if isinstance(hp, HParams) else hp
-        if any((d, n) not in self.compiled for d, _, n in self._shards(size)):
-            self.compile(size, expert)
-        parts = []
-        for d, rows, n in self._shards(size):
-            put = functools.partial(lambda x, rows, d: jax.device_put(np.ascontiguousarray(np.asarray(x)[rows]), d),
-                                    rows=rows, d=d)  # fmt: skip
-            h = HParams(**{f: put(hp[f]) for f in HPARAM_FIELDS})
-            parts.append(self.compiled[d, n](put(keys), h, self._expert_on(d, expert)))  # dispatched, not awaited
-        leaves = [jax.tree.leaves(p) for p in parts]
-        treedef = jax.tree.structure(parts[0])
-        glued = [
-            jax.make_array_from_single_device_arrays((size,) + leaf[0].shape[1:], self.batch, list(leaf))
-            for leaf in zip(*leaves, strict=True)
-        ]
-        return jax.tree.unflatten(treedef, glued)
-
-
 def _run_batch(trainer, hp: dict, keys: np.ndarray, expert, eval_modes, eval_episodes, per_call, log, pool, workers):
     """run_group's "batch" strategy: each run by `batch.train_batch` (the one host loop), its keys
     split as `Pieces.start` splits them, so a run's result depends only on its key and settings."""
@@ -299,7 +207,7 @@ def run_group(
     Returns ({output: numpy [B, ...]}, info: chunk size, chunks, compile and run seconds, memory).
     """
     import jax
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+    from jax.sharding import NamedSharding, PartitionSpec
 
     log = log or (lambda m: None)
     devices = list(devices if devices is not None else jax.devices())
@@ -316,17 +224,12 @@ def run_group(
         raise ValueError(f"strategy must be batch or vmap, got {strategy!r}")
     if strategy == "batch":
         return _run_batch(trainer, hp, keys, expert, eval_modes, eval_episodes, per_call, log, pool, workers)
-    mesh = Mesh(np.asarray(devices), ("batch",))
+    mesh = batch_mesh(devices)
     batch = NamedSharding(mesh, PartitionSpec("batch"))
     repl = NamedSharding(mesh, PartitionSpec())
     pieces = Pieces(trainer, eval_modes, eval_episodes)
     start = BatchedStart(pieces, mesh)
-    step = jax.jit(
-        jax.vmap(lambda r, h, e: pieces.run(r, h, e, per_call), in_axes=(0, 0, None)),
-        in_shardings=(batch, batch, repl),
-        out_shardings=batch,
-        donate_argnums=0,
-    )
+    step = step_program(trainer, per_call, mesh)
     finish = jax.jit(jax.vmap(pieces.finish), in_shardings=(batch, batch), out_shardings=batch)
 
     n_local = sum(1 for d in devices if d.process_index == jax.process_index())
@@ -336,13 +239,14 @@ def run_group(
     size, n_chunks = _chunking(n_runs, max(1, int(per_device_budget // per_run)), n_dev)
     expert_host = expert  # each device's start takes its own copy (BatchedStart)
     if expert is not None:
-        expert = jax.tree.map(lambda x: _global_array(np.asarray(x), repl), expert)
+        expert = jax.tree.map(lambda x: global_array(x, repl), expert)
 
     def compile_all(size):
         h = HParams(**{f: jax.ShapeDtypeStruct((size,), np.float32, sharding=batch) for f in HPARAM_FIELDS})
+        n = jax.ShapeDtypeStruct((size,), np.int32, sharding=batch)
         r_shape, k_shape = start.compile(size, expert_host)
         r_abs = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=batch), r_shape)
-        c_step = step.lower(r_abs, h, expert).compile()
+        c_step = step.lower(r_abs, h, n, expert).compile()
         k_abs = jax.ShapeDtypeStruct(k_shape.shape, k_shape.dtype, sharding=batch)
         c_finish = finish.lower(r_abs, k_abs).compile()
         sizes = [_compiled_bytes(c) for c in (c_step, c_finish)]
@@ -372,23 +276,23 @@ def run_group(
     pad = size * n_chunks - n_runs
     keys_p = np.concatenate([keys, np.repeat(keys[-1:], pad, 0)]) if pad else keys
     hp_p = {k: (np.concatenate([v, np.repeat(v[-1:], pad)]) if pad else v) for k, v in hp.items()}
+    n_valid = row_counts(expert_host, size)
     outs = []
     t_run = time.perf_counter()
     for c in range(n_chunks):
         t = time.perf_counter()
         sl = slice(c * size, (c + 1) * size)
-        h = HParams(**{f: _global_array(np.ascontiguousarray(hp_p[f][sl]), batch) for f in HPARAM_FIELDS})
-        runner, k_eval = start(keys_p[sl], {f: hp_p[f][sl] for f in HPARAM_FIELDS}, expert_host)
-        metrics = []
-        for i in range(n_calls):
-            runner, m = c_step(runner, h, expert)
-            metrics.append(_fetch(summarise_metrics(m)))
-            if n_calls > 1 and (i + 1) % max(1, n_calls // 4) == 0 and i + 1 < n_calls:
-                log(f"[sweep]   chunk {c + 1}/{n_chunks}: iteration {(i + 1) * per_call}/{cfg.n_iterations}")
-        out = _fetch(c_finish(runner, k_eval))
-        out["curve"] = np.concatenate([m["curve"] for m in metrics], axis=-1)
-        out["finite"] = np.all(np.stack([m["finite"] for m in metrics]), axis=0)
-        out["policy_loss"] = metrics[-1]["policy_loss"]
+        h = HParams(**{f: global_array(np.ascontiguousarray(hp_p[f][sl]), batch) for f in HPARAM_FIELDS})
+        runner, k_eval = start(keys_p[sl], {f: hp_p[f][sl] for f in HPARAM_FIELDS}, expert_host, n_valid)
+        # the sweep records each run's `finite` flag rather than stopping the batch (guard off)
+        runner, metrics, _ = train_chunks(c_step, runner, (h, global_array(n_valid, batch), expert),
+                                          n_iterations=cfg.n_iterations, chunk=per_call, guard=False,
+                                          names=("mean_return", "finite", "policy_loss"),
+                                          n_runs=min(size, n_runs - c * size), first_run=c * size, log=log,
+                                          desc="sweep", where=f"chunk {c + 1}/{n_chunks}: ",
+                                          every=max(1, n_calls // 4))  # fmt: skip
+        out = fetch(c_finish(runner, k_eval))
+        out.update({k: np.asarray(v) for k, v in summarise_metrics(metrics).items()})
         outs.append(out)
         log(f"[sweep]   chunk {c + 1}/{n_chunks} ({size} runs) in {time.perf_counter() - t:.1f} s")
     run_s = time.perf_counter() - t_run
