@@ -36,6 +36,8 @@ import common  # noqa: E402
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
+from psairl_jax.cli import field_overrides  # noqa: E402
+from psairl_jax.config import apply_overrides, with_budget  # noqa: E402
 from psairl_jax.envs.swarm import EnvState  # noqa: E402
 from psairl_jax.evaluate import METRICS, random_act, reward_map  # noqa: E402
 from psairl_jax.pipeline import default_expert_config  # noqa: E402
@@ -74,6 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--algos", default="ps-airl,bc", help="learners to run (ps-airl,bc)")
     p.add_argument("--cache", default=None, help="where rendezvous experts are cached (default DIR/cache)")
     p.add_argument("--figure-agents", type=int, default=10, help="N of the vs-demonstrations figures and maps")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a PS-AIRL TrainConfig / HParams field (JSON value), repeatable; the cells "
+                        "record it, so a grid with other settings needs its own --out")  # fmt: skip
     return p
 
 
@@ -93,6 +98,7 @@ class Settings:
     bc_steps: int
     figure_agents: int
     quick: bool
+    overrides: dict = dataclasses.field(default_factory=dict)
 
 
 def parse(argv) -> Settings:
@@ -120,8 +126,14 @@ def parse(argv) -> Settings:
     bc_steps = a.bc_steps if a.bc_steps is not None else q.get("bc_steps", common.BC_STEPS)
     if bc_steps < 1:
         raise UsageError(f"--bc-steps must be at least 1, got {bc_steps}")
+    overrides = field_overrides(a.set)
+    try:  # every scenario's config, so a bad field fails before any training
+        for sc in scen:
+            apply_overrides(common.airl_config(sc, agents[0], budget, a.profile), overrides)
+    except ValueError as e:
+        raise UsageError(f"--set: {e}") from None
     return Settings(a.out, cache, scen, agents, demos, seeds, budget, a.profile, expert_budget, episodes, algos,
-                    bc_steps, a.figure_agents, a.quick)  # fmt: skip
+                    bc_steps, a.figure_agents, a.quick, overrides)  # fmt: skip
 
 
 # --------------------------------------------------------------------------- the cell store
@@ -169,6 +181,10 @@ def eval_keys(seeds: int):
 
 def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: dict, log) -> None:
     cfg = common.airl_config(scenario, n, st.budget, st.profile)
+    if st.overrides:  # the budget in agent-steps stays, as `run --config` keeps it
+        shipped = cfg.n_iterations * cfg.agent_steps_per_iteration
+        cfg = apply_overrides(cfg, st.overrides)
+        cfg = cfg if "n_iterations" in st.overrides else with_budget(cfg, shipped)
     trainer = Trainer(cfg)
     env, ep = trainer.env, trainer.env_params
     metric = METRICS[scenario]
@@ -179,6 +195,8 @@ def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: di
                 "airl_config": common.config_digest(cfg),
                 "expert_config": common.config_digest(default_expert_config(n, budget=st.expert_budget))
                 if scenario == "rendezvous" else None}  # fmt: skip
+    if st.overrides:  # only then, so cells of the shipped settings stay keyed as before
+        settings["overrides"] = st.overrides
     todo_refs = [a for a in ("expert", "random") if store.get(scenario, n, None, a, settings) is None]
     todo = {m: [a for a in st.algos if store.get(scenario, n, m, a, settings) is None] for m in st.demos}
     todo = {m: algos for m, algos in todo.items() if algos}

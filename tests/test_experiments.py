@@ -58,8 +58,14 @@ def test_bad_flags_exit_with_status_2_and_write_nothing(tmp_path, capsys):
     pt = script("paper_tables")
     assert pt.main(["--out", str(tmp_path / "x"), "--agents", "1"]) == 2
     assert pt.main(["--out", str(tmp_path / "x"), "--scenarios", "flocking"]) == 2
-    assert "Traceback" not in capsys.readouterr().err
+    assert pt.main(["--out", str(tmp_path / "x"), "--set", "no_such_field=1"]) == 2
+    assert pt.main(["--out", str(tmp_path / "x"), "--set", "policy_warmup"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "no_such_field" in err and "FIELD=VALUE" in err
     assert not (tmp_path / "x").exists()
+    # a good --set reaches the settings (and so the cells' keys and the PS-AIRL config)
+    assert pt.parse(["--out", "d", "--set", "policy_warmup=20"]).overrides == {"policy_warmup": 20}
+    assert pt.parse(["--out", "d"]).overrides == {}
 
 
 def test_the_prefix_trainer_never_samples_expert_rows_beyond_its_count():
