@@ -13,7 +13,8 @@ Where the runs go (`plan_workers`, a rule):
   enough for the parallel part to repay the workers' start (`WORKER_START_S`);
 - otherwise (one core, one run, a short batch, or a GPU/TPU backend) in this process, the runs one
   after another. (On an accelerator the callers that can vmap a batch, `sweep.run_group` on several
-  devices and `experiments/common.train_many` with batch_mode "vmap", keep their vmapped programs.)
+  devices and `experiments/common.train_many` with batch_mode "vmap", keep their vmapped programs,
+  both through the vmapped strategy's one host loop, `psairl_jax.vmap_loop`.)
 `PSAIRL_WORKERS=n` (or `workers=n`) overrides the rule: 0 or 1 in process, n >= 2 processes.
 
 Why not vmap on a CPU: measured on the 2-core machine, 16 vmapped PS-AIRL configurations trained

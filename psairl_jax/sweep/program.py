@@ -1,8 +1,9 @@
 """The sweep's programs: on one CPU device the runs go to the batching engine (`psairl_jax.batch`,
 `run_group(strategy="batch")`); otherwise one run as pure pieces (start, run, finish), vmapped over
-the batch of configurations x seeds, sharded over the devices and split into chunks that fit in memory. The
-start (`Trainer.init` with the expert: the BC warm start) runs run by run on each device
-(`BatchedStart`), so every run starts exactly as `run` starts it.
+the batch of configurations x seeds, sharded over the devices and split into chunks that fit in memory, each
+chunk trained by the vmapped strategy's one host loop (`psairl_jax.vmap_loop`, shared with
+`experiments/common.train_many`). The start (`Trainer.init` with the expert: the BC warm start) runs
+run by run on each device (`BatchedStart`), so every run starts exactly as `run` starts it.
 
 Devices: the batch axis is sharded with a one-axis `Mesh` and `NamedSharding(mesh,
 PartitionSpec("batch"))`; the batch is padded to a multiple of the device count (the padding runs
@@ -203,7 +204,9 @@ def run_group(
     hp: {HParams field: float32 [B]}; keys: uint32 [B, 2] (see run_keys); expert: Expert or None.
     Each chunk runs start (initialisation) -> run -> finish (evaluation): the whole training is one
     `jit(vmap(Trainer.run))` call whose batch axis is sharded over `devices`, or a host loop of
-    calls of `iterations_per_call` iterations each (progress lines); chunks reuse the programs.
+    calls of `iterations_per_call` iterations each (`vmap_loop.train_chunks`: progress lines, the
+    metrics gathered per call, no divergence guard: each run's `finite` flag is recorded); chunks
+    reuse the programs.
     Returns ({output: numpy [B, ...]}, info: chunk size, chunks, compile and run seconds, memory).
     """
     import jax
