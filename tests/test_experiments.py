@@ -192,3 +192,24 @@ def test_the_learned_reward_trainer_trains_on_the_learned_reward_not_the_true_on
     g1, g2 = mean_reward(1.0, 0.0), mean_reward(2.0, 0.0)
     assert g2 == pytest.approx(2 * g1, rel=1e-5) and abs(g1 - true) > 1e-3
     assert mean_reward(1.0, 1.0) != pytest.approx(g1, abs=1e-7)  # f adds the shaping term
+
+
+def test_grid_run_metrics_retrains_one_grid_run_and_writes_its_diagnostics(tmp_path, capsys):
+    grm = script("grid_run_metrics")
+    out = tmp_path / "run.json"
+    tiny = ["n_iterations=2", "n_envs=1", "n_steps=8", "disc_batch=64", "disc_steps=1", "bc_warm_start=2",
+            "policy_freeze=1", "hidden=[8]", "g_hidden=[8]", "h_hidden=[8]"]
+    assert grm.main(["--agents", "3", "--demos", "1", "--seed", "0", "--out", str(out)]
+                    + [x for t in tiny for x in ("--set", t)]) == 0
+    r = json.loads(out.read_text())
+    assert r["agents"] == 3 and r["demos"] == 1 and r["policy_freeze"] == 1
+    assert [row["iteration"] for row in r["iterations"]] == [1, 2]
+    # frozen for the first iteration, then the policy moves (policy_warmup 0: at full step at once)
+    assert [row["policy_updates"] for row in r["iterations"]] == [0.0, 1.0]
+    assert r["iterations"][0]["approx_kl"] == 0.0
+    refs = r["references"]
+    assert refs["expert"] > refs["random"] + 50  # the rule expert aligns the swarm, random does not
+    assert r["normalised"] == (r["score"] - refs["random"]) / (refs["expert"] - refs["random"])
+    assert grm.main(["--seed", "5", "--out", str(tmp_path / "x.json")]) == 2
+    assert "--seed must be below 5" in capsys.readouterr().err
+    assert not (tmp_path / "x.json").exists()
