@@ -43,7 +43,9 @@ PINNED = {  # table: (digest of its files, date, machine) for files that record 
     "train_throughput": ("e136112a85b1", "2026-12-14", f"{DEV}, quiet at the time"),
     "scaling": ("820b665f0715", "2026-12-15", f"{DEV}, shared with other jobs (load average 6.1-6.3)"),
     "table1": ("424a8329439c", "2026-12-15", f"{DEV}, the batching engine's 2 workers, other jobs under `nice -n 15`"),
-    "table2": ("940543b4ebcb", "2026-12-15", f"{SHARED}, two processes side by side"),
+    "table2": ("d505707fc08e", "2026-12-15", f"{DEV}, one process on the batching engine's 2 workers; diagnostic runs "
+               "shared the cores from its 17th minute and a second grid (`--set policy_warmup=20`, 2 more workers) from "
+               "its 42nd"),
     "reward_transfer": ("b1d6864f8a1b", "2026-12-15", f"{DEV}, load average 6-12 from other jobs"),
 }
 RUN_DEFAULTS = {"agents": 10, "neighbours": 10, "demos": 100, "seed": 0, "algos": ["ps-airl", "bc"], "budget": None,
