@@ -383,7 +383,9 @@ class Trainer:
             # the KL is measured before this step, so at most one step lands past the limit
             stopped = stopped | ((hp.target_kl > 0) & (m["approx_kl"] > 1.5 * hp.target_kl))
             keep = jnp.where(stopped, 0.0, policy_step)
-            g = {**g, "policy": jax.tree.map(lambda x: x * (keep > 0), g["policy"])}
+            # the moments see the gradient unless the policy is KL-stopped (or, by default, frozen)
+            seen = ~stopped if cfg.adam_through_freeze else keep > 0
+            g = {**g, "policy": jax.tree.map(lambda x: x * seen, g["policy"])}
             upd, opt_state = opt.update(g, opt_state, params)  # Adam's momentum would move it: mask upd
             upd = {**upd, "policy": jax.tree.map(lambda x: x * keep, upd["policy"])}
             m["policy_updates"] = keep

@@ -77,6 +77,11 @@ class TrainConfig:
     # PS-AIRL only: after the freeze, the policy's step size ramps linearly to full over this many
     # iterations (optim.policy_step); 0 = full steps at once
     policy_warmup: int = 0
+    # PS-AIRL only: the policy's Adam moments follow its PPO gradients during the freeze (only its steps
+    # are withheld). Policy and value share one Adam, whose step count runs on through the freeze; with
+    # False the policy's gradients are zeroed there, its second moment stays near 0 and the first
+    # unfrozen steps come out 1.2-2.6x a fresh Adam's (experiments/README.md, section 1b)
+    adam_through_freeze: bool = False
     # PS-AIRL only: fraction of the discriminator's negatives that are counterfactual transitions under
     # uniform random actions from the rollout's states (one extra env step per rollout step), so the
     # learned reward is trained over the whole action box (airl.mixture_log_pi); 0 = the paper's form
@@ -122,8 +127,9 @@ class TrainConfig:
                 raise ValueError(f"{k} must be at least 0, got {getattr(self, k)}")
         if not (0.0 <= self.disc_uniform_frac < 1.0):
             raise ValueError(f"disc_uniform_frac must be in [0, 1), got {self.disc_uniform_frac}")
-        if not isinstance(self.g_state_only, bool):
-            raise ValueError(f"g_state_only must be true or false, got {self.g_state_only!r}")
+        for k in ("g_state_only", "adam_through_freeze"):
+            if not isinstance(getattr(self, k), bool):
+                raise ValueError(f"{k} must be true or false, got {getattr(self, k)!r}")
         if self.action_likelihood not in networks.ACTION_LIKELIHOODS:
             raise ValueError(f"action_likelihood must be one of {', '.join(networks.ACTION_LIKELIHOODS)}, "
                              f"got {self.action_likelihood!r}")

@@ -118,3 +118,31 @@ def test_the_screen_refuses_bad_input_in_one_sentence_before_training(tmp_path, 
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1, err
     assert not out.exists()
+
+
+def _adam_mu(opt_state):
+    """The policy's first moments in the shared Adam's state (optim._optimizer's chain)."""
+    found = jax.tree.leaves(opt_state, is_leaf=lambda s: hasattr(s, "mu"))
+    (state,) = [s for s in found if hasattr(s, "mu")]
+    return _leaves(state.mu["policy"])
+
+
+def test_adam_through_freeze_lets_the_moments_follow_the_frozen_policys_gradients(expert):
+    """Frozen either way (the policy does not move); by default its Adam moments stay 0 while the shared
+    step count runs on, with adam_through_freeze they hold its gradients when the freeze ends."""
+    got = {}
+    for through in (False, True):
+        cfg = dataclasses.replace(TINY, n_iterations=2, policy_freeze=2, adam_through_freeze=through)
+        t = Trainer(cfg)
+        r0 = jax.jit(t.init)(jax.random.key(3), cfg.hparams, expert)
+        r2 = jax.jit(lambda r, t=t, cfg=cfg: t.run(r, cfg.hparams, expert, 2))(r0)[0]
+        for a, b in zip(_leaves(r0.params["policy"]), _leaves(r2.params["policy"]), strict=True):
+            np.testing.assert_array_equal(a, b)
+        got[through] = max(np.abs(m).max() for m in _adam_mu(r2.opt_state))
+        assert not np.array_equal(_leaves(r0.params["value"])[0], _leaves(r2.params["value"])[0])
+    assert got[False] == 0.0 and got[True] > 1e-6
+
+
+def test_adam_through_freeze_must_be_a_bool():
+    with pytest.raises(ValueError, match="adam_through_freeze must be true or false"):
+        dataclasses.replace(TINY, adam_through_freeze=1).validate()
