@@ -12,11 +12,11 @@ import pytest
 # Heaviest first: with `pytest -n 2 --dist loadfile` each file goes whole to the next free worker, and xdist's
 # default order (most tests first) would start these few-test files last, leaving one worker alone at the end.
 HEAVY_FILES = {
-    "test_experiments.py": 376, "test_resume_stages.py": 280, "test_robust_airl.py": 230, "test_train.py": 130,
+    "test_experiments.py": 410, "test_resume_stages.py": 280, "test_robust_airl.py": 230, "test_train.py": 130,
     "test_sweep.py": 108, "test_reliability.py": 80, "test_cli.py": 70, "test_tracks_job.py": 65,
     "test_tracks_pipeline.py": 64, "test_loop.py": 50, "test_envs.py": 40, "test_composition.py": 35,
     "test_knn.py": 30, "test_reward_options.py": 25, "test_batch.py": 100, "test_distributed.py": 30,
-    "test_policy_step.py": 30,
+    "test_policy_step.py": 45, "test_vmap_loop.py": 46,
 }  # fmt: skip
 
 
