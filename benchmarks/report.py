@@ -44,8 +44,10 @@ PINNED = {  # table: (digest of its files, date, machine) for files that record 
     "scaling": ("820b665f0715", "2026-12-15", f"{DEV}, shared with other jobs (load average 6.1-6.3)"),
     "table1": ("424a8329439c", "2026-12-15", f"{DEV}, the batching engine's 2 workers, other jobs under `nice -n 15`"),
     "table2": ("d505707fc08e", "2026-12-15", f"{DEV}, one process on the batching engine's 2 workers; diagnostic runs "
-               "shared the cores from its 17th minute and a second grid (`--set policy_warmup=20`, 2 more workers) from "
-               "its 42nd"),
+               "shared the cores from its 17th minute and a second grid (`--set policy_warmup=20`, 2 more workers) "
+               "from its 42nd"),
+    "table2_policy_warmup": ("6a36972d18b9", "2026-12-15", f"{DEV}, one process on the batching engine's 2 workers, "
+                             "beside the shipped-defaults grid for its first 25 minutes and diagnostic runs"),
     "reward_transfer": ("b1d6864f8a1b", "2026-12-15", f"{DEV}, load average 6-12 from other jobs"),
 }
 RUN_DEFAULTS = {"agents": 10, "neighbours": 10, "demos": 100, "seed": 0, "algos": ["ps-airl", "bc"], "budget": None,
@@ -359,7 +361,8 @@ def paper_table(docs: dict, scenario: str):
     cell, join = docs["cells"][0], lambda xs: ",".join(str(x) for x in sorted(xs))
     command = (f"python experiments/paper_tables.py --scenarios {scenario} --profile "
                f"{cell['settings']['profile']} --demos {join(ms)} --seeds {cell['seeds']} --agents "
-               f"{join({k[1] for k in cells if k[0] == scenario})}")
+               f"{join({k[1] for k in cells if k[0] == scenario})}"
+               + "".join(f" --set {k}={json.dumps(v)}" for k, v in cell["settings"].get("overrides", {}).items()))
     return "\n\n".join(out), f"`{command}`" + (", in the processes above" if len(processes(docs["timings"])) > 1
                                                 else ""), None
 
@@ -499,6 +502,8 @@ TABLES = {  # name: (README, {key: a file (its JSON) or a glob ([(path, JSON)])}
     "table1": (X, {"cells": E + "paper_tables_rendezvous/cells.json",
                    "timings": E + "paper_tables_rendezvous/timings.json"}, table1),
     "table2": (X, {"cells": E + "paper_tables/cells.json", "timings": E + "paper_tables/timings.json"}, table2),
+    "table2_policy_warmup": (X, {"cells": E + "paper_tables_policy_warmup/cells.json",
+                                 "timings": E + "paper_tables_policy_warmup/timings.json"}, table2),
     "reward_transfer": (X, {"transfer": E + "reward_transfer/reward_transfer.json"}, reward_transfer),
     "retrain_screen": (X, {"rows": E + "retrain_screen/retrain_screen.jsonl"}, retrain_screen),
 }
