@@ -67,15 +67,9 @@ def main(argv=None) -> int:
     expert = expert_from_demos(demos, params)
     chunk = 5
 
-    from psairl_jax.loop import compile_chunk_ahead, strong_types
-
     t0 = time.perf_counter()
-    # as loop.train_run starts a run: the chunk compiles in a thread while init (the BC warm start) runs
-    ahead = compile_chunk_ahead(trainer, k_train, cfg.hparams, expert, chunk)
-    runner = strong_types(jax.jit(trainer.init)(k_train, cfg.hparams, expert))
-    run = ahead.collect(runner, cfg.hparams, expert)
-    if run is None:  # not expected: the runner did not fit the abstract one
-        run = jax.jit(trainer.run, static_argnums=3).lower(runner, cfg.hparams, expert, chunk).compile()
+    runner = jax.jit(trainer.init)(k_train, cfg.hparams, expert)
+    run = jax.jit(trainer.run, static_argnums=3).lower(runner, cfg.hparams, expert, chunk).compile()
     compile_s = time.perf_counter() - t0
     train_s = compile_s
     curve, reached_s, reached_steps = [], None, None

@@ -115,20 +115,6 @@ class _CompileAhead:
         return self.programs[self.sig]
 
 
-def compile_chunk_ahead(trainer: Trainer, key, hp, expert, chunk: int, programs: dict | None = None) -> _CompileAhead:
-    """Start compiling `trainer.run` for `chunk` iterations in a background thread, for the runner that
-    `trainer.init(key, hp, expert)` will return; `.collect(runner, hp, expert)` (runner strong-typed,
-    `strong_types`) waits for it and returns the program, or None if the runner does not fit."""
-    programs = {} if programs is None else programs
-    fn = lambda r, h, e: trainer.run(r, h, e, chunk)  # noqa: E731
-    return _CompileAhead(programs, f"run{chunk}", fn, _abstract_runner(trainer, key, hp, expert), hp, expert)
-
-
-def strong_types(tree):
-    """The tree with weak-typed arrays made strong (what a compiled chunk from `compile_chunk_ahead` takes)."""
-    return _strong_types(tree)
-
-
 def _abstract_runner(trainer: Trainer, key, hp, expert):
     """Shapes and dtypes of `trainer.init`'s runner, strong-typed like `_strong_types` makes it."""
     shapes = jax.eval_shape(trainer.init, key, hp, expert)
@@ -201,7 +187,7 @@ def train_run(
     programs = {} if programs is None else programs
     t0 = time.perf_counter()
     run_fn = lambda r, h, e: trainer.run(r, h, e, chunk)  # noqa: E731
-    ahead = compile_chunk_ahead(trainer, key, hp, expert, chunk, programs)
+    ahead = _CompileAhead(programs, f"run{chunk}", run_fn, _abstract_runner(trainer, key, hp, expert), hp, expert)
     runner = _strong_types(_compiled(programs, "init", trainer.init, key, hp, expert)(key, hp, expert))
     if disc_params is not None:
         runner = runner.replace(disc_params=jax.tree.map(jnp.asarray, disc_params))
