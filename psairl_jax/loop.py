@@ -11,7 +11,6 @@ from __future__ import annotations
 import contextlib
 import math
 import sys
-import threading
 import time
 
 import jax
@@ -67,11 +66,9 @@ def _strong_types(tree):
 
 
 def _signature(tree) -> tuple:
-    """Structure, shapes and dtypes of a tree (arrays or jax.ShapeDtypeStruct): what decides whether
-    a compiled program fits it."""
+    """Structure, shapes and dtypes of a tree: what decides whether a compiled program fits it."""
     leaves, treedef = jax.tree.flatten(tree)
-    return (treedef, tuple((tuple(getattr(x, "shape", np.shape(x))), str(getattr(x, "dtype", type(x))))
-                           for x in leaves))  # fmt: skip
+    return (treedef, tuple((np.shape(x), str(getattr(x, "dtype", type(x)))) for x in leaves))
 
 
 def _compiled(programs: dict, name: str, fn, *args):
@@ -80,45 +77,6 @@ def _compiled(programs: dict, name: str, fn, *args):
     if sig not in programs:
         programs[sig] = jax.jit(fn).lower(*args).compile()
     return programs[sig]
-
-
-class _CompileAhead:
-    """Compiles a program for abstract arguments in a background thread.
-
-    XLA compiles on one core and releases the GIL, so the training chunk compiles while `init`
-    (the BC warm start's compile and run) uses the other core: measured 3-5 s off a 30-40 s run
-    of `run`. A failure is re-raised where the program is collected.
-    """
-
-    def __init__(self, programs: dict, name: str, fn, *abstract_args):
-        self.sig = (name, _signature(abstract_args))
-        self.programs, self.error = programs, None
-        self.thread = None
-        if self.sig not in programs:
-            self.thread = threading.Thread(target=self._compile, args=(fn, abstract_args), daemon=True)
-            self.thread.start()
-
-    def _compile(self, fn, args):
-        try:
-            self.programs[self.sig] = jax.jit(fn).lower(*args).compile()
-        except BaseException as e:  # re-raised in the caller's thread by collect
-            self.error = e
-
-    def collect(self, *args):
-        """The compiled program if it fits args (waiting for the thread), else None."""
-        if self.thread is not None:
-            self.thread.join()
-            if self.error is not None:
-                raise self.error
-        if (self.sig[0], _signature(args)) != self.sig:
-            return None
-        return self.programs[self.sig]
-
-
-def _abstract_runner(trainer: Trainer, key, hp, expert):
-    """Shapes and dtypes of `trainer.init`'s runner, strong-typed like `_strong_types` makes it."""
-    shapes = jax.eval_shape(trainer.init, key, hp, expert)
-    return jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype), shapes)
 
 
 def divergence_message(metrics, first_iteration: int, n_iter: int, label: str = "") -> tuple[int, str] | None:
@@ -186,8 +144,6 @@ def train_run(
         raise ValueError(f"checkpoint_every must be an integer >= 1, got {checkpoint_every!r}")
     programs = {} if programs is None else programs
     t0 = time.perf_counter()
-    run_fn = lambda r, h, e: trainer.run(r, h, e, chunk)  # noqa: E731
-    ahead = _CompileAhead(programs, f"run{chunk}", run_fn, _abstract_runner(trainer, key, hp, expert), hp, expert)
     runner = _strong_types(_compiled(programs, "init", trainer.init, key, hp, expert)(key, hp, expert))
     if disc_params is not None:
         runner = runner.replace(disc_params=jax.tree.map(jnp.asarray, disc_params))
@@ -200,16 +156,14 @@ def train_run(
             raise ResumeError(f"the checkpoint in {ckpt_dir} was made with a different training configuration")
         runner, _, extra = ckpt.restore(runner)
         history = list(extra.get("history", []))
-    if int(runner.iteration) >= n_iter:  # a finished run: nothing to train
+    if int(runner.iteration) >= n_iter:  # a finished run: nothing to compile or train
         if ckpt is not None:
             ckpt.close()
         if log_path:
             write_jsonl(log_path, history)
         # nothing was trained, so there is no rate to report (None, which JSON writes as null)
         return runner, {}, history, {"compile_s": 0.0, "run_s": 0.0, "agent_steps_per_s": None}
-    run = ahead.collect(runner, hp, expert)
-    if run is None:  # the runner does not fit the abstract one (not expected; compile for it)
-        run = _compiled(programs, f"run{chunk}", run_fn, runner, hp, expert)
+    run = _compiled(programs, f"run{chunk}", lambda r, h, e: trainer.run(r, h, e, chunk), runner, hp, expert)
     compile_s = time.perf_counter() - t0
     if log_path:
         write_jsonl(log_path, history)  # drops rows a killed run logged after its last checkpoint
