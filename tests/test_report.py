@@ -191,6 +191,10 @@ def test_table2_and_its_wall_times():
     rdv = [dict(c, scenario="rendezvous") for c in cells]
     text, command, _ = report.table1({"cells": rdv, "timings": one})
     assert text.startswith(row) and "--scenarios rendezvous" in command
+    # a grid run with --set names it in its command
+    warm = [dict(c, settings={"profile": "pipeline", "overrides": {"policy_warmup": 20}}) for c in cells]
+    _, command, _ = report.table2({"cells": warm, "timings": one})
+    assert command.endswith("--seeds 2 --agents 5 --set policy_warmup=20`")
 
 
 def test_time_to_score_and_sweep_speedup():
