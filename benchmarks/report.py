@@ -48,6 +48,8 @@ PINNED = {  # table: (digest of its files, date, machine) for files that record 
                "from its 42nd"),
     "table2_policy_warmup": ("6a36972d18b9", "2026-12-15", f"{DEV}, one process on the batching engine's 2 workers, "
                              "beside the shipped-defaults grid for its first 25 minutes and diagnostic runs"),
+    "table2_adam_through_freeze": ("01e469ea48ea", "2026-12-15", f"{DEV}, one process on the batching engine's 2 "
+                                   "workers, nothing else running"),
     "reward_transfer": ("b1d6864f8a1b", "2026-12-15", f"{DEV}, load average 6-12 from other jobs"),
 }
 RUN_DEFAULTS = {"agents": 10, "neighbours": 10, "demos": 100, "seed": 0, "algos": ["ps-airl", "bc"], "budget": None,
@@ -504,6 +506,8 @@ TABLES = {  # name: (README, {key: a file (its JSON) or a glob ([(path, JSON)])}
     "table2": (X, {"cells": E + "paper_tables/cells.json", "timings": E + "paper_tables/timings.json"}, table2),
     "table2_policy_warmup": (X, {"cells": E + "paper_tables_policy_warmup/cells.json",
                                  "timings": E + "paper_tables_policy_warmup/timings.json"}, table2),
+    "table2_adam_through_freeze": (X, {"cells": E + "paper_tables_adam_through_freeze/cells.json",
+                                       "timings": E + "paper_tables_adam_through_freeze/timings.json"}, table2),
     "reward_transfer": (X, {"transfer": E + "reward_transfer/reward_transfer.json"}, reward_transfer),
     "retrain_screen": (X, {"rows": E + "retrain_screen/retrain_screen.jsonl"}, retrain_screen),
 }
