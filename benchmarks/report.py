@@ -48,7 +48,7 @@ PINNED = {  # table: (digest of its files, date, machine) for files that record 
                "from its 42nd"),
     "table2_policy_warmup": ("6a36972d18b9", "2026-12-15", f"{DEV}, one process on the batching engine's 2 workers, "
                              "beside the shipped-defaults grid for its first 25 minutes and diagnostic runs"),
-    "table2_adam_through_freeze": ("01e469ea48ea", "2026-12-15", f"{DEV}, one process on the batching engine's 2 "
+    "table2_adam_through_freeze": ("7146a742870a", "2026-12-15", f"{DEV}, one process on the batching engine's 2 "
                                    "workers, nothing else running"),
     "reward_transfer": ("b1d6864f8a1b", "2026-12-15", f"{DEV}, load average 6-12 from other jobs"),
 }
