@@ -23,9 +23,10 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import common  # noqa: E402
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
+from paper_tables import eval_keys  # noqa: E402
 
 from psairl_jax.cli import Parser, UsageError, field_overrides  # noqa: E402
-from psairl_jax.config import apply_overrides, with_budget  # noqa: E402
+from psairl_jax.config import with_overrides  # noqa: E402
 from psairl_jax.evaluate import random_act  # noqa: E402
 from psairl_jax.io import write_json  # noqa: E402
 from psairl_jax.loop import train_run  # noqa: E402
@@ -57,12 +58,7 @@ def parse(argv=None):
 
 def grid_config(n: int, overrides: dict):
     """paper_tables.run_group's config: the shipped one, overrides applied at the same budget."""
-    cfg = common.airl_config("vicsek", n, None, "pipeline")
-    if not overrides:
-        return cfg
-    shipped = cfg.n_iterations * cfg.agent_steps_per_iteration
-    cfg = apply_overrides(cfg, overrides)
-    return cfg if "n_iterations" in overrides else with_budget(cfg, shipped)
+    return with_overrides(common.airl_config("vicsek", n, None, "pipeline"), overrides)
 
 
 def main(argv=None) -> int:
@@ -75,7 +71,7 @@ def main(argv=None) -> int:
     trainer = Trainer(cfg)
     env, ep = trainer.env, trainer.env_params
     act, source = common.expert_for("vicsek", a.agents, None, None, env, ep)
-    k_eval = jax.random.split(jax.random.key(12345), GRID_SEEDS)  # paper_tables.eval_keys
+    k_eval = eval_keys(GRID_SEEDS)
     refs = {name: float(np.mean(common.score_fn(env, ep, f, k_eval, 10)))
             for name, f in (("expert", act), ("random", random_act(env, ep)))}  # fmt: skip
     demos = common.demos_for(env, ep, act, max(150, a.demos), expert_score=refs["expert"], source=source)

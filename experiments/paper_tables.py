@@ -37,7 +37,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from psairl_jax.cli import field_overrides  # noqa: E402
-from psairl_jax.config import apply_overrides, with_budget  # noqa: E402
+from psairl_jax.config import apply_overrides, with_overrides  # noqa: E402
 from psairl_jax.envs.swarm import EnvState  # noqa: E402
 from psairl_jax.evaluate import METRICS, random_act, reward_map  # noqa: E402
 from psairl_jax.pipeline import default_expert_config  # noqa: E402
@@ -180,11 +180,7 @@ def eval_keys(seeds: int):
 
 
 def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: dict, log) -> None:
-    cfg = common.airl_config(scenario, n, st.budget, st.profile)
-    if st.overrides:  # the budget in agent-steps stays, as `run --config` keeps it
-        shipped = cfg.n_iterations * cfg.agent_steps_per_iteration
-        cfg = apply_overrides(cfg, st.overrides)
-        cfg = cfg if "n_iterations" in st.overrides else with_budget(cfg, shipped)
+    cfg = with_overrides(common.airl_config(scenario, n, st.budget, st.profile), st.overrides)
     trainer = Trainer(cfg)
     env, ep = trainer.env, trainer.env_params
     metric = METRICS[scenario]

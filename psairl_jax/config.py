@@ -83,6 +83,16 @@ def default_airl_config(scenario: str, agents: int, neighbours: int = 10, budget
     return with_budget(cfg, budget or (1_600_000 if scenario == "vicsek" else 2_400_000))
 
 
+def with_overrides(cfg: TrainConfig, overrides: dict) -> TrainConfig:
+    """cfg with `overrides` applied (apply_overrides) at cfg's budget in agent-steps: the iterations
+    follow a changed batch size, unless the overrides set n_iterations themselves."""
+    if not overrides:
+        return cfg
+    budget = cfg.n_iterations * cfg.agent_steps_per_iteration
+    cfg = apply_overrides(cfg, overrides)
+    return cfg if "n_iterations" in overrides else with_budget(cfg, budget)
+
+
 def with_budget(cfg: TrainConfig, budget: int) -> TrainConfig:
     """The config with as many iterations as `budget` agent-steps need (rounded up, at least 1)."""
     iters = max(1, math.ceil(budget / cfg.agent_steps_per_iteration))
