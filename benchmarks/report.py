@@ -315,7 +315,7 @@ def seeds_normalised(cells: dict, n: int, m: int, scenario: str = "vicsek") -> l
     return [(x - r) / (e - r) for x in cells[(scenario, n, m, "ps-airl")]["seed_means"]]
 
 
-def table2_ms(cells: dict, scenario: str = "vicsek") -> dict:
+def paper_ms(cells: dict, scenario: str = "vicsek") -> dict:
     """{M: [N]} of the scenario's PS-AIRL cells."""
     out: dict = {}
     for scen, n, m, algo in sorted(cells, key=lambda k: (k[2] or 0, k[1])):
@@ -349,7 +349,7 @@ def paper_table(docs: dict, scenario: str):
     """Table I (rendezvous) or II (Vicsek): one table per M, the seeds normalised, and the command."""
     cells, out = cell_index(docs["cells"]), []
     c = lambda n, m, algo: cells[(scenario, n, m, algo)]
-    ms = table2_ms(cells, scenario)
+    ms = paper_ms(cells, scenario)
     for m, ns in ms.items():
         rows = [[n, pm(c(n, None, "expert")["mean"], c(n, None, "expert")["std"]),
                  pm(c(n, None, "random")["mean"], c(n, None, "random")["std"]),
@@ -417,7 +417,7 @@ def retrain_screen(docs: dict):
 def experiment_targets(docs: dict):
     """The experiments' targets, met or not, from the files of the tables that measure them."""
     cells, yes, rows = cell_index(docs["cells"]), lambda ok: "yes" if ok else "**no**", []
-    ms = table2_ms(cells)
+    ms = paper_ms(cells)
     for m, ns in ms.items():
         norm = [cells[("vicsek", n, m, "ps-airl")]["normalised"] for n in ns]
         seeds = [x for n in ns for x in seeds_normalised(cells, n, m)]
@@ -430,19 +430,19 @@ def experiment_targets(docs: dict):
                      f"{yes(min(norm) >= 0.95 and min(seeds) >= 0.85 and min(diff) >= -0.02)} at M = {m}"
                      + (f"; M = {rest} not re-measured" if rest else "")])
     t1 = cell_index(docs["table1"])
-    for m in sorted({k[2] for k in t1 if k[3] == "ps-airl"}):
-        ns = sorted(k[1] for k in t1 if k[3] == "ps-airl" and k[2] == m)
+    ms1 = paper_ms(t1, "rendezvous")
+    rest = ", ".join(str(x) for x in (50, 80, 100, 150) if x not in ms1)
+    for m, ns in ms1.items():
         norm = [t1[("rendezvous", n, m, "ps-airl")]["normalised"] for n in ns]
         seeds = [x for n in ns for x in seeds_normalised(t1, n, m, "rendezvous")]
         diff = [p - t1[("rendezvous", n, m, "bc")]["normalised"] for n, p in zip(ns, norm, strict=True)]
-        rest = ", ".join(str(x) for x in (50, 80, 100, 150) if x not in table2_ms(t1, "rendezvous"))
         gaps = " / ".join(num(x, 3) if x < 0 else f"+{x:.3f}" for x in diff)
         rows.append(["Table I ≥ 0.95 in every cell", f"M = {m}, N = {ns[0]}–{ns[-1]}, "
                      f"{t1[('rendezvous', ns[0], m, 'ps-airl')]['seeds']} seeds: {span(norm, 2)}, lowest seed "
                      f"{min(seeds):.2f}, PS-AIRL − BC = {gaps}",
                      f"{yes(min(norm) >= 0.95)} at M = {m}" + (f"; M = {rest} not re-measured" if rest else "")])
     parts, total = [], 0.0
-    for name, key, ms_of in (("Table II", "timings", ms), ("Table I", "timings1", table2_ms(t1, "rendezvous"))):
+    for name, key, ms_of in (("Table II", "timings", ms), ("Table I", "timings1", ms1)):
         procs = processes(docs[key])
         total += max(t["wall_s"] for _, t in procs)  # processes side by side: the longest
         how = f"{len(procs)} processes side by side" if len(procs) > 1 else "one process"
