@@ -17,7 +17,7 @@ from psairl_jax.train import HParams, TrainConfig
 
 # The paper's PS-AIRL as published (no BC warm start, the policy trained from the first update, the
 # Gaussian density on the unclipped sample): `--config` with {"ps_airl": PAPER_VARIANT} runs it.
-PAPER_VARIANT = {"action_likelihood": "gaussian", "bc_warm_start": 0, "policy_freeze": 0}
+PAPER_VARIANT = {"action_likelihood": "gaussian", "bc_warm_start": 0, "policy_freeze": 0, "policy_warmup": 0}
 
 
 class JobKeys(NamedTuple):
@@ -72,15 +72,26 @@ def default_airl_config(scenario: str, agents: int, neighbours: int = 10, budget
     policy's entropy grows without bound (measured: linear g stays at the random score on Vicsek).
     The policy starts from BC on the demonstrations and is frozen for the first iterations while the
     discriminator and the value function learn, and actions are scored by the censored likelihood
-    (README, "Deviations from the paper"); PAPER_VARIANT switches all three off.
+    (README, "Deviations from the paper"); PAPER_VARIANT switches them off.
+
+    Vicsek below N = 10 also ramps the policy's step size in over 20 iterations after the freeze
+    (`policy_warmup`): at N = 5 the first full steps collapsed one Table II run in 20 and left the
+    row 0.02-0.03 below BC, the ramp kept all 20 runs at 0.93 or above, within 0.015 of BC; at
+    N = 10 the same ramp cost 0.01-0.03 (experiments/README.md, section 1b), so N >= 10 keeps full steps.
     """
     cfg = TrainConfig(
         scenario=scenario, n_agents=agents, n_neighbours=neighbours, algo="airl",
         n_envs=envs_for(agents), n_steps=100, n_epochs=4, n_minibatches=4, disc_steps=8, disc_batch=2048,
         g_hidden=(64, 64), init_log_std=-1.0, action_likelihood="censored", bc_warm_start=2000, policy_freeze=10,
-        anneal_lr=True, hparams=HParams(lr=3e-3, disc_lr=1e-3, ent_coef=0.0),
+        anneal_lr=True, policy_warmup=small_swarm_warmup(scenario, agents),
+        hparams=HParams(lr=3e-3, disc_lr=1e-3, ent_coef=0.0),
     )  # fmt: skip
     return with_budget(cfg, budget or (1_600_000 if scenario == "vicsek" else 2_400_000))
+
+
+def small_swarm_warmup(scenario: str, agents: int) -> int:
+    """The shipped `policy_warmup`: 20 iterations for Vicsek below N = 10, else 0 (full steps at once)."""
+    return 20 if scenario == "vicsek" and agents < 10 else 0
 
 
 def with_overrides(cfg: TrainConfig, overrides: dict) -> TrainConfig:

@@ -2,7 +2,7 @@
 
 import pytest
 
-from psairl_jax.config import default_airl_config, with_overrides
+from psairl_jax.config import PAPER_VARIANT, default_airl_config, with_overrides
 
 
 def test_overrides_keep_the_budget_in_agent_steps_unless_they_set_the_iterations():
@@ -16,3 +16,12 @@ def test_overrides_keep_the_budget_in_agent_steps_unless_they_set_the_iterations
     assert with_overrides(cfg, {"lr": 1e-4}).hparams.lr == pytest.approx(1e-4)
     with pytest.raises(ValueError, match="no_such_field"):
         with_overrides(cfg, {"no_such_field": 1})
+
+
+@pytest.mark.parametrize(("scenario", "agents", "warmup"), [
+    ("vicsek", 5, 20), ("vicsek", 9, 20), ("vicsek", 10, 0), ("vicsek", 20, 0), ("rendezvous", 5, 0),
+])  # fmt: skip
+def test_small_vicsek_swarms_ramp_the_policy_in_and_the_paper_variant_does_not(scenario, agents, warmup):
+    cfg = default_airl_config(scenario, agents)
+    assert cfg.policy_warmup == warmup
+    assert with_overrides(cfg, PAPER_VARIANT).policy_warmup == 0  # the paper trains at full step from update 1
