@@ -361,11 +361,20 @@ def demos_for(env, env_params, act, n_episodes: int, *, expert_score=None, sourc
     return collect_demos(env, env_params, act, key, n_episodes, seed=0, score=expert_score, source=source)
 
 
+# TrainConfig fields added after results were first keyed by config_digest, with the value that is
+# the behaviour from before they existed: at that value a field is left out of the digest, so adding
+# an option does not make every finished cell and cached model look stale
+ADDED_FIELDS_AT_OLD_BEHAVIOUR = {"adam_through_freeze": False}
+
+
 def config_digest(cfg) -> str:
-    """8 hex digits identifying a TrainConfig (its JSON form)."""
+    """8 hex digits identifying a TrainConfig (its JSON form, ADDED_FIELDS_AT_OLD_BEHAVIOUR left out
+    where they hold that value)."""
     import hashlib
 
-    return hashlib.sha1(json.dumps(cfg.to_dict(), sort_keys=True).encode()).hexdigest()[:8]
+    d = {k: v for k, v in cfg.to_dict().items()
+         if not (k in ADDED_FIELDS_AT_OLD_BEHAVIOUR and v == ADDED_FIELDS_AT_OLD_BEHAVIOUR[k])}  # fmt: skip
+    return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:8]
 
 
 def demos_digest(demos, m: int) -> str:

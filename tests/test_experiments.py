@@ -213,3 +213,16 @@ def test_grid_run_metrics_retrains_one_grid_run_and_writes_its_diagnostics(tmp_p
     assert grm.main(["--seed", "5", "--out", str(tmp_path / "x.json")]) == 2
     assert "--seed must be below 5" in capsys.readouterr().err
     assert not (tmp_path / "x.json").exists()
+
+
+def test_an_option_added_later_keeps_the_digest_of_finished_cells_at_its_old_behaviour():
+    import dataclasses
+
+    common = script("common")
+    cfg = common.airl_config("vicsek", 10, None, "pipeline")
+    # the key the shipped N = 10 cells of experiments/results/paper_tables were stored under, before
+    # `adam_through_freeze` existed: at False the field is the old behaviour and leaves the digest alone
+    assert common.config_digest(cfg) == "b54eb1a1"
+    on = common.config_digest(dataclasses.replace(cfg, adam_through_freeze=True))
+    assert on != "b54eb1a1"
+    assert common.config_digest(dataclasses.replace(cfg, policy_warmup=20)) not in ("b54eb1a1", on)
