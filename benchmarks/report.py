@@ -34,8 +34,9 @@ import tracks_tables  # noqa: E402  (experiments/tracks_tables.py: the tracks ta
 DEV = "the 2-core development machine (no GPU)"
 SHARED = f"{DEV}, shared with other jobs (load average 4-9)"
 PINNED = {  # table: (digest of its files, date, machine) for files that record neither: as the README said
-    "tracks": ("77f19d88a795", "2026-12-15", f"{DEV}, each job beside other jobs: fish8 and fish15 under `nice -n 15` "
-               "(load 6-10), fish100 and school80 under `nice -n 10` (load 3.5-6)"),
+    "tracks": ("bc0b6ad7eeee", "2026-12-15 (fish8, fish15) and 2026-12-21 (fish100, school80)",
+               f"{DEV}, each job beside other jobs: fish8 and fish15 under `nice -n 15` (load 6-10) on 2026-12-15; "
+               "fish100 and school80 one after the other beside two to three paper-grid workers on 2026-12-21"),
     "main_results": ("af461079cfe7", "2026-12-15", SHARED),
     "vicsek_seeds": ("094c5fd4fdce", "2026-12-15", SHARED),
     "vicsek_large_n": ("4a8d2904fc03", "2026-12-15", SHARED),
@@ -43,12 +44,12 @@ PINNED = {  # table: (digest of its files, date, machine) for files that record 
     "train_throughput": ("e136112a85b1", "2026-12-14", f"{DEV}, quiet at the time"),
     "scaling": ("820b665f0715", "2026-12-15", f"{DEV}, shared with other jobs (load average 6.1-6.3)"),
     "table1": ("424a8329439c", "2026-12-15", f"{DEV}, the batching engine's 2 workers, other jobs under `nice -n 15`"),
-    "table2": ("d505707fc08e", "2026-12-15", f"{DEV}, one process on the batching engine's 2 workers; diagnostic runs "
-               "shared the cores from its 17th minute and a second grid (`--set policy_warmup=20`, 2 more workers) "
-               "from its 42nd"),
-    "table2_policy_warmup": ("6a36972d18b9", "2026-12-15", f"{DEV}, one process on the batching engine's 2 workers, "
+    "table2": ("301f31165399", "2026-12-15 (N = 10, 15, 20) and 2026-12-21 (N = 5)",
+               f"{DEV}, the batching engine's 2 workers; N = 10-20 on 2026-12-15 (diagnostic runs and a second grid "
+               "shared the cores for most of it), N = 5 on 2026-12-21 beside a CI run and then the tracks jobs"),
+    "table2_policy_warmup": ("76c8ea60dd58", "2026-12-15", f"{DEV}, one process on the batching engine's 2 workers, "
                              "beside the shipped-defaults grid for its first 25 minutes and diagnostic runs"),
-    "table2_adam_through_freeze": ("7146a742870a", "2026-12-15", f"{DEV}, one process on the batching engine's 2 "
+    "table2_adam_through_freeze": ("6985ccc01b93", "2026-12-15", f"{DEV}, one process on the batching engine's 2 "
                                    "workers, nothing else running"),
     "reward_transfer": ("b1d6864f8a1b", "2026-12-15", f"{DEV}, load average 6-12 from other jobs"),
 }
@@ -334,8 +335,22 @@ def processes(timings: dict) -> list[tuple[list[int], dict]]:
              timings[p + "_this_invocation"]) for p in procs]
 
 
+def group_runs(timings: dict) -> list[tuple[int, float, list | None]]:
+    """(N, wall s, the M it computed or None) of every recorded run of a (scenario, N) group of a
+    one-process timings.json, the earlier runs whose cells still stand included; [] without them."""
+    runs = [(int(k.rsplit("N", 1)[1]), g) for k, g in timings.items() if "_N" in k and "total" in g]
+    runs += [(int(k.rsplit("N", 1)[1]), g) for k, gs in timings.get("earlier", {}).items() for g in gs]
+    return sorted((n, g["total"]["wall_s"], g.get("demos_run")) for n, g in runs)
+
+
 def wall_line(timings: dict) -> str:
     procs = processes(timings)
+    runs = group_runs(timings) if len(procs) == 1 else []
+    if runs:
+        ms = lambda d: f" (M = {', '.join(map(str, d))})" if d else ""  # noqa: E731
+        parts = [f"N = {n}{ms(d)} {w:,.0f} s" for n, w, d in runs]
+        return (f"Wall time, one (scenario, N) group after another on the batching engine's worker processes: "
+                f"{'; '.join(parts)}; {sum(w for _, w, _ in runs):,.0f} s in all.")
     if len(procs) == 1:
         (ns, t), = procs
         return (f"Wall time: {t['wall_s']:,.0f} s in one process (N = {', '.join(map(str, ns))}) on the batching "
@@ -443,12 +458,17 @@ def experiment_targets(docs: dict):
                      f"{yes(min(norm) >= 0.95)} at M = {m}" + (f"; M = {rest} not re-measured" if rest else "")])
     parts, total = [], 0.0
     for name, key, ms_of in (("Table II", "timings", ms), ("Table I", "timings1", ms1)):
-        procs = processes(docs[key])
+        procs, runs = processes(docs[key]), group_runs(docs[key])
+        if len(procs) == 1 and runs:  # the groups' runs that wrote the cells, one after another
+            wall = sum(w for _, w, _ in runs)
+            total += wall
+            parts.append(f"{name} (M = {', '.join(map(str, ms_of))}) {wall:,.0f} s ({len(runs)} group runs)")
+            continue
         total += max(t["wall_s"] for _, t in procs)  # processes side by side: the longest
         how = f"{len(procs)} processes side by side" if len(procs) > 1 else "one process"
         parts.append(f"{name} (M = {', '.join(map(str, ms_of))}) " + " and ".join(f"{t['wall_s']:,.0f} s"
                                                                                    for _, t in procs) + f" ({how})")
-    rows.append(["whole grid (both tables, 5 seeds) ≤ 30 min", "wall of the invocations that wrote the cells: "
+    rows.append(["whole grid (both tables, 5 seeds) ≤ 30 min", "wall of the runs that wrote the cells: "
                  + "; ".join(parts) + f"; {total:,.0f} s in all", yes(total <= 1800)])
     for what, key in (("`run --scenario vicsek --agents N --seed S` ≥ 0.9 for every seed", "seeds"),
                       ("Vicsek N = 50 and 100 at the training density ≥ 0.9", "large")):

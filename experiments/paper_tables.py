@@ -179,7 +179,12 @@ def eval_keys(seeds: int):
     return jax.random.split(jax.random.key(12345), seeds)
 
 
-def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: dict, log) -> None:
+def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: dict, log) -> bool:
+    """Compute the cells of (scenario, n) that `store` lacks; True when anything ran.
+
+    timings[f"{scenario}_N{n}"] gets this run's stage timings and the M it computed (`demos_run`); an
+    earlier run of the group whose cells are not all replaced moves to timings["earlier"], so the
+    wall time of every cell in the store stays on record."""
     cfg = with_overrides(common.airl_config(scenario, n, st.budget, st.profile), st.overrides)
     trainer = Trainer(cfg)
     env, ep = trainer.env, trainer.env_params
@@ -198,7 +203,7 @@ def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: di
     todo = {m: algos for m, algos in todo.items() if algos}
     if not todo_refs and not todo:
         log(f"[{scenario} N={n}] all cells finished; skipped")
-        return
+        return False
     clock = common.Clock()
     t = {}
     k_eval = eval_keys(st.seeds)
@@ -219,7 +224,9 @@ def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: di
         store.put(new)
     log(f"[{scenario} N={n}] expert {refs['expert']:.2f}, random {refs['random']:.2f}")
     if not todo:
-        return
+        t["total"] = clock.as_dict()
+        keep_group_timing(timings, f"{scenario}_N{n}", t, [])
+        return True
 
     # 2. demonstrations: max(M) episodes once; the cells use their first M episodes
     demos = common.demos_for(env, ep, act, max(st.demos), expert_score=refs["expert"], source=source)
@@ -269,9 +276,20 @@ def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: di
         fig = PAPER[scenario]["fig"][1]
         reward_maps(st.out, f"fig{fig}_{scenario}", trainer, fig_models, demos)
     t["total"] = clock.as_dict()
-    timings[f"{scenario}_N{n}"] = t
+    keep_group_timing(timings, f"{scenario}_N{n}", t, sorted(todo))
     common.atomic_json(os.path.join(st.out, "timings.json"), timings)
     log(f"[{scenario} N={n}] done in {t['total']['wall_s']:.0f} s wall, {t['total']['cpu_s']:.0f} s CPU")
+    return True
+
+
+def keep_group_timing(timings: dict, name: str, t: dict, demos_run: list) -> None:
+    """timings[name] = t (with the M it computed); the previous run of that group moves to
+    timings["earlier"][name] unless this run recomputed every M it had (its cells are all replaced)."""
+    t["demos_run"] = demos_run
+    prev = timings.get(name)
+    if prev is not None and not set(prev.get("demos_run", [])) <= set(demos_run):
+        timings.setdefault("earlier", {}).setdefault(name, []).append(prev)
+    timings[name] = t
 
 
 def focal_agent(env, params, state) -> int:
@@ -454,16 +472,15 @@ def main(argv=None) -> int:
     clock = common.Clock()
     store = CellStore(os.path.join(st.out, "cells.json"))
     timings = common.read_json(os.path.join(st.out, "timings.json"), {})
-    for scenario in st.scenarios:
-        for n in st.agents:
-            run_group(st, store, scenario, n, timings, log)
+    ran = [run_group(st, store, scenario, n, timings, log) for scenario in st.scenarios for n in st.agents]
     recs = [r for r in store.records if r["scenario"] in st.scenarios and r["agents"] in st.agents
             and (r["demos"] is None or r["demos"] in st.demos)]  # fmt: skip
     common.atomic_text(os.path.join(st.out, "tables.md"), tables_markdown(recs, st))
     figures(recs, st)
     ensure_reward_maps(st, log)
-    timings["this_invocation"] = clock.as_dict()
-    common.atomic_json(os.path.join(st.out, "timings.json"), timings)
+    if any(ran):  # a resumed invocation that computed nothing keeps the wall time of the one that did
+        timings["this_invocation"] = clock.as_dict()
+        common.atomic_json(os.path.join(st.out, "timings.json"), timings)
     log(f"[paper_tables] done in {clock.wall():.0f} s wall, {clock.cpu():.0f} s CPU; tables in "
         f"{os.path.join(st.out, 'tables.md')}")  # fmt: skip
     return 0

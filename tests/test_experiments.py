@@ -226,3 +226,14 @@ def test_an_option_added_later_keeps_the_digest_of_finished_cells_at_its_old_beh
     on = common.config_digest(dataclasses.replace(cfg, adam_through_freeze=True))
     assert on != "b54eb1a1"
     assert common.config_digest(dataclasses.replace(cfg, policy_warmup=20)) not in ("b54eb1a1", on)
+
+
+def test_a_group_run_that_replaces_only_some_cells_keeps_the_earlier_runs_timing():
+    pt = script("paper_tables")
+    timings = {"rendezvous_N5": {"total": {"wall_s": 300.0}, "demos_run": [100]}}
+    pt.keep_group_timing(timings, "rendezvous_N5", {"total": {"wall_s": 900.0}}, [50, 80, 150])
+    assert timings["rendezvous_N5"]["demos_run"] == [50, 80, 150]
+    assert timings["earlier"]["rendezvous_N5"] == [{"total": {"wall_s": 300.0}, "demos_run": [100]}]
+    # a run that recomputes every M of the earlier one replaces it: its cells are all gone
+    pt.keep_group_timing(timings, "rendezvous_N5", {"total": {"wall_s": 800.0}}, [50, 80, 150])
+    assert len(timings["earlier"]["rendezvous_N5"]) == 1

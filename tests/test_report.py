@@ -256,3 +256,14 @@ def test_a_changed_file_says_not_recorded_and_asks_for_a_pin_unless_it_records_i
     assert len(warnings) == 1 and 'PINNED["t"] = ("' in warnings[0]
     one_table.write_text(json.dumps({"x": 2.5, "meta": {"date": "2027-03-04"}}))
     assert "Date: 2027-03-04. Files" in report.render("t", lambda msg: None)
+
+
+def test_a_grid_written_by_several_runs_of_its_groups_sums_every_run_whose_cells_stand():
+    timings = {"this_invocation": {"wall_s": 9.0, "cpu_s": 1.0},  # a later invocation that ran little
+               "vicsek_N5": {"total": {"wall_s": 2304.5}, "demos_run": [50, 150]},
+               "vicsek_N10": {"total": {"wall_s": 606.3}, "demos_run": [50, 80, 100, 150]},
+               "earlier": {"vicsek_N5": [{"total": {"wall_s": 300.2}, "demos_run": [100]}]}}
+    assert report.group_runs(timings) == [(5, 300.2, [100]), (5, 2304.5, [50, 150]), (10, 606.3, [50, 80, 100, 150])]
+    assert report.wall_line(timings) == (
+        "Wall time, one (scenario, N) group after another on the batching engine's worker processes: "
+        "N = 5 (M = 100) 300 s; N = 5 (M = 50, 150) 2,304 s; N = 10 (M = 50, 80, 100, 150) 606 s; 3,211 s in all.")
