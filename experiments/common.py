@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from psairl_jax.cli import Parser, UsageError  # noqa: F401  (re-exported: the scripts read common.Parser)
+from psairl_jax.io import atomic_write, write_json
 from psairl_jax.loop import chunk_length
 from psairl_jax.rollout import from_env_action, score_episodes
 from psairl_jax.train import Expert, Trainer, expert_from_demos
@@ -198,18 +199,12 @@ def normalised(score: float, random: float, expert: float) -> float:
 
 # --------------------------------------------------------------------------- files
 def atomic_json(path: str, obj) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1, allow_nan=True)
-        f.write("\n")
-    os.replace(tmp, path)
+    """Strict JSON (non-finite floats as null), written atomically (psairl_jax.io, as every result file)."""
+    write_json(path, obj, indent=1)
 
 
 def atomic_text(path: str, text: str) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    atomic_write(path, text)
 
 
 def read_json(path: str, default):
@@ -265,9 +260,7 @@ def models_of(runners) -> Models:
 def save_models(path: str, models: Models) -> None:
     """Write the leaves of `models` to an .npz file atomically (a few hundred kB per run)."""
     leaves = jax.tree.leaves(models)
-    tmp = f"{path}.tmp.npz"
-    np.savez(tmp, *[np.asarray(x) for x in leaves])
-    os.replace(tmp, path)
+    atomic_write(path, lambda f: np.savez(f, *[np.asarray(x) for x in leaves]))
 
 
 def load_models(path: str, trainer: Trainer, n_runs: int) -> Models | None:

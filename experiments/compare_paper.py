@@ -15,6 +15,8 @@ import json
 import os
 import sys
 
+from psairl_jax.io import atomic_write
+
 DEMOS = (50, 80, 100, 150)
 # (mean, std) transcribed from the paper; rows: N -> algo -> list over DEMOS (expert: one value)
 PAPER = {
@@ -95,9 +97,7 @@ def main(argv=None) -> int:
         return 2
     out = a.out or os.path.join(os.path.dirname(os.path.abspath(a.cells)), "comparison.md")
     text = markdown(cells)
-    with open(out + ".tmp", "w") as f:
-        f.write(text)
-    os.replace(out + ".tmp", out)
+    atomic_write(out, text)
     print(text)
     return 0
 
