@@ -198,7 +198,7 @@ def test_grid_run_metrics_retrains_one_grid_run_and_writes_its_diagnostics(tmp_p
     grm = script("grid_run_metrics")
     out = tmp_path / "run.json"
     tiny = ["n_iterations=2", "n_envs=1", "n_steps=8", "disc_batch=64", "disc_steps=1", "bc_warm_start=2",
-            "policy_freeze=1", "hidden=[8]", "g_hidden=[8]", "h_hidden=[8]"]
+            "policy_freeze=1", "policy_warmup=0", "hidden=[8]", "g_hidden=[8]", "h_hidden=[8]"]  # N = 3 ships a ramp
     assert grm.main(["--agents", "3", "--demos", "1", "--seed", "0", "--out", str(out)]
                     + [x for t in tiny for x in ("--set", t)]) == 0
     r = json.loads(out.read_text())

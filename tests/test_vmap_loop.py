@@ -25,7 +25,7 @@ import common  # noqa: E402
 
 def _config():
     cfg = default_airl_config("vicsek", 4, 3)
-    return dataclasses.replace(cfg, n_envs=1, n_steps=20, n_epochs=1, n_minibatches=1, disc_steps=1,
+    return dataclasses.replace(cfg, n_envs=1, n_steps=20, n_epochs=1, n_minibatches=1, disc_steps=1, policy_warmup=0,
                                disc_batch=16, hidden=(8,), g_hidden=(8,), h_hidden=(8,), policy_freeze=0,
                                bc_warm_start=3, bc_batch=16, n_iterations=4)  # fmt: skip
 
