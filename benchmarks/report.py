@@ -43,9 +43,9 @@ PINNED = {  # table: (digest of its files, date, machine) for files that record 
     "expert_seeds": ("de44556509ea", "2026-12-15", f"{DEV}, two runs at a time, one core each, beside other jobs"),
     "train_throughput": ("e136112a85b1", "2026-12-14", f"{DEV}, quiet at the time"),
     "scaling": ("820b665f0715", "2026-12-15", f"{DEV}, shared with other jobs (load average 6.1-6.3)"),
-    "table1": ("9b94145e9802", "2026-12-15 (M = 100) and 2026-12-21 (M = 50, 80, 150 at N = 5, 10 and 15)",
+    "table1": ("6f4da9fce08e", "2026-12-15 (M = 100) and 2026-12-21 (M = 50, 80, 150)",
                f"{DEV}, the batching engine's 2 workers; M = 100 with other jobs under `nice -n 15`; on 2026-12-21 "
-               "N = 5 and 15 alone, N = 10 beside a CI run"),
+               "N = 5, 15 and 20 alone, N = 10 beside a CI run"),
     "table2": ("301f31165399", "2026-12-15 (N = 10, 15, 20) and 2026-12-21 (N = 5)",
                f"{DEV}, the batching engine's 2 workers; N = 10-20 on 2026-12-15 (diagnostic runs and a second grid "
                "shared the cores for most of it), N = 5 on 2026-12-21 beside a CI run and then the tracks jobs"),
