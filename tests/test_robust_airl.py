@@ -188,27 +188,37 @@ def test_policy_freeze_trains_only_the_value_and_the_discriminator_for_its_itera
 
 @pytest.mark.slow
 def test_bc_warm_start_starts_ps_airl_at_the_score_of_behavioural_cloning():
+    # On raw observations the warm start is BC itself (same inputs, likelihood and Adam steps), so it
+    # must score as BC does. With the shipped observation normalisation it starts lower: the
+    # expert's own speed is constant, its std sits on the normaliser's floor (0.05), and the
+    # policy's own speed below v_max reaches the network 20 times magnified.
     cfg = TrainConfig(scenario="vicsek", n_agents=5, algo="airl", n_envs=2, n_steps=100, g_hidden=(64, 64),
-                      action_likelihood="censored", bc_warm_start=4000, init_log_std=-1.0)  # fmt: skip
+                      action_likelihood="censored", bc_warm_start=4000, init_log_std=-1.0,
+                      normalize_obs=False)  # fmt: skip
     trainer = Trainer(cfg)
     env, params = trainer.env, trainer.env_params
     demos, expert = _expert(trainer, episodes=10, key=11)
-    runner = jax.jit(trainer.init)(jax.random.key(0), cfg.hparams, expert)
     obs, acts, _ = demos.flat()
     u = np.asarray(expert.actions)
     # the same number of Adam steps of 1024 samples as the warm start (15,000 rows: 14 per epoch)
     bc_params, _ = train_bc(jax.random.key(1), obs, u, batch_size=1024, max_epochs=290, patience=290,
                             likelihood="censored", init_log_std=-1.0)  # fmt: skip
-    bc_trainer = Trainer(dataclasses.replace(cfg, normalize_obs=False))
     key = jax.random.key(7)
-    score = lambda act: evaluate(env, params, act, key, n_seeds=1, n_episodes=8)["mean"]  # noqa: E731
+    score = lambda act: evaluate(env, params, act, key, n_seeds=1, n_episodes=16)["mean"]  # noqa: E731
     lo, hi = score(random_act(env, params)), score(expert_act(env, params))
+    start = lambda tr: jax.jit(tr.init)(jax.random.key(0), cfg.hparams, expert)  # noqa: E731
+    runner = start(trainer)
     warm = normalised(score(trainer.act_fn(runner.params, runner.norm)), lo, hi)
-    bc = normalised(score(bc_trainer.act_fn({"policy": bc_params}, None)), lo, hi)
+    bc = normalised(score(trainer.act_fn({"policy": bc_params}, None)), lo, hi)
+    normed = Trainer(dataclasses.replace(cfg, normalize_obs=True))
+    runner_n = start(normed)
+    warm_normalised = normalised(score(normed.act_fn(runner_n.params, runner_n.norm)), lo, hi)
     untrained = trainer.init(jax.random.key(0), cfg.hparams, None)
     cold = normalised(score(trainer.act_fn(untrained.params, untrained.norm)), lo, hi)
-    # measured (2026-12-15): the warm start 0.89 (0.69 after 1,500 steps); BC the same Adam steps: above 0.75
-    assert warm > 0.75 and bc > 0.75 and abs(warm - bc) < 0.12, (warm, bc, cold)
+    # measured (2026-12-22, AMD EPYC): raw warm start 0.977 / 0.972 / 0.977 (init keys 0, 1, 2), BC 0.98;
+    # normalised warm start 0.85 / 0.66 / 0.90; cold below 0.1
+    assert warm > 0.9 and bc > 0.9 and abs(warm - bc) < 0.05, (warm, bc)
+    assert warm_normalised > 0.6, warm_normalised
     assert cold < 0.3
 
 

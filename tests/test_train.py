@@ -278,8 +278,10 @@ def test_airl_without_expert_data_is_refused():
 
 
 def test_short_rendezvous_ps_ppo_training_beats_the_random_policy_by_a_clear_margin():
+    # each agent trains on its share of eq. 11, as the shipped expert does: with the team reward
+    # this budget left training seeds 0 and 3 near random on an AMD EPYC (-218, -173)
     cfg = TrainConfig(scenario="rendezvous", n_agents=5, n_envs=8, n_steps=100, n_iterations=50, init_log_std=-1.0,
-                      hparams=HParams(lr=1e-3))  # fmt: skip
+                      env_overrides=(("reward_split", "agent"),), hparams=HParams(lr=1e-3))  # fmt: skip
     trainer = Trainer(cfg)
     runner, metrics = jax.jit(make_train(cfg))(jax.random.key(0))
     assert bool(jnp.all(metrics["finite"]))
@@ -287,8 +289,8 @@ def test_short_rendezvous_ps_ppo_training_beats_the_random_policy_by_a_clear_mar
     key = jax.random.key(7)
     random = evaluate(env, params, random_act(env, params), key, n_seeds=2, n_episodes=8)
     learned = evaluate(env, params, trainer.act_fn(runner.params, runner.norm), key, n_seeds=2, n_episodes=8)
-    # measured: random -229 +- 13, learned -103 (seeds 0, 1, 2 of training: -103, -122, -60)
-    assert learned["mean"] > random["mean"] + 60
+    # measured (2026-12-22): random -229, learned -51 / -45 / -41 / -46 (training seeds 0-3)
+    assert learned["mean"] > random["mean"] + 100
 
 
 def test_tiny_ps_airl_on_vicsek_beats_the_random_policy_by_a_clear_margin():
