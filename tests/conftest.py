@@ -8,13 +8,6 @@ from types import SimpleNamespace
 
 import pytest
 
-from psairl_jax.workers import ONE_THREAD
-
-# One XLA thread in each pytest-xdist worker (and in the commands it starts), set before jax is imported:
-# `-n 2` already puts one worker on each core, and two XLA pools of two threads on two cores only contend.
-if os.environ.get("PYTEST_XDIST_WORKER") and "intra_op_parallelism_threads" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {ONE_THREAD}".strip()
-
 # Measured CPU seconds of the heaviest files (2 cores, under load, 2026-12-15); the rest take under 20 s each.
 # Heaviest first: with `pytest -n 2 --dist loadfile` each file goes whole to the next free worker, and xdist's
 # default order (most tests first) would start these few-test files last, leaving one worker alone at the end.
