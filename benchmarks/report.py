@@ -42,7 +42,7 @@ PINNED = {  # table: (digest of its files, date, machine) for files that record 
     "vicsek_large_n": ("4a8d2904fc03", "2026-12-15", SHARED),
     "expert_seeds": ("de44556509ea", "2026-12-15", f"{DEV}, two runs at a time, one core each, beside other jobs"),
     "train_throughput": ("e136112a85b1", "2026-12-14", f"{DEV}, quiet at the time"),
-    "scaling": ("820b665f0715", "2026-12-15", f"{DEV}, shared with other jobs (load average 6.1-6.3)"),
+    "scaling": ("9c2533038f17", "2026-12-22", f"{DEV} (AMD EPYC), nothing else running"),
     "table1": ("6f4da9fce08e", "2026-12-15 (M = 100) and 2026-12-21 (M = 50, 80, 150)",
                f"{DEV}, the batching engine's 2 workers; M = 100 with other jobs under `nice -n 15`; on 2026-12-21 "
                "N = 5, 15 and 20 alone, N = 10 beside a CI run"),
