@@ -215,8 +215,8 @@ def test_bc_warm_start_starts_ps_airl_at_the_score_of_behavioural_cloning():
     warm_normalised = normalised(score(normed.act_fn(runner_n.params, runner_n.norm)), lo, hi)
     untrained = trainer.init(jax.random.key(0), cfg.hparams, None)
     cold = normalised(score(trainer.act_fn(untrained.params, untrained.norm)), lo, hi)
-    # measured (2026-12-22, AMD EPYC): raw warm start 0.977 / 0.972 / 0.977 (init keys 0, 1, 2), BC 0.98;
-    # normalised warm start 0.85 / 0.66 / 0.90; cold below 0.1
+    # measured (2026-12-22, AMD EPYC, 16 episodes): raw warm start 0.977 / 0.972 / 0.977 (init keys 0, 1, 2);
+    # normalised warm start 0.85 / 0.66 / 0.90; BC 0.98 (32 episodes)
     assert warm > 0.9 and bc > 0.9 and abs(warm - bc) < 0.05, (warm, bc)
     assert warm_normalised > 0.6, warm_normalised
     assert cold < 0.3
