@@ -11,9 +11,17 @@ def run_info(quick: bool, started: float, **extra) -> dict:
     """jax / Python versions, machine, CPU count, --quick and seconds since `started` (perf_counter)."""
     import jax
 
-    return dict(jax=jax.__version__, python=platform.python_version(), machine=platform.machine(),
-                cpus=os.cpu_count(), quick=quick, date=time.strftime("%Y-%m-%d", time.gmtime()),
-                load_average=os.getloadavg()[0], **extra, total_s=time.perf_counter() - started)  # fmt: skip
+    return dict(
+        jax=jax.__version__,
+        python=platform.python_version(),
+        machine=platform.machine(),
+        cpus=os.cpu_count(),
+        quick=quick,
+        date=time.strftime("%Y-%m-%d", time.gmtime()),
+        load_average=os.getloadavg()[0],
+        **extra,
+        total_s=time.perf_counter() - started,
+    )
 
 
 def write_json(path: str, obj, indent: int = 1) -> None:

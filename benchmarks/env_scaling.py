@@ -122,11 +122,21 @@ def bench_step_obs(scenario: str, n: int, e: int, quick: bool) -> dict:
     reps = 2 if n * e * steps > 5e6 or n >= 10000 else 3
     compile_s, run_s, cpu_s, _ = timed(run, (obs, state, actions), 1 if n >= 10000 else reps)
     return dict(
-        benchmark="step_obs", scenario=scenario, impl="psairl_jax", n_agents=n, n_envs=e, steps=steps,
-        agent_steps_per_s=n * e * steps / run_s, compile_s=compile_s, run_s=run_s, cpu_s=cpu_s,
-        neighbour_method=env.neighbour_method, world_size=float(params.world_size), actions="random",
+        benchmark="step_obs",
+        scenario=scenario,
+        impl="psairl_jax",
+        n_agents=n,
+        n_envs=e,
+        steps=steps,
+        agent_steps_per_s=n * e * steps / run_s,
+        compile_s=compile_s,
+        run_s=run_s,
+        cpu_s=cpu_s,
+        neighbour_method=env.neighbour_method,
+        world_size=float(params.world_size),
+        actions="random",
         obs_size=env.obs_size,
-    )  # fmt: skip
+    )
 
 
 def vicsek_steps(n: int, quick: bool) -> int:
@@ -157,10 +167,20 @@ def bench_vicsek_jax(n: int, e: int, quick: bool, steps: int | None = None) -> d
     final = compiled(state, jax.random.key(1))
     order = float(jax.vmap(order_parameter)(final.heading).mean())
     return dict(
-        benchmark="vicsek_dynamics", scenario="vicsek", impl="psairl_jax", n_agents=n, n_envs=e, steps=steps,
-        agent_steps_per_s=n * e * steps / run_s, compile_s=compile_s, run_s=run_s, cpu_s=cpu_s,
-        neighbour_method=env.neighbour_method, world_size=float(params.world_size), final_order=order,
-    )  # fmt: skip
+        benchmark="vicsek_dynamics",
+        scenario="vicsek",
+        impl="psairl_jax",
+        n_agents=n,
+        n_envs=e,
+        steps=steps,
+        agent_steps_per_s=n * e * steps / run_s,
+        compile_s=compile_s,
+        run_s=run_s,
+        cpu_s=cpu_s,
+        neighbour_method=env.neighbour_method,
+        world_size=float(params.world_size),
+        final_order=order,
+    )
 
 
 def bench_pyvicsek(n: int, quick: bool, steps: int | None = None, threads: int = 1) -> dict:
@@ -173,8 +193,9 @@ def bench_pyvicsek(n: int, quick: bool, steps: int | None = None, threads: int =
     best, best_cpu, model = math.inf, math.inf, None
     for rep in range(3):
         particles = vicsek.initialize_random_particles(n, length, 0.03, 2, seed=rep)
-        model = vicsek.Vicsek(length, particles, interaction_range=0.3, speed=0.03, noise_factor=0.3,
-                              timestep=1, use_pbc=True, seed=rep)  # fmt: skip
+        model = vicsek.Vicsek(
+            length, particles, interaction_range=0.3, speed=0.03, noise_factor=0.3, timestep=1, use_pbc=True, seed=rep
+        )
         t, c = time.perf_counter(), time.process_time()
         for _ in range(steps):
             model.step()
@@ -182,12 +203,24 @@ def bench_pyvicsek(n: int, quick: bool, steps: int | None = None, threads: int =
         if wall < best:
             best, best_cpu = wall, cpu
     return dict(
-        benchmark="vicsek_dynamics", scenario="vicsek", impl="pyvicsek", n_agents=n, n_envs=1, steps=steps,
-        agent_steps_per_s=n * steps / best, compile_s=0.0, run_s=best, cpu_s=best_cpu, world_size=length,
-        final_order=float(model.order_parameter()), kernel=bool(vicsek.kernel_enabled()),
-        threads=int(vicsek.kernel_threads()), version=getattr(vicsek, "__version__", "0.3"),
-        noise_model="vectorial", mean_speed_check=float(np.linalg.norm(model.velocities, axis=1).mean()),
-    )  # fmt: skip
+        benchmark="vicsek_dynamics",
+        scenario="vicsek",
+        impl="pyvicsek",
+        n_agents=n,
+        n_envs=1,
+        steps=steps,
+        agent_steps_per_s=n * steps / best,
+        compile_s=0.0,
+        run_s=best,
+        cpu_s=best_cpu,
+        world_size=length,
+        final_order=float(model.order_parameter()),
+        kernel=bool(vicsek.kernel_enabled()),
+        threads=int(vicsek.kernel_threads()),
+        version=getattr(vicsek, "__version__", "0.3"),
+        noise_model="vectorial",
+        mean_speed_check=float(np.linalg.norm(model.velocities, axis=1).mean()),
+    )
 
 
 def memory_record(scenario: str, n: int) -> dict:
@@ -201,11 +234,19 @@ def memory_record(scenario: str, n: int) -> dict:
     mem = step.lower(jax.random.key(2), state, action).compile().memory_analysis()
     total = mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
     return dict(
-        benchmark="memory", scenario=scenario, impl="psairl_jax", n_agents=n, n_envs=1,
-        agent_steps_per_s=None, compile_s=None, neighbour_method=env.neighbour_method,
-        compiled_bytes=int(total), temp_bytes=int(mem.temp_size_in_bytes),
-        argument_bytes=int(mem.argument_size_in_bytes), output_bytes=int(mem.output_size_in_bytes),
-    )  # fmt: skip
+        benchmark="memory",
+        scenario=scenario,
+        impl="psairl_jax",
+        n_agents=n,
+        n_envs=1,
+        agent_steps_per_s=None,
+        compile_s=None,
+        neighbour_method=env.neighbour_method,
+        compiled_bytes=int(total),
+        temp_bytes=int(mem.temp_size_in_bytes),
+        argument_bytes=int(mem.argument_size_in_bytes),
+        output_bytes=int(mem.output_size_in_bytes),
+    )
 
 
 def peak_rss_child(scenario: str, n: int) -> None:
@@ -240,8 +281,9 @@ def peak_rss_bytes() -> int:
 
 def run_child(args: list[str], env_extra: dict | None = None, timeout: float = 600) -> str:
     env = dict(os.environ, **(env_extra or {}))
-    out = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True, env=env,
-                         timeout=timeout, check=True)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, __file__, *args], capture_output=True, text=True, env=env, timeout=timeout, check=True
+    )
     return out.stdout.strip().splitlines()[-1]
 
 
@@ -296,9 +338,12 @@ def main(argv=None) -> int:
     def add(rec):
         records.append(rec)
         rate = rec.get("agent_steps_per_s")
-        print(f"  {rec['benchmark']:15s} {rec['scenario']:10s} {rec['impl']:18s} N={rec['n_agents']:<6d} "
-              f"E={rec['n_envs']:<4d} {fmt_rate(rate):>9s} agent-steps/s  "
-              f"(t = {time.perf_counter() - started:.0f} s)", flush=True)  # fmt: skip
+        print(
+            f"  {rec['benchmark']:15s} {rec['scenario']:10s} {rec['impl']:18s} N={rec['n_agents']:<6d} "
+            f"E={rec['n_envs']:<4d} {fmt_rate(rate):>9s} agent-steps/s  "
+            f"(t = {time.perf_counter() - started:.0f} s)",
+            flush=True,
+        )
 
     sizes = QUICK_SIZES if args.quick else SIZES
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {os.cpu_count()} CPUs", flush=True)

@@ -34,31 +34,65 @@ import tracks_tables  # noqa: E402  (experiments/tracks_tables.py: the tracks ta
 DEV = "the 2-core development machine (no GPU)"
 SHARED = f"{DEV}, shared with other jobs (load average 4-9)"
 PINNED = {  # table: (digest of its files, date, machine) for files that record neither: as the README said
-    "tracks": ("bc0b6ad7eeee", "2026-12-15 (fish8, fish15) and 2026-12-21 (fish100, school80)",
-               f"{DEV}, each job beside other jobs: fish8 and fish15 under `nice -n 15` (load 6-10) on 2026-12-15; "
-               "fish100 and school80 one after the other beside two to three paper-grid workers on 2026-12-21"),
+    "tracks": (
+        "bc0b6ad7eeee",
+        "2026-12-15 (fish8, fish15) and 2026-12-21 (fish100, school80)",
+        f"{DEV}, each job beside other jobs: fish8 and fish15 under `nice -n 15` (load 6-10) on 2026-12-15; "
+        "fish100 and school80 one after the other beside two to three paper-grid workers on 2026-12-21",
+    ),
     "main_results": ("af461079cfe7", "2026-12-15", SHARED),
     "vicsek_seeds": ("094c5fd4fdce", "2026-12-15", SHARED),
     "vicsek_large_n": ("4a8d2904fc03", "2026-12-15", SHARED),
     "expert_seeds": ("de44556509ea", "2026-12-15", f"{DEV}, two runs at a time, one core each, beside other jobs"),
     "train_throughput": ("e136112a85b1", "2026-12-14", f"{DEV}, quiet at the time"),
     "scaling": ("9c2533038f17", "2026-12-22", f"{DEV} (AMD EPYC), nothing else running"),
-    "table1": ("6f4da9fce08e", "2026-12-15 (M = 100) and 2026-12-21 (M = 50, 80, 150)",
-               f"{DEV}, the batching engine's 2 workers; M = 100 with other jobs under `nice -n 15`; on 2026-12-21 "
-               "N = 5, 15 and 20 alone, N = 10 beside a CI run"),
-    "table2": ("301f31165399", "2026-12-15 (N = 10, 15, 20) and 2026-12-21 (N = 5)",
-               f"{DEV}, the batching engine's 2 workers; N = 10-20 on 2026-12-15 (diagnostic runs and a second grid "
-               "shared the cores for most of it), N = 5 on 2026-12-21 beside a CI run and then the tracks jobs"),
-    "table2_policy_warmup": ("76c8ea60dd58", "2026-12-15", f"{DEV}, one process on the batching engine's 2 workers, "
-                             "beside the shipped-defaults grid for its first 25 minutes and diagnostic runs"),
-    "table2_adam_through_freeze": ("6985ccc01b93", "2026-12-15", f"{DEV}, one process on the batching engine's 2 "
-                                   "workers, nothing else running"),
+    "table1": (
+        "6f4da9fce08e",
+        "2026-12-15 (M = 100) and 2026-12-21 (M = 50, 80, 150)",
+        f"{DEV}, the batching engine's 2 workers; M = 100 with other jobs under `nice -n 15`; on 2026-12-21 "
+        "N = 5, 15 and 20 alone, N = 10 beside a CI run",
+    ),
+    "table2": (
+        "301f31165399",
+        "2026-12-15 (N = 10, 15, 20) and 2026-12-21 (N = 5)",
+        f"{DEV}, the batching engine's 2 workers; N = 10-20 on 2026-12-15 (diagnostic runs and a second grid "
+        "shared the cores for most of it), N = 5 on 2026-12-21 beside a CI run and then the tracks jobs",
+    ),
+    "table2_policy_warmup": (
+        "76c8ea60dd58",
+        "2026-12-15",
+        f"{DEV}, one process on the batching engine's 2 workers, "
+        "beside the shipped-defaults grid for its first 25 minutes and diagnostic runs",
+    ),
+    "table2_adam_through_freeze": (
+        "6985ccc01b93",
+        "2026-12-15",
+        f"{DEV}, one process on the batching engine's 2 workers, nothing else running",
+    ),
     "reward_transfer": ("b1d6864f8a1b", "2026-12-15", f"{DEV}, load average 6-12 from other jobs"),
 }
-RUN_DEFAULTS = {"agents": 10, "neighbours": 10, "demos": 100, "seed": 0, "algos": ["ps-airl", "bc"], "budget": None,
-                "expert_budget": None, "demos_file": None, "eval_seeds": 5, "eval_episodes": 10}
-TRACKS_DEFAULTS = {"fps": None, "subsample": 2, "max_gap": 5, "min_tracked": 0.8, "holdout": 0.3,
-                   "episode_steps": 40, "seeds": 3, "turn_horizon": 0.5}
+RUN_DEFAULTS = {
+    "agents": 10,
+    "neighbours": 10,
+    "demos": 100,
+    "seed": 0,
+    "algos": ["ps-airl", "bc"],
+    "budget": None,
+    "expert_budget": None,
+    "demos_file": None,
+    "eval_seeds": 5,
+    "eval_episodes": 10,
+}
+TRACKS_DEFAULTS = {
+    "fps": None,
+    "subsample": 2,
+    "max_gap": 5,
+    "min_tracked": 0.8,
+    "holdout": 0.3,
+    "episode_steps": 40,
+    "seeds": 3,
+    "turn_horizon": 0.5,
+}
 
 
 # --- reading and formatting ------------------------------------------------------------------------------
@@ -122,8 +156,13 @@ def seed_grid(values: dict, extra: dict | None = None) -> str:
     """{N: {seed: normalised}} as a table, one column per seed, the minimum, and `extra` {head: {N: cell}}."""
     seeds = sorted({s for row in values.values() for s in row})
     extra = extra or {}
-    rows = [[n] + [f"{row[s]:.3f}" if s in row else "-" for s in seeds] + [f"**{min(row.values()):.3f}**"]
-            + [col[n] for col in extra.values()] for n, row in sorted(values.items())]
+    rows = [
+        [n]
+        + [f"{row[s]:.3f}" if s in row else "-" for s in seeds]
+        + [f"**{min(row.values()):.3f}**"]
+        + [col[n] for col in extra.values()]
+        for n, row in sorted(values.items())
+    ]
     return md_table(["N"] + [f"seed {s}" for s in seeds] + ["min", *extra], rows, "r" * (len(seeds) + 2 + len(extra)))
 
 
@@ -155,14 +194,36 @@ def sweep_speedup(docs: dict):
         defaults = {"agents": 10, "iterations": 2 if q else 4, "n_envs": 8, "n_steps": 100, "repeats": 1 if q else 2}
         flags = " --quick" * q + "".join(f" --{k.replace('_', '-')} {r[k]}" for k, d in defaults.items() if r[k] != d)
         commands.append(f"`python benchmarks/sweep_speedup.py{flags}`")
-        rows.append([f"{r['n_envs']} envs × {r['n_steps']} steps", r["configs"], f"{r['agent_steps_per_config']:,}",
-                     f"{r['workers']} {r['strategy']}", f"{r['batched_s']:.1f}", f"{r['sequential_s']:.1f}",
-                     f"**{r['speedup']:.2f}×**", f"**{r['speedup_with_compile']:.2f}×**",
-                     f"{r['max_score_difference']:.2f}", f"{r['vmapped_s']:.1f} ({r['vmapped_speedup']:.2f}×)",
-                     f"{r['vmapped_max_score_difference']:.2f}", f"{r['seed_std_of_scores']:.2f}"])
-    head = ["batch per configuration", "configurations", "agent-steps each", "workers", "batched s",
-            "one after another s", "speed-up", "with compile", "max score difference", "vmapped s (speed-up)",
-            "vmapped score difference", "score std over seeds"]
+        rows.append(
+            [
+                f"{r['n_envs']} envs × {r['n_steps']} steps",
+                r["configs"],
+                f"{r['agent_steps_per_config']:,}",
+                f"{r['workers']} {r['strategy']}",
+                f"{r['batched_s']:.1f}",
+                f"{r['sequential_s']:.1f}",
+                f"**{r['speedup']:.2f}×**",
+                f"**{r['speedup_with_compile']:.2f}×**",
+                f"{r['max_score_difference']:.2f}",
+                f"{r['vmapped_s']:.1f} ({r['vmapped_speedup']:.2f}×)",
+                f"{r['vmapped_max_score_difference']:.2f}",
+                f"{r['seed_std_of_scores']:.2f}",
+            ]
+        )
+    head = [
+        "batch per configuration",
+        "configurations",
+        "agent-steps each",
+        "workers",
+        "batched s",
+        "one after another s",
+        "speed-up",
+        "with compile",
+        "max score difference",
+        "vmapped s (speed-up)",
+        "vmapped score difference",
+        "score std over seeds",
+    ]
     r = docs["runs"][0][1]
     machine = f"{r['device']}, {r['cpu_count']} CPUs, jax {r['jax']}"
     if r.get("load_average") is not None:
@@ -175,23 +236,38 @@ def main_results(docs: dict):
     for key in ("rendezvous", "vicsek"):
         r = docs[key]
         t, job = r["timings_s"], r["config"]["job"]
-        labels = {"expert": "Expert (PS-PPO, stochastic)" if key == "rendezvous" else "Expert (rule)", "ps_airl":
-                  "PS-AIRL", "bc": "Behavioural cloning", "random": "Random", "scripted": "Scripted centroid"}
+        labels = {
+            "expert": "Expert (PS-PPO, stochastic)" if key == "rendezvous" else "Expert (rule)",
+            "ps_airl": "PS-AIRL",
+            "bc": "Behavioural cloning",
+            "random": "Random",
+            "scripted": "Scripted centroid",
+        }
         norm = {"expert": "1", "random": "0", "scripted": ""} | {
-            a: "n/a" if x is None else f"{x:.3f}" for a, x in r["normalised"].items()}
-        rows = [[labels[a], pm(r[a]["mean"], r[a]["std"]), f"**{norm[a]}**" if a == "ps_airl" else norm[a]]
-                for a in labels if r.get(a) is not None]
+            a: "n/a" if x is None else f"{x:.3f}" for a, x in r["normalised"].items()
+        }
+        rows = [
+            [labels[a], pm(r[a]["mean"], r[a]["std"]), f"**{norm[a]}**" if a == "ps_airl" else norm[a]]
+            for a in labels
+            if r.get(a) is not None
+        ]
         stages = ([f"expert {t['expert']:.0f} s"] if t.get("expert", 0) >= 1 else []) + [
-            f"PS-AIRL {t['ps_airl_train']:.0f} s of which {t['ps_airl_compile']:.0f} s compile", f"BC {t['bc']:.0f} s"]
+            f"PS-AIRL {t['ps_airl_train']:.0f} s of which {t['ps_airl_compile']:.0f} s compile",
+            f"BC {t['bc']:.0f} s",
+        ]
         metric = "episode return" if key == "rendezvous" else "episode order parameter"
         head = ["Algorithm", f"{metric} ({job['eval_seeds']} seeds × {job['eval_episodes']} episodes)", "normalised"]
-        out.append(f"`{run_command(job, {})}` (N = {r['agents']}, {r['demos']} demonstrations, seed {r['seed']}): "
-                   f"**{t['total']:.0f} s wall** in all ({', '.join(stages)}; evaluations and demonstrations the "
-                   "rest).\n\n" + md_table(head, rows, "lll"))
+        out.append(
+            f"`{run_command(job, {})}` (N = {r['agents']}, {r['demos']} demonstrations, seed {r['seed']}): "
+            f"**{t['total']:.0f} s wall** in all ({', '.join(stages)}; evaluations and demonstrations the "
+            "rest).\n\n" + md_table(head, rows, "lll")
+        )
         if r.get("scripted"):
             s, e, rnd = r["scripted"]["mean"], r["expert"]["mean"], r["random"]["mean"]
-            out[-1] += f"\n\nThe expert normalised between random (0) and the scripted controller (1): " \
-                       f"{(e - rnd) / (s - rnd):.3f}."
+            out[-1] += (
+                f"\n\nThe expert normalised between random (0) and the scripted controller (1): "
+                f"{(e - rnd) / (s - rnd):.3f}."
+            )
     return "\n\n".join(out), "as stated above each table", None
 
 
@@ -234,8 +310,10 @@ def expert_seeds(docs: dict):
         walls.setdefault(r["N"], []).append(r["wall"])
     low, n, s = lowest(norms)
     text = seed_grid(norms, {"wall s per seed": {k: span(v, 0) for k, v in walls.items()}})
-    text += f"\n\nTarget (≥ 0.9 of the scripted controller on every seed): {met(low >= 0.9)} (lowest {low:.3f}, " \
-            f"N = {n}, seed {s})."
+    text += (
+        f"\n\nTarget (≥ 0.9 of the scripted controller on every seed): {met(low >= 0.9)} (lowest {low:.3f}, "
+        f"N = {n}, seed {s})."
+    )
     return text, "`python -m psairl_jax.run --scenario rendezvous --algo expert --agents N --seed S --out DIR`", None
 
 
@@ -243,53 +321,95 @@ def train_throughput(docs: dict):
     recs = docs["records"]
     tr = [r for r in recs if r["benchmark"] == "train_throughput"]
     ms = lambda x: "–" if x is None else f"{1e3 * x:.0f}"
-    rows = [["PS-PPO" if r["algo"] == "ppo" else "PS-AIRL", r["n_agents"], f"{r['n_envs']} × {r['n_steps']}",
-             kilo(r["agent_steps_per_s"]), f"{r['compile_s']:.1f}",
-             f"{ms(r['iteration_s'])} ({ms(r['rollout_s'])} / {ms(r['disc_s'])} / {ms(r['ppo_update_s'])})",
-             f"{100 * r['flops_fraction']:.0f} %", f"{r['peak_rss_mb']:.0f}"] for r in tr]
-    head = ["algo", "N", "E × T", "agent-steps/s", "compile s", "iteration ms (rollout / disc / PPO)",
-            "PPO update FLOP/s vs matmul", "peak RSS MB"]
+    rows = [
+        [
+            "PS-PPO" if r["algo"] == "ppo" else "PS-AIRL",
+            r["n_agents"],
+            f"{r['n_envs']} × {r['n_steps']}",
+            kilo(r["agent_steps_per_s"]),
+            f"{r['compile_s']:.1f}",
+            f"{ms(r['iteration_s'])} ({ms(r['rollout_s'])} / {ms(r['disc_s'])} / {ms(r['ppo_update_s'])})",
+            f"{100 * r['flops_fraction']:.0f} %",
+            f"{r['peak_rss_mb']:.0f}",
+        ]
+        for r in tr
+    ]
+    head = [
+        "algo",
+        "N",
+        "E × T",
+        "agent-steps/s",
+        "compile s",
+        "iteration ms (rollout / disc / PPO)",
+        "PPO update FLOP/s vs matmul",
+        "peak RSS MB",
+    ]
     at20 = {r["algo"]: r["agent_steps_per_s"] for r in tr if r["n_agents"] == 20}
     comp, frac = [r["compile_s"] for r in tr], [r["flops_fraction"] for r in tr]
     v = next(r for r in recs if r["benchmark"] == "vmap_seeds")
     targets = [
-        ["≥ 100 k agent-steps/s at N = 20, PS-PPO and PS-AIRL (discriminator included)",
-         f"{kilo(at20['ppo'])} and {kilo(at20['ps-airl'])}", met(min(at20.values()) >= 1e5)],
+        [
+            "≥ 100 k agent-steps/s at N = 20, PS-PPO and PS-AIRL (discriminator included)",
+            f"{kilo(at20['ppo'])} and {kilo(at20['ps-airl'])}",
+            met(min(at20.values()) >= 1e5),
+        ],
         ["the whole training program compiles in ≤ 20 s", f"{span(comp, 1)} s", met(max(comp) <= 20)],
-        ["PPO update ≥ 35 % of the dense-matmul rate", f"{100 * min(frac):.0f}–{100 * max(frac):.0f} %",
-         met(min(frac) >= 0.35)],
-        [f"vmapping {v['seeds']} seeds costs ≤ 3 × the wall time of one seed", f"{v['ratio']:.2f} × (CPU time "
-         f"{v['cpu_ratio']:.2f} ×); {kilo(v['agent_steps_per_s'])} agent-steps/s in all", met(v["ratio"] <= 3)]]
+        [
+            "PPO update ≥ 35 % of the dense-matmul rate",
+            f"{100 * min(frac):.0f}–{100 * max(frac):.0f} %",
+            met(min(frac) >= 0.35),
+        ],
+        [
+            f"vmapping {v['seeds']} seeds costs ≤ 3 × the wall time of one seed",
+            f"{v['ratio']:.2f} × (CPU time "
+            f"{v['cpu_ratio']:.2f} ×); {kilo(v['agent_steps_per_s'])} agent-steps/s in all",
+            met(v["ratio"] <= 3),
+        ],
+    ]
     m = next(r for r in recs if r["benchmark"] == "matmul_peak")
-    text = (md_table(head, rows, "lrrrrrrr") + "\n\n" + md_table(["target", "measured", ""], targets, "lll")
-            + f"\n\nDense float32 matmul reference ({m['size']}³, jitted, same process): {m['flop_per_s'] / 1e9:.0f}"
-            f" GFLOP/s; {m['total_s']:.0f} s in all.")
+    text = (
+        md_table(head, rows, "lrrrrrrr")
+        + "\n\n"
+        + md_table(["target", "measured", ""], targets, "lll")
+        + f"\n\nDense float32 matmul reference ({m['size']}³, jitted, same process): {m['flop_per_s'] / 1e9:.0f}"
+        f" GFLOP/s; {m['total_s']:.0f} s in all."
+    )
     flags = " --quick" * m["quick"] + (f" --xla-flags={m['xla_flags']}" if m["xla_flags"] else "")
     return text, f"`python benchmarks/train_throughput.py{flags} --json PATH`", bench_machine(m)
 
 
 def time_to_score(docs: dict):
     """One row per record (the shipped defaults first, then runs with --set overrides)."""
-    head = ["settings", "reached", "agent-steps to the target", "wall s", "of which compile s",
-            "lowest after", "final"]  # fmt: skip
+    head = ["settings", "reached", "agent-steps to the target", "wall s", "of which compile s", "lowest after", "final"]
     rows, curves, commands = [], [], []
     for r in docs["records"]:
-        flags = "".join(f" --{k} {r[key]:g}" for k, key, d in (("agents", "n_agents", 10), ("demos", "demos", 100),
-                                                               ("target", "target", 0.9)) if r[key] != d)
+        flags = "".join(
+            f" --{k} {r[key]:g}"
+            for k, key, d in (("agents", "n_agents", 10), ("demos", "demos", 100), ("target", "target", 0.9))
+            if r[key] != d
+        )
         sets = "".join(f" --set {k}={json.dumps(v)}" for k, v in r["overrides"].items())
         flags += sets + " --quick" * r["quick"]
         held = r.get("min_after_reached")
-        rows.append([f"`{sets.strip()}`" if sets else "shipped defaults", "yes" if r["reached"] else "no",
-                     f"**{r['agent_steps']:,}**" if r["reached"] else "—",
-                     f"{r['train_wall_s']:.0f}" if r["reached"] else "—", f"{r['compile_s']:.0f}",
-                     "—" if held is None else f"{held:.2f}",
-                     f"{r['final_normalised']:.2f}" if "final_normalised" in r else "—"])  # fmt: skip
+        rows.append(
+            [
+                f"`{sets.strip()}`" if sets else "shipped defaults",
+                "yes" if r["reached"] else "no",
+                f"**{r['agent_steps']:,}**" if r["reached"] else "—",
+                f"{r['train_wall_s']:.0f}" if r["reached"] else "—",
+                f"{r['compile_s']:.0f}",
+                "—" if held is None else f"{held:.2f}",
+                f"{r['final_normalised']:.2f}" if "final_normalised" in r else "—",
+            ]
+        )
         curves.append(", ".join(f"{c['normalised']:.2f}" for c in r["curve"]))
         commands.append(f"`python benchmarks/time_to_score.py{flags} --json PATH`")
     r0 = docs["records"][0]
-    text = md_table(head, rows, "llrrrrr") + f"\n\n{r0['scenario']}, N = {r0['n_agents']}, {r0['demos']} " \
-        f"demonstrations, target {r0['target']:g}; normalised score every {r0['curve'][0]['agent_steps'] / 1e3:g} k " \
+    text = (
+        md_table(head, rows, "llrrrrr") + f"\n\n{r0['scenario']}, N = {r0['n_agents']}, {r0['demos']} "
+        f"demonstrations, target {r0['target']:g}; normalised score every {r0['curve'][0]['agent_steps'] / 1e3:g} k "
         "agent-steps:\n" + "\n".join(f"- {row[0]}: {c}." for row, c in zip(rows, curves, strict=True))
+    )
     loads = [r["load_average"] for r in docs["records"] if r.get("load_average") is not None]
     machine = f"{DEV}, load average {min(loads):.1f}–{max(loads):.1f}" if loads else None
     return text, "; ".join(commands), machine
@@ -333,8 +453,13 @@ def processes(timings: dict) -> list[tuple[list[int], dict]]:
     procs = sorted(k[: -len("_this_invocation")] for k in timings if k.endswith("_this_invocation"))
     if not procs:
         return [(sorted(int(k.rsplit("N", 1)[1]) for k in timings if "_N" in k), timings["this_invocation"])]
-    return [(sorted(int(k.rsplit("N", 1)[1]) for k in timings if k.startswith(p + "_") and "_N" in k),
-             timings[p + "_this_invocation"]) for p in procs]
+    return [
+        (
+            sorted(int(k.rsplit("N", 1)[1]) for k in timings if k.startswith(p + "_") and "_N" in k),
+            timings[p + "_this_invocation"],
+        )
+        for p in procs
+    ]
 
 
 def group_runs(timings: dict) -> list[tuple[int, float, list | None]]:
@@ -351,15 +476,21 @@ def wall_line(timings: dict) -> str:
     if runs:
         ms = lambda d: f" (M = {', '.join(map(str, d))})" if d else ""  # noqa: E731
         parts = [f"N = {n}{ms(d)} {w:,.0f} s" for n, w, d in runs]
-        return (f"Wall time, one (scenario, N) group after another on the batching engine's worker processes: "
-                f"{'; '.join(parts)}; {sum(w for _, w, _ in runs):,.0f} s in all.")
+        return (
+            f"Wall time, one (scenario, N) group after another on the batching engine's worker processes: "
+            f"{'; '.join(parts)}; {sum(w for _, w, _ in runs):,.0f} s in all."
+        )
     if len(procs) == 1:
-        (ns, t), = procs
-        return (f"Wall time: {t['wall_s']:,.0f} s in one process (N = {', '.join(map(str, ns))}) on the batching "
-                f"engine's worker processes; {t['cpu_s']:,.0f} CPU-s in the main process (the workers' not counted).")
+        ((ns, t),) = procs
+        return (
+            f"Wall time: {t['wall_s']:,.0f} s in one process (N = {', '.join(map(str, ns))}) on the batching "
+            f"engine's worker processes; {t['cpu_s']:,.0f} CPU-s in the main process (the workers' not counted)."
+        )
     parts = [f"{t['wall_s']:,.0f} s (N = {', '.join(map(str, ns))}; {t['cpu_s']:,.0f} s CPU)" for ns, t in procs]
-    return (f"Wall time: the {len(procs)} processes took {' and '.join(parts)} side by side, "
-            f"{sum(t['cpu_s'] for _, t in procs):,.0f} CPU-s in all.")
+    return (
+        f"Wall time: the {len(procs)} processes took {' and '.join(parts)} side by side, "
+        f"{sum(t['cpu_s'] for _, t in procs):,.0f} CPU-s in all."
+    )
 
 
 def paper_table(docs: dict, scenario: str):
@@ -368,22 +499,34 @@ def paper_table(docs: dict, scenario: str):
     c = lambda n, m, algo: cells[(scenario, n, m, algo)]
     ms = paper_ms(cells, scenario)
     for m, ns in ms.items():
-        rows = [[n, pm(c(n, None, "expert")["mean"], c(n, None, "expert")["std"]),
-                 pm(c(n, None, "random")["mean"], c(n, None, "random")["std"]),
-                 pm(c(n, m, "ps-airl")["mean"], c(n, m, "ps-airl")["std"]),
-                 f"**{c(n, m, 'ps-airl')['normalised']:.3f}**",
-                 ", ".join(f"{x:.3f}" for x in seeds_normalised(cells, n, m, scenario)),
-                 pm(c(n, m, "bc")["mean"], c(n, m, "bc")["std"]), f"{c(n, m, 'bc')['normalised']:.3f}"] for n in ns]
+        rows = [
+            [
+                n,
+                pm(c(n, None, "expert")["mean"], c(n, None, "expert")["std"]),
+                pm(c(n, None, "random")["mean"], c(n, None, "random")["std"]),
+                pm(c(n, m, "ps-airl")["mean"], c(n, m, "ps-airl")["std"]),
+                f"**{c(n, m, 'ps-airl')['normalised']:.3f}**",
+                ", ".join(f"{x:.3f}" for x in seeds_normalised(cells, n, m, scenario)),
+                pm(c(n, m, "bc")["mean"], c(n, m, "bc")["std"]),
+                f"{c(n, m, 'bc')['normalised']:.3f}",
+            ]
+            for n in ns
+        ]
         head = ["N", "expert", "random", f"PS-AIRL (M = {m})", "normalised", "seeds (normalised)", "BC", "normalised"]
         out.append(md_table(head, rows, "rlllllll"))
     out.append(wall_line(docs["timings"]))
     cell, join = docs["cells"][0], lambda xs: ",".join(str(x) for x in sorted(xs))
-    command = (f"python experiments/paper_tables.py --scenarios {scenario} --profile "
-               f"{cell['settings']['profile']} --demos {join(ms)} --seeds {cell['seeds']} --agents "
-               f"{join({k[1] for k in cells if k[0] == scenario})}"
-               + "".join(f" --set {k}={json.dumps(v)}" for k, v in cell["settings"].get("overrides", {}).items()))
-    return "\n\n".join(out), f"`{command}`" + (", in the processes above" if len(processes(docs["timings"])) > 1
-                                                else ""), None
+    command = (
+        f"python experiments/paper_tables.py --scenarios {scenario} --profile "
+        f"{cell['settings']['profile']} --demos {join(ms)} --seeds {cell['seeds']} --agents "
+        f"{join({k[1] for k in cells if k[0] == scenario})}"
+        + "".join(f" --set {k}={json.dumps(v)}" for k, v in cell["settings"].get("overrides", {}).items())
+    )
+    return (
+        "\n\n".join(out),
+        f"`{command}`" + (", in the processes above" if len(processes(docs["timings"])) > 1 else ""),
+        None,
+    )
 
 
 table1 = lambda docs: paper_table(docs, "rendezvous")  # noqa: E731
@@ -395,14 +538,34 @@ def reward_transfer(docs: dict):
     rows = sorted(d["rows"], key=lambda r: (r["density_factor"], r["agents"]))
     ref = lambda r, k: pm(r[k]["mean"], r[k]["std"])
     norm = lambda r, k: f"{r[k]['normalised']:.2f} ({ref(r, k)})"
+
     def seeds(r, k):  # each seed's mean, normalised by the row's expert and random means
         lo, hi = r["random"]["mean"], r["expert"]["mean"]
         return " / ".join(f"{(x - lo) / (hi - lo):.2f}" for x in r[k]["seed_means"])
 
-    body = [[r["agents"], r["density_factor"], ref(r, "expert"), ref(r, "random"), norm(r, "ps_airl_transferred"),
-             norm(r, "bc_transferred"), norm(r, "ppo_on_learned_g"), seeds(r, "ppo_on_learned_g")] for r in rows]
-    head = ["N", "density ×", "expert", "random", "PS-AIRL transferred", "BC transferred",
-            "PS-PPO on the learned reward", "PS-PPO per seed"]
+    body = [
+        [
+            r["agents"],
+            r["density_factor"],
+            ref(r, "expert"),
+            ref(r, "random"),
+            norm(r, "ps_airl_transferred"),
+            norm(r, "bc_transferred"),
+            norm(r, "ppo_on_learned_g"),
+            seeds(r, "ppo_on_learned_g"),
+        ]
+        for r in rows
+    ]
+    head = [
+        "N",
+        "density ×",
+        "expert",
+        "random",
+        "PS-AIRL transferred",
+        "BC transferred",
+        "PS-PPO on the learned reward",
+        "PS-PPO per seed",
+    ]
     commands, sums = [], []
     for k in sorted({r["density_factor"] for r in rows}):
         at = [r for r in rows if r["density_factor"] == k]
@@ -413,7 +576,8 @@ def reward_transfer(docs: dict):
     s = d["settings"]
     text = md_table(head, body, "rrllllll") + (
         f"\n\nLearned at N = {s['train_agents']} from {s['demos']} demonstrations, {s['seeds']} seeds; re-training "
-        f"budget {rows[0]['retrain_budget']:,} agent-steps. The rows' timings add up to {' and '.join(sums)}.")
+        f"budget {rows[0]['retrain_budget']:,} agent-steps. The rows' timings add up to {' and '.join(sums)}."
+    )
     return text, "; ".join(commands), None
 
 
@@ -421,13 +585,32 @@ def retrain_screen(docs: dict):
     """PS-PPO re-trained from scratch on the learned Vicsek reward, one row per screened setting."""
     cell = lambda r, k: " / ".join(f"{v:.2f}" for v in r[k]) if k in r else "–"  # noqa: E731
     opts = lambda d: ", ".join(f"{k}={json.dumps(v)}" for k, v in d.items()) or "shipped"  # noqa: E731
-    body = [[opts(r["airl_set"]), opts(r["retrain_set"]), f"{r['retrain_budget'] / 1e6:.1f} M", cell(r, "ps_airl"),
-             cell(r, "true"), cell(r, "g"), cell(r, "f")] for r in docs["rows"]]
-    head = ["PS-AIRL options", "PS-PPO settings", "PS-PPO budget", "PS-AIRL policy", "PPO on the true reward",
-            "PPO on learned g", "PPO on learned f"]
+    body = [
+        [
+            opts(r["airl_set"]),
+            opts(r["retrain_set"]),
+            f"{r['retrain_budget'] / 1e6:.1f} M",
+            cell(r, "ps_airl"),
+            cell(r, "true"),
+            cell(r, "g"),
+            cell(r, "f"),
+        ]
+        for r in docs["rows"]
+    ]
+    head = [
+        "PS-AIRL options",
+        "PS-PPO settings",
+        "PS-PPO budget",
+        "PS-AIRL policy",
+        "PPO on the true reward",
+        "PPO on learned g",
+        "PPO on learned f",
+    ]
     machines = sorted({r["machine"] for r in docs["rows"] if r.get("machine")})
-    command = ("`python experiments/retrain_screen.py --out FILE --airl-set A --retrain-set R --retrain-budget B` "
-               "(normalised per seed, seeds 0, 1, 2)")
+    command = (
+        "`python experiments/retrain_screen.py --out FILE --airl-set A --retrain-set R --retrain-budget B` "
+        "(normalised per seed, seeds 0, 1, 2)"
+    )
     return md_table(head, body, "lllllll"), command, "; ".join(machines) or None
 
 
@@ -440,12 +623,16 @@ def experiment_targets(docs: dict):
         seeds = [x for n in ns for x in seeds_normalised(cells, n, m)]
         diff = [p - cells[("vicsek", n, m, "bc")]["normalised"] for n, p in zip(ns, norm, strict=True)]
         rest = ", ".join(str(x) for x in (50, 80, 100, 150) if x not in ms)
-        rows.append(["Table II, shipped defaults: every cell ≥ 0.95, no seed < 0.85, ≤ 0.02 below BC",
-                     f"M = {m}, N = {ns[0]}–{ns[-1]}, {cells[('vicsek', ns[0], m, 'ps-airl')]['seeds']} seeds: "
-                     f"{span(norm, 2)}, lowest seed {min(seeds):.2f}, PS-AIRL − BC = "
-                     + " / ".join(num(x, 3) if x < 0 else f"+{x:.3f}" for x in diff),
-                     f"{yes(min(norm) >= 0.95 and min(seeds) >= 0.85 and min(diff) >= -0.02)} at M = {m}"
-                     + (f"; M = {rest} not re-measured" if rest else "")])
+        rows.append(
+            [
+                "Table II, shipped defaults: every cell ≥ 0.95, no seed < 0.85, ≤ 0.02 below BC",
+                f"M = {m}, N = {ns[0]}–{ns[-1]}, {cells[('vicsek', ns[0], m, 'ps-airl')]['seeds']} seeds: "
+                f"{span(norm, 2)}, lowest seed {min(seeds):.2f}, PS-AIRL − BC = "
+                + " / ".join(num(x, 3) if x < 0 else f"+{x:.3f}" for x in diff),
+                f"{yes(min(norm) >= 0.95 and min(seeds) >= 0.85 and min(diff) >= -0.02)} at M = {m}"
+                + (f"; M = {rest} not re-measured" if rest else ""),
+            ]
+        )
     t1 = cell_index(docs["table1"])
     ms1 = paper_ms(t1, "rendezvous")
     rest = ", ".join(str(x) for x in (50, 80, 100, 150) if x not in ms1)
@@ -454,10 +641,15 @@ def experiment_targets(docs: dict):
         seeds = [x for n in ns for x in seeds_normalised(t1, n, m, "rendezvous")]
         diff = [p - t1[("rendezvous", n, m, "bc")]["normalised"] for n, p in zip(ns, norm, strict=True)]
         gaps = " / ".join(num(x, 3) if x < 0 else f"+{x:.3f}" for x in diff)
-        rows.append(["Table I ≥ 0.95 in every cell", f"M = {m}, N = {ns[0]}–{ns[-1]}, "
-                     f"{t1[('rendezvous', ns[0], m, 'ps-airl')]['seeds']} seeds: {span(norm, 2)}, lowest seed "
-                     f"{min(seeds):.2f}, PS-AIRL − BC = {gaps}",
-                     f"{yes(min(norm) >= 0.95)} at M = {m}" + (f"; M = {rest} not re-measured" if rest else "")])
+        rows.append(
+            [
+                "Table I ≥ 0.95 in every cell",
+                f"M = {m}, N = {ns[0]}–{ns[-1]}, "
+                f"{t1[('rendezvous', ns[0], m, 'ps-airl')]['seeds']} seeds: {span(norm, 2)}, lowest seed "
+                f"{min(seeds):.2f}, PS-AIRL − BC = {gaps}",
+                f"{yes(min(norm) >= 0.95)} at M = {m}" + (f"; M = {rest} not re-measured" if rest else ""),
+            ]
+        )
     parts, total = [], 0.0
     for name, key, ms_of in (("Table II", "timings", ms), ("Table I", "timings1", ms1)):
         procs, runs = processes(docs[key]), group_runs(docs[key])
@@ -468,26 +660,52 @@ def experiment_targets(docs: dict):
             continue
         total += max(t["wall_s"] for _, t in procs)  # processes side by side: the longest
         how = f"{len(procs)} processes side by side" if len(procs) > 1 else "one process"
-        parts.append(f"{name} (M = {', '.join(map(str, ms_of))}) " + " and ".join(f"{t['wall_s']:,.0f} s"
-                                                                                   for _, t in procs) + f" ({how})")
-    rows.append(["whole grid (both tables, 5 seeds) ≤ 30 min", "wall of the runs that wrote the cells: "
-                 + "; ".join(parts) + f"; {total:,.0f} s in all", yes(total <= 1800)])
-    for what, key in (("`run --scenario vicsek --agents N --seed S` ≥ 0.9 for every seed", "seeds"),
-                      ("Vicsek N = 50 and 100 at the training density ≥ 0.9", "large")):
+        parts.append(
+            f"{name} (M = {', '.join(map(str, ms_of))}) "
+            + " and ".join(f"{t['wall_s']:,.0f} s" for _, t in procs)
+            + f" ({how})"
+        )
+    rows.append(
+        [
+            "whole grid (both tables, 5 seeds) ≤ 30 min",
+            "wall of the runs that wrote the cells: " + "; ".join(parts) + f"; {total:,.0f} s in all",
+            yes(total <= 1800),
+        ]
+    )
+    for what, key in (
+        ("`run --scenario vicsek --agents N --seed S` ≥ 0.9 for every seed", "seeds"),
+        ("Vicsek N = 50 and 100 at the training density ≥ 0.9", "large"),
+    ):
         norms = seed_norms(docs[key])
-        rows.append([what, ", ".join(f"{span(v.values())} (N = {n})" for n, v in sorted(norms.items()))
-                     + f", seeds {min(min(v) for v in norms.values())}–{max(max(v) for v in norms.values())} "
-                     "(main README)", yes(lowest(norms)[0] >= 0.9)])
+        rows.append(
+            [
+                what,
+                ", ".join(f"{span(v.values())} (N = {n})" for n, v in sorted(norms.items()))
+                + f", seeds {min(min(v) for v in norms.values())}–{max(max(v) for v in norms.values())} "
+                "(main README)",
+                yes(lowest(norms)[0] >= 0.9),
+            ]
+        )
     low = min(docs["experts"], key=lambda r: r["norm"])
-    rows.append(["rendezvous PS-PPO expert ≥ 0.9 of scripted on every seed, N = 5…20",
-                 f"lowest {low['norm']:.3f} (N = {low['N']}, seed {low['seed']}) (main README)",
-                 yes(low["norm"] >= 0.9)])
+    rows.append(
+        [
+            "rendezvous PS-PPO expert ≥ 0.9 of scripted on every seed, N = 5…20",
+            f"lowest {low['norm']:.3f} (N = {low['N']}, seed {low['seed']}) (main README)",
+            yes(low["norm"] >= 0.9),
+        ]
+    )
     tr = {(r["agents"], r["density_factor"]): r for r in docs["transfer"]["rows"]}
     g = tr[(10, 1)]["ppo_on_learned_g"]["normalised"]
-    rows.append(["a policy re-trained on the learned Vicsek reward ≥ 0.9",
-                 f"{g:.2f} (g, N = 10, {docs['transfer']['settings']['seeds']} seeds; section 2)", yes(g >= 0.9)])
+    rows.append(
+        [
+            "a policy re-trained on the learned Vicsek reward ≥ 0.9",
+            f"{g:.2f} (g, N = 10, {docs['transfer']['settings']['seeds']} seeds; section 2)",
+            yes(g >= 0.9),
+        ]
+    )
     far = [tr[(n, 1)] for n in (50, 100)]
     at = lambda k: ", ".join(f"{r[k]['normalised']:.2f}" for r in far)
+
     def lowest_seed(r, k):  # the lowest seed mean, normalised by the row's expert and random means
         lo, hi = r["random"]["mean"], r["expert"]["mean"]
         return (min(r[k]["seed_means"]) - lo) / (hi - lo)
@@ -495,10 +713,14 @@ def experiment_targets(docs: dict):
     low = ", ".join(f"{lowest_seed(r, 'ppo_on_learned_g'):.2f}" for r in far)
     mean_met = min(r["ppo_on_learned_g"]["normalised"] for r in far) >= 0.8
     every = min(lowest_seed(r, "ppo_on_learned_g") for r in far) >= 0.8
-    rows.append(["transfer via the learned reward ≥ 0.8 at N = 50, 100 (training density)",
-                 f"{at('ppo_on_learned_g')}, lowest seed {low} (transferred PS-AIRL policy: "
-                 f"{at('ps_airl_transferred')}; BC {at('bc_transferred')})",
-                 "yes" if every else ("on the mean, not on every seed" if mean_met else "**no**")])
+    rows.append(
+        [
+            "transfer via the learned reward ≥ 0.8 at N = 50, 100 (training density)",
+            f"{at('ppo_on_learned_g')}, lowest seed {low} (transferred PS-AIRL policy: "
+            f"{at('ps_airl_transferred')}; BC {at('bc_transferred')})",
+            "yes" if every else ("on the mean, not on every seed" if mean_met else "**no**"),
+        ]
+    )
     return md_table(["target", "measured", "met?"], rows, "lll"), None, None
 
 
@@ -508,8 +730,11 @@ R, X, B, E = "README.md", "experiments/README.md", "benchmarks/results/", "exper
 TABLES = {  # name: (README, {key: a file (its JSON) or a glob ([(path, JSON)])}, render function)
     "tracks": (R, {"runs": E + "tracks/*/results.json"}, tracks),
     "sweep_speedup": (R, {"runs": B + "sweep_speedup*.json"}, sweep_speedup),
-    "main_results": (R, {"rendezvous": E + "main_rendezvous/results.json", "vicsek": E + "main_vicsek/results.json"},
-                     main_results),
+    "main_results": (
+        R,
+        {"rendezvous": E + "main_rendezvous/results.json", "vicsek": E + "main_vicsek/results.json"},
+        main_results,
+    ),
     "vicsek_seeds": (R, {"runs": E + "main_vicsek_seeds/*.json"}, vicsek_seeds),
     "vicsek_large_n": (R, {"runs": E + "main_vicsek_large_n/*.json"}, vicsek_large_n),
     "expert_seeds": (R, {"rows": E + "experts/expert_seeds.jsonl"}, expert_seeds),
@@ -517,19 +742,43 @@ TABLES = {  # name: (README, {key: a file (its JSON) or a glob ([(path, JSON)])}
     "time_to_score": (R, {"records": B + "time_to_score.json"}, time_to_score),
     "scaling": (R, {"scaling": B + "scaling.json"}, scaling_tables),
     "thread_policy": (R, {"thread_policy": B + "thread_policy.json"}, thread_policy_table),
-    "targets": (X, {"cells": E + "paper_tables/cells.json", "timings": E + "paper_tables/timings.json",
-                    "rendezvous": E + "main_rendezvous/results.json", "seeds": E + "main_vicsek_seeds/*.json",
-                    "experts": E + "experts/expert_seeds.jsonl", "large": E + "main_vicsek_large_n/*.json",
-                    "transfer": E + "reward_transfer/reward_transfer.json",
-                    "table1": E + "paper_tables_rendezvous/cells.json",
-                    "timings1": E + "paper_tables_rendezvous/timings.json"}, experiment_targets),
-    "table1": (X, {"cells": E + "paper_tables_rendezvous/cells.json",
-                   "timings": E + "paper_tables_rendezvous/timings.json"}, table1),
+    "targets": (
+        X,
+        {
+            "cells": E + "paper_tables/cells.json",
+            "timings": E + "paper_tables/timings.json",
+            "rendezvous": E + "main_rendezvous/results.json",
+            "seeds": E + "main_vicsek_seeds/*.json",
+            "experts": E + "experts/expert_seeds.jsonl",
+            "large": E + "main_vicsek_large_n/*.json",
+            "transfer": E + "reward_transfer/reward_transfer.json",
+            "table1": E + "paper_tables_rendezvous/cells.json",
+            "timings1": E + "paper_tables_rendezvous/timings.json",
+        },
+        experiment_targets,
+    ),
+    "table1": (
+        X,
+        {"cells": E + "paper_tables_rendezvous/cells.json", "timings": E + "paper_tables_rendezvous/timings.json"},
+        table1,
+    ),
     "table2": (X, {"cells": E + "paper_tables/cells.json", "timings": E + "paper_tables/timings.json"}, table2),
-    "table2_policy_warmup": (X, {"cells": E + "paper_tables_policy_warmup/cells.json",
-                                 "timings": E + "paper_tables_policy_warmup/timings.json"}, table2),
-    "table2_adam_through_freeze": (X, {"cells": E + "paper_tables_adam_through_freeze/cells.json",
-                                       "timings": E + "paper_tables_adam_through_freeze/timings.json"}, table2),
+    "table2_policy_warmup": (
+        X,
+        {
+            "cells": E + "paper_tables_policy_warmup/cells.json",
+            "timings": E + "paper_tables_policy_warmup/timings.json",
+        },
+        table2,
+    ),
+    "table2_adam_through_freeze": (
+        X,
+        {
+            "cells": E + "paper_tables_adam_through_freeze/cells.json",
+            "timings": E + "paper_tables_adam_through_freeze/timings.json",
+        },
+        table2,
+    ),
     "reward_transfer": (X, {"transfer": E + "reward_transfer/reward_transfer.json"}, reward_transfer),
     "retrain_screen": (X, {"rows": E + "retrain_screen/retrain_screen.jsonl"}, retrain_screen),
 }
@@ -554,19 +803,27 @@ def render(name: str, warn=lambda msg: print(msg, file=sys.stderr)) -> str:
         loaded = [(p, load(p)) for p in found]
         docs[key] = loaded if glob.has_magic(pattern) else loaded[0][1]
         paths += found
-        dicts += [x for _, d in loaded for x in (d if isinstance(d, list) else [d, d.get("meta")])
-                  if isinstance(x, dict)]
+        dicts += [
+            x for _, d in loaded for x in (d if isinstance(d, list) else [d, d.get("meta")]) if isinstance(x, dict)
+        ]
     text, command, machine = fn(docs)
     where = "Files: " + ", ".join(f"`{p}`" for p in sources.values()) + "."
     if command is None:
         return f"{text}\n\n{where} Commands, machines and dates: those of the tables the figures come from.\n"
     sha, (pin_sha, pin_date, pin_machine) = digest(paths), PINNED.get(name, (None, None, None))
     if pin_sha not in (None, sha):
-        warn(f"report: {name}: the result files changed since their date and machine were pinned; when known, set "
-             f'PINNED["{name}"] = ("{sha}", "YYYY-MM-DD", "machine") in benchmarks/report.py')
+        warn(
+            f"report: {name}: the result files changed since their date and machine were pinned; when known, set "
+            f'PINNED["{name}"] = ("{sha}", "YYYY-MM-DD", "machine") in benchmarks/report.py'
+        )
     dates = sorted({str(d["date"]) for d in dicts if d.get("date")})
-    date = " to ".join(dict.fromkeys([dates[0], dates[-1]])) if dates else (
-        f"{pin_date} (not recorded in the files: the day they were committed)" if sha == pin_sha else "not recorded")
+    date = (
+        " to ".join(dict.fromkeys([dates[0], dates[-1]]))
+        if dates
+        else (
+            f"{pin_date} (not recorded in the files: the day they were committed)" if sha == pin_sha else "not recorded"
+        )
+    )
     machine = "; ".join(m for m in (machine and f"{machine} (recorded)", sha == pin_sha and pin_machine) if m)
     return f"{text}\n\nCommand: {command}. Machine: {machine or 'not recorded'}. Date: {date}. {where}\n"
 
@@ -587,8 +844,11 @@ def update(text: str, readme: str, warn) -> tuple[str, list[str], list[str]]:
         return f"<!-- report:{name} -->\n{new}<!-- /report:{name} -->"
 
     out = MARKER.sub(sub, text)
-    problems += [f"{readme}: the markers of table {n!r} are missing" for n, t in TABLES.items()
-                 if t[0] == readme and n not in seen]
+    problems += [
+        f"{readme}: the markers of table {n!r} are missing"
+        for n, t in TABLES.items()
+        if t[0] == readme and n not in seen
+    ]
     return out, changed, problems
 
 
@@ -603,8 +863,11 @@ def main(argv=None) -> int:
             old = f.read()
         new, changed, problems = update(old, readme, say)
         if args.check:
-            problems += [f"{readme}: table {n!r} differs from what its result files give (python benchmarks/report.py "
-                         "rewrites it):" for n in changed]
+            problems += [
+                f"{readme}: table {n!r} differs from what its result files give (python benchmarks/report.py "
+                "rewrites it):"
+                for n in changed
+            ]
             problems += list(difflib.unified_diff(old.splitlines(), new.splitlines(), n=0, lineterm=""))[2:40]
         if problems:
             say("\n".join(problems))

@@ -107,10 +107,19 @@ def bench_step(scenario: str, n: int, e: int, quick: bool, reward: bool) -> dict
 
     compile_s, run_s, cpu_s, compiled = timed(run, (obs, state, actions), 1 if n * e * steps > 2e6 else 3)
     return dict(
-        benchmark="step_env" if reward else "step_obs", scenario=scenario, impl="psairl_jax", n_agents=n, n_envs=e,
-        steps=steps, agent_steps_per_s=n * e * steps / run_s, compile_s=compile_s, run_s=run_s, cpu_s=cpu_s,
-        neighbour_method=env.neighbour_method, compiled_bytes=compiled_bytes(compiled),
-    )  # fmt: skip
+        benchmark="step_env" if reward else "step_obs",
+        scenario=scenario,
+        impl="psairl_jax",
+        n_agents=n,
+        n_envs=e,
+        steps=steps,
+        agent_steps_per_s=n * e * steps / run_s,
+        compile_s=compile_s,
+        run_s=run_s,
+        cpu_s=cpu_s,
+        neighbour_method=env.neighbour_method,
+        compiled_bytes=compiled_bytes(compiled),
+    )
 
 
 def bench_dynamics(impl: str, n: int, quick: bool, threads: int) -> dict:
@@ -136,8 +145,11 @@ def bench_esquilax(n: int, steps: int) -> dict:
     heading_sums = esquilax.transforms.spatial(
         lambda _p, _a, theta_b: (jnp.cos(theta_b), jnp.sin(theta_b)),
         reduction=Reduction(fn=(jnp.add, jnp.add), id=(0.0, 0.0)),
-        include_self=True, i_range=radius, dims=length, n_bins=bins,
-    )  # fmt: skip
+        include_self=True,
+        i_range=radius,
+        dims=length,
+        n_bins=bins,
+    )
 
     def run(pos, theta, key):
         def body(carry, k):
@@ -156,18 +168,39 @@ def bench_esquilax(n: int, steps: int) -> dict:
     final = compiled(pos, theta, jax.random.key(1))[1]
     order = float(jnp.linalg.norm(jnp.mean(jnp.stack([jnp.cos(final), jnp.sin(final)], -1), 0)))
     return dict(
-        benchmark="vicsek_dynamics", scenario="vicsek", impl="esquilax", n_agents=n, n_envs=1, steps=steps,
-        agent_steps_per_s=n * steps / run_s, compile_s=compile_s, run_s=run_s, cpu_s=cpu_s, world_size=length,
-        final_order=order, version=getattr(esquilax, "__version__", "2.1.0"), n_bins=bins,
+        benchmark="vicsek_dynamics",
+        scenario="vicsek",
+        impl="esquilax",
+        n_agents=n,
+        n_envs=1,
+        steps=steps,
+        agent_steps_per_s=n * steps / run_s,
+        compile_s=compile_s,
+        run_s=run_s,
+        cpu_s=cpu_s,
+        world_size=length,
+        final_order=order,
+        version=getattr(esquilax, "__version__", "2.1.0"),
+        n_bins=bins,
         compiled_bytes=compiled_bytes(compiled),
-    )  # fmt: skip
+    )
 
 
 def bench_train(algo: str, n: int, e: int, t: int, quick: bool) -> dict:
     from train_throughput import bench_config
 
-    rec = bench_config(algo, n, e, t, reps=2, chunk=1 if n >= 10_000 else 2, parts=False, density=TRAIN_DENSITY,
-                       demo_rows=DEMO_ROWS, minibatch_rows=MINIBATCH_ROWS)
+    rec = bench_config(
+        algo,
+        n,
+        e,
+        t,
+        reps=2,
+        chunk=1 if n >= 10_000 else 2,
+        parts=False,
+        density=TRAIN_DENSITY,
+        demo_rows=DEMO_ROWS,
+        minibatch_rows=MINIBATCH_ROWS,
+    )
     rec["benchmark"] = "train"
     rec["impl"] = "psairl_jax"
     return rec
@@ -189,8 +222,13 @@ def child(kind: str, threads: int, spec: list[str], quick: bool) -> list[dict]:
         else:
             algo, n, e, t = fields[0], *map(int, fields[1:])
             rec = bench_train(algo, n, e, t, quick)
-        rec.update(threads=threads, xla_flags=flags, cores=allowed_cores(), peak_rss_bytes=peak_rss_bytes(),
-                   jax_devices=str(jax.devices()[0].platform))  # fmt: skip
+        rec.update(
+            threads=threads,
+            xla_flags=flags,
+            cores=allowed_cores(),
+            peak_rss_bytes=peak_rss_bytes(),
+            jax_devices=str(jax.devices()[0].platform),
+        )
         out.append(rec)
         print(json.dumps(rec), flush=True)
     return out
@@ -216,8 +254,16 @@ def run_child(kind: str, threads: int, spec: list[str], quick: bool, log) -> lis
         log(r)
     if err:
         done = len(recs)
-        recs.append(dict(benchmark=kind, impl=spec[done].split(":")[0] if done < len(spec) else None, threads=threads,
-                         failed=spec[done:], error=err, agent_steps_per_s=None))  # fmt: skip
+        recs.append(
+            dict(
+                benchmark=kind,
+                impl=spec[done].split(":")[0] if done < len(spec) else None,
+                threads=threads,
+                failed=spec[done:],
+                error=err,
+                agent_steps_per_s=None,
+            )
+        )
         print(f"  {kind} {spec[done:]} at {threads} thread(s) failed: {err}", flush=True)
     print(f"  ({kind} x{len(spec)} at {threads} thread(s): {time.perf_counter() - t0:.0f} s)", flush=True)
     return recs
@@ -315,14 +361,21 @@ def targets(records: list[dict], threads: int = 1) -> list[tuple[str, str, str]]
     out = []
     for scen in ("vicsek", "rendezvous"):
         base = find(records, benchmark="step_obs", scenario=scen, n_agents=100, n_envs=1, threads=threads)
-        rows = [r for r in find(records, benchmark="step_obs", scenario=scen, n_envs=1, threads=threads)
-                if r["n_agents"] >= 100]  # fmt: skip
+        rows = [
+            r
+            for r in find(records, benchmark="step_obs", scenario=scen, n_envs=1, threads=threads)
+            if r["n_agents"] >= 100
+        ]
         if base and rows:
             ratio = max(cost_us(r) for r in rows) / cost_us(base[0])
             worst, top = max(rows, key=cost_us), max(r["n_agents"] for r in rows)
-            out.append((f"{scen} step + observation: cost per agent-step within 2x of N = 100, to N = 100,000",
-                        f"worst {ratio:.2f}x (N = {worst['n_agents']:,}); largest N = {top:,}",
-                        "met" if ratio <= 2 and top >= 100_000 else "missed"))  # fmt: skip
+            out.append(
+                (
+                    f"{scen} step + observation: cost per agent-step within 2x of N = 100, to N = 100,000",
+                    f"worst {ratio:.2f}x (N = {worst['n_agents']:,}); largest N = {top:,}",
+                    "met" if ratio <= 2 and top >= 100_000 else "missed",
+                )
+            )
     for n in (1000, 10_000, 100_000):
         ours = find(records, benchmark="vicsek_dynamics", impl="psairl_jax", n_agents=n, threads=threads)
         pv = find(records, benchmark="vicsek_dynamics", impl="pyvicsek", n_agents=n, threads=threads)
@@ -330,17 +383,26 @@ def targets(records: list[dict], threads: int = 1) -> list[tuple[str, str, str]]
         if ours and pv and eq:
             a, b, c = (x[0]["agent_steps_per_s"] for x in (ours, pv, eq))
             at = f"{threads} thread{'s' if threads > 1 else ''}"
-            out.append((f"Vicsek dynamics N = {n:,}: >= 1.0x pyvicsek and >= 3x esquilax ({at})",
-                        f"{fmt_rate(a)} vs {fmt_rate(b)} ({a / b:.2f}x) and {fmt_rate(c)} ({a / c:.1f}x)",
-                        "met" if a >= b and a >= 3 * c else "missed"))  # fmt: skip
+            out.append(
+                (
+                    f"Vicsek dynamics N = {n:,}: >= 1.0x pyvicsek and >= 3x esquilax ({at})",
+                    f"{fmt_rate(a)} vs {fmt_rate(b)} ({a / b:.2f}x) and {fmt_rate(c)} ({a / c:.1f}x)",
+                    "met" if a >= b and a >= 3 * c else "missed",
+                )
+            )
     for scen in ("vicsek", "rendezvous"):
         rows = find(records, benchmark="step_obs", scenario=scen, n_agents=20, threads=threads)
         rows = [r for r in rows if r["n_envs"] >= 64]
         if rows:
             top = max(rows, key=lambda r: r["agent_steps_per_s"])
             best = top["agent_steps_per_s"]
-            out.append((f"{scen} step + observation, N = 20, 64+ environments: >= 3 M agent-steps/s",
-                        with_cpu_rate(fmt_rate(best), top), "met" if best >= 3e6 else "missed"))  # fmt: skip
+            out.append(
+                (
+                    f"{scen} step + observation, N = 20, 64+ environments: >= 3 M agent-steps/s",
+                    with_cpu_rate(fmt_rate(best), top),
+                    "met" if best >= 3e6 else "missed",
+                )
+            )
     if threads != 1:  # training is measured at one thread only
         return out
     airl = find(records, benchmark="train", algo="ps-airl", n_agents=10_000)
@@ -351,16 +413,21 @@ def targets(records: list[dict], threads: int = 1) -> list[tuple[str, str, str]]
     else:
         ok, got = False, "not measured"
     out.append(("PS-AIRL training at N = 10,000: >= 50 k agent-steps/s, <= 4 GiB", got, "met" if ok else "missed"))
-    upd = sorted((r for r in find(records, benchmark="train") if r.get("flops_fraction")),
-                 key=lambda r: r["flops_fraction"])  # fmt: skip
+    upd = sorted(
+        (r for r in find(records, benchmark="train") if r.get("flops_fraction")), key=lambda r: r["flops_fraction"]
+    )
     if upd:
         lo, hi = upd[0], upd[-1]
         good = sum(r["flops_fraction"] >= 0.35 for r in upd)
-        out.append(("PPO update >= 35 % of the dense-matmul rate (same run, same threads)",
-                    f"{100 * lo['flops_fraction']:.0f} % ({lo['algo']}, N = {lo['n_agents']:,}) to "
-                    f"{100 * hi['flops_fraction']:.0f} % ({hi['algo']}, N = {hi['n_agents']:,}); "
-                    f"{good} of {len(upd)} configurations reach 35 %",
-                    "met" if good == len(upd) else "missed"))  # fmt: skip
+        out.append(
+            (
+                "PPO update >= 35 % of the dense-matmul rate (same run, same threads)",
+                f"{100 * lo['flops_fraction']:.0f} % ({lo['algo']}, N = {lo['n_agents']:,}) to "
+                f"{100 * hi['flops_fraction']:.0f} % ({hi['algo']}, N = {hi['n_agents']:,}); "
+                f"{good} of {len(upd)} configurations reach 35 %",
+                "met" if good == len(upd) else "missed",
+            )
+        )
     return out
 
 
@@ -381,8 +448,10 @@ def pivot(records: list[dict], threads: int) -> str:
     head = [f"{threads} thread{'s' if threads > 1 else ''}: agent-steps/s (peak MiB)"] + [f"N = {n:,}" for n in sizes]
     lines = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * len(sizes)]
     for what, row in rows.items():
-        cells = [f"{fmt_rate(row[n]['agent_steps_per_s'])} ({row[n]['peak_rss_bytes'] / 2**20:,.0f})" if n in row
-                 else "-" for n in sizes]  # fmt: skip
+        cells = [
+            f"{fmt_rate(row[n]['agent_steps_per_s'])} ({row[n]['peak_rss_bytes'] / 2**20:,.0f})" if n in row else "-"
+            for n in sizes
+        ]
         lines.append(f"| {what} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -399,10 +468,20 @@ def markdown(records: list[dict], meta: dict | None = None, full: bool = False) 
 
 def records_markdown(records: list[dict]) -> str:
     """Every record: rates and memory."""
-    lines = ["| benchmark | scenario | impl | threads | N | E | agent-steps/s | µs / agent-step | method | "
-             "peak RSS MiB | compiled MiB |", "|---|---|---|---:|---:|---:|---:|---:|---|---:|---:|"]  # fmt: skip
-    key = lambda r: (r["benchmark"], r.get("scenario") or "", r.get("algo") or "", r["impl"] or "", r["threads"],
-                     r.get("n_envs", 1) if r["benchmark"] != "train" else 0, r.get("n_agents") or 0)  # fmt: skip
+    lines = [
+        "| benchmark | scenario | impl | threads | N | E | agent-steps/s | µs / agent-step | method | "
+        "peak RSS MiB | compiled MiB |",
+        "|---|---|---|---:|---:|---:|---:|---:|---|---:|---:|",
+    ]
+    key = lambda r: (
+        r["benchmark"],
+        r.get("scenario") or "",
+        r.get("algo") or "",
+        r["impl"] or "",
+        r["threads"],
+        r.get("n_envs", 1) if r["benchmark"] != "train" else 0,
+        r.get("n_agents") or 0,
+    )
     for r in sorted((r for r in records if r.get("agent_steps_per_s")), key=key):
         what = r["benchmark"] + (f" {r['algo']}" if r.get("algo") else "")
         mib = lambda b: "-" if not b else f"{b / 2**20:,.1f}"
@@ -425,8 +504,11 @@ def targets_markdown(records: list[dict], meta: dict | None = None) -> str:
         lines += [f"| {t} | {m} | {ok} |" for t, m, ok in targets(records, th)]
     if meta:
         la = meta.get("load_average_start"), meta.get("load_average_end")
-        lines += ["", f"Load average (1 min) at start / end: {la[0]:.1f} / {la[1]:.1f} on {meta.get('cpus')} CPUs; "
-                      f"total {meta.get('total_s', 0) / 60:.0f} min."]  # fmt: skip
+        lines += [
+            "",
+            f"Load average (1 min) at start / end: {la[0]:.1f} / {la[1]:.1f} on {meta.get('cpus')} CPUs; "
+            f"total {meta.get('total_s', 0) / 60:.0f} min.",
+        ]
     return "\n".join(lines)
 
 
@@ -458,18 +540,26 @@ def main(argv=None) -> int:
     records: list[dict] = []
 
     def log(r):
-        print(f"  {r['benchmark']:15s} {r.get('scenario', r.get('algo', '')):10s} {r['impl']:10s} "
-              f"{r['threads']} thr N={r['n_agents']:<6d} E={r.get('n_envs', 1):<3d} "
-              f"{fmt_rate(r['agent_steps_per_s']):>9s} agent-steps/s  peak {r['peak_rss_bytes'] / 2**20:,.0f} MiB  "
-              f"(t = {time.perf_counter() - started:.0f} s)", flush=True)  # fmt: skip
+        print(
+            f"  {r['benchmark']:15s} {r.get('scenario', r.get('algo', '')):10s} {r['impl']:10s} "
+            f"{r['threads']} thr N={r['n_agents']:<6d} E={r.get('n_envs', 1):<3d} "
+            f"{fmt_rate(r['agent_steps_per_s']):>9s} agent-steps/s  peak {r['peak_rss_bytes'] / 2**20:,.0f} MiB  "
+            f"(t = {time.perf_counter() - started:.0f} s)",
+            flush=True,
+        )
 
     only = set(args.only.split(",")) if args.only else None
     counts = tuple(int(t) for t in args.threads.split(",")) if args.threads else None
     for kind, threads, spec in plan(args.quick, counts):
         if only is None or kind in only:
             records += run_child(kind, threads, spec, args.quick, log)
-    meta = run_info(args.quick, started, load_average_start=load_start, load_average_end=os.getloadavg()[0],
-                    command=" ".join(["python", "benchmarks/scaling.py", *(argv or sys.argv[1:])]))  # fmt: skip
+    meta = run_info(
+        args.quick,
+        started,
+        load_average_start=load_start,
+        load_average_end=os.getloadavg()[0],
+        command=" ".join(["python", "benchmarks/scaling.py", *(argv or sys.argv[1:])]),
+    )
     print()
     print(markdown(records, meta, full=True))
     if args.json:

@@ -66,8 +66,11 @@ def main(argv=None) -> int:
     keys = np.repeat(sweep.run_keys([0]), len(cfgs), 0)
     modes = ("stochastic",)
     log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
-    print(f"{len(cfgs)} configs, N = {a.agents}, {a.iterations} iterations of {base.agent_steps_per_iteration} "
-          f"agent-steps each, {jax.device_count()} {jax.devices()[0].platform} device(s)", file=sys.stderr)  # fmt: skip
+    print(
+        f"{len(cfgs)} configs, N = {a.agents}, {a.iterations} iterations of {base.agent_steps_per_iteration} "
+        f"agent-steps each, {jax.device_count()} {jax.devices()[0].platform} device(s)",
+        file=sys.stderr,
+    )
     dev = jax.devices()[:1]
     common = dict(eval_modes=modes, eval_episodes=a.eval_episodes, devices=dev, log=log)
 
@@ -84,8 +87,9 @@ def main(argv=None) -> int:
     seq_cold, seq_s, seq_scores, _ = timed(a.repeats, strategy="batch", workers=0)
     # the spread over seeds of one configuration (the first), for scale: 16 seeds, same programs
     seed_hp = {k: np.repeat(v[:1], len(cfgs)) for k, v in hp.items()}
-    seed_res, _ = sweep.run_group(trainer, seed_hp, sweep.run_keys(range(len(cfgs))), expert, **common,
-                                  strategy="batch", workers=0)  # fmt: skip
+    seed_res, _ = sweep.run_group(
+        trainer, seed_hp, sweep.run_keys(range(len(cfgs))), expert, **common, strategy="batch", workers=0
+    )
     seed_scores = np.asarray(seed_res["score_stochastic"])
     n_workers = batch.plan_workers(base, len(cfgs))
     with tempfile.TemporaryDirectory() as cache:

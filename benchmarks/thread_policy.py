@@ -50,19 +50,25 @@ HEADS = {"1-pinned": "1 thread, pinned", "1-free": "1 thread, unpinned", "2": "2
 def table(best: dict) -> str:
     """Markdown: one row per configuration (single swarms first), agent-steps/s per mode, the best in bold.
     best: {(mode, "scenario:N:E"): agent-steps/s}."""
-    configs = sorted({c for _, c in best}, key=lambda c: (c.split(":")[2] != "1", c.split(":")[0] != "vicsek",
-                                                         int(c.split(":")[1])))  # fmt: skip
+    configs = sorted(
+        {c for _, c in best}, key=lambda c: (c.split(":")[2] != "1", c.split(":")[0] != "vicsek", int(c.split(":")[1]))
+    )
     lines = ["| step + observation | " + " | ".join(HEADS[m] for m in MODES) + " |", "|---|" + "---:|" * len(MODES)]
     for c in configs:
         rates = {m: best.get((m, c)) for m in MODES}
         top = max((m for m in MODES if rates[m]), key=lambda m: rates[m], default=None)
-        cells = ["-" if not rates[m] else f"**{rates[m] / 1e6:.2f} M**" if m == top else f"{rates[m] / 1e6:.2f} M"
-                 for m in MODES]  # fmt: skip
+        cells = [
+            "-" if not rates[m] else f"**{rates[m] / 1e6:.2f} M**" if m == top else f"{rates[m] / 1e6:.2f} M"
+            for m in MODES
+        ]
         scenario, n, e = c.split(":")
         env = "1 env" if e == "1" else f"{e} envs"
         name = "Vicsek" if scenario == "vicsek" else scenario
-        lines.append(f"| {name} N = {int(n):,}{', ' if e == '1' else ' × '}{env if e == '1' else env} | "
-                     + " | ".join(cells) + " |")  # fmt: skip
+        lines.append(
+            f"| {name} N = {int(n):,}{', ' if e == '1' else ' × '}{env if e == '1' else env} | "
+            + " | ".join(cells)
+            + " |"
+        )
     return "\n".join(lines)
 
 
@@ -82,8 +88,12 @@ def main(argv=None) -> int:
     records = []
     for rnd in range(args.rounds):
         for mode in MODES:
-            out = subprocess.run([sys.executable, os.path.abspath(__file__), "--child", mode, *CONFIGS],
-                                 capture_output=True, text=True, timeout=900)  # fmt: skip
+            out = subprocess.run(
+                [sys.executable, os.path.abspath(__file__), "--child", mode, *CONFIGS],
+                capture_output=True,
+                text=True,
+                timeout=900,
+            )
             if out.returncode:
                 print(f"{mode} round {rnd} failed: {out.stderr.strip().splitlines()[-1:]}", file=sys.stderr)
                 continue
@@ -91,18 +101,32 @@ def main(argv=None) -> int:
                 if line.startswith("{"):
                     rec = dict(json.loads(line), round=rnd)
                     records.append(rec)
-                    print(f"  round {rnd} {mode:8s} {rec['scenario']:10s} N={rec['n_agents']:<5d} "
-                          f"E={rec['n_envs']:<3d} {rec['agent_steps_per_s'] / 1e6:.2f} M agent-steps/s", flush=True)
+                    print(
+                        f"  round {rnd} {mode:8s} {rec['scenario']:10s} N={rec['n_agents']:<5d} "
+                        f"E={rec['n_envs']:<3d} {rec['agent_steps_per_s'] / 1e6:.2f} M agent-steps/s",
+                        flush=True,
+                    )
     best: dict = {}
     for r in records:
         key = (r["mode"], f"{r['scenario']}:{r['n_agents']}:{r['n_envs']}")
         best[key] = max(best.get(key, 0.0), r["agent_steps_per_s"])
     print(table(best))
-    meta = run_info(True, started, load_average_start=load_start, load_average_end=os.getloadavg()[0],
-                    command=" ".join(["python", "benchmarks/thread_policy.py", *(argv or sys.argv[1:])]))  # fmt: skip
+    meta = run_info(
+        True,
+        started,
+        load_average_start=load_start,
+        load_average_end=os.getloadavg()[0],
+        command=" ".join(["python", "benchmarks/thread_policy.py", *(argv or sys.argv[1:])]),
+    )
     if args.json:
-        write_json(args.json, {"meta": meta, "records": records,
-                               "best": [dict(mode=m, config=c, agent_steps_per_s=v) for (m, c), v in best.items()]})
+        write_json(
+            args.json,
+            {
+                "meta": meta,
+                "records": records,
+                "best": [dict(mode=m, config=c, agent_steps_per_s=v) for (m, c), v in best.items()],
+            },
+        )
         print(f"wrote {args.json}")
     return 0
 

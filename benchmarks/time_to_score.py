@@ -36,8 +36,13 @@ def main(argv=None) -> int:
     p.add_argument("--target", type=float, default=0.9)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--stop-at-target", action="store_true", help="stop at the first chunk at the target")
-    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="override a TrainConfig / HParams field (JSON value), repeatable")  # fmt: skip
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a TrainConfig / HParams field (JSON value), repeatable",
+    )
     args = p.parse_args(argv)
     from psairl_jax.cli import UsageError, field_overrides
 
@@ -62,8 +67,9 @@ def main(argv=None) -> int:
     n_eval = 4 if args.quick else 10
     score = lambda act: evaluate(env, params, act, k_eval, 1, n_eval)["mean"]  # noqa: E731
     expert_score, random_score = score(expert_act(env, params)), score(random_act(env, params))
-    demos = collect_demos(env, params, expert_act(env, params), k_demo, demos_n, seed=args.seed,
-                          score=expert_score, source="rule")  # fmt: skip
+    demos = collect_demos(
+        env, params, expert_act(env, params), k_demo, demos_n, seed=args.seed, score=expert_score, source="rule"
+    )
     expert = expert_from_demos(demos, params)
     chunk = 5
 
@@ -88,14 +94,25 @@ def main(argv=None) -> int:
                 break
     after = [c["normalised"] for c in curve if reached_steps is not None and c["agent_steps"] > reached_steps]
     record = {
-        "benchmark": "time_to_score", "scenario": "vicsek", "n_agents": args.agents, "demos": demos_n,
-        "target": args.target, "reached": reached_s is not None, "train_wall_s": reached_s,
-        "agent_steps": reached_steps, "compile_s": compile_s,
-        "min_after_reached": min(after) if after else None, "final_normalised": curve[-1]["normalised"],
+        "benchmark": "time_to_score",
+        "scenario": "vicsek",
+        "n_agents": args.agents,
+        "demos": demos_n,
+        "target": args.target,
+        "reached": reached_s is not None,
+        "train_wall_s": reached_s,
+        "agent_steps": reached_steps,
+        "compile_s": compile_s,
+        "min_after_reached": min(after) if after else None,
+        "final_normalised": curve[-1]["normalised"],
         "expert_score": expert_score,
-        "random_score": random_score, "overrides": overrides, "curve": curve, "quick": args.quick,
-        "date": time.strftime("%Y-%m-%d", time.gmtime()), "load_average": os.getloadavg()[0],
-    }  # fmt: skip
+        "random_score": random_score,
+        "overrides": overrides,
+        "curve": curve,
+        "quick": args.quick,
+        "date": time.strftime("%Y-%m-%d", time.gmtime()),
+        "load_average": os.getloadavg()[0],
+    }
     print(json.dumps({k: v for k, v in record.items() if k != "curve"}, indent=2))
     if args.json:
         write_json(args.json, [record], indent=2)

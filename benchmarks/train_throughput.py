@@ -141,8 +141,9 @@ def make_expert(trainer, n_episodes: int, steps: int | None = None):
     env, params = trainer.env, trainer.env_params
     if steps is not None and steps != env.max_steps:  # same dynamics and observation, shorter episodes
         env = dataclasses.replace(env, max_steps=steps)
-    demos = collect_demos(env, params, expert_act(env, params), jax.random.key(1), n_episodes, seed=0, score=None,
-                          source="rule")  # fmt: skip
+    demos = collect_demos(
+        env, params, expert_act(env, params), jax.random.key(1), n_episodes, seed=0, score=None, source="rule"
+    )
     return expert_from_demos(demos, params)
 
 
@@ -153,9 +154,18 @@ def peak_rss_mb() -> float:
 # --------------------------------------------------------------------------- subprocess bodies
 
 
-def bench_config(algo: str, n: int, e: int, t: int, reps: int, chunk: int, parts: bool,
-                 density: float = VICSEK_DENSITY, demo_rows: int | None = None,
-                 minibatch_rows: int | None = None) -> dict:
+def bench_config(
+    algo: str,
+    n: int,
+    e: int,
+    t: int,
+    reps: int,
+    chunk: int,
+    parts: bool,
+    density: float = VICSEK_DENSITY,
+    demo_rows: int | None = None,
+    minibatch_rows: int | None = None,
+) -> dict:
     """One configuration: compile, steady-state throughput, parts, FLOPs, peak memory.
 
     PS-AIRL's Vicsek world has `density` agents per unit area; its demonstrations (`demo_shape`)
@@ -186,16 +196,30 @@ def bench_config(algo: str, n: int, e: int, t: int, reps: int, chunk: int, parts
 
     run_s, cpu_s = best_times(one_chunk, reps)
     rec = dict(
-        benchmark="train_throughput", algo=algo, scenario=cfg.scenario, n_agents=n, n_envs=e, n_steps=t,
-        batch=cfg.batch_size, n_epochs=cfg.n_epochs, n_minibatches=cfg.n_minibatches, hidden=list(cfg.hidden),
-        disc_steps=cfg.disc_steps if trainer.airl else None, disc_batch=cfg.disc_batch if trainer.airl else None,
-        neighbour_method=trainer.env.neighbour_method, iterations_per_call=chunk,
+        benchmark="train_throughput",
+        algo=algo,
+        scenario=cfg.scenario,
+        n_agents=n,
+        n_envs=e,
+        n_steps=t,
+        batch=cfg.batch_size,
+        n_epochs=cfg.n_epochs,
+        n_minibatches=cfg.n_minibatches,
+        hidden=list(cfg.hidden),
+        disc_steps=cfg.disc_steps if trainer.airl else None,
+        disc_batch=cfg.disc_batch if trainer.airl else None,
+        neighbour_method=trainer.env.neighbour_method,
+        iterations_per_call=chunk,
         world_size=float(trainer.env_params.world_size),
-        demo_episodes=episodes if trainer.airl else None, demo_steps=steps if trainer.airl else None,
+        demo_episodes=episodes if trainer.airl else None,
+        demo_steps=steps if trainer.airl else None,
         demo_rows=int(expert.rows()) if trainer.airl else None,
-        agent_steps_per_s=chunk * cfg.batch_size / run_s, iteration_s=run_s / chunk, compile_s=compile_s,
-        iteration_cpu_s=cpu_s / chunk, agent_steps_per_cpu_s=chunk * cfg.batch_size / cpu_s,
-    )  # fmt: skip
+        agent_steps_per_s=chunk * cfg.batch_size / run_s,
+        iteration_s=run_s / chunk,
+        compile_s=compile_s,
+        iteration_cpu_s=cpu_s / chunk,
+        agent_steps_per_cpu_s=chunk * cfg.batch_size / cpu_s,
+    )
 
     # FLOPs of one PPO minibatch step (XLA's count), times epochs x minibatches
     mb, d = cfg.batch_size // cfg.n_minibatches, trainer.env.obs_size
@@ -203,8 +227,11 @@ def bench_config(algo: str, n: int, e: int, t: int, reps: int, chunk: int, parts
     r = state["r"]
 
     def minibatch_step(params, opt_state, data):
-        g = jax.grad(lambda p: ppo.ppo_loss(p, trainer.policy_apply, trainer.value_apply, data, hp.clip_eps,
-                                            hp.vf_coef, hp.ent_coef, hp.vf_clip)[0])(params)  # fmt: skip
+        g = jax.grad(
+            lambda p: ppo.ppo_loss(
+                p, trainer.policy_apply, trainer.value_apply, data, hp.clip_eps, hp.vf_coef, hp.ent_coef, hp.vf_clip
+            )[0]
+        )(params)
         upd, opt_state = opt.update(g, opt_state, params)
         return optax.apply_updates(params, upd), opt_state
 
@@ -218,9 +245,13 @@ def bench_config(algo: str, n: int, e: int, t: int, reps: int, chunk: int, parts
     _, traj, _ = collect(r, k)
     b = cfg.batch_size
     batch = ppo.PPOBatch(
-        trainer.normalize(r.norm, traj.obs).reshape(b, d), traj.u.reshape(b, 2), traj.log_prob.reshape(b),
-        jax.random.normal(k, (b,)), traj.value.reshape(b), traj.value.reshape(b),
-    )  # fmt: skip
+        trainer.normalize(r.norm, traj.obs).reshape(b, d),
+        traj.u.reshape(b, 2),
+        traj.log_prob.reshape(b),
+        jax.random.normal(k, (b,)),
+        traj.value.reshape(b),
+        traj.value.reshape(b),
+    )
     update = jax.jit(trainer._ppo_update)
     # the update and the matmul reference are timed in alternation, so both see the same machine load
     rec["ppo_update_s"], rec["matmul_flop_per_s"] = math.inf, 0.0
@@ -233,8 +264,12 @@ def bench_config(algo: str, n: int, e: int, t: int, reps: int, chunk: int, parts
     if parts:
         rec["rollout_s"] = best_time(lambda: collect(r, k), reps + 2)
         if trainer.airl:
-            flat = (traj.obs.reshape(b, d), jnp.clip(traj.u, -1, 1).reshape(b, 2), traj.next_obs.reshape(b, d),
-                    traj.log_prob.reshape(b))  # fmt: skip
+            flat = (
+                traj.obs.reshape(b, d),
+                jnp.clip(traj.u, -1, 1).reshape(b, 2),
+                traj.next_obs.reshape(b, d),
+                traj.log_prob.reshape(b),
+            )
             disc = jax.jit(trainer._disc_update)
             rec["disc_s"] = best_time(lambda: disc(r, hp, expert, flat, k), reps + 2)
         rec["other_s"] = rec["iteration_s"] - rec["rollout_s"] - rec["ppo_update_s"] - (rec["disc_s"] or 0.0)
@@ -255,24 +290,43 @@ def bench_vmap(algo: str, n: int, e: int, t: int, seeds: int, reps: int) -> dict
     one = jax.jit(trainer.iteration)
     r1 = jax.jit(trainer.init)(jax.random.key(0), hp, expert)
     many = jax.jit(jax.vmap(trainer.iteration, in_axes=(0, None, None)))
-    rb = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)))(jax.random.split(jax.random.key(0), seeds), hp,
-                                                                  expert)  # fmt: skip
+    rb = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)))(
+        jax.random.split(jax.random.key(0), seeds), hp, expert
+    )
     s1, c1 = best_times(lambda: one(r1, hp, expert), reps + 2)
     sb, cb = best_times(lambda: many(rb, hp, expert), reps)
     return dict(
-        benchmark="vmap_seeds", algo=algo, scenario=cfg.scenario, n_agents=n, n_envs=e, n_steps=t,
-        batch=cfg.batch_size, seeds=seeds, one_seed_s=s1, many_seeds_s=sb, ratio=sb / s1, cpu_ratio=cb / c1,
-        agent_steps_per_s=seeds * cfg.batch_size / sb, one_seed_agent_steps_per_s=cfg.batch_size / s1,
-        compile_s=None, flops_fraction=None, peak_rss_mb=peak_rss_mb(),
-    )  # fmt: skip
+        benchmark="vmap_seeds",
+        algo=algo,
+        scenario=cfg.scenario,
+        n_agents=n,
+        n_envs=e,
+        n_steps=t,
+        batch=cfg.batch_size,
+        seeds=seeds,
+        one_seed_s=s1,
+        many_seeds_s=sb,
+        ratio=sb / s1,
+        cpu_ratio=cb / c1,
+        agent_steps_per_s=seeds * cfg.batch_size / sb,
+        one_seed_agent_steps_per_s=cfg.batch_size / s1,
+        compile_s=None,
+        flops_fraction=None,
+        peak_rss_mb=peak_rss_mb(),
+    )
 
 
 def run_child(args: list[str], xla_flags: str | None, timeout: float) -> dict:
     env = dict(os.environ)
     if xla_flags is not None:
         env["XLA_FLAGS"] = xla_flags
-    out = subprocess.run([sys.executable, os.path.abspath(__file__), "--child", *args], capture_output=True,
-                         text=True, env=env, timeout=timeout)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, os.path.abspath(__file__), "--child", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=timeout,
+    )
     if out.returncode != 0:
         raise RuntimeError(f"child {args} failed: {out.stderr.strip().splitlines()[-1:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -309,8 +363,12 @@ def table(records: list[dict]) -> str:
         )
     vm = [r for r in records if r["benchmark"] == "vmap_seeds"]
     if vm:
-        lines += ["", "| algo | N | E x T | seeds | 1 seed ms | vmapped ms | wall ratio | CPU-time ratio | "
-                  "agent-steps/s (all seeds) |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+        lines += [
+            "",
+            "| algo | N | E x T | seeds | 1 seed ms | vmapped ms | wall ratio | CPU-time ratio | "
+            "agent-steps/s (all seeds) |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        ]
         for r in vm:
             lines.append(
                 f"| {r['algo']} | {r['n_agents']} | {r['n_envs']} x {r['n_steps']} | {r['seeds']} | "
@@ -322,8 +380,11 @@ def table(records: list[dict]) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--quick", action="store_true",
-                   help="N = 20 only, T = 64, no per-part timings, no vmap measurement (a minute or two)")  # fmt: skip
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="N = 20 only, T = 64, no per-part timings, no vmap measurement (a minute or two)",
+    )
     p.add_argument("--json", metavar="PATH", help="also write the records to PATH as a JSON list")
     p.add_argument("--xla-flags", default=None, help="XLA_FLAGS for the measuring subprocesses")
     p.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
@@ -343,11 +404,24 @@ def main(argv=None) -> int:
     started = time.perf_counter()
     peak = matmul_flops_per_s()
     flags = args.xla_flags if args.xla_flags is not None else os.environ.get("XLA_FLAGS", "")
-    print(f"jax {jax.__version__}, {os.cpu_count()} CPUs, XLA_FLAGS={flags!r}; "
-          f"dense float32 matmul (2048^3): {peak / 1e9:.1f} GFLOP/s", flush=True)  # fmt: skip
-    records: list[dict] = [dict(benchmark="matmul_peak", algo=None, n_agents=None, agent_steps_per_s=None,
-                                compile_s=None, flops_fraction=1.0, peak_rss_mb=peak_rss_mb(),
-                                flop_per_s=peak, size=2048)]  # fmt: skip
+    print(
+        f"jax {jax.__version__}, {os.cpu_count()} CPUs, XLA_FLAGS={flags!r}; "
+        f"dense float32 matmul (2048^3): {peak / 1e9:.1f} GFLOP/s",
+        flush=True,
+    )
+    records: list[dict] = [
+        dict(
+            benchmark="matmul_peak",
+            algo=None,
+            n_agents=None,
+            agent_steps_per_s=None,
+            compile_s=None,
+            flops_fraction=1.0,
+            peak_rss_mb=peak_rss_mb(),
+            flop_per_s=peak,
+            size=2048,
+        )
+    ]
     shapes = QUICK_SHAPES if args.quick else SHAPES
     reps = 2 if args.quick else 3
     for algo in ALGOS:
@@ -356,18 +430,25 @@ def main(argv=None) -> int:
             parts = "0" if args.quick else "1"
             rec = run_child(["config", algo, str(n), str(e), str(t), str(reps), "2", parts], args.xla_flags, 900)
             records.append(rec)
-            print(f"  {algo:8s} N={n:<5d} E={e:<3d} T={t:<4d} {fmt_rate(rec['agent_steps_per_s']):>9s} agent-steps/s  "
-                  f"compile {rec['compile_s']:.1f} s  update {100 * (rec['flops_fraction'] or 0):.0f} % of matmul  "
-                  f"(t = {time.perf_counter() - started:.0f} s)", flush=True)  # fmt: skip
+            print(
+                f"  {algo:8s} N={n:<5d} E={e:<3d} T={t:<4d} {fmt_rate(rec['agent_steps_per_s']):>9s} agent-steps/s  "
+                f"compile {rec['compile_s']:.1f} s  update {100 * (rec['flops_fraction'] or 0):.0f} % of matmul  "
+                f"(t = {time.perf_counter() - started:.0f} s)",
+                flush=True,
+            )
     for algo in () if args.quick else ("ppo",):
         e, t = shapes[20]
         rec = run_child(["vmap", algo, "20", str(e), str(t), str(VMAP_SEEDS), str(reps)], args.xla_flags, 900)
         records.append(rec)
-        print(f"  vmap {algo:8s} {VMAP_SEEDS} seeds / 1 seed: {rec['ratio']:.2f} x wall, {rec['cpu_ratio']:.2f} x CPU  "
-              f"(t = {time.perf_counter() - started:.0f} s)", flush=True)  # fmt: skip
+        print(
+            f"  vmap {algo:8s} {VMAP_SEEDS} seeds / 1 seed: {rec['ratio']:.2f} x wall, {rec['cpu_ratio']:.2f} x CPU  "
+            f"(t = {time.perf_counter() - started:.0f} s)",
+            flush=True,
+        )
 
-    meta = run_info(args.quick, started, xla_flags=flags, parent_matmul_flop_per_s=peak,
-                    load_average=os.getloadavg()[0])  # fmt: skip
+    meta = run_info(
+        args.quick, started, xla_flags=flags, parent_matmul_flop_per_s=peak, load_average=os.getloadavg()[0]
+    )
     for r in records:
         r.update(meta)
     print()

@@ -60,7 +60,7 @@ BATCH_MODES = ("map", "vmap")
 
 
 def default_batch_mode() -> str:
-    """"map" (the engine, psairl_jax.batch: each run by the one host loop with the single-run
+    """ "map" (the engine, psairl_jax.batch: each run by the one host loop with the single-run
     program, spread over worker processes on the cores) on a CPU, "vmap" elsewhere.
 
     Measured on the 2-core machine: 5 vmapped PS-AIRL runs at N = 15 trained at about half the
@@ -70,9 +70,20 @@ def default_batch_mode() -> str:
     return "map" if jax.default_backend() == "cpu" else "vmap"
 
 
-def train_many(trainer: Trainer, keys, expert=None, n_valid=None, *, log=log_to_stderr, desc="train",
-               target_chunks: int = 5, disc_params=None, check_finite: bool = True,
-               batch_mode: str | None = None, pool=None):  # fmt: skip
+def train_many(
+    trainer: Trainer,
+    keys,
+    expert=None,
+    n_valid=None,
+    *,
+    log=log_to_stderr,
+    desc="train",
+    target_chunks: int = 5,
+    disc_params=None,
+    check_finite: bool = True,
+    batch_mode: str | None = None,
+    pool=None,
+):
     """Train B = len(keys) runs of trainer.config.
 
     batch_mode "map" (the CPU default): `psairl_jax.batch.train_batch`, each run trained alone by
@@ -91,8 +102,17 @@ def train_many(trainer: Trainer, keys, expert=None, n_valid=None, *, log=log_to_
     if mode not in BATCH_MODES:
         raise ValueError(f"batch_mode must be one of {', '.join(BATCH_MODES)}, got {mode!r}")
     if mode == "vmap":
-        return _train_vmapped(trainer, keys, expert, n_valid, log=log, desc=desc, target_chunks=target_chunks,
-                              disc_params=disc_params, check_finite=check_finite)  # fmt: skip
+        return _train_vmapped(
+            trainer,
+            keys,
+            expert,
+            n_valid,
+            log=log,
+            desc=desc,
+            target_chunks=target_chunks,
+            disc_params=disc_params,
+            check_finite=check_finite,
+        )
     from psairl_jax.batch import Run, hp_dict, stack_outputs, stack_runners, to_host, train_batch
     from psairl_jax.loop import DivergenceError
 
@@ -101,24 +121,55 @@ def train_many(trainer: Trainer, keys, expert=None, n_valid=None, *, log=log_to_
     hp = hp_dict(cfg.hparams)
     key_data = np.asarray(jax.random.key_data(keys))
     disc = None if disc_params is None else to_host(disc_params)
-    runs = [Run(key_data[i], hp, None if expert is None or n_valid is None else int(n_valid[i]),
-                None if disc is None else jax.tree.map(lambda x, i=i: x[i], disc)) for i in range(b)]  # fmt: skip
+    runs = [
+        Run(
+            key_data[i],
+            hp,
+            None if expert is None or n_valid is None else int(n_valid[i]),
+            None if disc is None else jax.tree.map(lambda x, i=i: x[i], disc),
+        )
+        for i in range(b)
+    ]
     log(f"[{desc}] {b} runs x {cfg.n_iterations} iterations of {cfg.agent_steps_per_iteration} agent-steps")
     c0 = time.process_time()
     try:
-        outs, info = train_batch(trainer, runs, expert, chunk=chunk_length(cfg.n_iterations, target_chunks),
-                                 keep_runner=True, guard=check_finite, pool=pool, log=log, desc=desc)  # fmt: skip
+        outs, info = train_batch(
+            trainer,
+            runs,
+            expert,
+            chunk=chunk_length(cfg.n_iterations, target_chunks),
+            keep_runner=True,
+            guard=check_finite,
+            pool=pool,
+            log=log,
+            desc=desc,
+        )
     except DivergenceError as e:
         raise FloatingPointError(f"[{desc}] {e}") from None
     metrics = stack_outputs(outs, "metrics")
-    timings = {"compile_s": info["compile_s"], "run_s": info["wall_s"] - info["compile_s"],
-               "cpu_s": time.process_time() - c0, "wall_s": info["wall_s"], "strategy": info["strategy"],
-               "workers": info["workers"]}  # fmt: skip
+    timings = {
+        "compile_s": info["compile_s"],
+        "run_s": info["wall_s"] - info["compile_s"],
+        "cpu_s": time.process_time() - c0,
+        "wall_s": info["wall_s"],
+        "strategy": info["strategy"],
+        "workers": info["workers"],
+    }
     return stack_runners(outs), metrics, timings
 
 
-def _train_vmapped(trainer: Trainer, keys, expert=None, n_valid=None, *, log=log_to_stderr, desc="train",
-                   target_chunks: int = 5, disc_params=None, check_finite: bool = True):  # fmt: skip
+def _train_vmapped(
+    trainer: Trainer,
+    keys,
+    expert=None,
+    n_valid=None,
+    *,
+    log=log_to_stderr,
+    desc="train",
+    target_chunks: int = 5,
+    disc_params=None,
+    check_finite: bool = True,
+):
     """train_many's "vmap" mode: B runs side by side in one vmapped program on one device
     (accelerators), by the vmapped strategy's host loop (`psairl_jax.vmap_loop`, shared with
     `sweep.run_group`): each run started alone (`BatchedStart`, its own expert rows for the BC warm
@@ -144,11 +195,14 @@ def _train_vmapped(trainer: Trainer, keys, expert=None, n_valid=None, *, log=log
     args = (hp_b, vl.global_array(nv, batch), expert)
     compiled = vl.step_program(trainer, chunk, mesh).lower(runners, *args).compile()
     compile_s = time.perf_counter() - t0
-    log(f"[{desc}] {b} runs x {n_iter} iterations of {cfg.agent_steps_per_iteration} agent-steps; "
-        f"compiled in {compile_s:.1f} s")  # fmt: skip
+    log(
+        f"[{desc}] {b} runs x {n_iter} iterations of {cfg.agent_steps_per_iteration} agent-steps; "
+        f"compiled in {compile_s:.1f} s"
+    )
     try:
-        runners, metrics, run_s = vl.train_chunks(compiled, runners, args, n_iterations=n_iter, chunk=chunk,
-                                                  guard=check_finite, log=log, desc=desc)  # fmt: skip
+        runners, metrics, run_s = vl.train_chunks(
+            compiled, runners, args, n_iterations=n_iter, chunk=chunk, guard=check_finite, log=log, desc=desc
+        )
     except DivergenceError as e:
         raise FloatingPointError(f"[{desc}] {e}") from None
     timings = {"compile_s": compile_s, "run_s": run_s, "cpu_s": time.process_time() - c0}
@@ -165,8 +219,9 @@ def score_many(env, env_params, act_of, params_batch, keys, n_episodes: int):
     return np.asarray(jax.jit(jax.vmap(one))(params_batch, keys), dtype=np.float64)
 
 
-def score_runners(trainer: Trainer, runners, keys, n_episodes: int, env=None, env_params=None,
-                  deterministic: bool = False):  # fmt: skip
+def score_runners(
+    trainer: Trainer, runners, keys, n_episodes: int, env=None, env_params=None, deterministic: bool = False
+):
     """Scores [B, J] of the trained policies in `runners` (leading [B] axis) on env (default: the trainer's)."""
     env = trainer.env if env is None else env
     env_params = trainer.env_params if env_params is None else env_params
@@ -365,8 +420,11 @@ def config_digest(cfg) -> str:
     where they hold that value)."""
     import hashlib
 
-    d = {k: v for k, v in cfg.to_dict().items()
-         if not (k in ADDED_FIELDS_AT_OLD_BEHAVIOUR and v == ADDED_FIELDS_AT_OLD_BEHAVIOUR[k])}  # fmt: skip
+    d = {
+        k: v
+        for k, v in cfg.to_dict().items()
+        if not (k in ADDED_FIELDS_AT_OLD_BEHAVIOUR and v == ADDED_FIELDS_AT_OLD_BEHAVIOUR[k])
+    }
     return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:8]
 
 
@@ -385,8 +443,9 @@ def model_path(cache: str, scenario: str, n: int, m: int, cfg, seeds: int, demos
     """Cache file of the PS-AIRL models of one (scenario, N, M, seeds), training config and
     demonstration set (its first M episodes)."""
     digest = config_digest(cfg)
-    return os.path.join(cache, f"airl_{scenario}_N{n}_M{m}_it{cfg.n_iterations}_seeds{seeds}_{digest}_"
-                               f"{demos_digest(demos, m)}.npz")  # fmt: skip
+    return os.path.join(
+        cache, f"airl_{scenario}_N{n}_M{m}_it{cfg.n_iterations}_seeds{seeds}_{digest}_{demos_digest(demos, m)}.npz"
+    )
 
 
 # --------------------------------------------------------------------------- the experiments' PS-AIRL config
@@ -433,7 +492,7 @@ def load_cached_models(cache: str, cfg, n: int, m: int, seeds: int, trainer, dem
         return got
     head, tail = exact.split(f"_seeds{seeds}_")
     for path in sorted(glob.glob(f"{head}_seeds*_{tail}")):
-        more = int(path[len(head) + len("_seeds"):].split("_")[0])
+        more = int(path[len(head) + len("_seeds") :].split("_")[0])
         if more > seeds:
             got = load_models(path, trainer, more)
             if got is not None:
@@ -445,8 +504,9 @@ def train_key(seed: int):
     return jax.random.fold_in(jax.random.key(seed), 1)
 
 
-def airl_models(trainer: Trainer, demos, ms: list[int], seeds: int, cache: str | None, *,
-                log=log_to_stderr, desc="ps-airl") -> tuple[dict, dict]:  # fmt: skip
+def airl_models(
+    trainer: Trainer, demos, ms: list[int], seeds: int, cache: str | None, *, log=log_to_stderr, desc="ps-airl"
+) -> tuple[dict, dict]:
     """{M: Models [seeds]} of PS-AIRL trained on the first M episodes of `demos`, seeds 0..seeds-1.
 
     Models found in `cache` (same scenario, N, M, iteration count and seeds) are loaded; the rest are
@@ -470,7 +530,7 @@ def airl_models(trainer: Trainer, demos, ms: list[int], seeds: int, cache: str |
         timings.update(tm)
         models = models_of(runners)
         for i, m in enumerate(todo):
-            out[m] = jax.tree.map(lambda x, i=i: x[i * seeds:(i + 1) * seeds], models)
+            out[m] = jax.tree.map(lambda x, i=i: x[i * seeds : (i + 1) * seeds], models)
             if cache:
                 save_models(model_path(cache, cfg.scenario, n, m, cfg, seeds, demos), out[m])
     return out, timings
@@ -481,9 +541,21 @@ BC_STEPS = 4000
 BC_BATCH = 256
 
 
-def bc_many(keys, demos, env_params, n_valid, hidden=(64, 64), *, steps: int = BC_STEPS, batch: int = BC_BATCH,
-            lr: float = 1e-3, init_log_std: float = -0.5, likelihood: str = "censored", log=log_to_stderr,
-            desc="bc"):  # fmt: skip
+def bc_many(
+    keys,
+    demos,
+    env_params,
+    n_valid,
+    hidden=(64, 64),
+    *,
+    steps: int = BC_STEPS,
+    batch: int = BC_BATCH,
+    lr: float = 1e-3,
+    init_log_std: float = -0.5,
+    likelihood: str = "censored",
+    log=log_to_stderr,
+    desc="bc",
+):
     """Behavioural cloning of B runs in one program: policy params with a leading [B] axis.
 
     `likelihood` is the PS-AIRL policy's action likelihood (`TrainConfig.action_likelihood`); under

@@ -94,64 +94,93 @@ def run(st: dict, log) -> dict:
     n = st["agents"]
     world = math.sqrt(n / 10.0)
     cfg = default_airl_config("vicsek", n)
-    cfg = dataclasses.replace(cfg, n_envs=1, n_steps=st["n_steps"], disc_batch=st["disc_batch"],
-                              env_overrides=(("world_size", world),))  # fmt: skip
+    cfg = dataclasses.replace(
+        cfg, n_envs=1, n_steps=st["n_steps"], disc_batch=st["disc_batch"], env_overrides=(("world_size", world),)
+    )
     iters = max(1, math.ceil(st["budget"] / cfg.agent_steps_per_iteration))
     cfg = dataclasses.replace(cfg, n_iterations=iters)
     trainer = Trainer(cfg)
     env, ep = trainer.env, trainer.env_params
-    log(f"[large_swarm] N = {n}, world {world:.2f} x {world:.2f}, neighbour search: {env.neighbour_method}, "
-        f"{iters} iterations of {cfg.agent_steps_per_iteration:,} agent-steps")  # fmt: skip
+    log(
+        f"[large_swarm] N = {n}, world {world:.2f} x {world:.2f}, neighbour search: {env.neighbour_method}, "
+        f"{iters} iterations of {cfg.agent_steps_per_iteration:,} agent-steps"
+    )
     times = {}
     k_demo, k_train, k_eval = jax.random.split(jax.random.key(0), 3)
     expert = expert_act(env, ep)
     demos = collect_demos(env, ep, expert, k_demo, st["demos"], seed=0, score=None, source="rule")
     times["demos"] = clock.as_dict()
-    runner, history, tm = fit(trainer, k_train, None, expert_from_demos(demos, ep), progress=False,
-                              desc="large-swarm")  # fmt: skip
+    runner, history, tm = fit(trainer, k_train, None, expert_from_demos(demos, ep), progress=False, desc="large-swarm")
     del demos
     times["train"] = dict(clock.as_dict(), compile_s=round(tm["compile_s"], 1), run_s=round(tm["run_s"], 1))
     e = st["eval_episodes"]
     scores = {}
-    for name, act in (("expert", expert), ("random", random_act(env, ep)),
-                      ("ps_airl", trainer.act_fn(runner.params, runner.norm))):  # fmt: skip
+    for name, act in (
+        ("expert", expert),
+        ("random", random_act(env, ep)),
+        ("ps_airl", trainer.act_fn(runner.params, runner.norm)),
+    ):
         glob, local, heading = order_scores(env, ep, act, k_eval, e)
-        scores[name] = {"mean": float(glob.mean()), "std": float(glob.std()), "episodes": glob.tolist(),
-                        "local_order": float(local.mean()), "local_order_std": float(local.std()),
-                        "final_mean_heading": heading.round(3).tolist()}  # fmt: skip
+        scores[name] = {
+            "mean": float(glob.mean()),
+            "std": float(glob.std()),
+            "episodes": glob.tolist(),
+            "local_order": float(local.mean()),
+            "local_order_std": float(local.std()),
+            "final_mean_heading": heading.round(3).tolist(),
+        }
     times["evaluate"] = clock.as_dict()
     norm = common.normalised(scores["ps_airl"]["mean"], scores["random"]["mean"], scores["expert"]["mean"])
     curve = [(h["agent_steps"], h["mean_return"]) for h in history]
-    return {"agents": n, "world_size": world, "neighbour_method": env.neighbour_method, "demos": st["demos"],
-            "n_envs": 1, "n_steps": st["n_steps"], "disc_batch": st["disc_batch"], "iterations": iters,
-            "budget": iters * cfg.agent_steps_per_iteration, "scores": scores, "normalised": norm,
-            "agent_steps_per_s": tm["agent_steps_per_s"], "timings": times, "total": clock.as_dict(),
-            "training_curve": curve[:: max(1, len(curve) // 20)]}  # fmt: skip
+    return {
+        "agents": n,
+        "world_size": world,
+        "neighbour_method": env.neighbour_method,
+        "demos": st["demos"],
+        "n_envs": 1,
+        "n_steps": st["n_steps"],
+        "disc_batch": st["disc_batch"],
+        "iterations": iters,
+        "budget": iters * cfg.agent_steps_per_iteration,
+        "scores": scores,
+        "normalised": norm,
+        "agent_steps_per_s": tm["agent_steps_per_s"],
+        "timings": times,
+        "total": clock.as_dict(),
+        "training_curve": curve[:: max(1, len(curve) // 20)],
+    }
 
 
 def markdown(r: dict) -> str:
     pm = common.fmt_pm
     s, t = r["scores"], r["timings"]
-    return "\n".join([
-        f"# Large swarm: PS-AIRL on Vicsek demonstrations, N = {r['agents']:,}", "",
-        f"World {r['world_size']:.2f} x {r['world_size']:.2f} (10 agents per unit area), {r['neighbour_method']} "
-        f"neighbour search, {r['demos']} demonstration episodes, n_envs = 1, n_steps = {r['n_steps']}, "
-        f"discriminator batches of {r['disc_batch']}, "
-        f"{r['iterations']} iterations = {r['budget']:,} agent-steps.", "",
-        "| policy | episode order parameter (300 steps) | normalised | mean local order (within R) |",
-        "|---|---|---|---|",
-        f"| expert (rule) | {pm(s['expert']['mean'], s['expert']['std'])} | 1 | {s['expert']['local_order']:.3f} |",
-        f"| PS-AIRL | {pm(s['ps_airl']['mean'], s['ps_airl']['std'])} | {r['normalised']:.3f} | "
-        f"{s['ps_airl']['local_order']:.3f} |",
-        f"| random | {pm(s['random']['mean'], s['random']['std'])} | 0 | {s['random']['local_order']:.3f} |", "",
-        f"mean ± std over {len(s['expert']['episodes'])} evaluation episodes. Mean heading of the swarm at the last "
-        f"step of each episode (rad): expert {s['expert']['final_mean_heading']}, PS-AIRL "
-        f"{s['ps_airl']['final_mean_heading']}.", "",
-        f"Wall time (cumulative, s): demonstrations {t['demos']['wall_s']}, training {t['train']['wall_s']} "
-        f"(compile {t['train']['compile_s']}, run {t['train']['run_s']}), evaluation {t['evaluate']['wall_s']}; "
-        f"total {r['total']['wall_s']} s wall, {r['total']['cpu_s']} s CPU; "
-        f"{r['agent_steps_per_s']:,.0f} agent-steps/s in training.", "",
-    ])  # fmt: skip
+    return "\n".join(
+        [
+            f"# Large swarm: PS-AIRL on Vicsek demonstrations, N = {r['agents']:,}",
+            "",
+            f"World {r['world_size']:.2f} x {r['world_size']:.2f} (10 agents per unit area), {r['neighbour_method']} "
+            f"neighbour search, {r['demos']} demonstration episodes, n_envs = 1, n_steps = {r['n_steps']}, "
+            f"discriminator batches of {r['disc_batch']}, "
+            f"{r['iterations']} iterations = {r['budget']:,} agent-steps.",
+            "",
+            "| policy | episode order parameter (300 steps) | normalised | mean local order (within R) |",
+            "|---|---|---|---|",
+            f"| expert (rule) | {pm(s['expert']['mean'], s['expert']['std'])} | 1 | {s['expert']['local_order']:.3f} |",
+            f"| PS-AIRL | {pm(s['ps_airl']['mean'], s['ps_airl']['std'])} | {r['normalised']:.3f} | "
+            f"{s['ps_airl']['local_order']:.3f} |",
+            f"| random | {pm(s['random']['mean'], s['random']['std'])} | 0 | {s['random']['local_order']:.3f} |",
+            "",
+            f"mean ± std over {len(s['expert']['episodes'])} evaluation episodes. Mean heading of the swarm at the "
+            f"last step of each episode (rad): expert {s['expert']['final_mean_heading']}, PS-AIRL "
+            f"{s['ps_airl']['final_mean_heading']}.",
+            "",
+            f"Wall time (cumulative, s): demonstrations {t['demos']['wall_s']}, training {t['train']['wall_s']} "
+            f"(compile {t['train']['compile_s']}, run {t['train']['run_s']}), evaluation {t['evaluate']['wall_s']}; "
+            f"total {r['total']['wall_s']} s wall, {r['total']['cpu_s']} s CPU; "
+            f"{r['agent_steps_per_s']:,.0f} agent-steps/s in training.",
+            "",
+        ]
+    )
 
 
 def main(argv=None) -> int:

@@ -45,8 +45,15 @@ from psairl_jax.train import Trainer  # noqa: E402
 
 ALGOS = ("expert", "ps-airl", "bc", "random")
 LABELS = {"expert": "Expert", "ps-airl": "PS-AIRL", "bc": "Behavioral cloning", "random": "Random"}
-QUICK = {"agents": [5], "demos": [3], "seeds": 2, "budget": 8_000, "expert_budget": 8_000, "eval_episodes": 2,
-         "bc_steps": 200}
+QUICK = {
+    "agents": [5],
+    "demos": [3],
+    "seeds": 2,
+    "budget": 8_000,
+    "expert_budget": 8_000,
+    "eval_episodes": 2,
+    "bc_steps": 200,
+}
 PAPER = {
     "rendezvous": {"title": "Table I: policy imitating performance in rendezvous tasks", "fig": (2, 3)},
     "vicsek": {"title": "Table II: policy imitating performance for the Vicsek model", "fig": (4, 5)},
@@ -64,21 +71,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=None, help="seeds per cell (default 5)")
     p.add_argument("--agents", default=None, help="comma-separated N (default 5,10,15,20)")
     p.add_argument("--demos", default=None, help="comma-separated M (default 50,80,100,150)")
-    p.add_argument("--budget", type=int, default=None,
-                   help="PS-AIRL agent-steps per training (default: 400k with --profile grid, the pipeline's "
-                        "1.6M Vicsek / 2.4M rendezvous with --profile pipeline)")
-    p.add_argument("--profile", default="grid", choices=common.PROFILES,
-                   help="PS-AIRL settings: grid (cheaper iterations, see common.airl_config) or pipeline")
-    p.add_argument("--expert-budget", type=int, default=None,
-                   help="agent-steps of the rendezvous PS-PPO expert (default: the pipeline's, 2.4M)")  # fmt: skip
+    p.add_argument(
+        "--budget",
+        type=int,
+        default=None,
+        help="PS-AIRL agent-steps per training (default: 400k with --profile grid, the pipeline's "
+        "1.6M Vicsek / 2.4M rendezvous with --profile pipeline)",
+    )
+    p.add_argument(
+        "--profile",
+        default="grid",
+        choices=common.PROFILES,
+        help="PS-AIRL settings: grid (cheaper iterations, see common.airl_config) or pipeline",
+    )
+    p.add_argument(
+        "--expert-budget",
+        type=int,
+        default=None,
+        help="agent-steps of the rendezvous PS-PPO expert (default: the pipeline's, 2.4M)",
+    )
     p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes per seed (default 10)")
     p.add_argument("--bc-steps", type=int, default=None, help=f"BC Adam steps (default {common.BC_STEPS})")
     p.add_argument("--algos", default="ps-airl,bc", help="learners to run (ps-airl,bc)")
     p.add_argument("--cache", default=None, help="where rendezvous experts are cached (default DIR/cache)")
     p.add_argument("--figure-agents", type=int, default=10, help="N of the vs-demonstrations figures and maps")
-    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="override a PS-AIRL TrainConfig / HParams field (JSON value), repeatable; the cells "
-                        "record it, so a grid with other settings needs its own --out")  # fmt: skip
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a PS-AIRL TrainConfig / HParams field (JSON value), repeatable; the cells "
+        "record it, so a grid with other settings needs its own --out",
+    )
     return p
 
 
@@ -132,8 +156,23 @@ def parse(argv) -> Settings:
             apply_overrides(common.airl_config(sc, agents[0], budget, a.profile), overrides)
     except ValueError as e:
         raise UsageError(f"--set: {e}") from None
-    return Settings(a.out, cache, scen, agents, demos, seeds, budget, a.profile, expert_budget, episodes, algos,
-                    bc_steps, a.figure_agents, a.quick, overrides)  # fmt: skip
+    return Settings(
+        a.out,
+        cache,
+        scen,
+        agents,
+        demos,
+        seeds,
+        budget,
+        a.profile,
+        expert_budget,
+        episodes,
+        algos,
+        bc_steps,
+        a.figure_agents,
+        a.quick,
+        overrides,
+    )
 
 
 # --------------------------------------------------------------------------- the cell store
@@ -168,10 +207,19 @@ def record(scenario, agents, demos, algo, scores, settings, metric, ref=None) ->
     if norm is None and ref is not None:
         norm = common.normalised(s["mean"], ref["random"], ref["expert"])
     return {
-        "scenario": scenario, "agents": agents, "demos": demos, "algo": algo, "mean": s["mean"],
-        "std": s["std"], "normalised": norm, "seeds": int(np.asarray(scores).shape[0]), "metric": metric,
-        "std_episodes": s["std_episodes"], "seed_means": s["seed_means"], "settings": settings,
-    }  # fmt: skip
+        "scenario": scenario,
+        "agents": agents,
+        "demos": demos,
+        "algo": algo,
+        "mean": s["mean"],
+        "std": s["std"],
+        "normalised": norm,
+        "seeds": int(np.asarray(scores).shape[0]),
+        "metric": metric,
+        "std_episodes": s["std_episodes"],
+        "seed_means": s["seed_means"],
+        "settings": settings,
+    }
 
 
 # --------------------------------------------------------------------------- one (scenario, N)
@@ -190,12 +238,18 @@ def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: di
     env, ep = trainer.env, trainer.env_params
     metric = METRICS[scenario]
     budget = cfg.n_iterations * cfg.agent_steps_per_iteration
-    settings = {"profile": st.profile, "budget": budget, "iterations": cfg.n_iterations,
-                "eval_episodes": st.eval_episodes, "bc_steps": st.bc_steps,
-                "expert_budget": st.expert_budget if scenario == "rendezvous" else None,
-                "airl_config": common.config_digest(cfg),
-                "expert_config": common.config_digest(default_expert_config(n, budget=st.expert_budget))
-                if scenario == "rendezvous" else None}  # fmt: skip
+    settings = {
+        "profile": st.profile,
+        "budget": budget,
+        "iterations": cfg.n_iterations,
+        "eval_episodes": st.eval_episodes,
+        "bc_steps": st.bc_steps,
+        "expert_budget": st.expert_budget if scenario == "rendezvous" else None,
+        "airl_config": common.config_digest(cfg),
+        "expert_config": common.config_digest(default_expert_config(n, budget=st.expert_budget))
+        if scenario == "rendezvous"
+        else None,
+    }
     if st.overrides:  # only then, so cells of the shipped settings stay keyed as before
         settings["overrides"] = st.overrides
     todo_refs = [a for a in ("expert", "random") if store.get(scenario, n, None, a, settings) is None]
@@ -236,8 +290,9 @@ def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: di
     airl_ms = [m for m, algos in todo.items() if "ps-airl" in algos]
     fig_models = None
     if airl_ms:
-        models, tm = common.airl_models(trainer, demos, airl_ms, st.seeds, st.cache, log=log,
-                                        desc=f"{scenario} N={n} ps-airl")  # fmt: skip
+        models, tm = common.airl_models(
+            trainer, demos, airl_ms, st.seeds, st.cache, log=log, desc=f"{scenario} N={n} ps-airl"
+        )
         t["ps_airl_train"] = dict(clock.as_dict(), **{k: v for k, v in tm.items() if k.endswith("_s")})
         every = jax.tree.map(lambda *x: jax.numpy.concatenate(x), *[models[m] for m in airl_ms])
         scores = common.score_runners(trainer, every, jax.numpy.concatenate([k_eval] * len(airl_ms)), st.eval_episodes)
@@ -259,15 +314,24 @@ def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: di
         runs = [(m, s) for m in bc_ms for s in range(st.seeds)]
         keys = jax.numpy.stack([jax.random.fold_in(jax.random.key(s), 2) for _, s in runs])
         n_valid = np.array([common.rows_of(m, demos.n_steps, n) for m, _ in runs], np.int32)
-        params, _ = common.bc_many(keys, demos, ep, n_valid, cfg.hidden, steps=st.bc_steps,
-                                   likelihood=cfg.action_likelihood, log=log,
-                                   desc=f"{scenario} N={n} bc")  # fmt: skip
+        params, _ = common.bc_many(
+            keys,
+            demos,
+            ep,
+            n_valid,
+            cfg.hidden,
+            steps=st.bc_steps,
+            likelihood=cfg.action_likelihood,
+            log=log,
+            desc=f"{scenario} N={n} bc",
+        )
         act_of = lambda p: bc_trainer.act_fn({"policy": p}, None)  # noqa: E731
-        scores = common.score_many(env, ep, act_of, params, jax.numpy.concatenate([k_eval] * len(bc_ms)),
-                                   st.eval_episodes)  # fmt: skip
+        scores = common.score_many(
+            env, ep, act_of, params, jax.numpy.concatenate([k_eval] * len(bc_ms)), st.eval_episodes
+        )
         recs = []
         for i, m in enumerate(bc_ms):
-            recs.append(record(scenario, n, m, "bc", scores[i * st.seeds:(i + 1) * st.seeds], settings, metric, refs))
+            recs.append(record(scenario, n, m, "bc", scores[i * st.seeds : (i + 1) * st.seeds], settings, metric, refs))
             log(f"[{scenario} N={n}] bc M={m}: {recs[-1]['mean']:.2f} (normalised {recs[-1]['normalised']:.2f})")
         store.put(recs)
         t["bc"] = clock.as_dict()
@@ -336,10 +400,19 @@ def reward_maps(out: str, prefix: str, trainer, runner, demos, step: int = 5) ->
     for name, fn in fns.items():
         v, w, vals = reward_map(env, params, state, focal, fn, others, jax.random.key(7))
         path = os.path.join(out, f"{prefix}_reward_map_{name}.png")
-        plot_reward_map(path, v, w, vals, pos=np.asarray(state.pos), heading=np.asarray(state.heading),
-                        bounds=bounds, focal=focal, label=f"learned {name}",
-                        title=f"{env.name}, N = {env.n_agents}, step {t}: learned {name}; the {ref} would take "
-                              f"v = {float(rule[0]):.3g}, ω = {float(rule[1]):.3g}")  # fmt: skip
+        plot_reward_map(
+            path,
+            v,
+            w,
+            vals,
+            pos=np.asarray(state.pos),
+            heading=np.asarray(state.heading),
+            bounds=bounds,
+            focal=focal,
+            label=f"learned {name}",
+            title=f"{env.name}, N = {env.n_agents}, step {t}: learned {name}; the {ref} would take "
+            f"v = {float(rule[0]):.3g}, ω = {float(rule[1]):.3g}",
+        )
         paths.append(path)
     return paths
 
@@ -382,8 +455,12 @@ def tables_markdown(records: list[dict], st: Settings) -> str:
         metric = recs[0]["metric"].replace("_", " ")
         for normed in (False, True):
             head = PAPER[scenario]["title"] + (" — normalised (random 0, expert 1)" if normed else f" ({metric})")
-            lines += [f"## {head}", "", "| #Agents | Algorithm | " + " | ".join(f"M = {m}" for m in demos) + " |",
-                      "|---|---|" + "---|" * len(demos)]  # fmt: skip
+            lines += [
+                f"## {head}",
+                "",
+                "| #Agents | Algorithm | " + " | ".join(f"M = {m}" for m in demos) + " |",
+                "|---|---|" + "---|" * len(demos),
+            ]
             for n in agents:
                 for algo in ALGOS:
                     if algo in ("expert", "random"):
@@ -412,9 +489,12 @@ def tables_markdown(records: list[dict], st: Settings) -> str:
         s = next(r["settings"] for r in recs)
         budgets = sorted({r["settings"]["budget"] for r in recs})
         budget = f"{budgets[0]:,}" if len(budgets) == 1 else f"{budgets[0]:,} to {budgets[-1]:,}"
-        lines += [f"Seeds per cell: {max(r['seeds'] for r in recs)}; PS-AIRL profile {s['profile']}, "
-                  f"{budget} agent-steps per training; {s['eval_episodes']} evaluation episodes per seed; "
-                  "mean ± std over the seeds' mean scores.", ""]  # fmt: skip
+        lines += [
+            f"Seeds per cell: {max(r['seeds'] for r in recs)}; PS-AIRL profile {s['profile']}, "
+            f"{budget} agent-steps per training; {s['eval_episodes']} evaluation episodes per seed; "
+            "mean ± std over the seeds' mean scores.",
+            "",
+        ]
     return "\n".join(lines)
 
 
@@ -448,14 +528,30 @@ def figures(records: list[dict], st: Settings) -> list[str]:
         ser = _series(recs, scenario, agents, [m_max] * len(agents))
         if ser and len(agents) > 1:
             p = os.path.join(st.out, f"fig{fig}_{scenario}_vs_agents.png")
-            paths.append(plot_score_vs(p, agents, ser, xlabel="number of agents N", ylabel=ylabel,
-                                       title=f"{scenario}: {m_max} demonstrations"))  # fmt: skip
+            paths.append(
+                plot_score_vs(
+                    p,
+                    agents,
+                    ser,
+                    xlabel="number of agents N",
+                    ylabel=ylabel,
+                    title=f"{scenario}: {m_max} demonstrations",
+                )
+            )
         n_fig = st.figure_agents if st.figure_agents in agents else agents[len(agents) // 2]
         ser = _series(recs, scenario, [n_fig] * len(demos), demos)
         if ser and len(demos) > 1:
             p = os.path.join(st.out, f"fig{fig}_{scenario}_vs_demos.png")
-            paths.append(plot_score_vs(p, demos, ser, xlabel="number of expert demonstrations M", ylabel=ylabel,
-                                       title=f"{scenario}: N = {n_fig}"))  # fmt: skip
+            paths.append(
+                plot_score_vs(
+                    p,
+                    demos,
+                    ser,
+                    xlabel="number of expert demonstrations M",
+                    ylabel=ylabel,
+                    title=f"{scenario}: N = {n_fig}",
+                )
+            )
     return paths
 
 
@@ -473,16 +569,21 @@ def main(argv=None) -> int:
     store = CellStore(os.path.join(st.out, "cells.json"))
     timings = common.read_json(os.path.join(st.out, "timings.json"), {})
     ran = [run_group(st, store, scenario, n, timings, log) for scenario in st.scenarios for n in st.agents]
-    recs = [r for r in store.records if r["scenario"] in st.scenarios and r["agents"] in st.agents
-            and (r["demos"] is None or r["demos"] in st.demos)]  # fmt: skip
+    recs = [
+        r
+        for r in store.records
+        if r["scenario"] in st.scenarios and r["agents"] in st.agents and (r["demos"] is None or r["demos"] in st.demos)
+    ]
     common.atomic_text(os.path.join(st.out, "tables.md"), tables_markdown(recs, st))
     figures(recs, st)
     ensure_reward_maps(st, log)
     if any(ran):  # a resumed invocation that computed nothing keeps the wall time of the one that did
         timings["this_invocation"] = clock.as_dict()
         common.atomic_json(os.path.join(st.out, "timings.json"), timings)
-    log(f"[paper_tables] done in {clock.wall():.0f} s wall, {clock.cpu():.0f} s CPU; tables in "
-        f"{os.path.join(st.out, 'tables.md')}")  # fmt: skip
+    log(
+        f"[paper_tables] done in {clock.wall():.0f} s wall, {clock.cpu():.0f} s CPU; tables in "
+        f"{os.path.join(st.out, 'tables.md')}"
+    )
     return 0
 
 

@@ -69,9 +69,16 @@ def main(argv=None) -> int:
         r, m = train(k_train, cfg.hparams, expert)
         final = normalised(score(trainer.act_fn(r.params, r.norm)), lo, hi)
         order = np.asarray(m["true_reward"])
-        rec = {"n": args.agents, "seed": seed, "overrides": args.overrides, "warm": round(warm, 4),
-               "final": round(final, 4), "min_order_after_freeze": float(order[cfg.policy_freeze:].min()),
-               "order_last10": float(order[-10:].mean()), "wall_s": round(time.perf_counter() - t0, 1)}  # fmt: skip
+        rec = {
+            "n": args.agents,
+            "seed": seed,
+            "overrides": args.overrides,
+            "warm": round(warm, 4),
+            "final": round(final, 4),
+            "min_order_after_freeze": float(order[cfg.policy_freeze :].min()),
+            "order_last10": float(order[-10:].mean()),
+            "wall_s": round(time.perf_counter() - t0, 1),
+        }
         print(json.dumps(rec), flush=True)
         with open(args.out, "a") as f:
             f.write(json.dumps(rec) + "\n")

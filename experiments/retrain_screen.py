@@ -88,14 +88,19 @@ def main(argv=None) -> int:
     mean_of = lambda act: common.summarise(common.score_fn(env, ep, act, k_eval, 10))["mean"]  # noqa: E731
     hi, lo = mean_of(expert_act(env, ep)), mean_of(random_act(env, ep))
     per_seed = lambda scores: [round(common.normalised(float(np.mean(s)), lo, hi), 3) for s in np.asarray(scores)]  # noqa: E731
-    res = {"airl_set": st["airl_set"], "retrain_set": st["retrain_set"],
-           "budget": cfg.n_iterations * cfg.agent_steps_per_iteration,
-           "retrain_budget": pcfg.n_iterations * pcfg.agent_steps_per_iteration, "seeds": seeds,
-           "ps_airl": per_seed(common.score_runners(trainer, models, k_eval, 10))}  # fmt: skip
+    res = {
+        "airl_set": st["airl_set"],
+        "retrain_set": st["retrain_set"],
+        "budget": cfg.n_iterations * cfg.agent_steps_per_iteration,
+        "retrain_budget": pcfg.n_iterations * pcfg.agent_steps_per_iteration,
+        "seeds": seeds,
+        "ps_airl": per_seed(common.score_runners(trainer, models, k_eval, 10)),
+    }
     obs, _, _ = demos.flat()
     u = common.prefix_expert(demos, ep).actions
-    g_std = np.asarray(jax.jit(jax.vmap(lambda dp: jnp.std(trainer.reward_g(dp, jnp.asarray(obs), u))))(
-        models.disc_params))  # fmt: skip
+    g_std = np.asarray(
+        jax.jit(jax.vmap(lambda dp: jnp.std(trainer.reward_g(dp, jnp.asarray(obs), u))))(models.disc_params)
+    )
     keys = jnp.stack([jax.random.fold_in(jax.random.key(s), 3) for s in range(seeds)])
     for w in st["rewards"]:
         if w == "true":
@@ -103,9 +108,14 @@ def main(argv=None) -> int:
             runners, _, _ = common.train_many(tr, keys, None, None, log=log, desc="PPO on the true reward")
         else:
             tr = common.learned_reward_trainer(pcfg, trainer)
-            rp = common.stack_trees([common.reward_params(common.index_tree(models.disc_params, s),
-                                                          1.0 / (g_std[s] + 1e-8), 1.0 if w == "f" else 0.0)
-                                     for s in range(seeds)])  # fmt: skip
+            rp = common.stack_trees(
+                [
+                    common.reward_params(
+                        common.index_tree(models.disc_params, s), 1.0 / (g_std[s] + 1e-8), 1.0 if w == "f" else 0.0
+                    )
+                    for s in range(seeds)
+                ]
+            )
             runners, _, _ = common.train_many(tr, keys, None, None, log=log, desc=f"PPO on {w}", disc_params=rp)
         res[w] = per_seed(common.score_runners(tr, runners, k_eval, 10, env=tr.env))
         log(f"[retrain_screen] PPO on {w}: {res[w]}")

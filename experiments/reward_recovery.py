@@ -42,10 +42,30 @@ from psairl_jax.evaluate import random_act  # noqa: E402
 from psairl_jax.rollout import from_env_action, run_episodes  # noqa: E402
 from psairl_jax.train import Trainer  # noqa: E402
 
-QUICK = {"agents": 5, "demos": 3, "seeds": 1, "budget": 8_000, "retrain_budget": 8_000, "expert_budget": 8_000,
-         "eval_episodes": 2, "rollouts": 1, "epic_transitions": 256, "epic_samples": 16}  # fmt: skip
-DEFAULTS = {"agents": 10, "demos": 150, "seeds": 2, "budget": None, "retrain_budget": None, "expert_budget": None,
-            "eval_episodes": 10, "rollouts": 8, "epic_transitions": 4096, "epic_samples": 256}  # fmt: skip
+QUICK = {
+    "agents": 5,
+    "demos": 3,
+    "seeds": 1,
+    "budget": 8_000,
+    "retrain_budget": 8_000,
+    "expert_budget": 8_000,
+    "eval_episodes": 2,
+    "rollouts": 1,
+    "epic_transitions": 256,
+    "epic_samples": 16,
+}
+DEFAULTS = {
+    "agents": 10,
+    "demos": 150,
+    "seeds": 2,
+    "budget": None,
+    "retrain_budget": None,
+    "expert_budget": None,
+    "eval_episodes": 10,
+    "rollouts": 8,
+    "epic_transitions": 4096,
+    "epic_samples": 256,
+}
 
 
 UsageError, _Parser = common.UsageError, common.Parser
@@ -56,17 +76,25 @@ def build_parser():
     p.add_argument("--out", required=True)
     p.add_argument("--quick", action="store_true", help="a tiny run (for tests)")
     p.add_argument("--scenarios", default="rendezvous,vicsek")
-    for k, h in (("agents", "N"), ("demos", "M demonstrations"), ("seeds", "PS-AIRL seeds (one re-training each)"),
-                 ("budget", "PS-AIRL agent-steps (default: the profile's)"),
-                 ("retrain-budget", "PS-PPO agent-steps on the learned reward (default: the expert's, 2.4M)"),
-                 ("expert-budget", "rendezvous expert agent-steps (default: the pipeline's)"),
-                 ("eval-episodes", "episodes per seed"), ("rollouts", "held-out episodes per policy for (b)"),
-                 ("epic-transitions", "coverage transitions for EPIC"),
-                 ("epic-samples", "samples per canonicalisation expectation")):  # fmt: skip
+    for k, h in (
+        ("agents", "N"),
+        ("demos", "M demonstrations"),
+        ("seeds", "PS-AIRL seeds (one re-training each)"),
+        ("budget", "PS-AIRL agent-steps (default: the profile's)"),
+        ("retrain-budget", "PS-PPO agent-steps on the learned reward (default: the expert's, 2.4M)"),
+        ("expert-budget", "rendezvous expert agent-steps (default: the pipeline's)"),
+        ("eval-episodes", "episodes per seed"),
+        ("rollouts", "held-out episodes per policy for (b)"),
+        ("epic-transitions", "coverage transitions for EPIC"),
+        ("epic-samples", "samples per canonicalisation expectation"),
+    ):
         p.add_argument(f"--{k}", type=int, default=None, help=h)
     p.add_argument("--profile", default="grid", choices=common.PROFILES, help="PS-AIRL settings (common.airl_config)")
-    p.add_argument("--cache", default=None, help="experts and PS-AIRL models (default DIR/cache; share it with "
-                   "paper_tables.py to reuse its N = 10 models)")  # fmt: skip
+    p.add_argument(
+        "--cache",
+        default=None,
+        help="experts and PS-AIRL models (default DIR/cache; share it with paper_tables.py to reuse its N = 10 models)",
+    )
     return p
 
 
@@ -157,8 +185,13 @@ def _rewards_of(env, ep, episodes, airl_trainer, disc_params):
     a = jnp.stack([episodes.actions[..., 0] / ep.v_max, episodes.actions[..., 1] / ep.omega_max], -1)
     next_mpd = -episodes.reward[..., 0] - ep.action_cost * jnp.mean(a**2, axis=(-1, -2))
     true = _true_agent_reward(env, ep, episodes.actions, next_mpd)
-    return {"true": np.asarray(true), "g": np.asarray(g), "f": np.asarray(f), "episodes": episodes,
-            "next_mpd": np.asarray(next_mpd)}  # fmt: skip
+    return {
+        "true": np.asarray(true),
+        "g": np.asarray(g),
+        "f": np.asarray(f),
+        "episodes": episodes,
+        "next_mpd": np.asarray(next_mpd),
+    }
 
 
 def agreement(sets: dict, gamma: float) -> dict:
@@ -254,8 +287,10 @@ def epic(env, ep, coverage, airl_trainer, disc_params_list, key, n_transitions: 
         out["g_vs_f"].append(distance(cg, cf))
     untrained = airl_trainer.init(jax.random.key(99)).disc_params
     out["true_vs_untrained_g"] = distance(c_true, canonical(make_learned(untrained, False)))
-    out["convention"] = ("Gleave et al. 2020 EPIC: canonicalised with random-policy transitions (S, S' independent "
-                         "visited states, A uniform), Pearson distance sqrt((1 - rho) / 2)")  # fmt: skip
+    out["convention"] = (
+        "Gleave et al. 2020 EPIC: canonicalised with random-policy transitions (S, S' independent "
+        "visited states, A uniform), Pearson distance sqrt((1 - rho) / 2)"
+    )
     out["n_transitions"], out["n_samples"] = int(it.size), int(n_samples)
     return out
 
@@ -275,15 +310,23 @@ def run_scenario(st: dict, scenario: str, log) -> dict:
     }
     lo, hi = refs["random"]["mean"], refs["expert"]["mean"]
     demos = common.demos_for(env, ep, act, st["demos"], expert_score=hi, source=source)
-    models, tm = common.airl_models(trainer, demos, [st["demos"]], seeds, st["cache"], log=log,
-                                    desc=f"{scenario} N={n} ps-airl")  # fmt: skip
+    models, tm = common.airl_models(
+        trainer, demos, [st["demos"]], seeds, st["cache"], log=log, desc=f"{scenario} N={n} ps-airl"
+    )
     models = models[st["demos"]]
     airl_scores = common.summarise(common.score_runners(trainer, models, k_eval, st["eval_episodes"]))
-    result = {"scenario": scenario, "agents": n, "demos": st["demos"], "seeds": seeds, "expert_source": source,
-              "airl_iterations": cfg.n_iterations, "airl_budget": cfg.n_iterations * cfg.agent_steps_per_iteration,
-              "references": refs,
-              "ps_airl": dict(airl_scores, normalised=common.normalised(airl_scores["mean"], lo, hi)),
-              "airl_timings": tm}  # fmt: skip
+    result = {
+        "scenario": scenario,
+        "agents": n,
+        "demos": st["demos"],
+        "seeds": seeds,
+        "expert_source": source,
+        "airl_iterations": cfg.n_iterations,
+        "airl_budget": cfg.n_iterations * cfg.agent_steps_per_iteration,
+        "references": refs,
+        "ps_airl": dict(airl_scores, normalised=common.normalised(airl_scores["mean"], lo, hi)),
+        "airl_timings": tm,
+    }
     log(f"[{scenario}] expert {hi:.2f}, random {lo:.2f}, PS-AIRL {airl_scores['mean']:.2f}")
 
     # (a) re-train PS-PPO on the frozen g and f
@@ -294,20 +337,28 @@ def run_scenario(st: dict, scenario: str, log) -> dict:
     g_std = jax.jit(jax.vmap(lambda dp: jnp.std(trainer.reward_g(dp, jnp.asarray(obs), u))))(models.disc_params)
     kinds = [("g", 0.0), ("f", 1.0)]
     runs = [(kind, s) for kind, _ in kinds for s in range(seeds)]
-    rp = common.stack_trees([
-        common.reward_params(common.index_tree(models.disc_params, s), 1.0 / (float(g_std[s]) + 1e-8), w)
-        for _, w in kinds for s in range(seeds)
-    ])  # fmt: skip
+    rp = common.stack_trees(
+        [
+            common.reward_params(common.index_tree(models.disc_params, s), 1.0 / (float(g_std[s]) + 1e-8), w)
+            for _, w in kinds
+            for s in range(seeds)
+        ]
+    )
     keys = jnp.stack([jax.random.fold_in(jax.random.key(s), 3) for _, s in runs])
-    runners, _, rtm = common.train_many(rtrainer, keys, None, None, log=log, desc=f"{scenario} N={n} re-train",
-                                        disc_params=rp)  # fmt: skip
-    scores = common.score_runners(rtrainer, runners, jnp.concatenate([k_eval] * len(kinds)), st["eval_episodes"],
-                                  env=rtrainer.env)  # fmt: skip
-    retrain = {"budget": pcfg.n_iterations * pcfg.agent_steps_per_iteration, "iterations": pcfg.n_iterations,
-               "timings": rtm,
-               "reward_scale_1_over_std_g": [float(1.0 / (x + 1e-8)) for x in np.asarray(g_std)]}  # fmt: skip
+    runners, _, rtm = common.train_many(
+        rtrainer, keys, None, None, log=log, desc=f"{scenario} N={n} re-train", disc_params=rp
+    )
+    scores = common.score_runners(
+        rtrainer, runners, jnp.concatenate([k_eval] * len(kinds)), st["eval_episodes"], env=rtrainer.env
+    )
+    retrain = {
+        "budget": pcfg.n_iterations * pcfg.agent_steps_per_iteration,
+        "iterations": pcfg.n_iterations,
+        "timings": rtm,
+        "reward_scale_1_over_std_g": [float(1.0 / (x + 1e-8)) for x in np.asarray(g_std)],
+    }
     for i, (kind, _) in enumerate(kinds):
-        s = common.summarise(scores[i * seeds:(i + 1) * seeds])
+        s = common.summarise(scores[i * seeds : (i + 1) * seeds])
         retrain[kind] = dict(s, normalised=common.normalised(s["mean"], lo, hi))
         log(f"[{scenario}] PS-PPO on learned {kind}: {s['mean']:.2f} (normalised {retrain[kind]['normalised']:.2f})")
     result["retrain"] = retrain
@@ -321,14 +372,18 @@ def run_scenario(st: dict, scenario: str, log) -> dict:
         for s in range(seeds):
             dp = common.index_tree(models.disc_params, s)
             epic_dp.append(dp)
-            sets = {name: rollout_rewards(env, ep, a, jax.random.fold_in(jax.random.key(777), i), st["rollouts"],
-                                          trainer, dp)  # fmt: skip
-                    for i, (name, a) in enumerate(policies.items())}
+            sets = {
+                name: rollout_rewards(
+                    env, ep, a, jax.random.fold_in(jax.random.key(777), i), st["rollouts"], trainer, dp
+                )
+                for i, (name, a) in enumerate(policies.items())
+            }
             per_seed.append(agreement(sets, float(cfg.hparams.gamma)))
         coverage = rollout_rewards(env, ep, rand, jax.random.key(4242), st["rollouts"], trainer, epic_dp[0])
         result["correlations"] = per_seed
-        result["epic"] = epic(env, ep, coverage, trainer, epic_dp, jax.random.key(5), st["epic_transitions"],
-                              st["epic_samples"])  # fmt: skip
+        result["epic"] = epic(
+            env, ep, coverage, trainer, epic_dp, jax.random.key(5), st["epic_transitions"], st["epic_samples"]
+        )
     result["timings"] = clock.as_dict()
     log(f"[{scenario}] done in {clock.wall():.0f} s wall, {clock.cpu():.0f} s CPU")
     return result
@@ -336,10 +391,14 @@ def run_scenario(st: dict, scenario: str, log) -> dict:
 
 def markdown(results: list[dict]) -> str:
     pm = common.fmt_pm
-    lines = ["# Reward recovery", "", "## (a) PS-PPO re-trained from scratch on the frozen learned reward", "",
-             "| scenario | N | M | expert | random | PS-AIRL policy | PPO on g | PPO on f "
-             "| normalised: PS-AIRL / g / f |",
-             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "# Reward recovery",
+        "",
+        "## (a) PS-PPO re-trained from scratch on the frozen learned reward",
+        "",
+        "| scenario | N | M | expert | random | PS-AIRL policy | PPO on g | PPO on f | normalised: PS-AIRL / g / f |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in results:
         rf, rt = r["references"], r["retrain"]
         lines.append(
@@ -348,15 +407,25 @@ def markdown(results: list[dict]) -> str:
             f"{pm(rt['g']['mean'], rt['g']['std'])} | {pm(rt['f']['mean'], rt['f']['std'])} | "
             f"{r['ps_airl']['normalised']:.2f} / {rt['g']['normalised']:.2f} / {rt['f']['normalised']:.2f} |"
         )
-    lines += ["", "Budgets (agent-steps per training): " + "; ".join(
-        f"{r['scenario']}: PS-AIRL {r['airl_budget']:,}, re-training {r['retrain']['budget']:,}" for r in results),
-        f"Seeds: {results[0]['seeds'] if results else 0} (mean ± std over seed means).", ""]  # fmt: skip
+    lines += [
+        "",
+        "Budgets (agent-steps per training): "
+        + "; ".join(
+            f"{r['scenario']}: PS-AIRL {r['airl_budget']:,}, re-training {r['retrain']['budget']:,}" for r in results
+        ),
+        f"Seeds: {results[0]['seeds'] if results else 0} (mean ± std over seed means).",
+        "",
+    ]
     for r in results:
         if "correlations" not in r:
             continue
-        lines += [f"## (b) {r['scenario']}: learned vs true reward on held-out rollouts (mean over seeds)", "",
-                  "| rollouts | reward | Pearson agent-step | Spearman agent-step | Pearson swarm-step | "
-                  "Pearson return | Spearman return |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+        lines += [
+            f"## (b) {r['scenario']}: learned vs true reward on held-out rollouts (mean over seeds)",
+            "",
+            "| rollouts | reward | Pearson agent-step | Spearman agent-step | Pearson swarm-step | "
+            "Pearson return | Spearman return |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for group in ("expert", "random", "mixed", "pooled"):
             for k in ("g", "f"):
                 rows = [c[group][k] for c in r["correlations"]]
@@ -364,18 +433,24 @@ def markdown(results: list[dict]) -> str:
                 def v(a, b, rows=rows):
                     return np.mean([x[a][b] for x in rows])
 
-                lines.append(f"| {group} | {k} | {v('agent_step', 'pearson'):.3f} | {v('agent_step', 'spearman'):.3f} "
-                             f"| {v('swarm_step', 'pearson'):.3f} | {v('return', 'pearson'):.3f} | "
-                             f"{v('return', 'spearman'):.3f} |")  # fmt: skip
+                lines.append(
+                    f"| {group} | {k} | {v('agent_step', 'pearson'):.3f} | {v('agent_step', 'spearman'):.3f} "
+                    f"| {v('swarm_step', 'pearson'):.3f} | {v('return', 'pearson'):.3f} | "
+                    f"{v('return', 'spearman'):.3f} |"
+                )
         e = r["epic"]
 
         def mean(k, e=e):
             return np.mean([x["epic"] for x in e[k]])
 
-        lines += ["", f"EPIC distance (0 = equivalent, 1 = opposite; {e['convention']}; {e['n_transitions']} "
-                  f"transitions, {e['n_samples']} samples per expectation): true vs g {mean('true_vs_g'):.3f}, "
-                  f"true vs f {mean('true_vs_f'):.3f}, g vs f {mean('g_vs_f'):.3f}; baseline true vs an untrained g "
-                  f"{e['true_vs_untrained_g']['epic']:.3f}.", ""]  # fmt: skip
+        lines += [
+            "",
+            f"EPIC distance (0 = equivalent, 1 = opposite; {e['convention']}; {e['n_transitions']} "
+            f"transitions, {e['n_samples']} samples per expectation): true vs g {mean('true_vs_g'):.3f}, "
+            f"true vs f {mean('true_vs_f'):.3f}, g vs f {mean('g_vs_f'):.3f}; baseline true vs an untrained g "
+            f"{e['true_vs_untrained_g']['epic']:.3f}.",
+            "",
+        ]
     return "\n".join(lines)
 
 

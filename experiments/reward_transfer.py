@@ -40,10 +40,28 @@ from psairl_jax.config import envs_for  # noqa: E402
 from psairl_jax.evaluate import expert_act, random_act  # noqa: E402
 from psairl_jax.train import Trainer  # noqa: E402
 
-QUICK = {"train_agents": 4, "eval_agents": [6], "densities": [1], "demos": 2, "seeds": 1, "budget": 4_000,
-         "retrain_budget": 4_000, "eval_episodes": 2, "bc_steps": 50}  # fmt: skip
-DEFAULTS = {"train_agents": 10, "eval_agents": [20, 50, 100], "densities": [1, 2], "demos": 100, "seeds": 5,
-            "budget": None, "retrain_budget": None, "eval_episodes": 10, "bc_steps": common.BC_STEPS}  # fmt: skip
+QUICK = {
+    "train_agents": 4,
+    "eval_agents": [6],
+    "densities": [1],
+    "demos": 2,
+    "seeds": 1,
+    "budget": 4_000,
+    "retrain_budget": 4_000,
+    "eval_episodes": 2,
+    "bc_steps": 50,
+}
+DEFAULTS = {
+    "train_agents": 10,
+    "eval_agents": [20, 50, 100],
+    "densities": [1, 2],
+    "demos": 100,
+    "seeds": 5,
+    "budget": None,
+    "retrain_budget": None,
+    "eval_episodes": 10,
+    "bc_steps": common.BC_STEPS,
+}
 
 
 UsageError, _Parser = common.UsageError, common.Parser
@@ -56,11 +74,15 @@ def build_parser():
     p.add_argument("--eval-agents", default=None, help="comma-separated N to transfer to (default 20,50,100)")
     p.add_argument("--densities", default=None, help="comma-separated density factors k (default 1,2)")
     p.add_argument("--reward", default="g", choices=("g", "f"), help="which learned reward PS-PPO trains on")
-    for k, h in (("train-agents", "N0 of the demonstrations"), ("demos", "M demonstrations at N0"),
-                 ("seeds", "seeds (one PS-AIRL, BC and re-training each)"),
-                 ("budget", "PS-AIRL agent-steps (default: the shipped 1.6M)"),
-                 ("retrain-budget", "PS-PPO agent-steps on the learned reward (default 3.2M)"),
-                 ("eval-episodes", "episodes per seed"), ("bc-steps", "BC Adam steps")):  # fmt: skip
+    for k, h in (
+        ("train-agents", "N0 of the demonstrations"),
+        ("demos", "M demonstrations at N0"),
+        ("seeds", "seeds (one PS-AIRL, BC and re-training each)"),
+        ("budget", "PS-AIRL agent-steps (default: the shipped 1.6M)"),
+        ("retrain-budget", "PS-PPO agent-steps on the learned reward (default 3.2M)"),
+        ("eval-episodes", "episodes per seed"),
+        ("bc-steps", "BC Adam steps"),
+    ):
         p.add_argument(f"--{k}", type=int, default=None, help=h)
     p.add_argument("--cache", default=None, help="PS-AIRL models (default DIR/cache)")
     return p
@@ -99,13 +121,23 @@ def train_at_n0(st: dict, log):
     trainer = Trainer(cfg)
     env, ep = trainer.env, trainer.env_params
     demos = common.demos_for(env, ep, expert_act(env, ep), st["demos"], source="rule")
-    models, _ = common.airl_models(trainer, demos, [st["demos"]], seeds, st["cache"], log=log,
-                                   desc=f"vicsek N={n0} ps-airl")  # fmt: skip
+    models, _ = common.airl_models(
+        trainer, demos, [st["demos"]], seeds, st["cache"], log=log, desc=f"vicsek N={n0} ps-airl"
+    )
     models = models[st["demos"]]
     rows = common.rows_of(st["demos"], demos.n_steps, n0)
     bc_keys = jnp.stack([jax.random.fold_in(jax.random.key(s), 2) for s in range(seeds)])
-    bc_params, _ = common.bc_many(bc_keys, demos, ep, np.full(seeds, rows), cfg.hidden, steps=st["bc_steps"],
-                                  likelihood=cfg.action_likelihood, log=log, desc=f"vicsek N={n0} bc")  # fmt: skip
+    bc_params, _ = common.bc_many(
+        bc_keys,
+        demos,
+        ep,
+        np.full(seeds, rows),
+        cfg.hidden,
+        steps=st["bc_steps"],
+        likelihood=cfg.action_likelihood,
+        log=log,
+        desc=f"vicsek N={n0} bc",
+    )
     obs, _, _ = demos.flat()
     u = common.prefix_expert(demos, ep).actions
     g_std = jax.jit(jax.vmap(lambda dp: jnp.std(trainer.reward_g(dp, jnp.asarray(obs), u))))(models.disc_params)
@@ -118,8 +150,9 @@ def run_row(st: dict, n: int, k: int, trainer: Trainer, models, bc_params, g_std
     seeds, n0 = st["seeds"], st["train_agents"]
     world = world_side(float(trainer.env_params.world_size), n, n0, k)
     cfg = common.airl_config("vicsek", n0, st["budget"], "pipeline")
-    at_n = Trainer(common.dataclasses.replace(cfg, n_agents=n, n_envs=envs_for(n),
-                                              env_overrides=(("world_size", world),)))  # fmt: skip
+    at_n = Trainer(
+        common.dataclasses.replace(cfg, n_agents=n, n_envs=envs_for(n), env_overrides=(("world_size", world),))
+    )
     env, ep = at_n.env, at_n.env_params
     k_eval = jax.random.split(jax.random.key(12345), seeds)
     score = lambda act: common.score_fn(env, ep, act, k_eval, st["eval_episodes"])  # noqa: E731
@@ -127,46 +160,77 @@ def run_row(st: dict, n: int, k: int, trainer: Trainer, models, bc_params, g_std
     lo, hi = rand["mean"], expert["mean"]
     airl = summary(common.score_runners(at_n, models, k_eval, st["eval_episodes"]), lo, hi)
     bc_trainer = Trainer(common.dataclasses.replace(at_n.config, normalize_obs=False))
-    bc = summary(common.score_many(env, ep, lambda p: bc_trainer.act_fn({"policy": p}, None), bc_params, k_eval,
-                                   st["eval_episodes"]), lo, hi)  # fmt: skip
+    bc = summary(
+        common.score_many(
+            env, ep, lambda p: bc_trainer.act_fn({"policy": p}, None), bc_params, k_eval, st["eval_episodes"]
+        ),
+        lo,
+        hi,
+    )
 
     pcfg = common.retrain_config("vicsek", n, st["retrain_budget"], world)
     rtrainer = common.learned_reward_trainer(pcfg, trainer)
     shaping = 1.0 if st["reward"] == "f" else 0.0
-    rp = common.stack_trees([common.reward_params(common.index_tree(models.disc_params, s), 1.0 / (g_std[s] + 1e-8),
-                                                  shaping) for s in range(seeds)])  # fmt: skip
+    rp = common.stack_trees(
+        [
+            common.reward_params(common.index_tree(models.disc_params, s), 1.0 / (g_std[s] + 1e-8), shaping)
+            for s in range(seeds)
+        ]
+    )
     keys = jnp.stack([jax.random.fold_in(jax.random.key(s), 3) for s in range(seeds)])
-    runners, _, tm = common.train_many(rtrainer, keys, None, None, log=log, desc=f"N={n} k={k} re-train",
-                                       disc_params=rp)  # fmt: skip
-    retrained = summary(common.score_runners(rtrainer, runners, k_eval, st["eval_episodes"], env=rtrainer.env),
-                        lo, hi)  # fmt: skip
-    row = {"agents": n, "density_factor": k, "world_size": world, "expert": expert, "random": rand,
-           "ps_airl_transferred": airl, "bc_transferred": bc, f"ppo_on_learned_{st['reward']}": retrained,
-           "retrain_budget": pcfg.n_iterations * pcfg.agent_steps_per_iteration, "retrain_timings": tm,
-           "timings": clock.as_dict()}  # fmt: skip
-    log(f"[reward_transfer] N={n} k={k}: PS-AIRL {airl['normalised']:.2f}, BC {bc['normalised']:.2f}, "
-        f"PPO on learned {st['reward']} {retrained['normalised']:.2f}")  # fmt: skip
+    runners, _, tm = common.train_many(
+        rtrainer, keys, None, None, log=log, desc=f"N={n} k={k} re-train", disc_params=rp
+    )
+    retrained = summary(common.score_runners(rtrainer, runners, k_eval, st["eval_episodes"], env=rtrainer.env), lo, hi)
+    row = {
+        "agents": n,
+        "density_factor": k,
+        "world_size": world,
+        "expert": expert,
+        "random": rand,
+        "ps_airl_transferred": airl,
+        "bc_transferred": bc,
+        f"ppo_on_learned_{st['reward']}": retrained,
+        "retrain_budget": pcfg.n_iterations * pcfg.agent_steps_per_iteration,
+        "retrain_timings": tm,
+        "timings": clock.as_dict(),
+    }
+    log(
+        f"[reward_transfer] N={n} k={k}: PS-AIRL {airl['normalised']:.2f}, BC {bc['normalised']:.2f}, "
+        f"PPO on learned {st['reward']} {retrained['normalised']:.2f}"
+    )
     return row
 
 
 def markdown(meta: dict, rows: list[dict]) -> str:
     pm = lambda s: f"{s['normalised']:.2f} ({common.fmt_pm(s['mean'], s['std'])})"  # noqa: E731
-    lines = ["# Transfer through the learned reward (Vicsek)", "",
-             f"Learned at N = {meta['train_agents']} from {meta['demos']} rule-expert episodes; {meta['seeds']} seeds. "
-             "Normalised: random 0, the rule expert at the same N and density; raw scores (sum of the order "
-             "parameter over 300 steps, mean ± std over seed means) in brackets.", "",
-             "| N | density × | expert | random | PS-AIRL transferred | BC transferred "
-             "| PS-PPO on the learned reward |",
-             "|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "# Transfer through the learned reward (Vicsek)",
+        "",
+        f"Learned at N = {meta['train_agents']} from {meta['demos']} rule-expert episodes; {meta['seeds']} seeds. "
+        "Normalised: random 0, the rule expert at the same N and density; raw scores (sum of the order "
+        "parameter over 300 steps, mean ± std over seed means) in brackets.",
+        "",
+        "| N | density × | expert | random | PS-AIRL transferred | BC transferred | PS-PPO on the learned reward |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in sorted(rows, key=lambda r: (r["density_factor"], r["agents"])):
         learned = next(v for k, v in r.items() if k.startswith("ppo_on_learned_"))
         ex, ra = r["expert"], r["random"]
-        lines.append(f"| {r['agents']} | {r['density_factor']} | {common.fmt_pm(ex['mean'], ex['std'])} | "
-                     f"{common.fmt_pm(ra['mean'], ra['std'])} | {pm(r['ps_airl_transferred'])} | "
-                     f"{pm(r['bc_transferred'])} | {pm(learned)} |")  # fmt: skip
+        lines.append(
+            f"| {r['agents']} | {r['density_factor']} | {common.fmt_pm(ex['mean'], ex['std'])} | "
+            f"{common.fmt_pm(ra['mean'], ra['std'])} | {pm(r['ps_airl_transferred'])} | "
+            f"{pm(r['bc_transferred'])} | {pm(learned)} |"
+        )
     kinds = sorted({k for r in rows for k in r if k.startswith("ppo_on_learned_")})
-    lines += ["", f"Learned reward used: {', '.join(k.rsplit('_', 1)[1] for k in kinds)}; re-training budget "
-              f"{rows[0]['retrain_budget']:,} agent-steps." if rows else "", ""]  # fmt: skip
+    lines += [
+        "",
+        f"Learned reward used: {', '.join(k.rsplit('_', 1)[1] for k in kinds)}; re-training budget "
+        f"{rows[0]['retrain_budget']:,} agent-steps."
+        if rows
+        else "",
+        "",
+    ]
     return "\n".join(lines)
 
 

@@ -42,15 +42,19 @@ def summary(path: str) -> str:
     distance and turning-side accuracy averaged over the seeds, and the seeds."""
     with open(path, encoding="utf-8") as f:
         rows = [json.loads(line) for line in f if line.strip()]
-    out = ["| recording | setting | seeds | PS-AIRL distance (per seed) | BC | Vicsek | PS-AIRL turning side | BC |",
-           "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    out = [
+        "| recording | setting | seeds | PS-AIRL distance (per seed) | BC | Vicsek | PS-AIRL turning side | BC |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         ps = [e["mean_normalised_distance"]["ps_airl"] for e in r["per_seed"]]
         get = lambda m, k="mean_normalised_distance", r=r: sum(e[k][m] for e in r["per_seed"]) / len(r["per_seed"])  # noqa: E731
-        out.append(f"| {r['recording']} | {r['setting']} `{json.dumps(r['overrides'])}` | {len(ps)} | "
-                   f"{sum(ps) / len(ps):.3f} ({', '.join(f'{x:.3f}' for x in ps)}) | {get('bc'):.3f} | "
-                   f"{get('vicsek'):.3f} | {get('ps_airl', 'turning_side_accuracy'):.3f} | "
-                   f"{get('bc', 'turning_side_accuracy'):.3f} |")  # fmt: skip
+        out.append(
+            f"| {r['recording']} | {r['setting']} `{json.dumps(r['overrides'])}` | {len(ps)} | "
+            f"{sum(ps) / len(ps):.3f} ({', '.join(f'{x:.3f}' for x in ps)}) | {get('bc'):.3f} | "
+            f"{get('vicsek'):.3f} | {get('ps_airl', 'turning_side_accuracy'):.3f} | "
+            f"{get('bc', 'turning_side_accuracy'):.3f} |"
+        )
     return "\n".join(out)
 
 
@@ -73,18 +77,35 @@ def main(argv=None) -> None:
     tracks_pipeline._plots = lambda *a, **k: None  # screens score, they do not plot
     for name, text in args.setting:
         overrides = json.loads(text)
-        job = JobConfig(scenario="tracks", algos=tuple(args.algos.split(",")),
-                        airl_overrides=tuple(sorted(overrides.items())))
+        job = JobConfig(
+            scenario="tracks", algos=tuple(args.algos.split(",")), airl_overrides=tuple(sorted(overrides.items()))
+        )
         tmp = tempfile.mkdtemp(prefix="tracks_screen_")
         t = time.perf_counter()
-        res = tracks_pipeline.run_tracks(data_path(args.recording), tmp, job, progress=False, log=lambda *_: None,
-                                         options=TracksOptions(seeds=args.seeds))  # fmt: skip
-        row = {"setting": name, "overrides": overrides, "recording": args.recording, "seeds": res["seeds"],
-               "wall_s": round(time.perf_counter() - t, 1), "load_avg_1min": os.getloadavg()[0],
-               "ps_airl_config": res["config"]["ps_airl"] if "config" in res else None, "per_seed": []}  # fmt: skip
+        res = tracks_pipeline.run_tracks(
+            data_path(args.recording),
+            tmp,
+            job,
+            progress=False,
+            log=lambda *_: None,
+            options=TracksOptions(seeds=args.seeds),
+        )
+        row = {
+            "setting": name,
+            "overrides": overrides,
+            "recording": args.recording,
+            "seeds": res["seeds"],
+            "wall_s": round(time.perf_counter() - t, 1),
+            "load_avg_1min": os.getloadavg()[0],
+            "ps_airl_config": res["config"]["ps_airl"] if "config" in res else None,
+            "per_seed": [],
+        }
         for r in res["per_seed"]:
-            entry = {"seed": r["seed"], "mean_normalised_distance": r["mean_normalised_distance"],
-                     "turning_side_accuracy": r["turning_side_accuracy"]}  # fmt: skip
+            entry = {
+                "seed": r["seed"],
+                "mean_normalised_distance": r["mean_normalised_distance"],
+                "turning_side_accuracy": r["turning_side_accuracy"],
+            }
             mpath = os.path.join(tmp, "ps_airl", f"seed{r['seed']}", "metrics.jsonl")
             if os.path.exists(mpath):
                 entry["ps_airl_last"] = last_metrics(mpath)

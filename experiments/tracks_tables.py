@@ -14,8 +14,13 @@ import sys
 
 from psairl_jax.tracks.report import METHOD_LABELS
 
-SHORT = {"speed": "speed", "turning_rate": "turning", "nn_distance": "NN dist", "polarisation": "polar.",
-         "milling": "milling"}  # fmt: skip
+SHORT = {
+    "speed": "speed",
+    "turning_rate": "turning",
+    "nn_distance": "NN dist",
+    "polarisation": "polar.",
+    "milling": "milling",
+}
 NAMES = {"ps_airl": "PS-AIRL", "bc": "BC", "vicsek": "Vicsek (fitted)", "random": "Random"}
 
 
@@ -34,8 +39,10 @@ def _compact(v: dict, what: str, best: str, worse: str, better: str) -> str:
         beyond = "n/a" if c["exceeds_spread"] is None else ("beyond" if c["exceeds_spread"] else "within")
         spread = "no spread" if c["spread"] is None else f"spread {c['spread']:.3f}, {beyond} it"
         word = better if c["difference"] > 0 else worse
-        parts.append(f"vs {NAMES[m]} {abs(c['difference']):.3f} {word} ({spread}; {better} in "
-                     f"{c['seeds_won']} of {c['seeds']} seeds)")  # fmt: skip
+        parts.append(
+            f"vs {NAMES[m]} {abs(c['difference']):.3f} {word} ({spread}; {better} in "
+            f"{c['seeds_won']} of {c['seeds']} seeds)"
+        )
     tail = "; PS-AIRL " + ", ".join(parts) if parts else ""
     head = NAMES[v["closest"]]
     c = v.get("against_runner_up")
@@ -53,10 +60,14 @@ def table(run_dir: str) -> str:
     mean, mean_sd = r["mean_normalised_distance"], r["mean_normalised_distance_std"]
     stats = list(next(iter(norm.values())))
     k = len(r["seeds"])
-    title = (f"{r['agents']} animals ({os.path.basename(r['data'])}), {info['fps']:g} fps, {k} seeds, "
-             f"{info['missing']['raw']:.{1 if info['missing']['raw'] >= 0.01 else 2}%} missing")  # fmt: skip
-    lines = [f"| {title} | " + " | ".join(SHORT.get(s, s) for s in stats) + " | **mean** | turning side |",
-             "|---" * (len(stats) + 3) + "|"]  # fmt: skip
+    title = (
+        f"{r['agents']} animals ({os.path.basename(r['data'])}), {info['fps']:g} fps, {k} seeds, "
+        f"{info['missing']['raw']:.{1 if info['missing']['raw'] >= 0.01 else 2}%} missing"
+    )
+    lines = [
+        f"| {title} | " + " | ".join(SHORT.get(s, s) for s in stats) + " | **mean** | turning side |",
+        "|---" * (len(stats) + 3) + "|",
+    ]
     for m in sorted(norm, key=lambda m: mean[m]):
         if m == "random":
             cells, total, side = ["1"] * len(stats), "1", f"0.5 (chance; majority side {turn['majority']:.3f})"
@@ -64,12 +75,18 @@ def table(run_dir: str) -> str:
             cells = [_pm(norm[m][s], norm_sd[m][s]) for s in stats]
             total, side = _pm(mean[m], mean_sd[m]), _pm(turn["accuracy"].get(m), turn["accuracy_std"].get(m))
         lines.append(f"| {NAMES.get(m, METHOD_LABELS.get(m, m))} | " + " | ".join(cells) + f" | **{total}** | {side} |")
-    lines += ["", _compact(r["verdict"]["distance"], "distance", "closest", "worse", "better"),
-              _compact(r["verdict"]["turning_side"], "turning side", "best", "lower", "higher")]  # fmt: skip
+    lines += [
+        "",
+        _compact(r["verdict"]["distance"], "distance", "closest", "worse", "better"),
+        _compact(r["verdict"]["turning_side"], "turning side", "best", "lower", "higher"),
+    ]
     wall = r["timings_s"]["total"]
-    lines += ["", f"{r['demos']} demonstration episodes of {info['episode_steps']} steps, "
-              f"{info['masked_fraction']:.1%} of their transitions masked; turning side over "
-              f"{turn['horizon_s']:.3g} s on {turn['pairs']} pairs; job time {wall / 60:.1f} min."]  # fmt: skip
+    lines += [
+        "",
+        f"{r['demos']} demonstration episodes of {info['episode_steps']} steps, "
+        f"{info['masked_fraction']:.1%} of their transitions masked; turning side over "
+        f"{turn['horizon_s']:.3g} s on {turn['pairs']} pairs; job time {wall / 60:.1f} min.",
+    ]
     return "\n".join(lines)
 
 

@@ -43,10 +43,26 @@ from psairl_jax.evaluate import expert_act, random_act  # noqa: E402
 from psairl_jax.rollout import run_episodes  # noqa: E402
 from psairl_jax.train import Trainer  # noqa: E402
 
-QUICK = {"train_agents": 5, "eval_agents": [8], "demos": 3, "seeds": 1, "budget": 8_000, "expert_budget": 8_000,
-         "eval_episodes": 2, "rollouts": 1}  # fmt: skip
-DEFAULTS = {"train_agents": 10, "eval_agents": [5, 20, 50, 100], "demos": 150, "seeds": 2, "budget": None,
-            "expert_budget": None, "eval_episodes": 10, "rollouts": 4}  # fmt: skip
+QUICK = {
+    "train_agents": 5,
+    "eval_agents": [8],
+    "demos": 3,
+    "seeds": 1,
+    "budget": 8_000,
+    "expert_budget": 8_000,
+    "eval_episodes": 2,
+    "rollouts": 1,
+}
+DEFAULTS = {
+    "train_agents": 10,
+    "eval_agents": [5, 20, 50, 100],
+    "demos": 150,
+    "seeds": 2,
+    "budget": None,
+    "expert_budget": None,
+    "eval_episodes": 10,
+    "rollouts": 4,
+}
 
 
 UsageError, _Parser = common.UsageError, common.Parser
@@ -80,8 +96,13 @@ def parse(argv):
     st["scenarios"] = [s.strip() for s in a.scenarios.split(",") if s.strip()]
     if not st["scenarios"] or any(s not in ("rendezvous", "vicsek") for s in st["scenarios"]):
         raise UsageError(f"--scenarios must name rendezvous and/or vicsek, got {a.scenarios!r}")
-    st.update(out=a.out, cache=a.cache or os.path.join(a.out, "cache"), keep_density=a.keep_density, quick=a.quick,
-              profile=a.profile)
+    st.update(
+        out=a.out,
+        cache=a.cache or os.path.join(a.out, "cache"),
+        keep_density=a.keep_density,
+        quick=a.quick,
+        profile=a.profile,
+    )
     return st
 
 
@@ -119,8 +140,9 @@ def run_scenario(st: dict, scenario: str, log) -> dict:
     act0, source = common.expert_for(scenario, n0, st["cache"], st["expert_budget"], env0, ep0, log)
     k_eval = jax.random.split(jax.random.key(12345), seeds)
     demos = common.demos_for(env0, ep0, act0, st["demos"], source=source)
-    models, _ = common.airl_models(trainer, demos, [st["demos"]], seeds, st["cache"], log=log,
-                                   desc=f"{scenario} N={n0} ps-airl")  # fmt: skip
+    models, _ = common.airl_models(
+        trainer, demos, [st["demos"]], seeds, st["cache"], log=log, desc=f"{scenario} N={n0} ps-airl"
+    )
     models = models[st["demos"]]
     rows = []
     world0 = float(ep0.world_size)
@@ -130,12 +152,19 @@ def run_scenario(st: dict, scenario: str, log) -> dict:
         tr = Trainer(c)
         env, ep = tr.env, tr.env_params
         ref_name = "rule expert" if scenario == "vicsek" else "scripted centroid controller"
-        refs = {name: common.summarise(common.score_fn(env, ep, a, k_eval, st["eval_episodes"]))
-                for name, a in (("expert", expert_act(env, ep)), ("random", random_act(env, ep)))}
+        refs = {
+            name: common.summarise(common.score_fn(env, ep, a, k_eval, st["eval_episodes"]))
+            for name, a in (("expert", expert_act(env, ep)), ("random", random_act(env, ep)))
+        }
         lo, hi = refs["random"]["mean"], refs["expert"]["mean"]
         scores = common.summarise(common.score_runners(tr, models, k_eval, st["eval_episodes"]))
-        row = {"agents": n, "world_size": world, "reference_expert": ref_name, "references": refs,
-               "ps_airl": dict(scores, normalised=common.normalised(scores["mean"], lo, hi))}  # fmt: skip
+        row = {
+            "agents": n,
+            "world_size": world,
+            "reference_expert": ref_name,
+            "references": refs,
+            "ps_airl": dict(scores, normalised=common.normalised(scores["mean"], lo, hi)),
+        }
         if scenario == "rendezvous":
             # the PS-PPO expert trained at n0, acting in the N-agent swarm (its act_fn is N-agnostic)
             s = common.summarise(common.score_fn(env, ep, act0, k_eval, st["eval_episodes"]))
@@ -146,37 +175,60 @@ def run_scenario(st: dict, scenario: str, log) -> dict:
             corr = []
             for sd in range(seeds):
                 dp = common.index_tree(models.disc_params, sd)
-                sets = {name: rr.rollout_rewards(env, ep, a, jax.random.fold_in(jax.random.key(777), i),
-                                                 st["rollouts"], trainer, dp)
-                        for i, (name, a) in enumerate(pols.items())}  # fmt: skip
+                sets = {
+                    name: rr.rollout_rewards(
+                        env, ep, a, jax.random.fold_in(jax.random.key(777), i), st["rollouts"], trainer, dp
+                    )
+                    for i, (name, a) in enumerate(pols.items())
+                }
                 corr.append(rr.agreement(sets, float(cfg.hparams.gamma))["pooled"])
             row["reward_correlation_pooled"] = {
-                k: {lvl: {m: float(np.mean([c[k][lvl][m] for c in corr])) for m in ("pearson", "spearman")}
-                    for lvl in ("agent_step", "swarm_step", "return")} for k in ("g", "f")
-            }  # fmt: skip
+                k: {
+                    lvl: {m: float(np.mean([c[k][lvl][m] for c in corr])) for m in ("pearson", "spearman")}
+                    for lvl in ("agent_step", "swarm_step", "return")
+                }
+                for k in ("g", "f")
+            }
         else:
-            errs = [greedy_turn_error(env, ep, trainer, common.index_tree(models.disc_params, sd),
-                                      jax.random.key(31), st["rollouts"]) for sd in range(seeds)]  # fmt: skip
+            errs = [
+                greedy_turn_error(
+                    env, ep, trainer, common.index_tree(models.disc_params, sd), jax.random.key(31), st["rollouts"]
+                )
+                for sd in range(seeds)
+            ]
             row["greedy_turn_error_rad"] = float(np.mean(errs))
         rows.append(row)
-        log(f"[{scenario}] N={n}: expert {hi:.2f}, random {lo:.2f}, PS-AIRL {scores['mean']:.2f} "
-            f"(normalised {row['ps_airl']['normalised']:.2f})")  # fmt: skip
-    return {"scenario": scenario, "train_agents": n0, "demos": st["demos"], "seeds": seeds,
-            "airl_budget": cfg.n_iterations * cfg.agent_steps_per_iteration, "keep_density": st["keep_density"],
-            "rows": rows, "timings": clock.as_dict()}  # fmt: skip
+        log(
+            f"[{scenario}] N={n}: expert {hi:.2f}, random {lo:.2f}, PS-AIRL {scores['mean']:.2f} "
+            f"(normalised {row['ps_airl']['normalised']:.2f})"
+        )
+    return {
+        "scenario": scenario,
+        "train_agents": n0,
+        "demos": st["demos"],
+        "seeds": seeds,
+        "airl_budget": cfg.n_iterations * cfg.agent_steps_per_iteration,
+        "keep_density": st["keep_density"],
+        "rows": rows,
+        "timings": clock.as_dict(),
+    }
 
 
 def markdown(results) -> str:
     pm = common.fmt_pm
-    lines = ["# Transfer across swarm sizes (trained at N = {})".format(results[0]["train_agents"] if results else "?"),
-             ""]  # fmt: skip
+    lines = [
+        "# Transfer across swarm sizes (trained at N = {})".format(results[0]["train_agents"] if results else "?"),
+        "",
+    ]
     for r in results:
         world = "world side scaled with sqrt(N)" if r["keep_density"] else "training world (density grows with N)"
         lines += [f"## {r['scenario']} ({world}; {r['seeds']} seeds, PS-AIRL budget {r['airl_budget']:,})", ""]
         extra = "PS-PPO expert (N=10) | " if r["scenario"] == "rendezvous" else ""
         reward = "corr(g, true) agent-step P / S" if r["scenario"] == "rendezvous" else "greedy-turn error (rad)"
-        lines += [f"| N | reference expert | random | PS-AIRL | {extra}normalised PS-AIRL | {reward} |",
-                  "|---|---|---|---|---|---|" + ("---|" if extra else "")]  # fmt: skip
+        lines += [
+            f"| N | reference expert | random | PS-AIRL | {extra}normalised PS-AIRL | {reward} |",
+            "|---|---|---|---|---|---|" + ("---|" if extra else ""),
+        ]
         for row in r["rows"]:
             rf = row["references"]
             shown = (rf["expert"], rf["random"], row["ps_airl"])

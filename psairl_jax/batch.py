@@ -162,9 +162,17 @@ def _one_run(payload: dict, run: Run, cache: dict, chan) -> dict:
     if expert is not None and run.n_valid is not None:
         expert = expert.with_rows(np.int32(run.n_valid))
     label = f" (run {run.index} of the batch)"
-    runner, metrics, _, tm = train_run(trainer, key, hp, expert, disc_params=run.disc_params,
-                                       chunk=payload["chunk"], programs=cache, label=label,
-                                       guard=payload["guard"])  # fmt: skip
+    runner, metrics, _, tm = train_run(
+        trainer,
+        key,
+        hp,
+        expert,
+        disc_params=run.disc_params,
+        chunk=payload["chunk"],
+        programs=cache,
+        label=label,
+        guard=payload["guard"],
+    )
     out = {"metrics": metrics, "compile_s": tm["compile_s"], "run_s": tm["run_s"]}
     if run.eval_key is not None and payload["eval_modes"]:
         if "finish" not in cache:
@@ -176,8 +184,10 @@ def _one_run(payload: dict, run: Run, cache: dict, chan) -> dict:
         out["runner"] = to_host(runner)
     out["t_start"], out["t_end"] = t0, time.time()
     ret = float(metrics["mean_return"][-1]) if "mean_return" in metrics else float("nan")
-    chan.log(f"[{payload['desc']}]   run {run.index + 1}/{run.total} in {out['t_end'] - t0:.1f} s "
-        f"(compile {tm['compile_s']:.1f} s), final training return {ret:.2f}")
+    chan.log(
+        f"[{payload['desc']}]   run {run.index + 1}/{run.total} in {out['t_end'] - t0:.1f} s "
+        f"(compile {tm['compile_s']:.1f} s), final training return {ret:.2f}"
+    )
     return out
 
 
@@ -216,8 +226,16 @@ def train_batch(
     cfg = trainer.config
     chunk = chunk or chunk_length(cfg.n_iterations)
     host_expert = None if expert is None else jax.tree.map(np.asarray, expert)
-    payload = {"trainer": trainer, "expert": host_expert, "chunk": chunk, "eval_modes": tuple(eval_modes),
-               "eval_episodes": eval_episodes, "keep_runner": keep_runner, "guard": guard, "desc": desc}  # fmt: skip
+    payload = {
+        "trainer": trainer,
+        "expert": host_expert,
+        "chunk": chunk,
+        "eval_modes": tuple(eval_modes),
+        "eval_episodes": eval_episodes,
+        "keep_runner": keep_runner,
+        "guard": guard,
+        "desc": desc,
+    }
     items = [_Indexed(*r, index=i, total=len(runs)) for i, r in enumerate(runs)]
     n_workers = pool.size if pool is not None else plan_workers(cfg, len(runs), workers)
     t0 = time.perf_counter()

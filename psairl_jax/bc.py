@@ -75,13 +75,9 @@ def train_bc(
     obs = jnp.asarray(obs, jnp.float32)
     actions = jnp.asarray(actions, jnp.float32)
     if obs.ndim != 2 or actions.ndim != 2:
-        raise ValueError(
-            f"obs and actions must be 2-D arrays [M, D] and [M, A], got {obs.shape} and {actions.shape}."
-        )
+        raise ValueError(f"obs and actions must be 2-D arrays [M, D] and [M, A], got {obs.shape} and {actions.shape}.")
     if obs.shape[0] != actions.shape[0]:
-        raise ValueError(
-            f"obs and actions need the same number of samples, got {obs.shape[0]} and {actions.shape[0]}."
-        )
+        raise ValueError(f"obs and actions need the same number of samples, got {obs.shape[0]} and {actions.shape[0]}.")
     if not 0.0 < val_fraction < 1.0:
         raise ValueError(f"val_fraction must be strictly between 0 and 1, got {val_fraction}.")
     if batch_size < 1 or max_epochs < 1 or patience < 1:
@@ -92,9 +88,7 @@ def train_bc(
     n_val = int(round(val_fraction * m))
     n_train = m - n_val
     if n_val < 1 or n_train < 1:
-        raise ValueError(
-            f"{m} samples are too few to split with val_fraction={val_fraction} (need one in each split)."
-        )
+        raise ValueError(f"{m} samples are too few to split with val_fraction={val_fraction} (need one in each split).")
 
     if likelihood == "censored":
         actions = jnp.clip(actions, -1.0, 1.0)

@@ -14,8 +14,18 @@ import numbers
 
 from psairl_jax.errors import UsageError
 
-__all__ = ["FLOAT32_MAX", "Parser", "UsageError", "at_least", "bool_value", "field_overrides", "int_value", "is_int",
-           "is_real", "real_value"]  # fmt: skip
+__all__ = [
+    "FLOAT32_MAX",
+    "Parser",
+    "UsageError",
+    "at_least",
+    "bool_value",
+    "field_overrides",
+    "int_value",
+    "is_int",
+    "is_real",
+    "real_value",
+]
 
 FLOAT32_MAX = 3.4028234663852886e38
 

@@ -56,11 +56,18 @@ def default_expert_config(agents: int, neighbours: int = 10, budget: int | None 
     reward left seeds 2 and 3 at 0.86 and 0.55 of the scripted controller, the shares 0.98 both).
     """
     cfg = TrainConfig(
-        scenario="rendezvous", n_agents=agents, n_neighbours=neighbours, algo="ppo",
+        scenario="rendezvous",
+        n_agents=agents,
+        n_neighbours=neighbours,
+        algo="ppo",
         env_overrides=(("reward_split", "agent"),),
-        n_envs=envs_for(agents), n_steps=100, n_epochs=4, n_minibatches=4, init_log_std=-1.0,
+        n_envs=envs_for(agents),
+        n_steps=100,
+        n_epochs=4,
+        n_minibatches=4,
+        init_log_std=-1.0,
         hparams=HParams(lr=3e-4, ent_coef=0.0),
-    )  # fmt: skip
+    )
     return with_budget(cfg, budget or 2_400_000)
 
 
@@ -80,12 +87,25 @@ def default_airl_config(scenario: str, agents: int, neighbours: int = 10, budget
     N = 10 the same ramp cost 0.01-0.03 (experiments/README.md, section 1b), so N >= 10 keeps full steps.
     """
     cfg = TrainConfig(
-        scenario=scenario, n_agents=agents, n_neighbours=neighbours, algo="airl",
-        n_envs=envs_for(agents), n_steps=100, n_epochs=4, n_minibatches=4, disc_steps=8, disc_batch=2048,
-        g_hidden=(64, 64), init_log_std=-1.0, action_likelihood="censored", bc_warm_start=2000, policy_freeze=10,
-        anneal_lr=True, policy_warmup=small_swarm_warmup(scenario, agents),
+        scenario=scenario,
+        n_agents=agents,
+        n_neighbours=neighbours,
+        algo="airl",
+        n_envs=envs_for(agents),
+        n_steps=100,
+        n_epochs=4,
+        n_minibatches=4,
+        disc_steps=8,
+        disc_batch=2048,
+        g_hidden=(64, 64),
+        init_log_std=-1.0,
+        action_likelihood="censored",
+        bc_warm_start=2000,
+        policy_freeze=10,
+        anneal_lr=True,
+        policy_warmup=small_swarm_warmup(scenario, agents),
         hparams=HParams(lr=3e-3, disc_lr=1e-3, ent_coef=0.0),
-    )  # fmt: skip
+    )
     return with_budget(cfg, budget or (1_600_000 if scenario == "vicsek" else 2_400_000))
 
 

@@ -54,9 +54,7 @@ def _is_int(x: Any) -> bool:
 
 def _is_real(x: Any) -> bool:
     # Integers are finite by definition (and math.isfinite overflows on huge ones).
-    return _is_int(x) or (
-        isinstance(x, numbers.Real) and not isinstance(x, bool | np.bool_) and math.isfinite(x)
-    )
+    return _is_int(x) or (isinstance(x, numbers.Real) and not isinstance(x, bool | np.bool_) and math.isfinite(x))
 
 
 def _is_str(x: Any) -> bool:
@@ -114,8 +112,7 @@ def _check_arrays(arrays: dict[str, np.ndarray]) -> None:
     for name, shape in expected.items():
         if arrays[name].shape != shape:
             raise DemosError(
-                f"'{name}' has shape {arrays[name].shape}, inconsistent with 'obs' shape {obs_shape} "
-                f"(expected {shape})"
+                f"'{name}' has shape {arrays[name].shape}, inconsistent with 'obs' shape {obs_shape} (expected {shape})"
             )
     for name in ("obs", "actions", "next_obs", "states"):
         if not np.isfinite(arrays[name]).all():
@@ -239,8 +236,10 @@ class Demonstrations:
             return NotImplemented
         a, b = self.mask, other.mask
         same_mask = (a is None and b is None) or (a is not None and b is not None and _bitwise_equal(a, b))
-        return self.meta == other.meta and same_mask and all(
-            _bitwise_equal(getattr(self, name), getattr(other, name)) for name in ARRAY_NAMES
+        return (
+            self.meta == other.meta
+            and same_mask
+            and all(_bitwise_equal(getattr(self, name), getattr(other, name)) for name in ARRAY_NAMES)
         )
 
     __hash__ = None  # arrays are mutable, so instances are not hashable
@@ -370,9 +369,7 @@ def _read_npz(f) -> tuple[dict[str, np.ndarray], str | None]:
     if meta is None:
         return arrays, None
     if meta.ndim != 0 or meta.dtype.kind != "U":
-        raise DemosError(
-            f"'meta' must be a 0-d unicode string, not a {meta.dtype} array of shape {meta.shape}"
-        )
+        raise DemosError(f"'meta' must be a 0-d unicode string, not a {meta.dtype} array of shape {meta.shape}")
     return arrays, str(meta[()])
 
 
@@ -382,8 +379,11 @@ def env_params_differences(recorded: dict, expected: dict) -> list[str]:
     Values are compared at float32 precision: the environment computes in float32, so a value
     that went through float32 on the way into a file (0.30000001192092896) still equals 0.3.
     """
-    differ = [f"{k} {recorded[k]:g} in the file but {expected[k]:g} in this run" for k in sorted(expected)
-              if k in recorded and np.float32(recorded[k]) != np.float32(expected[k])]  # fmt: skip
+    differ = [
+        f"{k} {recorded[k]:g} in the file but {expected[k]:g} in this run"
+        for k in sorted(expected)
+        if k in recorded and np.float32(recorded[k]) != np.float32(expected[k])
+    ]
     missing = sorted(set(expected) - set(recorded))
     return differ + ([f"no value recorded for {', '.join(missing)}"] if missing else [])
 
@@ -475,6 +475,7 @@ def load_demos(
     if env_params is not None:
         differ = env_params_differences(meta["env_params"], env_params)
         if differ:
-            raise EnvMismatchError(f"Demonstrations file {name} was recorded with other environment parameters "
-                                   f"({'; '.join(differ)}).")  # fmt: skip
+            raise EnvMismatchError(
+                f"Demonstrations file {name} was recorded with other environment parameters ({'; '.join(differ)})."
+            )
     return Demonstrations(**arrays, meta=meta)

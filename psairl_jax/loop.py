@@ -21,9 +21,20 @@ from psairl_jax.checkpoint import Checkpointer
 from psairl_jax.io import jsonl, write_jsonl
 from psairl_jax.train import HParams, RunnerState, TrainConfig, Trainer
 
-HISTORY_KEYS = ("mean_return", "policy_loss", "value_loss", "entropy", "approx_kl", "disc_loss",
-                "disc_expert_accuracy", "disc_policy_accuracy", "airl_reward", "learned_f", "policy_log_pi",
-                "true_reward")  # fmt: skip
+HISTORY_KEYS = (
+    "mean_return",
+    "policy_loss",
+    "value_loss",
+    "entropy",
+    "approx_kl",
+    "disc_loss",
+    "disc_expert_accuracy",
+    "disc_policy_accuracy",
+    "airl_reward",
+    "learned_f",
+    "policy_log_pi",
+    "true_reward",
+)
 
 
 class DivergenceError(RuntimeError):
@@ -98,8 +109,11 @@ def _raise_divergence(metrics, first_iteration: int, n_iter: int, ckpt, ckpt_dir
     if ckpt is not None:
         last = ckpt.latest_step()
         ckpt.close()
-        where = (f"; the last good checkpoint (iteration {last}) is kept in {ckpt_dir}" if last is not None
-                 else "; no checkpoint had been written yet")  # fmt: skip
+        where = (
+            f"; the last good checkpoint (iteration {last}) is kept in {ckpt_dir}"
+            if last is not None
+            else "; no checkpoint had been written yet"
+        )
     raise DivergenceError(bad[1] + where)
 
 
@@ -191,8 +205,9 @@ def train_run(
                 with open(log_path, "a") as f:
                     f.write(jsonl(history[-chunk:]))
             # counted from iteration 0, so a resumed run checkpoints at the same iterations
-            if ckpt is not None and ((int(runner.iteration) // chunk) % checkpoint_every == 0
-                                     or int(runner.iteration) >= n_iter):  # fmt: skip
+            if ckpt is not None and (
+                (int(runner.iteration) // chunk) % checkpoint_every == 0 or int(runner.iteration) >= n_iter
+            ):
                 ckpt.save(int(runner.iteration), runner, {"train": cfg.to_dict()}, {"history": history})
             if on_chunk is not None:
                 on_chunk(int(runner.iteration), time.perf_counter() - t_chunk, history[-1])
@@ -246,8 +261,9 @@ def fit(
     def on_start(iteration):
         from tqdm.auto import tqdm
 
-        bars.append(tqdm(total=cfg.n_iterations, initial=iteration, desc=desc, unit="it", file=sys.stderr,
-                         dynamic_ncols=True))  # fmt: skip
+        bars.append(
+            tqdm(total=cfg.n_iterations, initial=iteration, desc=desc, unit="it", file=sys.stderr, dynamic_ncols=True)
+        )
 
     def on_chunk(iteration, seconds, row):
         rate = chunk * cfg.agent_steps_per_iteration / max(seconds, 1e-9)
@@ -256,10 +272,18 @@ def fit(
 
     try:
         runner, _, history, timings = train_run(
-            trainer, key, hp, expert, chunk=chunk, ckpt_dir=ckpt_dir, resume=resume, log_path=log_path,
-            checkpoint_every=checkpoint_every, on_start=on_start if progress else None,
+            trainer,
+            key,
+            hp,
+            expert,
+            chunk=chunk,
+            ckpt_dir=ckpt_dir,
+            resume=resume,
+            log_path=log_path,
+            checkpoint_every=checkpoint_every,
+            on_start=on_start if progress else None,
             on_chunk=on_chunk if progress else None,
-        )  # fmt: skip
+        )
     finally:
         for bar in bars:
             bar.close()

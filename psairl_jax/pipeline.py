@@ -44,9 +44,15 @@ def collect_demos(env, params, act, key, n_episodes: int, *, seed: int, score: f
     ep = jax.jit(lambda k: run_episodes(env, params, act, k, n_episodes))(key)
     ep = jax.device_get(ep)
     meta = demos_io.make_meta(
-        scenario=env.name, n_agents=env.n_agents, n_neighbours=env.n_neighbours, obs_size=env.obs_size,
-        env_params=param_dict(params), seed=seed, expert_score=score, source=source,
-    )  # fmt: skip
+        scenario=env.name,
+        n_agents=env.n_agents,
+        n_neighbours=env.n_neighbours,
+        obs_size=env.obs_size,
+        env_params=param_dict(params),
+        seed=seed,
+        expert_score=score,
+        source=source,
+    )
     return demos_io.Demonstrations(
         obs=np.asarray(ep.obs, np.float32),
         actions=np.asarray(ep.actions, np.float32),
@@ -57,8 +63,9 @@ def collect_demos(env, params, act, key, n_episodes: int, *, seed: int, score: f
     )
 
 
-def train_bc_policy(demos, env_params, key, out_dir: str | None, hidden=(64, 64), resume: bool = False,
-                    likelihood: str = "gaussian"):
+def train_bc_policy(
+    demos, env_params, key, out_dir: str | None, hidden=(64, 64), resume: bool = False, likelihood: str = "gaussian"
+):
     """Behavioural cloning on the demonstrations; the parameters are checkpointed for reuse.
 
     `likelihood` is the PS-AIRL policy's (`TrainConfig.action_likelihood`); validation holds out
@@ -78,8 +85,17 @@ def train_bc_policy(demos, env_params, key, out_dir: str | None, hidden=(64, 64)
     m = demos.obs.shape[0]
     episode_ids = demos.flat_episode_ids()  # aligned with demos.flat(), masked rows left out
     # large demonstration sets: bigger minibatches and fewer epochs keep BC to seconds, not minutes
-    params, info = train_bc(key, obs, u, hidden=tuple(hidden), batch_size=1024, max_epochs=60, patience=5,
-                            likelihood=likelihood, episode_ids=episode_ids if m >= 2 else None)  # fmt: skip
+    params, info = train_bc(
+        key,
+        obs,
+        u,
+        hidden=tuple(hidden),
+        batch_size=1024,
+        max_epochs=60,
+        patience=5,
+        likelihood=likelihood,
+        episode_ids=episode_ids if m >= 2 else None,
+    )
     info = {"best_val_loss": float(info["best_val_loss"]), "epochs_run": int(info["epochs_run"])}
     if ckpt_dir:
         with Checkpointer(ckpt_dir) as ck:
@@ -112,15 +128,21 @@ def get_expert(job: JobConfig, out: str, expert_dir: str | None, progress: bool,
     where = expert_dir or default_expert_dir(out, job, cfg)
     log(f"[expert] PS-PPO on the true reward: {cfg.n_iterations} iterations, cached in {where}")
     runner, _, _ = fit(
-        trainer, jax.random.key(job.seed), ckpt_dir=os.path.join(where, "ckpt"), resume=True,
-        log_path=os.path.join(where, "metrics.jsonl"), progress=progress, desc="expert",
+        trainer,
+        jax.random.key(job.seed),
+        ckpt_dir=os.path.join(where, "ckpt"),
+        resume=True,
+        log_path=os.path.join(where, "metrics.jsonl"),
+        progress=progress,
+        desc="expert",
         checkpoint_every=job.checkpoint_every,
-    )  # fmt: skip
+    )
     return cfg, trainer.act_fn(runner.params, runner.norm)
 
 
-def run_expert_job(job: JobConfig, out: str, *, resume: bool = False, progress: bool = True, log=print,
-                   expert_dir: str | None = None) -> dict:
+def run_expert_job(
+    job: JobConfig, out: str, *, resume: bool = False, progress: bool = True, log=print, expert_dir: str | None = None
+) -> dict:
     """`--algo expert`: train (or reuse) the PS-PPO expert and score it against scripted and random."""
     del resume  # the expert stage always resumes from its cache
     os.makedirs(out, exist_ok=True)
@@ -136,8 +158,9 @@ def run_expert_job(job: JobConfig, out: str, *, resume: bool = False, progress: 
     ev = lambda a: evaluate(env, params, a, k_eval, job.eval_seeds, job.eval_episodes)  # noqa: E731
     results = {"scenario": job.scenario, "agents": job.agents, "seed": job.seed, "metric": METRICS[job.scenario]}
     results.update(expert=ev(act), scripted=ev(expert_act(env, params)), random=ev(random_act(env, params)))
-    results["normalised"] = {"expert": _normalised(results["expert"]["mean"], results["random"]["mean"],
-                                                   results["scripted"]["mean"])}  # fmt: skip
+    results["normalised"] = {
+        "expert": _normalised(results["expert"]["mean"], results["random"]["mean"], results["scripted"]["mean"])
+    }
     timings["evaluate"] = time.perf_counter() - t
     results["timings_s"] = timings
     results["config"] = {"job": job.to_dict(), "expert": cfg.to_dict()}
@@ -146,8 +169,16 @@ def run_expert_job(job: JobConfig, out: str, *, resume: bool = False, progress: 
     return results
 
 
-def run_job(job: JobConfig, out: str, *, resume: bool = False, progress: bool = True, log=print,
-            expert_dir: str | None = None, accept_env_mismatch: bool = False) -> dict:
+def run_job(
+    job: JobConfig,
+    out: str,
+    *,
+    resume: bool = False,
+    progress: bool = True,
+    log=print,
+    expert_dir: str | None = None,
+    accept_env_mismatch: bool = False,
+) -> dict:
     """Run the whole job into directory `out` and return the results dict (also written to results.json).
 
     A `job.demos_file` must have been recorded with this job's environment parameters unless
@@ -172,8 +203,13 @@ def run_job(job: JobConfig, out: str, *, resume: bool = False, progress: bool = 
     # 2. evaluate the references (expert, random, scripted) before they are needed for scores
     t = time.perf_counter()
     ev = lambda act: evaluate(env, env_params, act, k_eval, job.eval_seeds, job.eval_episodes)  # noqa: E731
-    results: dict = {"scenario": job.scenario, "agents": job.agents, "demos": job.demos, "seed": job.seed,
-                     "metric": METRICS[job.scenario]}  # fmt: skip
+    results: dict = {
+        "scenario": job.scenario,
+        "agents": job.agents,
+        "demos": job.demos,
+        "seed": job.seed,
+        "metric": METRICS[job.scenario],
+    }
     results["random"] = ev(random_act(env, env_params))
     if job.scenario == "rendezvous":
         results["scripted"] = ev(expert_act(env, env_params))
@@ -186,9 +222,14 @@ def run_job(job: JobConfig, out: str, *, resume: bool = False, progress: bool = 
     demos_path = os.path.join(out, "demos.npz")
     recorded_for = param_dict(env_params)
     if job.demos_file:
-        demos = demos_io.load_demos(job.demos_file, scenario=job.scenario, n_agents=job.agents,
-                                    n_neighbours=job.neighbours, obs_size=env.obs_size,
-                                    env_params=None if accept_env_mismatch else recorded_for)  # fmt: skip
+        demos = demos_io.load_demos(
+            job.demos_file,
+            scenario=job.scenario,
+            n_agents=job.agents,
+            n_neighbours=job.neighbours,
+            obs_size=env.obs_size,
+            env_params=None if accept_env_mismatch else recorded_for,
+        )
         if demos.n_episodes < job.demos:
             raise demos_io.DemosError(
                 f"{job.demos_file} holds {demos.n_episodes} episodes but {job.demos} demonstrations were asked for"
@@ -197,14 +238,27 @@ def run_job(job: JobConfig, out: str, *, resume: bool = False, progress: bool = 
         if "expert" not in results:
             results["expert"] = _demo_score(env, env_params, demos)
     elif resume and os.path.exists(demos_path):
-        demos = demos_io.load_demos(demos_path, scenario=job.scenario, n_agents=job.agents,
-                                    n_neighbours=job.neighbours, obs_size=env.obs_size,
-                                    env_params=recorded_for)  # fmt: skip
+        demos = demos_io.load_demos(
+            demos_path,
+            scenario=job.scenario,
+            n_agents=job.agents,
+            n_neighbours=job.neighbours,
+            obs_size=env.obs_size,
+            env_params=recorded_for,
+        )
     else:
         log(f"[demos] collecting {job.demos} expert episodes")
         source = "expert" if expert_config else "rule"
-        demos = collect_demos(env, env_params, expert_act_fn, k_demo, job.demos, seed=job.seed,
-                              score=results["expert"]["mean"], source=source)  # fmt: skip
+        demos = collect_demos(
+            env,
+            env_params,
+            expert_act_fn,
+            k_demo,
+            job.demos,
+            seed=job.seed,
+            score=results["expert"]["mean"],
+            source=source,
+        )
         demos_io.save_demos(demos_path, demos)
     timings["demos"] = time.perf_counter() - t
 
@@ -215,10 +269,17 @@ def run_job(job: JobConfig, out: str, *, resume: bool = False, progress: bool = 
         expert = expert_from_demos(demos, env_params)
         log(f"[ps-airl] {cfg.n_iterations} iterations of {cfg.agent_steps_per_iteration} agent-steps")
         runner, hist, tm = fit(
-            trainer, k_airl, None, expert, ckpt_dir=os.path.join(out, "ps_airl", "ckpt"), resume=resume,
-            log_path=os.path.join(out, "ps_airl", "metrics.jsonl"), progress=progress, desc="ps-airl",
+            trainer,
+            k_airl,
+            None,
+            expert,
+            ckpt_dir=os.path.join(out, "ps_airl", "ckpt"),
+            resume=resume,
+            log_path=os.path.join(out, "ps_airl", "metrics.jsonl"),
+            progress=progress,
+            desc="ps-airl",
             checkpoint_every=job.checkpoint_every,
-        )  # fmt: skip
+        )
         histories["ps_airl"] = (hist, math.ceil(env.max_steps / cfg.n_steps))
         timings["ps_airl_train"] = time.perf_counter() - t
         timings["ps_airl_compile"] = tm["compile_s"]
@@ -230,8 +291,9 @@ def run_job(job: JobConfig, out: str, *, resume: bool = False, progress: bool = 
     if "bc" in job.algos:
         t = time.perf_counter()
         log("[bc] behavioural cloning")
-        bc_params, _ = train_bc_policy(demos, env_params, k_bc, os.path.join(out, "bc"), cfg.hidden, resume,
-                                       cfg.action_likelihood)  # fmt: skip
+        bc_params, _ = train_bc_policy(
+            demos, env_params, k_bc, os.path.join(out, "bc"), cfg.hidden, resume, cfg.action_likelihood
+        )
         bc_trainer = Trainer(dataclasses.replace(cfg, normalize_obs=False))
         results["bc"] = ev(bc_trainer.act_fn({"policy": bc_params}, None, job.eval_deterministic))
         timings["bc"] = time.perf_counter() - t
@@ -240,8 +302,11 @@ def run_job(job: JobConfig, out: str, *, resume: bool = False, progress: bool = 
     results["normalised"] = {k: _normalised(results[k]["mean"], lo, hi) for k in ("ps_airl", "bc") if k in results}
     timings["total"] = sum(v for k, v in timings.items() if not k.endswith("compile"))
     results["timings_s"] = timings
-    results["config"] = {"job": job.to_dict(), "ps_airl": cfg.to_dict(),
-                         "expert": expert_config.to_dict() if expert_config else None}  # fmt: skip
+    results["config"] = {
+        "job": job.to_dict(),
+        "ps_airl": cfg.to_dict(),
+        "expert": expert_config.to_dict() if expert_config else None,
+    }
     _learning_curve(out, histories, results)
     atomic_write(os.path.join(out, "summary.md"), summary_markdown(results))
     write_json(os.path.join(out, "results.json"), results)
@@ -291,10 +356,15 @@ def _learning_curve(out: str, histories: dict, results: dict) -> None:
         rows = hist[first_done - 1 :]  # before the first finished episode there is no return to show
         curves[name] = (np.array([h["agent_steps"] for h in rows]), np.array([h["mean_return"] for h in rows]))
     hlines = {k: results[k]["mean"] for k in ("expert", "random", "bc") if k in results}
-    plot_learning_curves(os.path.join(out, "learning_curve.png"), curves, xlabel="agent-steps",
-                         ylabel=results["metric"].replace("_", " "), hlines=hlines,
-                         title=f"{results['scenario']}, N = {results['agents']}",
-                         diagnostics=diagnostic_series(histories.get("ps_airl", ([], 0))[0]))  # fmt: skip
+    plot_learning_curves(
+        os.path.join(out, "learning_curve.png"),
+        curves,
+        xlabel="agent-steps",
+        ylabel=results["metric"].replace("_", " "),
+        hlines=hlines,
+        title=f"{results['scenario']}, N = {results['agents']}",
+        diagnostics=diagnostic_series(histories.get("ps_airl", ([], 0))[0]),
+    )
 
 
 # (panel, series, metrics key) of the PS-AIRL diagnostics drawn under the learning curve
@@ -336,9 +406,18 @@ def _reward_maps(out: str, trainer: Trainer, runner, demos, key) -> None:
     bounds = (0.0, float(params.world_size), 0.0, float(params.world_size))
     for name, fn in (("g", g_fn), ("f", f_fn)):
         v, w, vals = reward_map(env, params, state, 0, fn, others, key)
-        plot_reward_map(os.path.join(out, f"reward_map_{name}.png"), v, w, vals, pos=np.asarray(state.pos),
-                        heading=np.asarray(state.heading), bounds=bounds, focal=0,
-                        title=f"learned reward {name} for the focal agent", label=f"learned {name}")  # fmt: skip
+        plot_reward_map(
+            os.path.join(out, f"reward_map_{name}.png"),
+            v,
+            w,
+            vals,
+            pos=np.asarray(state.pos),
+            heading=np.asarray(state.heading),
+            bounds=bounds,
+            focal=0,
+            title=f"learned reward {name} for the focal agent",
+            label=f"learned {name}",
+        )
 
 
 def summary_markdown(results: dict) -> str:
@@ -346,8 +425,13 @@ def summary_markdown(results: dict) -> str:
     fmt = lambda r: "unknown" if r["mean"] is None else f"{r['mean']:.2f} ± {r['std']:.2f}"  # noqa: E731
     expert_only = results["demos"] is None  # --algo expert: normalised against the scripted controller
     score_header = "episode return" if expert_only else f"{results['demos']} expert trajectories"
-    rows = [("Expert", "expert"), ("PS-AIRL", "ps_airl"), ("Behavioral cloning", "bc"), ("Random", "random"),
-            ("Scripted centroid", "scripted")]  # fmt: skip
+    rows = [
+        ("Expert", "expert"),
+        ("PS-AIRL", "ps_airl"),
+        ("Behavioral cloning", "bc"),
+        ("Random", "random"),
+        ("Scripted centroid", "scripted"),
+    ]
     lines = [
         f"# {results['scenario']}: {results['metric'].replace('_', ' ')}",
         "",

@@ -79,9 +79,7 @@ class PPOBatch(NamedTuple):
     values: jnp.ndarray
 
 
-def clipped_surrogate(
-    ratio: jnp.ndarray, advantages: jnp.ndarray, clip_eps: float | jnp.ndarray
-) -> jnp.ndarray:
+def clipped_surrogate(ratio: jnp.ndarray, advantages: jnp.ndarray, clip_eps: float | jnp.ndarray) -> jnp.ndarray:
     """PPO clipped objective per sample (to be maximised). ratio [B], advantages [B] -> [B].
 
     min(ratio * A, clip(ratio, 1 - eps, 1 + eps) * A).

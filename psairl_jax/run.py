@@ -48,8 +48,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="python -m psairl_jax.run", description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", required=True, help=f"one of {', '.join(SCENARIOS)}")
     p.add_argument("--agents", type=int, default=None, help="swarm size N (default 10)")
-    p.add_argument("--neighbours", type=int, default=None,
-                   help="neighbours K in each observation (default 10; K > N - 1 pads with zero rows)")  # fmt: skip
+    p.add_argument(
+        "--neighbours",
+        type=int,
+        default=None,
+        help="neighbours K in each observation (default 10; K > N - 1 pads with zero rows)",
+    )
     p.add_argument("--demos", type=int, default=None, help="expert episodes to learn from (default 100)")
     p.add_argument("--seed", type=int, default=None, help=f"PRNG seed, 0 to {MAX_SEED} (default 0)")
     p.add_argument("--algos", default=None, help="comma-separated learners: ps-airl,bc (default both)")
@@ -57,20 +61,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--budget", type=int, default=None, help="PS-AIRL training agent-steps")
     p.add_argument("--expert-budget", type=int, default=None, help="PS-PPO expert training agent-steps")
     p.add_argument("--demos-file", default=None, help="learn from this demonstrations .npz instead of an expert")
-    p.add_argument("--accept-env-mismatch", action="store_true",
-                   help="use a --demos-file recorded with other environment parameters (radius, noise, ...)")
+    p.add_argument(
+        "--accept-env-mismatch",
+        action="store_true",
+        help="use a --demos-file recorded with other environment parameters (radius, noise, ...)",
+    )
     p.add_argument("--data", default=None, help="tracking data for --scenario tracks (.npy or .csv)")
-    p.add_argument("--fps", type=float, default=None,
-                   help="frame rate of --data (needed for CSV and plain [T, N, 2] arrays; overrides the file's)")
+    p.add_argument(
+        "--fps",
+        type=float,
+        default=None,
+        help="frame rate of --data (needed for CSV and plain [T, N, 2] arrays; overrides the file's)",
+    )
     from psairl_jax.tracks.options import add_tracks_flags  # numpy only: flags are still checked before jax
+
     add_tracks_flags(p)  # --episode-steps, --max-gap, --subsample, --holdout, --min-tracked, --seeds, ...
     p.add_argument("--config", default=None, help="JSON config file (e.g. the best config of a sweep)")
     p.add_argument("--out", default=None, help="output directory (default runs/<scenario>_N<agents>_seed<seed>)")
     p.add_argument("--expert-dir", default=None, help="where the trained expert is cached and reused")
     p.add_argument("--eval-seeds", type=int, default=None, help="evaluation seeds (default 5)")
     p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes per seed (default 10)")
-    p.add_argument("--checkpoint-every", type=int, default=None, metavar="CHUNKS",
-                   help="checkpoint every CHUNKS chunks of training (default 1; a run has ~20 chunks)")  # fmt: skip
+    p.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=None,
+        metavar="CHUNKS",
+        help="checkpoint every CHUNKS chunks of training (default 1; a run has ~20 chunks)",
+    )
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoints")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out directory")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -116,8 +133,18 @@ JOB_FIELDS = {
     "eval_deterministic": bool_value,
     "checkpoint_every": lambda n, v: int_value(n, v, 1),
 }
-FLAG_FIELDS = ("agents", "neighbours", "demos", "seed", "budget", "expert_budget", "demos_file", "eval_seeds",
-               "eval_episodes", "checkpoint_every")  # fmt: skip
+FLAG_FIELDS = (
+    "agents",
+    "neighbours",
+    "demos",
+    "seed",
+    "budget",
+    "expert_budget",
+    "demos_file",
+    "eval_seeds",
+    "eval_episodes",
+    "checkpoint_every",
+)
 
 
 def _raise(message: str):
@@ -133,8 +160,10 @@ def _training_overrides(where: str, overrides: dict) -> dict:
     settable = [f.name for f in dataclasses.fields(TrainConfig) if f.name not in fixed] + list(HPARAM_FIELDS)
     unknown = sorted(set(overrides) - set(settable))
     if unknown:
-        raise UsageError(f"{where} has unknown training setting(s) {', '.join(unknown)}; valid ones are "
-                         f"{', '.join(settable)} (set scenario, agents and neighbours with their flags)")  # fmt: skip
+        raise UsageError(
+            f"{where} has unknown training setting(s) {', '.join(unknown)}; valid ones are "
+            f"{', '.join(settable)} (set scenario, agents and neighbours with their flags)"
+        )
     out = {}
     for k, v in overrides.items():
         name = f"{where} field {k}"
@@ -165,8 +194,9 @@ def _training_overrides(where: str, overrides: dict) -> dict:
             if unknown or {"n_agents", "n_neighbours"} & set(v):
                 bad = unknown or sorted({"n_agents", "n_neighbours"} & set(v))
                 valid = [f for f in STATIC_FIELDS + PARAM_FIELDS if f not in ("n_agents", "n_neighbours")]
-                raise UsageError(f"{name} has unknown or fixed setting(s) {', '.join(bad)}; valid ones are "
-                                 f"{', '.join(valid)}")  # fmt: skip
+                raise UsageError(
+                    f"{name} has unknown or fixed setting(s) {', '.join(bad)}; valid ones are {', '.join(valid)}"
+                )
             env = {}
             for ek, ev in v.items():
                 if ek in ("neighbour_method", "reward_split"):
@@ -219,8 +249,10 @@ def job_from_args(args) -> tuple:
         job_part = dict(data.get("job", {}))
         unknown = sorted(set(job_part) - fields)
         if unknown:
-            raise UsageError(f"config file {args.config} has unknown job field(s) {', '.join(unknown)}; "
-                             f"valid ones are {', '.join(sorted(fields))}")  # fmt: skip
+            raise UsageError(
+                f"config file {args.config} has unknown job field(s) {', '.join(unknown)}; "
+                f"valid ones are {', '.join(sorted(fields))}"
+            )
         airl = job_part.pop("airl_overrides", None) or {}
         if not isinstance(airl, dict | list):
             raise UsageError(f"config file {args.config}: job.airl_overrides must be an object, got {airl!r}")
@@ -231,8 +263,9 @@ def job_from_args(args) -> tuple:
         for k, v in job_part.items():
             base[k] = JOB_FIELDS[k](f"job.{k} in config file {args.config}", v)
         if base.get("scenario", env_scenario) not in (env_scenario, args.scenario):
-            raise UsageError(f"config file {args.config} is for scenario {base['scenario']!r} "
-                             f"but --scenario is {args.scenario!r}")  # fmt: skip
+            raise UsageError(
+                f"config file {args.config} is for scenario {base['scenario']!r} but --scenario is {args.scenario!r}"
+            )
         overrides.update(_training_overrides(f"job.airl_overrides in config file {args.config}", airl))
         overrides.update(_training_overrides(f"ps_airl in config file {args.config}", data.get("ps_airl", {})))
     for field in FLAG_FIELDS:
@@ -253,9 +286,12 @@ def job_from_args(args) -> tuple:
     if args.data is not None and args.scenario != "tracks":
         raise UsageError(f"--data is read only by --scenario tracks, not by --scenario {args.scenario}")
     from psairl_jax.tracks.options import given_tracks_flags
+
     if (flags := given_tracks_flags(args)) and args.scenario != "tracks":
-        raise UsageError(f"{', '.join(flags)} {'is' if len(flags) == 1 else 'are'} read only by --scenario tracks, "
-                         f"not by --scenario {args.scenario}")  # fmt: skip
+        raise UsageError(
+            f"{', '.join(flags)} {'is' if len(flags) == 1 else 'are'} read only by --scenario tracks, "
+            f"not by --scenario {args.scenario}"
+        )
     if base.get("demos_file") and args.scenario == "tracks":
         raise UsageError("--scenario tracks learns from --data, so --demos-file cannot be used with it")
     if args.accept_env_mismatch and not base.get("demos_file"):
@@ -280,8 +316,9 @@ def check_job(job, args, out: str) -> None:
     try:
         cfg = airl_config(job)
         cfg.validate()
-        env, env_params = make(cfg.scenario, n_agents=cfg.n_agents, n_neighbours=cfg.n_neighbours,
-                               **dict(cfg.env_overrides))  # fmt: skip
+        env, env_params = make(
+            cfg.scenario, n_agents=cfg.n_agents, n_neighbours=cfg.n_neighbours, **dict(cfg.env_overrides)
+        )
         configs = [cfg]
         if job.scenario == "rendezvous" and (args.algo == "expert" or not job.demos_file):
             expert = default_expert_config(job.agents, job.neighbours, job.expert_budget)
@@ -300,14 +337,21 @@ def check_job(job, args, out: str) -> None:
 
         expected = None if args.accept_env_mismatch else param_dict(env_params)
         try:
-            demos = demos_io.load_demos(job.demos_file, scenario=job.scenario, n_agents=job.agents,
-                                        n_neighbours=job.neighbours, obs_size=env.obs_size,
-                                        env_params=expected)  # fmt: skip
+            demos = demos_io.load_demos(
+                job.demos_file,
+                scenario=job.scenario,
+                n_agents=job.agents,
+                n_neighbours=job.neighbours,
+                obs_size=env.obs_size,
+                env_params=expected,
+            )
         except demos_io.EnvMismatchError as e:
             raise UsageError(f"{str(e).rstrip('.')}; pass --accept-env-mismatch to learn from them anyway") from None
         if demos.n_episodes < job.demos:
-            raise UsageError(f"demonstrations file {job.demos_file} holds {demos.n_episodes} episodes "
-                             f"but --demos asks for {job.demos}")  # fmt: skip
+            raise UsageError(
+                f"demonstrations file {job.demos_file} holds {demos.n_episodes} episodes "
+                f"but --demos asks for {job.demos}"
+            )
     if args.scenario == "tracks":
         if not args.data:
             raise UsageError("--scenario tracks needs --data PATH (idtracker.ai .npy, [T, N, 2] .npy or CSV)")
@@ -345,8 +389,10 @@ def _check_resumable(job, out: str) -> None:
     differ = sorted(k for k in set(saved) | set(now) if k not in RESUMABLE_CHANGES and saved.get(k) != now.get(k))
     if differ:
         detail = ", ".join(f"{k} {saved.get(k)!r} -> {now.get(k)!r}" for k in differ[:4])
-        raise UsageError(f"cannot resume {out} with different settings ({detail}); "
-                         "rerun with the original flags, or use --force to start over")  # fmt: skip
+        raise UsageError(
+            f"cannot resume {out} with different settings ({detail}); "
+            "rerun with the original flags, or use --force to start over"
+        )
 
 
 def check_out(out: str, resume: bool, force: bool) -> None:
@@ -401,8 +447,11 @@ def main(argv=None) -> int:
     except Exception as e:  # a failure during the run, not bad input: the log keeps what a person needs
         path = write_error_log(out, e, notes)
         where = f"the traceback is in {path}" if path else "no log file could be written"
-        print(f"error: the run failed ({failure_line(e)}); {where}; its checkpoints are kept, "
-              "so --resume continues it once the cause is fixed", file=sys.stderr)  # fmt: skip
+        print(
+            f"error: the run failed ({failure_line(e)}); {where}; its checkpoints are kept, "
+            "so --resume continues it once the cause is fixed",
+            file=sys.stderr,
+        )
         return EXIT_FAILED
     report(results, out, args.json)
     return 0
@@ -416,16 +465,24 @@ def run(job, args, out: str) -> dict:
         from psairl_jax.tracks.options import tracks_options
         from psairl_jax.tracks_pipeline import run_tracks
 
-        return run_tracks(args.data, out, job, resume=args.resume, progress=progress, log=log,
-                          options=tracks_options(args))  # fmt: skip
+        return run_tracks(
+            args.data, out, job, resume=args.resume, progress=progress, log=log, options=tracks_options(args)
+        )
     if args.algo == "expert":
         from psairl_jax.pipeline import run_expert_job
 
         return run_expert_job(job, out, resume=args.resume, progress=progress, log=log, expert_dir=args.expert_dir)
     from psairl_jax.pipeline import run_job
 
-    return run_job(job, out, resume=args.resume, progress=progress, log=log, expert_dir=args.expert_dir,
-                   accept_env_mismatch=args.accept_env_mismatch)  # fmt: skip
+    return run_job(
+        job,
+        out,
+        resume=args.resume,
+        progress=progress,
+        log=log,
+        expert_dir=args.expert_dir,
+        accept_env_mismatch=args.accept_env_mismatch,
+    )
 
 
 def finished_results(out: str) -> dict | None:

@@ -172,8 +172,16 @@ def _compare(real: dict, sims: dict) -> tuple[dict, dict, dict, list]:
     return d, n, m, dropped
 
 
-def fit_vicsek(env: Arena, params: ArenaParams, train_stats: dict, dt: float, median_nn: float, key,
-               options: TracksOptions, n_steps: int) -> dict:  # fmt: skip
+def fit_vicsek(
+    env: Arena,
+    params: ArenaParams,
+    train_stats: dict,
+    dt: float,
+    median_nn: float,
+    key,
+    options: TracksOptions,
+    n_steps: int,
+) -> dict:
     """Fit the Vicsek baseline by a grid search on the training part (no held-out data is used).
 
     Speed: the median training speed (params.expert_speed). Grid: radius (options.
@@ -186,9 +194,13 @@ def fit_vicsek(env: Arena, params: ArenaParams, train_stats: dict, dt: float, me
     "median_nn_distance", "grid"}.
     """
     big = 10.0 * float(params.world_size)  # larger than the arena: everyone aligns with everyone
-    grid = [(big if math.isinf(f) else f * median_nn, float(eta), float(rate), float(wf) * median_nn)
-            for f in options.vicsek_radius_factors for eta in options.vicsek_noises
-            for rate in options.vicsek_align_rates for wf in options.vicsek_wall_factors]  # fmt: skip
+    grid = [
+        (big if math.isinf(f) else f * median_nn, float(eta), float(rate), float(wf) * median_nn)
+        for f in options.vicsek_radius_factors
+        for eta in options.vicsek_noises
+        for rate in options.vicsek_align_rates
+        for wf in options.vicsek_wall_factors
+    ]
     cols = [jnp.array([g[i] for g in grid], jnp.float32) for i in range(4)]
     k_s, k_v, k_r = jax.random.split(key, 3)
     starts = random_starts(k_s, params, options.vicsek_fit_episodes)
@@ -252,22 +264,41 @@ class _Job:
 def _shared(data_path, out, job, options: TracksOptions) -> _Job:
     data = prepare_tracks(data_path, options)
     env, params, test_params = build_arena(data, job.neighbours, options.episode_steps)
-    demos = tracks_demos(data, env, params, episode_steps=options.episode_steps, seed=job.seed,
-                         max_episodes=job.demos)  # fmt: skip
+    demos = tracks_demos(data, env, params, episode_steps=options.episode_steps, seed=job.seed, max_episodes=job.demos)
     cfg = airl_config_for(job, data.n_agents, job.neighbours)
     dt = data.clean.dt
     pairs = turning_pairs(data.test, dt, options.turn_horizon, options.turn_pairs)
     replay = park_absent(data.test.frames, data.test.present, test_params)
     pol = Trainer(cfg, env, params)
     eval_steps = options.eval_steps or options.episode_steps
-    policy_rollout = jax.jit(lambda p, nrm, k, s: rollout_positions(
-        env, test_params, pol.act_fn(p, nrm, job.eval_deterministic), k, s, eval_steps))  # fmt: skip
-    policy_turns = jax.jit(lambda p, nrm: simulate_turns(env, test_params, replay, pairs.frames, pairs.horizon,
-                                                         pol.act_fn(p, nrm, deterministic=True)))  # fmt: skip
+    policy_rollout = jax.jit(
+        lambda p, nrm, k, s: rollout_positions(
+            env, test_params, pol.act_fn(p, nrm, job.eval_deterministic), k, s, eval_steps
+        )
+    )
+    policy_turns = jax.jit(
+        lambda p, nrm: simulate_turns(
+            env, test_params, replay, pairs.frames, pairs.horizon, pol.act_fn(p, nrm, deterministic=True)
+        )
+    )
     rule_turns = jax.jit(lambda p: simulate_turns(env, p, replay, pairs.frames, pairs.horizon, expert_act(env, p)))
-    return _Job(job, options, out, data, env, params, test_params, demos, cfg,
-                statistics([track_positions(data.test)], dt), statistics([track_positions(data.train)], dt), pairs,
-                policy_rollout, policy_turns, rule_turns)  # fmt: skip
+    return _Job(
+        job,
+        options,
+        out,
+        data,
+        env,
+        params,
+        test_params,
+        demos,
+        cfg,
+        statistics([track_positions(data.test)], dt),
+        statistics([track_positions(data.train)], dt),
+        pairs,
+        policy_rollout,
+        policy_turns,
+        rule_turns,
+    )
 
 
 def _seed_run(s: _Job, seed: int, *, resume: bool, progress: bool, log) -> tuple:
@@ -286,10 +317,17 @@ def _seed_run(s: _Job, seed: int, *, resume: bool, progress: bool, log) -> tuple
         trainer = Trainer(s.cfg, env, s.params)
         log(f"[ps-airl seed {seed}] {s.cfg.n_iterations} iterations of {s.cfg.agent_steps_per_iteration} agent-steps")
         runner, _, tm = fit(
-            trainer, k_airl, None, expert_from_demos(s.demos, s.params), ckpt_dir=os.path.join(where, "ckpt"),
-            resume=resume, log_path=os.path.join(where, "metrics.jsonl"), progress=progress,
-            desc=f"ps-airl seed {seed}", checkpoint_every=job.checkpoint_every,
-        )  # fmt: skip
+            trainer,
+            k_airl,
+            None,
+            expert_from_demos(s.demos, s.params),
+            ckpt_dir=os.path.join(where, "ckpt"),
+            resume=resume,
+            log_path=os.path.join(where, "metrics.jsonl"),
+            progress=progress,
+            desc=f"ps-airl seed {seed}",
+            checkpoint_every=job.checkpoint_every,
+        )
         timings["ps_airl_train"] = time.perf_counter() - t
         timings["ps_airl_compile"] = tm["compile_s"]
         extra["ps_airl_agent_steps_per_s"] = tm["agent_steps_per_s"]
@@ -332,9 +370,17 @@ def _seed_run(s: _Job, seed: int, *, resume: bool, progress: bool, log) -> tuple
     turns["vicsek"] = s.rule_turns(vic_params.replace(noise=0.0))  # the rule's own choice, without its noise
     side = {name: accuracy(np.asarray(v), s.turn_pairs) for name, v in turns.items()}
     timings["turning_side"] = time.perf_counter() - t
-    result = {"seed": seed, "distances": distances, "normalised_distances": normalised,
-              "mean_normalised_distance": mean_norm, "dropped_statistics": dropped, "turning_side_accuracy": side,
-              "vicsek_fit": vicsek, **extra, "timings_s": timings}  # fmt: skip
+    result = {
+        "seed": seed,
+        "distances": distances,
+        "normalised_distances": normalised,
+        "mean_normalised_distance": mean_norm,
+        "dropped_statistics": dropped,
+        "turning_side_accuracy": side,
+        "vicsek_fit": vicsek,
+        **extra,
+        "timings_s": timings,
+    }
     return result, first, stats, reward, grid
 
 
@@ -350,8 +396,10 @@ def _check_resume(out: str, job, options: TracksOptions) -> None:
         saved = {**json.loads(json.dumps(TracksOptions().to_dict())), **saved}
     if saved is not None and saved != now:
         differ = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
-        raise ResumeError(f"cannot resume {out} with different tracks settings ({', '.join(differ[:4])}); "
-                          "rerun with the original flags, or use --force to start over")  # fmt: skip
+        raise ResumeError(
+            f"cannot resume {out} with different tracks settings ({', '.join(differ[:4])}); "
+            "rerun with the original flags, or use --force to start over"
+        )
 
 
 @contextlib.contextmanager
@@ -373,8 +421,16 @@ def _seeds_share_compilations(n_seeds: int):
             cc.reset_cache()
 
 
-def run_tracks(data_path, out: str, job, *, resume: bool = False, progress: bool = True, log=print,
-               options: TracksOptions | None = None) -> dict:  # fmt: skip
+def run_tracks(
+    data_path,
+    out: str,
+    job,
+    *,
+    resume: bool = False,
+    progress: bool = True,
+    log=print,
+    options: TracksOptions | None = None,
+) -> dict:
     """The whole tracks job into directory `out`; returns the results dict (also out/results.json).
 
     job: pipeline.JobConfig (neighbours, seed = the first seed, algos, budget, demos = most episodes
@@ -391,12 +447,15 @@ def run_tracks(data_path, out: str, job, *, resume: bool = False, progress: bool
     timings: dict[str, float] = {"data": time.perf_counter() - t0}
     os.makedirs(out, exist_ok=True)
     demos_io.save_demos(os.path.join(out, "demos.npz"), demos)
-    write_json(os.path.join(out, "config.json"), {"job": job.to_dict(), "tracks": options.to_dict(),
-                                                  "ps_airl": cfg.to_dict()})  # fmt: skip
+    write_json(
+        os.path.join(out, "config.json"), {"job": job.to_dict(), "tracks": options.to_dict(), "ps_airl": cfg.to_dict()}
+    )
     seeds = [(job.seed + i) % 2**32 for i in range(options.seeds)]
-    log(f"[tracks] {data.n_agents} individuals, {demos.n_episodes} demonstration episodes of {demos.n_steps} steps "
+    log(
+        f"[tracks] {data.n_agents} individuals, {demos.n_episodes} demonstration episodes of {demos.n_steps} steps "
         f"(dt = {data.clean.dt:.4g} s, {1 - demos.mask.mean():.1%} of the transitions masked), arena from "
-        f"{data.arena_source}; {len(seeds)} seed(s)")  # fmt: skip
+        f"{data.arena_source}; {len(seeds)} seed(s)"
+    )
     per_seed, pooled = [], {}
     with _seeds_share_compilations(len(seeds)):
         for i, seed in enumerate(seeds):
@@ -409,8 +468,17 @@ def run_tracks(data_path, out: str, job, *, resume: bool = False, progress: bool
             if i == 0:
                 write_json(os.path.join(out, "vicsek_grid.json"), grid)
                 tp = time.perf_counter()
-                _plots(out, data, s.env, s.test_params, {m: first[m] for m in METHOD_LABELS if m in first}, stats,
-                       s.real_stats, reward, jax.random.split(jax.random.key(seed), 6)[5])  # fmt: skip
+                _plots(
+                    out,
+                    data,
+                    s.env,
+                    s.test_params,
+                    {m: first[m] for m in METHOD_LABELS if m in first},
+                    stats,
+                    s.real_stats,
+                    reward,
+                    jax.random.split(jax.random.key(seed), 6)[5],
+                )
                 timings["plots"] = time.perf_counter() - tp
             timings[f"seed_{seed}"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0

@@ -23,8 +23,19 @@ from psairl_jax.optim import _all_finite, _optimizer, _permutation, policy_step
 from psairl_jax.rollout import from_env_action, to_env_action
 from psairl_jax.train_config import ALGOS, HPARAM_FIELDS, HParams, TrainConfig, check_hparams
 
-__all__ = ["ALGOS", "HPARAM_FIELDS", "HParams", "TrainConfig", "check_hparams", "Expert", "Trainer", "Transition",
-           "RunnerState", "expert_from_demos", "make_train"]
+__all__ = [
+    "ALGOS",
+    "HPARAM_FIELDS",
+    "HParams",
+    "TrainConfig",
+    "check_hparams",
+    "Expert",
+    "Trainer",
+    "Transition",
+    "RunnerState",
+    "expert_from_demos",
+    "make_train",
+]
 
 
 class Expert(NamedTuple):
@@ -114,9 +125,11 @@ class Trainer:
             raise ValueError("a frozen reward_fn replaces the environment's reward in PS-PPO (algo='ppo') only")
         if env is None:
             env, env_params = make(
-                config.scenario, n_agents=config.n_agents, n_neighbours=config.n_neighbours,
+                config.scenario,
+                n_agents=config.n_agents,
+                n_neighbours=config.n_neighbours,
                 **dict(config.env_overrides),
-            )  # fmt: skip
+            )
         elif (config.n_agents, config.n_neighbours) != (env.n_agents, env.n_neighbours):
             raise ValueError(
                 f"the training config is for N={config.n_agents}, K={config.n_neighbours} but the environment has "
@@ -203,8 +216,9 @@ class Trainer:
             upd, s = opt.update(g, s, p)
             return (optax.apply_updates(p, upd), s), None
 
-        (p, _), _ = jax.lax.scan(step, (policy_params, opt.init(policy_params)),
-                                 jax.random.split(key, cfg.bc_warm_start))  # fmt: skip
+        (p, _), _ = jax.lax.scan(
+            step, (policy_params, opt.init(policy_params)), jax.random.split(key, cfg.bc_warm_start)
+        )
         return p
 
     def optimizer(self, hp: HParams):
@@ -257,8 +271,9 @@ class Trainer:
             flat = self.normalize(r.norm, obs).reshape(e * n, d)
             mean, log_std = self.policy_apply(r.params["policy"], flat)
             value = self.value_apply(r.params["value"], flat)
-            u = networks.stored_action(mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape),
-                                       cfg.action_likelihood)  # fmt: skip
+            u = networks.stored_action(
+                mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape), cfg.action_likelihood
+            )
             logp = self.log_prob(mean, log_std, u)
             action = to_env_action(u.reshape(e, n, 2), ep)
             keys = jax.random.split(k_env, e)
@@ -356,9 +371,7 @@ class Trainer:
             upd, ds = opt.update(g, ds, dp)
             return (optax.apply_updates(dp, upd), ds), m
 
-        (dp, ds), metrics = jax.lax.scan(
-            step, (r.disc_params, r.disc_opt_state), jax.random.split(key, cfg.disc_steps)
-        )
+        (dp, ds), metrics = jax.lax.scan(step, (r.disc_params, r.disc_opt_state), jax.random.split(key, cfg.disc_steps))
         return dp, ds, jax.tree.map(lambda x: x[-1], metrics)
 
     def _ppo_update(self, r: RunnerState, hp: HParams, batch: ppo.PPOBatch, key, policy_step=1.0):
@@ -377,9 +390,16 @@ class Trainer:
             params, opt_state, stopped = carry
             data = jax.tree.map(lambda x: x[idx], batch)
             (_, m), g = jax.value_and_grad(ppo.ppo_loss, has_aux=True)(
-                params, self.policy_apply, self.value_apply, data,
-                hp.clip_eps, hp.vf_coef, hp.ent_coef, hp.vf_clip, log_prob_fn=self.log_prob,
-            )  # fmt: skip
+                params,
+                self.policy_apply,
+                self.value_apply,
+                data,
+                hp.clip_eps,
+                hp.vf_coef,
+                hp.ent_coef,
+                hp.vf_clip,
+                log_prob_fn=self.log_prob,
+            )
             # the KL is measured before this step, so at most one step lands past the limit
             stopped = stopped | ((hp.target_kl > 0) & (m["approx_kl"] > 1.5 * hp.target_kl))
             keep = jnp.where(stopped, 0.0, policy_step)
@@ -439,17 +459,25 @@ class Trainer:
 
         adv, ret = self._advantages(reward, traj, next_values, hp)
         batch = ppo.PPOBatch(
-            obs_n, traj.u.reshape(-1, 2), traj.log_prob.reshape(-1), adv.reshape(-1), ret.reshape(-1),
+            obs_n,
+            traj.u.reshape(-1, 2),
+            traj.log_prob.reshape(-1),
+            adv.reshape(-1),
+            ret.reshape(-1),
             traj.value.reshape(-1),
-        )  # fmt: skip
+        )
         params, opt_state, pm = self._ppo_update(r, hp, batch, k_ppo, self._policy_step(r.iteration))
         norm = normalizer.update(r.norm, traj.obs) if cfg.normalize_obs else r.norm
         r = r.replace(params=params, opt_state=opt_state, norm=norm, key=key, iteration=r.iteration + 1)
 
         metrics.update(pm, mean_return=jnp.mean(r.last_return), episodes=r.episodes, true_reward=jnp.mean(traj.reward))
         losses = jnp.stack([pm["policy_loss"], pm["value_loss"]])
-        metrics["finite"] = _all_finite(params) & _all_finite(r.disc_params) & jnp.all(jnp.isfinite(reward)) & \
-            jnp.all(jnp.isfinite(losses))
+        metrics["finite"] = (
+            _all_finite(params)
+            & _all_finite(r.disc_params)
+            & jnp.all(jnp.isfinite(reward))
+            & jnp.all(jnp.isfinite(losses))
+        )
         return r, metrics
 
     def _policy_step(self, iteration) -> jax.Array:
@@ -464,9 +492,14 @@ class Trainer:
         t, en = cfg.n_steps, cfg.n_envs * cfg.n_agents
         trunc = jnp.broadcast_to(traj.truncated[:, :, None], traj.value.shape).reshape(t, en)
         return jax.vmap(ppo.gae, in_axes=(1, 1, 1, 1, 1, None, None), out_axes=1)(
-            reward, traj.value.reshape(t, en), next_values.reshape(t, en), jnp.zeros_like(trunc), trunc,
-            hp.gamma, hp.lam,
-        )  # fmt: skip
+            reward,
+            traj.value.reshape(t, en),
+            next_values.reshape(t, en),
+            jnp.zeros_like(trunc),
+            trunc,
+            hp.gamma,
+            hp.lam,
+        )
 
     def run(self, r: RunnerState, hp: HParams, expert: Expert | None, length: int):
         """`length` iterations as one scan: (runner, metrics with a leading [length] axis)."""

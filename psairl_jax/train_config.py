@@ -118,8 +118,16 @@ class TrainConfig:
         """Raise ValueError (one sentence) for a setting out of range."""
         if self.algo not in ALGOS:
             raise ValueError(f"unknown algorithm {self.algo!r}; choose one of {', '.join(ALGOS)}")
-        for k in ("n_envs", "n_steps", "n_iterations", "n_epochs", "n_minibatches", "disc_steps", "disc_batch",
-                  "bc_batch"):
+        for k in (
+            "n_envs",
+            "n_steps",
+            "n_iterations",
+            "n_epochs",
+            "n_minibatches",
+            "disc_steps",
+            "disc_batch",
+            "bc_batch",
+        ):
             if getattr(self, k) < 1:
                 raise ValueError(f"{k} must be at least 1, got {getattr(self, k)}")
         for k in ("bc_warm_start", "policy_freeze", "policy_warmup"):
@@ -131,8 +139,10 @@ class TrainConfig:
             if not isinstance(getattr(self, k), bool):
                 raise ValueError(f"{k} must be true or false, got {getattr(self, k)!r}")
         if self.action_likelihood not in networks.ACTION_LIKELIHOODS:
-            raise ValueError(f"action_likelihood must be one of {', '.join(networks.ACTION_LIKELIHOODS)}, "
-                             f"got {self.action_likelihood!r}")
+            raise ValueError(
+                f"action_likelihood must be one of {', '.join(networks.ACTION_LIKELIHOODS)}, "
+                f"got {self.action_likelihood!r}"
+            )
         if not (0.0 < self.bc_lr < 1.0):
             raise ValueError(f"bc_lr must be between 0 and 1, got {self.bc_lr}")
         if self.batch_size % self.n_minibatches:

@@ -76,8 +76,9 @@ class BatchedStart:
 
         start = getattr(pieces, "start", pieces)
         self.mesh, self.batch = mesh, NamedSharding(mesh, PartitionSpec("batch"))
-        self.program = jax.jit(lambda k, h, n, e: jax.lax.map(lambda a: start(a[0], a[1], with_rows(e, a[2])),
-                                                              (k, h, n)))  # fmt: skip
+        self.program = jax.jit(
+            lambda k, h, n, e: jax.lax.map(lambda a: start(a[0], a[1], with_rows(e, a[2])), (k, h, n))
+        )
         self.compiled: dict = {}  # (device, runs on it) -> compiled program
         self.experts: dict = {}  # device -> the expert there
 
@@ -123,8 +124,9 @@ class BatchedStart:
             self.compile(size, expert)
         parts = []
         for d, rows, _ in self._shards(size):
-            put = functools.partial(lambda x, rows, d: jax.device_put(np.ascontiguousarray(np.asarray(x)[rows]), d),
-                                    rows=rows, d=d)  # fmt: skip
+            put = functools.partial(
+                lambda x, rows, d: jax.device_put(np.ascontiguousarray(np.asarray(x)[rows]), d), rows=rows, d=d
+            )
             h = HParams(**{f: put(hp[f]) for f in HPARAM_FIELDS})
             n = len(range(*rows.indices(size)))
             parts.append(self.compiled[d, n](put(keys), h, put(n_valid), self._expert_on(d, expert)))  # not awaited
@@ -146,8 +148,12 @@ def step_program(trainer, length: int, mesh):
 
     batch, repl = NamedSharding(mesh, PartitionSpec("batch")), NamedSharding(mesh, PartitionSpec())
     one = lambda r, h, n, e: trainer.run(r, h, with_rows(e, n), length)  # noqa: E731
-    return jax.jit(jax.vmap(one, in_axes=(0, 0, 0, None)), in_shardings=(batch, batch, batch, repl),
-                   out_shardings=batch, donate_argnums=0)  # fmt: skip
+    return jax.jit(
+        jax.vmap(one, in_axes=(0, 0, 0, None)),
+        in_shardings=(batch, batch, batch, repl),
+        out_shardings=batch,
+        donate_argnums=0,
+    )
 
 
 def global_array(x, sharding):
@@ -183,9 +189,22 @@ def check_batch(metrics: dict, first_iteration: int, n_iterations: int, n_runs: 
         raise DivergenceError(min(found)[2])
 
 
-def train_chunks(step, runners, args: tuple, *, n_iterations: int, chunk: int, names=None, guard: bool = True,
-                 n_runs: int | None = None, first_run: int = 0, log=None, desc: str = "train", where: str = "",
-                 every: int = 1):  # fmt: skip
+def train_chunks(
+    step,
+    runners,
+    args: tuple,
+    *,
+    n_iterations: int,
+    chunk: int,
+    names=None,
+    guard: bool = True,
+    n_runs: int | None = None,
+    first_run: int = 0,
+    log=None,
+    desc: str = "train",
+    where: str = "",
+    every: int = 1,
+):
     """The host loop of a vmapped batch: `n_iterations // chunk` calls of `step(runners, *args) ->
     (runners, metrics {name: [B, chunk]})` (one compiled program).
 
@@ -207,7 +226,9 @@ def train_chunks(step, runners, args: tuple, *, n_iterations: int, chunk: int, n
         parts.append(m)
         if log is not None and ((i + 1) % max(1, every) == 0 or i + 1 == n_calls):
             ret = np.mean(m["mean_return"][:b, -1]) if "mean_return" in m else float("nan")
-            log(f"[{desc}]   {where}iteration {(i + 1) * chunk}/{n_iterations}, {time.perf_counter() - t0:.0f} s, "
-                f"mean training return {ret:.2f}")  # fmt: skip
+            log(
+                f"[{desc}]   {where}iteration {(i + 1) * chunk}/{n_iterations}, {time.perf_counter() - t0:.0f} s, "
+                f"mean training return {ret:.2f}"
+            )
     metrics = {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}
     return runners, metrics, time.perf_counter() - t0

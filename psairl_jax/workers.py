@@ -75,7 +75,6 @@ class Channel:
             self._log(text)
 
 
-
 def _exit_with_parent() -> None:
     """A thread that ends this worker when its parent dies (a killed command must not leave workers
     training on): the socket's end-of-file is only seen between items."""
@@ -167,8 +166,13 @@ class Pool:
                 mine, theirs = socket.socketpair()
                 core = str(cores[i % len(cores)]) if pin and len(cores) > 1 else "-"
                 cmd = [sys.executable, "-m", "psairl_jax.workers", str(theirs.fileno()), core, self.cache]
-                proc = subprocess.Popen(cmd, pass_fds=(theirs.fileno(),), env=env, stdin=subprocess.DEVNULL,
-                                        stdout=sys.stderr.fileno() if _has_fileno(sys.stderr) else None)  # fmt: skip
+                proc = subprocess.Popen(
+                    cmd,
+                    pass_fds=(theirs.fileno(),),
+                    env=env,
+                    stdin=subprocess.DEVNULL,
+                    stdout=sys.stderr.fileno() if _has_fileno(sys.stderr) else None,
+                )
                 theirs.close()
                 conn = Connection(mine.detach())
                 conn.send(("path", list(sys.path)))

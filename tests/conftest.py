@@ -12,12 +12,25 @@ import pytest
 # Heaviest first: with `pytest -n 2 --dist loadfile` each file goes whole to the next free worker, and xdist's
 # default order (most tests first) would start these few-test files last, leaving one worker alone at the end.
 HEAVY_FILES = {
-    "test_experiments.py": 410, "test_resume_stages.py": 280, "test_robust_airl.py": 230, "test_train.py": 130,
-    "test_sweep.py": 108, "test_reliability.py": 80, "test_cli.py": 70, "test_tracks_job.py": 65,
-    "test_tracks_pipeline.py": 64, "test_loop.py": 50, "test_envs.py": 40, "test_composition.py": 35,
-    "test_knn.py": 30, "test_reward_options.py": 25, "test_batch.py": 100, "test_distributed.py": 30,
-    "test_policy_step.py": 45, "test_vmap_loop.py": 46,
-}  # fmt: skip
+    "test_experiments.py": 410,
+    "test_resume_stages.py": 280,
+    "test_robust_airl.py": 230,
+    "test_train.py": 130,
+    "test_sweep.py": 108,
+    "test_reliability.py": 80,
+    "test_cli.py": 70,
+    "test_tracks_job.py": 65,
+    "test_tracks_pipeline.py": 64,
+    "test_loop.py": 50,
+    "test_envs.py": 40,
+    "test_composition.py": 35,
+    "test_knn.py": 30,
+    "test_reward_options.py": 25,
+    "test_batch.py": 100,
+    "test_distributed.py": 30,
+    "test_policy_step.py": 45,
+    "test_vmap_loop.py": 46,
+}
 
 
 def pytest_collection_modifyitems(config, items):
@@ -77,8 +90,23 @@ def strict_json():
 
 # The tiny Vicsek job of the command-line tests (test_cli, test_reliability, test_resume_stages): PS-AIRL and BC,
 # 4 iterations of 8 envs x 100 steps x 5 agents, one iteration per chunk and a checkpoint after each.
-VICSEK_RUN = ["--scenario", "vicsek", "--agents", "5", "--budget", "16000", "--demos", "2", "--eval-seeds", "1",
-              "--eval-episodes", "2", "--checkpoint-every", "1", "--no-progress"]  # fmt: skip
+VICSEK_RUN = [
+    "--scenario",
+    "vicsek",
+    "--agents",
+    "5",
+    "--budget",
+    "16000",
+    "--demos",
+    "2",
+    "--eval-seeds",
+    "1",
+    "--eval-episodes",
+    "2",
+    "--checkpoint-every",
+    "1",
+    "--no-progress",
+]
 
 
 def _session_root(tmp_path_factory):
@@ -108,9 +136,13 @@ def xla_cache(tmp_path_factory):
 @pytest.fixture(scope="session")
 def cli_env(xla_cache):
     """The environment of `python -m psairl_jax.run` children: CPU, and the session's XLA compilation cache."""
-    return dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(xla_cache),
-                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
-                JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")  # fmt: skip
+    return dict(
+        os.environ,
+        JAX_PLATFORMS="cpu",
+        JAX_COMPILATION_CACHE_DIR=str(xla_cache),
+        JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+        JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1",
+    )
 
 
 @pytest.fixture(scope="session")
@@ -118,8 +150,13 @@ def command(cli_env):
     """command(*args, timeout=600) -> CompletedProcess of `python -m psairl_jax.run ARGS` (text, captured)."""
 
     def run(*args, timeout=600):
-        return subprocess.run([sys.executable, "-m", "psairl_jax.run", *args], capture_output=True, text=True,
-                              env=cli_env, timeout=timeout)  # fmt: skip
+        return subprocess.run(
+            [sys.executable, "-m", "psairl_jax.run", *args],
+            capture_output=True,
+            text=True,
+            env=cli_env,
+            timeout=timeout,
+        )
 
     return run
 

@@ -12,12 +12,8 @@ def test_disc_logit_is_the_logit_of_the_airl_discriminator_probability():
     log_pi = np.array([-0.5, 0.7, 0.3])
     d = np.exp(f) / (np.exp(f) + np.exp(log_pi))  # eq. 1, float64
     np.testing.assert_allclose(disc_logit(jnp.asarray(f), jnp.asarray(log_pi)), f - log_pi, rtol=1e-6)
-    np.testing.assert_allclose(
-        disc_logit(jnp.asarray(f), jnp.asarray(log_pi)), np.log(d / (1 - d)), rtol=1e-5
-    )
-    np.testing.assert_allclose(
-        airl_reward(jnp.asarray(f), jnp.asarray(log_pi)), np.log(d) - np.log1p(-d), rtol=1e-5
-    )
+    np.testing.assert_allclose(disc_logit(jnp.asarray(f), jnp.asarray(log_pi)), np.log(d / (1 - d)), rtol=1e-5)
+    np.testing.assert_allclose(airl_reward(jnp.asarray(f), jnp.asarray(log_pi)), np.log(d) - np.log1p(-d), rtol=1e-5)
 
 
 def test_airl_reward_is_exact_and_finite_for_extreme_values():
@@ -35,9 +31,7 @@ def _batch(obs, act, next_obs, log_pi):
 def test_disc_loss_is_balanced_logistic_regression_on_hand_made_logits():
     # f = obs[:, 0]; logits = f - log_pi. Expert logits (2, 0), policy logit (-1).
     apply = lambda p, o, a, o2, g: o[:, 0]
-    expert = _batch(
-        jnp.array([[2.5, 0.0], [0.0, 0.0]]), jnp.zeros((2, 1)), jnp.zeros((2, 2)), jnp.array([0.5, 0.0])
-    )
+    expert = _batch(jnp.array([[2.5, 0.0], [0.0, 0.0]]), jnp.zeros((2, 1)), jnp.zeros((2, 2)), jnp.array([0.5, 0.0]))
     policy = _batch(jnp.array([[-1.0, 0.0]]), jnp.zeros((1, 1)), jnp.zeros((1, 2)), jnp.array([0.0]))
     loss, m = disc_loss({}, apply, expert, policy, 0.99, 0.0)
     expected = 0.5 * (0.5 * (np.log1p(np.exp(-2.0)) + np.log(2.0)) + np.log1p(np.exp(-1.0)))

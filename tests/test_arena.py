@@ -99,8 +99,13 @@ def test_nearest_border_point_and_wall_features_by_hand_in_a_square():
 def test_project_inside_moves_only_outside_points_just_inside():
     poly = jnp.asarray(convex_hull(_hexagon()), jnp.float32)
     pos = jnp.array([[20.0, 5.0], [45.0, 5.0], [20.0, -30.0], [22.0, 7.0]])
-    out, ok, (_, dist, _) = jax.jit(lambda p: (project_inside(p, poly), inside(project_inside(p, poly), poly),
-                                               nearest_border_point(project_inside(p, poly), poly)))(pos)  # fmt: skip
+    out, ok, (_, dist, _) = jax.jit(
+        lambda p: (
+            project_inside(p, poly),
+            inside(project_inside(p, poly), poly),
+            nearest_border_point(project_inside(p, poly), poly),
+        )
+    )(pos)
     out, pos = np.asarray(out), np.asarray(pos)
     np.testing.assert_array_equal(out[[0, 3]], pos[[0, 3]])
     assert bool(jnp.all(ok))
@@ -143,8 +148,9 @@ def test_random_actions_never_leave_the_arena_in_a_long_rollout(n_substeps):
     rng = np.random.default_rng(1)
     poly = _hexagon(radius=4.0)
     # fast agents (v_max dt = 1.5, a third of the radius) hit the border every few steps
-    env, params = make_arena(poly, _starts(rng, poly), dt=0.5, v_max=3.0, omega_max=2.0, max_steps=200,
-                             n_substeps=n_substeps)  # fmt: skip
+    env, params = make_arena(
+        poly, _starts(rng, poly), dt=0.5, v_max=3.0, omega_max=2.0, max_steps=200, n_substeps=n_substeps
+    )
 
     def rollout(key):
         obs, state = env.reset(key, params)

@@ -261,8 +261,9 @@ def assert_one_sentence(capsys, fragment):
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
-def test_each_bad_input_is_one_sentence_with_exit_status_2_and_writes_nothing(case, files, tmp_path, capsys,
-                                                                                no_training):  # fmt: skip
+def test_each_bad_input_is_one_sentence_with_exit_status_2_and_writes_nothing(
+    case, files, tmp_path, capsys, no_training
+):
     _, extra, fragment = case
     before = sorted(os.listdir(files["dir"]))
     assert cli.main(_argv(files, extra, tmp_path)) == cli.EXIT_BAD_INPUT
@@ -271,8 +272,9 @@ def test_each_bad_input_is_one_sentence_with_exit_status_2_and_writes_nothing(ca
     assert sorted(os.listdir(files["dir"])) == before
 
 
-def test_an_existing_run_is_kept_without_force_and_even_with_force_when_input_is_bad(files, tmp_path, capsys,
-                                                                                      no_training):  # fmt: skip
+def test_an_existing_run_is_kept_without_force_and_even_with_force_when_input_is_bad(
+    files, tmp_path, capsys, no_training
+):
     out = tmp_path / "run"
     out.mkdir()
     (out / "results.json").write_text('{"kept": true}')
@@ -308,13 +310,20 @@ def test_an_unreadable_demonstrations_file_is_refused(files, tmp_path, capsys, m
 
 def test_good_edge_values_pass_validation_including_more_neighbours_than_agents(files, tmp_path, no_training):
     """K > N - 1 is allowed (zero-padded rows keep the observation size fixed), as are the range ends."""
-    good = _config(files, "edges", {"job": {"budget": 1e6, "eval_deterministic": True},
-                                    "ps_airl": {"gamma": 1.0, "lam": 1.0, "vf_clip": -1, "hidden": [8],
-                                                "env_overrides": {"noise": 0.0}}})  # fmt: skip
-    for extra in (["--agents", "2", "--neighbours", "10", "--seed", "0"],
-                  ["--agents", "3", "--neighbours", "1", "--seed", str(2**32 - 1), "--config", good],
-                  ["--demos-file", files["other_env"], "--accept-env-mismatch", "--demos", "2"],
-                  ["--demos-file", files["good"], "--demos", "2", "--checkpoint-every", "5"]):  # fmt: skip
+    good = _config(
+        files,
+        "edges",
+        {
+            "job": {"budget": 1e6, "eval_deterministic": True},
+            "ps_airl": {"gamma": 1.0, "lam": 1.0, "vf_clip": -1, "hidden": [8], "env_overrides": {"noise": 0.0}},
+        },
+    )
+    for extra in (
+        ["--agents", "2", "--neighbours", "10", "--seed", "0"],
+        ["--agents", "3", "--neighbours", "1", "--seed", str(2**32 - 1), "--config", good],
+        ["--demos-file", files["other_env"], "--accept-env-mismatch", "--demos", "2"],
+        ["--demos-file", files["good"], "--demos", "2", "--checkpoint-every", "5"],
+    ):
         args = cli.build_parser().parse_args(BASE + extra + ["--out", str(tmp_path / "out")])
         job, out = cli.job_from_args(args)
         cli.check_out(out, args.resume, args.force)
@@ -324,8 +333,9 @@ def test_good_edge_values_pass_validation_including_more_neighbours_than_agents(
 
 def run_cli(*args):
     env = dict(os.environ, JAX_PLATFORMS="cpu")
-    return subprocess.run([sys.executable, "-m", "psairl_jax.run", *args], capture_output=True, text=True,
-                          env=env, timeout=300)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "psairl_jax.run", *args], capture_output=True, text=True, env=env, timeout=300
+    )
 
 
 @pytest.mark.parametrize(

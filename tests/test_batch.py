@@ -17,35 +17,66 @@ from psairl_jax.train import Expert, TrainConfig, Trainer
 
 def _config(**kw):
     cfg = default_airl_config("vicsek", 4, 3, budget=80)
-    return dataclasses.replace(cfg, n_envs=1, n_steps=20, n_epochs=1, n_minibatches=1, disc_steps=1, policy_warmup=0,
-                               disc_batch=16, hidden=(8,), g_hidden=(8,), h_hidden=(8,), policy_freeze=0,
-                               bc_warm_start=3, bc_batch=16, **kw)  # fmt: skip
+    return dataclasses.replace(
+        cfg,
+        n_envs=1,
+        n_steps=20,
+        n_epochs=1,
+        n_minibatches=1,
+        disc_steps=1,
+        policy_warmup=0,
+        disc_batch=16,
+        hidden=(8,),
+        g_hidden=(8,),
+        h_hidden=(8,),
+        policy_freeze=0,
+        bc_warm_start=3,
+        bc_batch=16,
+        **kw,
+    )
 
 
 TRAINER = Trainer(_config())
 # PS-PPO on a 3-agent rendezvous with 12-step episodes: the smallest program, for the worker processes
-PPO = Trainer(TrainConfig(scenario="rendezvous", n_agents=3, n_neighbours=2, env_overrides=(("max_steps", 12),),
-                          n_envs=2, n_steps=8, n_iterations=2, n_epochs=1, n_minibatches=1, hidden=(8,)))  # fmt: skip
+PPO = Trainer(
+    TrainConfig(
+        scenario="rendezvous",
+        n_agents=3,
+        n_neighbours=2,
+        env_overrides=(("max_steps", 12),),
+        n_envs=2,
+        n_steps=8,
+        n_iterations=2,
+        n_epochs=1,
+        n_minibatches=1,
+        hidden=(8,),
+    )
+)
 
 
 def _expert(rows=64):
     d = TRAINER.env.obs_size
     k_o, k_a, k_n = jax.random.split(jax.random.key(7), 3)
-    return Expert(np.asarray(jax.random.normal(k_o, (rows, d))),
-                  np.asarray(jax.random.uniform(k_a, (rows, 2), minval=-1.0, maxval=1.0)),
-                  np.asarray(jax.random.normal(k_n, (rows, d))))  # fmt: skip
+    return Expert(
+        np.asarray(jax.random.normal(k_o, (rows, d))),
+        np.asarray(jax.random.uniform(k_a, (rows, 2), minval=-1.0, maxval=1.0)),
+        np.asarray(jax.random.normal(k_n, (rows, d))),
+    )
 
 
 def _run(seed: int, n_valid: int | None, trainer=TRAINER) -> batch.Run:
     hp = batch.hp_dict(trainer.config.hparams)
     k_train, k_eval = jax.random.split(jax.random.key(seed))
-    return batch.Run(np.asarray(jax.random.key_data(k_train)), hp, n_valid, None,
-                     np.asarray(jax.random.key_data(k_eval)))  # fmt: skip
+    return batch.Run(
+        np.asarray(jax.random.key_data(k_train)), hp, n_valid, None, np.asarray(jax.random.key_data(k_eval))
+    )
 
 
 def _leaves(tree):
-    return [np.asarray(x.data if isinstance(x, batch._KeyData) else x)
-            for x in jax.tree.leaves(tree, is_leaf=lambda x: isinstance(x, batch._KeyData))]  # fmt: skip
+    return [
+        np.asarray(x.data if isinstance(x, batch._KeyData) else x)
+        for x in jax.tree.leaves(tree, is_leaf=lambda x: isinstance(x, batch._KeyData))
+    ]
 
 
 def assert_same_run(a: dict, b: dict):

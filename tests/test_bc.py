@@ -15,9 +15,7 @@ def test_bc_loss_is_the_negative_mean_gaussian_log_likelihood():
     apply = lambda p, o: (jnp.zeros((o.shape[0], 1)), jnp.zeros((o.shape[0], 1)))
     actions = jnp.array([[0.0], [2.0]])
     # -mean(log N(a; 0, 1)) = 0.5 log(2 pi) + 0.5 * mean(a^2) = 0.5 log(2 pi) + 1.
-    np.testing.assert_allclose(
-        bc_loss({}, apply, jnp.zeros((2, 3)), actions), 0.5 * np.log(2 * np.pi) + 1.0, rtol=1e-6
-    )
+    np.testing.assert_allclose(bc_loss({}, apply, jnp.zeros((2, 3)), actions), 0.5 * np.log(2 * np.pi) + 1.0, rtol=1e-6)
 
 
 def test_bc_recovers_a_linear_gaussian_expert():
@@ -90,8 +88,9 @@ def test_train_bc_with_episode_ids_validates_on_held_out_episodes():
     obs = np.asarray(jax.random.normal(key, (400, 1)))
     acts = np.concatenate([0.5 * obs, 0.5 * obs], axis=1)
     ids = np.repeat(np.arange(2), 200)
-    _, info = train_bc(jax.random.key(1), obs, acts, hidden=(8,), batch_size=16, max_epochs=30, patience=30,
-                       episode_ids=ids)  # fmt: skip
+    _, info = train_bc(
+        jax.random.key(1), obs, acts, hidden=(8,), batch_size=16, max_epochs=30, patience=30, episode_ids=ids
+    )
     assert info["epochs_run"] == 30 and info["val_losses"][-1] < info["val_losses"][0] - 1.0
     with pytest.raises(ValueError, match="at least 2 episodes"):
         train_bc(jax.random.key(1), obs, acts, hidden=(8,), max_epochs=2, episode_ids=np.zeros(400, int))

@@ -21,8 +21,20 @@ def run_dir(vicsek_run):
 
 def test_a_tiny_vicsek_run_writes_a_complete_results_file(run_dir):
     results = json.loads((run_dir / "results.json").read_text())
-    for key in ("scenario", "agents", "demos", "seed", "metric", "expert", "ps_airl", "bc", "random",
-                "normalised", "timings_s", "config"):  # fmt: skip
+    for key in (
+        "scenario",
+        "agents",
+        "demos",
+        "seed",
+        "metric",
+        "expert",
+        "ps_airl",
+        "bc",
+        "random",
+        "normalised",
+        "timings_s",
+        "config",
+    ):
         assert key in results, key
     assert results["scenario"] == "vicsek" and results["agents"] == 5 and results["demos"] == 2
     for algo in ("expert", "ps_airl", "bc", "random"):
@@ -30,8 +42,14 @@ def test_a_tiny_vicsek_run_writes_a_complete_results_file(run_dir):
     # the rule expert aligns the swarm: far above random on the order-parameter score
     assert results["expert"]["mean"] > results["random"]["mean"] + 100
     assert set(results["normalised"]) == {"ps_airl", "bc"}
-    for name in ("summary.md", "learning_curve.png", "reward_map_g.png", "reward_map_f.png", "demos.npz",
-                 "config.json"):  # fmt: skip
+    for name in (
+        "summary.md",
+        "learning_curve.png",
+        "reward_map_g.png",
+        "reward_map_f.png",
+        "demos.npz",
+        "config.json",
+    ):
         assert (run_dir / name).stat().st_size > 0, name
     assert "| 5 | PS-AIRL |" in (run_dir / "summary.md").read_text()
 
@@ -60,8 +78,20 @@ def test_an_existing_output_directory_is_not_overwritten_without_force(run_dir, 
 
 def test_demonstrations_from_a_file_are_learned_without_an_expert(run_dir, command, tmp_path, strict_json):
     out = tmp_path / "from_file"
-    proc = command("--scenario", "vicsek", "--agents", "5", *TINY, "--algos", "bc", "--json",
-                   "--demos-file", str(run_dir / "demos.npz"), "--out", str(out))  # fmt: skip
+    proc = command(
+        "--scenario",
+        "vicsek",
+        "--agents",
+        "5",
+        *TINY,
+        "--algos",
+        "bc",
+        "--json",
+        "--demos-file",
+        str(run_dir / "demos.npz"),
+        "--out",
+        str(out),
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     results = json.loads((out / "results.json").read_text())
     assert json.loads(proc.stdout) == results  # --json: the results on stdout, for scripts
@@ -74,9 +104,25 @@ def test_demonstrations_from_a_file_are_learned_without_an_expert(run_dir, comma
 def test_the_rendezvous_expert_mode_writes_expert_scripted_and_random(command, tmp_path, strict_json):
     out = tmp_path / "expert"
     # the expert of test_resume_stages.py's rendezvous runs (3 agents, 4800 agent-steps): its programs compile once
-    proc = command("--scenario", "rendezvous", "--algo", "expert", "--agents", "3", "--neighbours", "2",
-                   "--expert-budget", "4800", "--eval-seeds", "1", "--eval-episodes", "2", "--no-progress",
-                   "--out", str(out))  # fmt: skip
+    proc = command(
+        "--scenario",
+        "rendezvous",
+        "--algo",
+        "expert",
+        "--agents",
+        "3",
+        "--neighbours",
+        "2",
+        "--expert-budget",
+        "4800",
+        "--eval-seeds",
+        "1",
+        "--eval-episodes",
+        "2",
+        "--no-progress",
+        "--out",
+        str(out),
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     strict_json(out)
     results = json.loads((out / "results.json").read_text())
@@ -98,12 +144,26 @@ def test_rendezvous_demonstrations_without_an_expert_score_give_null_not_nan(com
     from psairl_jax.pipeline import collect_demos
 
     env, params = make("rendezvous", n_agents=3, n_neighbours=2)
-    demos = collect_demos(env, params, expert_act(env, params), jax.random.key(0), 2, seed=0, score=None,
-                          source="scripted")  # fmt: skip
+    demos = collect_demos(
+        env, params, expert_act(env, params), jax.random.key(0), 2, seed=0, score=None, source="scripted"
+    )
     save_demos(tmp_path / "demos.npz", demos)
     out = tmp_path / "run"
-    proc = command("--scenario", "rendezvous", "--agents", "3", "--neighbours", "2", *TINY, "--algos", "bc",
-                   "--demos-file", str(tmp_path / "demos.npz"), "--out", str(out))  # fmt: skip
+    proc = command(
+        "--scenario",
+        "rendezvous",
+        "--agents",
+        "3",
+        "--neighbours",
+        "2",
+        *TINY,
+        "--algos",
+        "bc",
+        "--demos-file",
+        str(tmp_path / "demos.npz"),
+        "--out",
+        str(out),
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     strict_json(out)
     results = json.loads((out / "results.json").read_text())

@@ -9,8 +9,17 @@ import pytest
 from psairl_jax.envs import make
 from psairl_jax.train import TrainConfig, Trainer
 
-CFG = TrainConfig(scenario="vicsek", n_agents=3, n_neighbours=2, n_envs=2, n_steps=6, n_iterations=1, n_epochs=1,
-                  n_minibatches=1, hidden=(8,))  # fmt: skip
+CFG = TrainConfig(
+    scenario="vicsek",
+    n_agents=3,
+    n_neighbours=2,
+    n_envs=2,
+    n_steps=6,
+    n_iterations=1,
+    n_epochs=1,
+    n_minibatches=1,
+    hidden=(8,),
+)
 
 
 def test_a_given_environment_is_the_one_trained_in():

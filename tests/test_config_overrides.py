@@ -18,9 +18,16 @@ def test_overrides_keep_the_budget_in_agent_steps_unless_they_set_the_iterations
         with_overrides(cfg, {"no_such_field": 1})
 
 
-@pytest.mark.parametrize(("scenario", "agents", "warmup"), [
-    ("vicsek", 5, 20), ("vicsek", 9, 20), ("vicsek", 10, 0), ("vicsek", 20, 0), ("rendezvous", 5, 0),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("scenario", "agents", "warmup"),
+    [
+        ("vicsek", 5, 20),
+        ("vicsek", 9, 20),
+        ("vicsek", 10, 0),
+        ("vicsek", 20, 0),
+        ("rendezvous", 5, 0),
+    ],
+)
 def test_small_vicsek_swarms_ramp_the_policy_in_and_the_paper_variant_does_not(scenario, agents, warmup):
     cfg = default_airl_config(scenario, agents)
     assert cfg.policy_warmup == warmup

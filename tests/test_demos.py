@@ -81,18 +81,12 @@ def test_constructor_accepts_jax_arrays_and_rejects_inconsistent_ones():
     import jax.numpy as jnp
 
     good = make_demos()
-    demos = Demonstrations(
-        jnp.asarray(good.obs), good.actions, good.next_obs, good.states, good.truncated, good.meta
-    )
+    demos = Demonstrations(jnp.asarray(good.obs), good.actions, good.next_obs, good.states, good.truncated, good.meta)
     assert isinstance(demos.obs, np.ndarray) and demos == good
     with pytest.raises(DemosError, match="'actions'"):
-        Demonstrations(
-            good.obs, good.actions[:, :, :2], good.next_obs, good.states, good.truncated, good.meta
-        )
+        Demonstrations(good.obs, good.actions[:, :, :2], good.next_obs, good.states, good.truncated, good.meta)
     with pytest.raises(DemosError, match="float32"):
-        Demonstrations(
-            good.obs.astype(np.float64), good.actions, good.next_obs, good.states, good.truncated, good.meta
-        )
+        Demonstrations(good.obs.astype(np.float64), good.actions, good.next_obs, good.states, good.truncated, good.meta)
     with pytest.raises(DemosError, match="n_agents"):
         Demonstrations(*[getattr(good, k) for k in demos_lib.ARRAY_NAMES], {**good.meta, "n_agents": 9})
 
@@ -100,9 +94,7 @@ def test_constructor_accepts_jax_arrays_and_rejects_inconsistent_ones():
 def test_make_meta_fills_versions_and_converts_numpy_and_jax_scalars():
     import jax.numpy as jnp
 
-    meta = make_meta(
-        "vicsek", np.int64(4), 3, 5, {"eta": jnp.float32(0.5), "n": np.int32(2)}, 7, None, "rule"
-    )
+    meta = make_meta("vicsek", np.int64(4), 3, 5, {"eta": jnp.float32(0.5), "n": np.int32(2)}, 7, None, "rule")
     assert meta["format_version"] == FORMAT_VERSION
     assert meta["package_version"] == psairl_jax.__version__
     assert meta["env_params"] == {"eta": 0.5, "n": 2}

@@ -45,8 +45,9 @@ def rendezvous3():
 
 
 def permute(state, perm):
-    return state.replace(pos=state.pos[perm], heading=state.heading[perm], speed=state.speed[perm],
-                         omega=state.omega[perm])  # fmt: skip
+    return state.replace(
+        pos=state.pos[perm], heading=state.heading[perm], speed=state.speed[perm], omega=state.omega[perm]
+    )
 
 
 # --- kinematics and boundaries ----------------------------------------------------------------
@@ -143,8 +144,12 @@ def test_eq14_features_of_hand_placed_agents_with_their_signs():
     # units east of agent 0 heading north: within R = 2.1 of agent 0 only (2.24 from agent 1)
     env, p = make("vicsek", n_agents=3, n_neighbours=2)
     p = p.replace(world_size=10.0, radius=2.1, v_max=1.0)
-    s = state_of([[5.0, 5.0], [5.0, 6.0], [7.0, 5.0]], [0.0, np.pi, np.pi / 2], speed=[1.0, 0.5, 0.25],
-                 omega=[0.0, np.pi / 2, -np.pi])  # fmt: skip
+    s = state_of(
+        [[5.0, 5.0], [5.0, 6.0], [7.0, 5.0]],
+        [0.0, np.pi, np.pi / 2],
+        speed=[1.0, 0.5, 0.25],
+        omega=[0.0, np.pi / 2, -np.pi],
+    )
     obs = jitted(env, "observe")(s, p)
     assert obs.shape == (3, env.obs_size) and env.obs_size == 2 * 8 + 2
     f, g, h = (obs[i, :16].reshape(2, 8) for i in range(3))
@@ -273,10 +278,12 @@ def test_overflow_is_flagged_for_a_tiny_cell_capacity_with_clustered_agents():
 
     def flags(st):
         a = tiny.random_action(jax.random.key(0), p)
-        return (tiny.step_env(jax.random.key(1), st, a, p)[3]["overflow"],
-                tiny.neighbour_sums(st, jnp.ones((n, 1)), p)[1],
-                roomy.step_env(jax.random.key(1), st, a, p)[3]["overflow"],
-                roomy.nearest(shrunk, small)[4])  # fmt: skip
+        return (
+            tiny.step_env(jax.random.key(1), st, a, p)[3]["overflow"],
+            tiny.neighbour_sums(st, jnp.ones((n, 1)), p)[1],
+            roomy.step_env(jax.random.key(1), st, a, p)[3]["overflow"],
+            roomy.nearest(shrunk, small)[4],
+        )
 
     tiny_step, tiny_sums, roomy_step, narrow = jax.jit(flags)(s)
     assert bool(tiny_step) and bool(tiny_sums) and bool(narrow)
@@ -368,8 +375,11 @@ def test_scripted_rendezvous_controller_more_than_halves_the_mean_pair_distance(
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_jit_and_no_jit_give_the_same_step(name):
     env, p = (vicsek3 if name == "vicsek" else rendezvous3)()
-    s = state_of([[0.1, 0.2], [0.3, 0.25], [0.9, 0.95]], [0.0, 1.0, -2.0]) if name == "vicsek" else \
-        state_of([[10.0, 20.0], [30.0, 25.0], [90.0, 95.0]], [0.0, 1.0, -2.0])  # fmt: skip
+    s = (
+        state_of([[0.1, 0.2], [0.3, 0.25], [0.9, 0.95]], [0.0, 1.0, -2.0])
+        if name == "vicsek"
+        else state_of([[10.0, 20.0], [30.0, 25.0], [90.0, 95.0]], [0.0, 1.0, -2.0])
+    )
     a = env.random_action(jax.random.key(2), p)
     eager = env.step(jax.random.key(3), s, a, p)
     compiled = jitted(env, "step")(jax.random.key(3), s, a, p)

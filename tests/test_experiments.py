@@ -33,8 +33,14 @@ def test_the_paper_grid_writes_cells_tables_and_figures_and_resumes(tmp_path):
     argv = ["--out", str(out), "--quick", "--scenarios", "vicsek", "--demos", "2,3"]
     assert pt.main(argv) == 0
     cells = json.loads((out / "cells.json").read_text())
-    assert {(c["algo"], c["demos"]) for c in cells} == {("expert", None), ("random", None), ("ps-airl", 2),
-                                                        ("ps-airl", 3), ("bc", 2), ("bc", 3)}  # fmt: skip
+    assert {(c["algo"], c["demos"]) for c in cells} == {
+        ("expert", None),
+        ("random", None),
+        ("ps-airl", 2),
+        ("ps-airl", 3),
+        ("bc", 2),
+        ("bc", 3),
+    }
     for c in cells:
         assert CELL_KEYS <= set(c), c
         assert c["scenario"] == "vicsek" and c["agents"] == 5 and c["seeds"] == 2
@@ -76,8 +82,9 @@ def test_the_prefix_trainer_never_samples_expert_rows_beyond_its_count():
     import jax.numpy as jnp
 
     cfg = common.airl_config("vicsek", 3, budget=48, profile="pipeline")
-    cfg = dataclasses.replace(cfg, n_envs=2, n_steps=8, n_iterations=2, disc_steps=2, disc_batch=64,
-                              hidden=(8,), g_hidden=(8,), h_hidden=(8,))  # fmt: skip
+    cfg = dataclasses.replace(
+        cfg, n_envs=2, n_steps=8, n_iterations=2, disc_steps=2, disc_batch=64, hidden=(8,), g_hidden=(8,), h_hidden=(8,)
+    )
     trainer = Trainer(cfg)
     d = trainer.env.obs_size
     rows, valid = 200, 50
@@ -85,8 +92,9 @@ def test_the_prefix_trainer_never_samples_expert_rows_beyond_its_count():
     obs = jnp.where(bad, jnp.nan, jnp.zeros((rows, d)))
     expert = Expert(obs, jnp.where(bad, jnp.nan, 0.0) * jnp.ones((rows, 2)), obs, jnp.asarray(rows, jnp.int32))
     keys = jnp.stack([jax.random.key(0), jax.random.key(1)])
-    _, metrics, _ = common.train_many(trainer, keys, expert, np.array([valid, rows]), log=lambda m: None,
-                                      check_finite=False)  # fmt: skip
+    _, metrics, _ = common.train_many(
+        trainer, keys, expert, np.array([valid, rows]), log=lambda m: None, check_finite=False
+    )
     assert np.all(metrics["finite"][0])  # drew only from the first 50 rows
     assert not np.all(metrics["finite"][1])  # drew from all 200
 
@@ -174,8 +182,17 @@ def test_the_learned_reward_trainer_trains_on_the_learned_reward_not_the_true_on
 
     from psairl_jax.train import TrainConfig
 
-    cfg = TrainConfig(scenario="rendezvous", n_agents=3, n_neighbours=2, n_envs=2, n_steps=8, n_iterations=1,
-                      n_epochs=1, n_minibatches=1, hidden=(8,))  # fmt: skip
+    cfg = TrainConfig(
+        scenario="rendezvous",
+        n_agents=3,
+        n_neighbours=2,
+        n_envs=2,
+        n_steps=8,
+        n_iterations=1,
+        n_epochs=1,
+        n_minibatches=1,
+        hidden=(8,),
+    )
     airl = Trainer(dataclasses.replace(cfg, algo="airl", g_hidden=(8,), h_hidden=(8,)))
     disc = airl.init(jax.random.key(1)).disc_params
     trainer = common.learned_reward_trainer(cfg, airl)
@@ -183,8 +200,9 @@ def test_the_learned_reward_trainer_trains_on_the_learned_reward_not_the_true_on
     step = jax.jit(trainer.iteration)
 
     def mean_reward(scale, shaping):
-        return float(step(base.replace(disc_params=common.reward_params(disc, scale, shaping)), cfg.hparams)[1]
-                     ["true_reward"])  # fmt: skip
+        return float(
+            step(base.replace(disc_params=common.reward_params(disc, scale, shaping)), cfg.hparams)[1]["true_reward"]
+        )
 
     true = float(jax.jit(Trainer(cfg).iteration)(base, cfg.hparams)[1]["true_reward"])
     assert true < -0.05  # rendezvous: minus the mean pair distance
@@ -197,10 +215,26 @@ def test_the_learned_reward_trainer_trains_on_the_learned_reward_not_the_true_on
 def test_grid_run_metrics_retrains_one_grid_run_and_writes_its_diagnostics(tmp_path, capsys):
     grm = script("grid_run_metrics")
     out = tmp_path / "run.json"
-    tiny = ["n_iterations=2", "n_envs=1", "n_steps=8", "disc_batch=64", "disc_steps=1", "bc_warm_start=2",
-            "policy_freeze=1", "policy_warmup=0", "hidden=[8]", "g_hidden=[8]", "h_hidden=[8]"]  # N = 3 ships a ramp
-    assert grm.main(["--agents", "3", "--demos", "1", "--seed", "0", "--out", str(out)]
-                    + [x for t in tiny for x in ("--set", t)]) == 0
+    tiny = [
+        "n_iterations=2",
+        "n_envs=1",
+        "n_steps=8",
+        "disc_batch=64",
+        "disc_steps=1",
+        "bc_warm_start=2",
+        "policy_freeze=1",
+        "policy_warmup=0",
+        "hidden=[8]",
+        "g_hidden=[8]",
+        "h_hidden=[8]",
+    ]  # N = 3 ships a ramp
+    assert (
+        grm.main(
+            ["--agents", "3", "--demos", "1", "--seed", "0", "--out", str(out)]
+            + [x for t in tiny for x in ("--set", t)]
+        )
+        == 0
+    )
     r = json.loads(out.read_text())
     assert r["agents"] == 3 and r["demos"] == 1 and r["policy_freeze"] == 1
     assert [row["iteration"] for row in r["iterations"]] == [1, 2]

@@ -50,8 +50,9 @@ def searches(boundary: str, n: int, k: int, cells: int):
 def pair_d2(boundary: str):
     """jit((pos [N, 2], world) -> [N, N]): the searches' squared distance of every pair (XLA may fuse
     dx * dx + dy * dy into one multiply-add, so NumPy's float32 arithmetic can differ in the last bit)."""
-    return jax.jit(lambda q, w: nb._pair_disp(q[:, None, 0], q[:, None, 1], q[None, :, 0], q[None, :, 1], w,
-                                              boundary)[2])  # fmt: skip
+    return jax.jit(
+        lambda q, w: nb._pair_disp(q[:, None, 0], q[:, None, 1], q[None, :, 0], q[None, :, 1], w, boundary)[2]
+    )
 
 
 def reference(pos, world: float, radius: float, boundary: str, k: int) -> np.ndarray:
@@ -114,8 +115,9 @@ def test_knn_is_exact_at_scale_with_a_wide_radius_through_all_three_stages(bound
     n, k, world = 3000, 10, 100.0
     cells = nb.knn_grid_side(world, 70.0, n, k)
     rng = np.random.default_rng(7)
-    pos = np.concatenate([rng.uniform(5, 95, (n - 400, 2)), rng.normal(50, 0.05, (300, 2)),
-                          rng.uniform(0, 100, (100, 2)) // 10 * 10])  # fmt: skip
+    pos = np.concatenate(
+        [rng.uniform(5, 95, (n - 400, 2)), rng.normal(50, 0.05, (300, 2)), rng.uniform(0, 100, (100, 2)) // 10 * 10]
+    )
     pos = (np.mod(pos, world) if boundary == TORUS else np.clip(pos, 0, world)).astype(np.float32)
     p = EnvParams(world_size=world, radius=70.0)
 

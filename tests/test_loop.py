@@ -17,9 +17,16 @@ from psairl_jax.train import HParams, TrainConfig, Trainer
 
 # Episodes of 12 steps inside rollouts of 8: six iterations cross four episode boundaries.
 CFG = TrainConfig(
-    scenario="rendezvous", n_agents=3, n_neighbours=2, env_overrides=(("max_steps", 12),),
-    n_envs=2, n_steps=8, n_iterations=6, n_epochs=2, n_minibatches=2,
-)  # fmt: skip
+    scenario="rendezvous",
+    n_agents=3,
+    n_neighbours=2,
+    env_overrides=(("max_steps", 12),),
+    n_envs=2,
+    n_steps=8,
+    n_iterations=6,
+    n_epochs=2,
+    n_minibatches=2,
+)
 CHUNK = 2  # three chunks; checkpoints after iterations 2, 4, 6 (fit keeps the newest two)
 CFG_TRAINER = Trainer(CFG)
 
@@ -52,10 +59,10 @@ def finished(tmp_path_factory):
     root = tmp_path_factory.mktemp("fit")
     trainer = CountingTrainer(CFG)
     ckpt_dir, log = str(root / "ckpt"), str(root / "metrics.jsonl")
-    runner, history, timings = fit(trainer, jax.random.key(0), ckpt_dir=ckpt_dir, log_path=log, progress=False,
-                                   chunk=CHUNK)  # fmt: skip
-    return {"trainer": trainer, "runner": runner, "history": history, "timings": timings, "ckpt": ckpt_dir,
-            "log": log}  # fmt: skip
+    runner, history, timings = fit(
+        trainer, jax.random.key(0), ckpt_dir=ckpt_dir, log_path=log, progress=False, chunk=CHUNK
+    )
+    return {"trainer": trainer, "runner": runner, "history": history, "timings": timings, "ckpt": ckpt_dir, "log": log}
 
 
 def copy_without_newest_step(src: str, dst: str) -> int:
@@ -77,8 +84,12 @@ def test_chunk_length_is_the_largest_divisor_not_above_the_target_share():
 
 def test_first_bad_names_the_earliest_non_finite_metric_and_its_index():
     nan = float("nan")
-    metrics = {"finite": np.array([True, True, False]), "policy_loss": np.array([0.0, nan, 1.0]),
-               "value_loss": np.array([0.0, 0.0, np.inf]), "episodes": np.array([0, 0, 1])}  # fmt: skip
+    metrics = {
+        "finite": np.array([True, True, False]),
+        "policy_loss": np.array([0.0, nan, 1.0]),
+        "value_loss": np.array([0.0, 0.0, np.inf]),
+        "episodes": np.array([0, 0, 1]),
+    }
     assert _first_bad(metrics) == (1, "policy_loss")
     # the flag alone (non-finite parameters, nothing in the reported metrics)
     assert _first_bad({"finite": np.array([True, False]), "policy_loss": np.zeros(2)}) == (1, "parameters or rewards")
@@ -95,8 +106,9 @@ def test_resuming_a_finished_run_trains_nothing_and_reports_no_rate(finished, tm
     """None, not NaN: the rate goes into results.json, and NaN is not JSON."""
     ckpt_dir = str(tmp_path / "ckpt")
     shutil.copytree(finished["ckpt"], ckpt_dir)
-    runner, history, timings = fit(Trainer(CFG), jax.random.key(5), ckpt_dir=ckpt_dir, resume=True, progress=False,
-                                   chunk=CHUNK)  # fmt: skip
+    runner, history, timings = fit(
+        Trainer(CFG), jax.random.key(5), ckpt_dir=ckpt_dir, resume=True, progress=False, chunk=CHUNK
+    )
     assert timings == {"compile_s": 0.0, "run_s": 0.0, "agent_steps_per_s": None}
     assert history == finished["history"]
     assert_trees_equal(runner, finished["runner"])
@@ -128,8 +140,9 @@ def test_a_resumed_run_continues_from_the_saved_step_and_ends_bitwise_equal(fini
     ckpt_dir = str(tmp_path / "ckpt")
     assert copy_without_newest_step(finished["ckpt"], ckpt_dir) == 4
     # A different key: a run that restarted from scratch instead of resuming would end elsewhere.
-    runner, history, _ = fit(Trainer(CFG), jax.random.key(123), ckpt_dir=ckpt_dir, resume=True, progress=False,
-                             chunk=CHUNK)  # fmt: skip
+    runner, history, _ = fit(
+        Trainer(CFG), jax.random.key(123), ckpt_dir=ckpt_dir, resume=True, progress=False, chunk=CHUNK
+    )
     assert_trees_equal(runner.params, finished["runner"].params)
     assert_trees_equal(runner, finished["runner"])
     assert history == finished["history"]
@@ -143,8 +156,15 @@ def test_a_huge_learning_rate_stops_training_naming_the_quantity_and_iteration(f
     ckpt_dir = str(tmp_path / "ckpt")
     copy_without_newest_step(finished["ckpt"], ckpt_dir)
     with pytest.raises(DivergenceError) as info:
-        fit(Trainer(CFG), jax.random.key(0), HParams(lr=1e6), ckpt_dir=ckpt_dir, resume=True, progress=False,
-            chunk=CHUNK)  # fmt: skip
+        fit(
+            Trainer(CFG),
+            jax.random.key(0),
+            HParams(lr=1e6),
+            ckpt_dir=ckpt_dir,
+            resume=True,
+            progress=False,
+            chunk=CHUNK,
+        )
     message = str(info.value)
     match = re.search(r"non-finite (.+) at iteration (\d+)", message)
     assert match and match.group(1) and int(match.group(2)) == 5

@@ -26,13 +26,31 @@ def test_default_parameters_are_the_papers():
     # kills mutants of the constants in Vicsek/Rendezvous.default_params (e.g. radius 0.3 -> 1.3,
     # v_max 0.03 -> 1.03, omega_max pi -> None, action_cost 0.001 -> 1.001, init_margin 5 -> 6)
     _, v = make("vicsek", n_agents=3)
-    want = dict(world_size=1.0, radius=0.3, v_max=0.03, omega_max=math.pi, dt=1.0, noise=0.3, action_cost=0.0,
-                init_margin=0.0, init_speed=0.03)  # fmt: skip
+    want = dict(
+        world_size=1.0,
+        radius=0.3,
+        v_max=0.03,
+        omega_max=math.pi,
+        dt=1.0,
+        noise=0.3,
+        action_cost=0.0,
+        init_margin=0.0,
+        init_speed=0.03,
+    )
     for k, x in want.items():
         assert float(getattr(v, k)) == pytest.approx(x, rel=1e-6), k
     _, r = make("rendezvous", n_agents=3)
-    want = dict(world_size=100.0, radius=70.0, v_max=10.0, omega_max=math.pi, dt=0.1, noise=0.0, action_cost=0.001,
-                init_margin=5.0, init_speed=0.0)  # fmt: skip
+    want = dict(
+        world_size=100.0,
+        radius=70.0,
+        v_max=10.0,
+        omega_max=math.pi,
+        dt=0.1,
+        noise=0.0,
+        action_cost=0.001,
+        init_margin=5.0,
+        init_speed=0.0,
+    )
     for k, x in want.items():
         assert float(getattr(r, k)) == pytest.approx(x, rel=1e-6, abs=1e-12), k
 
@@ -79,10 +97,18 @@ def test_rendezvous_centroid_controller_by_hand():
     p = p.replace(radius=5.0)
     h1 = math.atan2(-0.4, -0.3) + 0.05  # agent 1: agent 0 lies 0.05 rad clockwise of its heading
     s = state_of(
-        [[50.0, 50.0], [50.3, 50.4], [20.0, 20.0], [80.0, 80.0], [78.0, 80.0], [20.0, 80.0], [20.6, 80.0],
-         [20.0, 80.8]],
+        [
+            [50.0, 50.0],
+            [50.3, 50.4],
+            [20.0, 20.0],
+            [80.0, 80.0],
+            [78.0, 80.0],
+            [20.0, 80.0],
+            [20.6, 80.0],
+            [20.0, 80.8],
+        ],
         [0.0, h1, 1.0, -0.3, 0.0, 0.0, 0.0, 0.0],
-    )  # fmt: skip
+    )
     a = np.asarray(env.expert_action(jax.random.key(0), s, p))
     want = [
         (3.0, math.pi),  # 0: centroid (0.3, 0.4), 0.5 away at 53 deg: w clipped to +pi, v = 10 * 0.5 * 0.6

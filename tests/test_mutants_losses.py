@@ -23,10 +23,18 @@ def _lookup_problem(mean0: float):
     value_apply = lambda p, o: p["v"]
     actions = jnp.array([[0.5], [-1.0]])
     old = log_prob(jnp.zeros((2, 1)), jnp.zeros((2, 1)), actions)
-    params = {"policy": {"mean": jnp.array([[mean0], [0.0]]), "log_std": jnp.zeros((2, 1))},
-              "value": {"v": jnp.array([1.0, -0.1])}}  # fmt: skip
-    batch = PPOBatch(obs=jnp.zeros((2, 3)), actions=actions, log_probs=old, advantages=jnp.array([1.0, 3.0]),
-                     returns=jnp.array([2.0, 1.0]), values=jnp.array([0.0, 0.0]))  # fmt: skip
+    params = {
+        "policy": {"mean": jnp.array([[mean0], [0.0]]), "log_std": jnp.zeros((2, 1))},
+        "value": {"v": jnp.array([1.0, -0.1])},
+    }
+    batch = PPOBatch(
+        obs=jnp.zeros((2, 3)),
+        actions=actions,
+        log_probs=old,
+        advantages=jnp.array([1.0, 3.0]),
+        returns=jnp.array([2.0, 1.0]),
+        values=jnp.array([0.0, 0.0]),
+    )
     return params, policy_apply, value_apply, batch
 
 
@@ -123,10 +131,13 @@ def test_action_log_prob_dispatches_by_name_and_rejects_others():
     mean, log_std = jnp.array([[0.2, 0.0]]), jnp.log(jnp.array([[0.5, 0.3]]))
     a = jnp.array([[1.0, 0.1]])
     np.testing.assert_allclose(networks.action_log_prob(mean, log_std, a, "gaussian"), log_prob(mean, log_std, a))
-    np.testing.assert_allclose(networks.action_log_prob(mean, log_std, a, "censored"),
-                               networks.censored_log_prob(mean, log_std, a))  # fmt: skip
-    assert abs(float(networks.action_log_prob(mean, log_std, a, "censored")[0])
-               - float(log_prob(mean, log_std, a)[0])) > 0.5  # fmt: skip
+    np.testing.assert_allclose(
+        networks.action_log_prob(mean, log_std, a, "censored"), networks.censored_log_prob(mean, log_std, a)
+    )
+    assert (
+        abs(float(networks.action_log_prob(mean, log_std, a, "censored")[0]) - float(log_prob(mean, log_std, a)[0]))
+        > 0.5
+    )
     with pytest.raises(ValueError, match="unknown action likelihood 'tanh'; choose one of gaussian, censored"):
         networks.action_log_prob(mean, log_std, a, "tanh")
 
@@ -216,7 +227,6 @@ def test_an_action_exactly_bound_tol_inside_a_bound_is_on_the_bound():
     edge = jnp.array([[1.0 - tol, -1.0 + tol]], jnp.float32)  # the same float32 rounding as the code's test
     mean, log_std = jnp.zeros((1, 2)), jnp.zeros((1, 2))
     phi1 = 0.5 * (1 + math.erf(-1 / math.sqrt(2)))  # P(u >= 1) = P(u <= -1) for a standard normal
-    np.testing.assert_allclose(float(networks.censored_log_prob(mean, log_std, edge)[0]), 2 * math.log(phi1),
-                               rtol=1e-5)  # fmt: skip
+    np.testing.assert_allclose(float(networks.censored_log_prob(mean, log_std, edge)[0]), 2 * math.log(phi1), rtol=1e-5)
     got = mixture_log_pi(jnp.log(jnp.array([0.5, 0.5])), jnp.array([[1.0 - tol, 0.0], [0.0, -1.0 + tol]]), 0.2, True)
     np.testing.assert_allclose(np.asarray(got), [math.log(0.4)] * 2, rtol=1e-6)

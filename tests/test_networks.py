@@ -61,9 +61,7 @@ def test_entropy_matches_closed_form_and_distrax():
     log_std = jnp.array([[0.0, np.log(2.0)], [-1.0, -1.0]])
     expected = [np.log(2.0) + np.log(2 * np.pi * np.e), -2.0 + np.log(2 * np.pi * np.e)]
     np.testing.assert_allclose(entropy(log_std), expected, rtol=1e-6)
-    np.testing.assert_allclose(
-        action_distribution(jnp.zeros_like(log_std), log_std).entropy(), expected, rtol=1e-6
-    )
+    np.testing.assert_allclose(action_distribution(jnp.zeros_like(log_std), log_std).entropy(), expected, rtol=1e-6)
 
 
 def test_discriminator_f_equals_g_plus_gamma_h_next_minus_h(obs):
@@ -92,9 +90,7 @@ def test_discriminator_g_is_linear_by_default(obs):
     g = lambda o, a: disc.apply(params, o, a, method=Discriminator.g)
     zeros = jnp.zeros((B, D)), jnp.zeros((B, A))
     # Affine: g(2x) - g(x) = g(x) - g(0).
-    np.testing.assert_allclose(
-        g(obs, 2 * act) - g(obs, act), g(obs, act) - g(obs, jnp.zeros((B, A))), atol=1e-5
-    )
+    np.testing.assert_allclose(g(obs, 2 * act) - g(obs, act), g(obs, act) - g(obs, jnp.zeros((B, A))), atol=1e-5)
     np.testing.assert_allclose(g(*zeros), 0.0, atol=1e-7)  # zero bias at init
 
 

@@ -123,9 +123,7 @@ def test_plot_learning_curves_rejects_mismatched_shapes(tmp_path):
     with pytest.raises(ValueError):
         plots.plot_learning_curves(tmp_path / "c.png", {"a": (x, np.zeros(4))}, xlabel="x", ylabel="y")
     with pytest.raises(ValueError):
-        plots.plot_learning_curves(
-            tmp_path / "c.png", {"a": (x, np.zeros((2, 3, 5)))}, xlabel="x", ylabel="y"
-        )
+        plots.plot_learning_curves(tmp_path / "c.png", {"a": (x, np.zeros((2, 3, 5)))}, xlabel="x", ylabel="y")
     with pytest.raises(ValueError):
         plots.plot_learning_curves(tmp_path / "c.png", {}, xlabel="x", ylabel="y")
 
@@ -182,9 +180,7 @@ def test_plot_trajectories_side_by_side_writes_png(tmp_path):
     real, _ = episode(t=40, n=4)
     sim, _ = episode(t=30, n=6, seed=1)
     path = tmp_path / "traj.png"
-    out = plots.plot_trajectories_side_by_side(
-        path, real, {"PS-AIRL": sim, "BC": sim[:, :2]}, BOUNDS, title="fish"
-    )
+    out = plots.plot_trajectories_side_by_side(path, real, {"PS-AIRL": sim, "BC": sim[:, :2]}, BOUNDS, title="fish")
     check_written(path, out, PNG, tmp_path)
 
 

@@ -12,18 +12,28 @@ from psairl_jax.pipeline import collect_demos
 from psairl_jax.train import TrainConfig, Trainer, expert_from_demos
 
 TINY = TrainConfig(
-    scenario="vicsek", n_agents=3, n_neighbours=2, env_overrides=(("max_steps", 12),), algo="airl",
-    n_envs=2, n_steps=8, n_iterations=3, n_epochs=2, n_minibatches=4, disc_steps=2, disc_batch=16, g_hidden=(8,),
+    scenario="vicsek",
+    n_agents=3,
+    n_neighbours=2,
+    env_overrides=(("max_steps", 12),),
+    algo="airl",
+    n_envs=2,
+    n_steps=8,
+    n_iterations=3,
+    n_epochs=2,
+    n_minibatches=4,
+    disc_steps=2,
+    disc_batch=16,
+    g_hidden=(8,),
     action_likelihood="censored",
-)  # fmt: skip
+)
 
 
 @pytest.fixture(scope="module")
 def expert():
     trainer = Trainer(TINY)
     env, params = trainer.env, trainer.env_params
-    demos = collect_demos(env, params, expert_act(env, params), jax.random.key(5), 2, seed=0, score=None,
-                          source="rule")  # fmt: skip
+    demos = collect_demos(env, params, expert_act(env, params), jax.random.key(5), 2, seed=0, score=None, source="rule")
     return expert_from_demos(demos, params)
 
 
@@ -77,11 +87,13 @@ def test_target_kl_stops_the_policy_after_the_first_minibatch_past_it_and_the_va
     # rollout's own policy) and updates; the second measures KL > 0 and stops this and the rest.
     assert float(m_off["policy_updates"]) == 1.0
     assert float(m_tiny["policy_updates"]) == pytest.approx(1 / 8)
-    moved = [np.abs(b - a).max() for a, b in zip(_leaves(r0.params["policy"]), _leaves(r_tiny.params["policy"]),
-                                                  strict=True)]  # fmt: skip
+    moved = [
+        np.abs(b - a).max() for a, b in zip(_leaves(r0.params["policy"]), _leaves(r_tiny.params["policy"]), strict=True)
+    ]
     assert max(moved) > 0.0
-    far = [np.abs(b - a).max() for a, b in zip(_leaves(r0.params["policy"]), _leaves(r_off.params["policy"]),
-                                                strict=True)]  # fmt: skip
+    far = [
+        np.abs(b - a).max() for a, b in zip(_leaves(r0.params["policy"]), _leaves(r_off.params["policy"]), strict=True)
+    ]
     assert max(far) > 2 * max(moved)  # eight steps go further than one
     for a, b in zip(_leaves(r0.params["value"]), _leaves(r_tiny.params["value"]), strict=True):
         assert not np.array_equal(a, b)
@@ -98,14 +110,17 @@ def test_negative_policy_warmup_and_target_kl_are_refused():
         dataclasses.replace(TINY, hparams=dataclasses.replace(TINY.hparams, target_kl=-0.1)).validate()
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--seeds", "0,x"], "--seeds takes integers"),
-    (["--set", "lr"], "expected FIELD=VALUE"),
-    (["--set", "lr={"], "the value is not JSON"),
-    (["--set", "no_such_field=1"], "unknown training setting"),
-    (["--set", "policy_warmup=-2"], "policy_warmup must be at least 0"),
-    (["--agents", "1"], "--agents must be at least 2"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--seeds", "0,x"], "--seeds takes integers"),
+        (["--set", "lr"], "expected FIELD=VALUE"),
+        (["--set", "lr={"], "the value is not JSON"),
+        (["--set", "no_such_field=1"], "unknown training setting"),
+        (["--set", "policy_warmup=-2"], "policy_warmup must be at least 0"),
+        (["--agents", "1"], "--agents must be at least 2"),
+    ],
+)
 def test_the_screen_refuses_bad_input_in_one_sentence_before_training(tmp_path, capsys, argv, message):
     import os
     import sys

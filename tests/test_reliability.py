@@ -76,15 +76,22 @@ class _Trainer:
         (True, 1, "the last good checkpoint (iteration 4)"),
         (False, 2, "the last good checkpoint (iteration 4)"),
         (True, 3, "no checkpoint had been written yet"),
-    ],  # fmt: skip
+    ],
     ids=["loss-named", "only-parameters-nonfinite", "before-any-checkpoint"],
 )
-def test_divergence_names_the_quantity_and_iteration_and_keeps_the_last_good_checkpoint(tmp_path, loss_too, every,
-                                                                                         kept):  # fmt: skip
+def test_divergence_names_the_quantity_and_iteration_and_keeps_the_last_good_checkpoint(
+    tmp_path, loss_too, every, kept
+):
     ckpt = tmp_path / "ckpt"
     with pytest.raises(DivergenceError) as err:
-        fit(_Trainer(bad_at=6, loss_too=loss_too), jax.random.key(0), ckpt_dir=str(ckpt), progress=False,
-            chunk=2, checkpoint_every=every)  # fmt: skip
+        fit(
+            _Trainer(bad_at=6, loss_too=loss_too),
+            jax.random.key(0),
+            ckpt_dir=str(ckpt),
+            progress=False,
+            chunk=2,
+            checkpoint_every=every,
+        )
     what = "policy_loss" if loss_too else "parameters or rewards"
     assert str(err.value).startswith(f"training diverged: non-finite {what} at iteration 6 of 8; {kept}")
     with Checkpointer(ckpt) as ck:
@@ -107,8 +114,9 @@ def test_checkpoints_land_on_the_same_iterations_after_a_resume(tmp_path):
     with Checkpointer(ckpt) as ck:
         assert ck.all_steps() == [4]  # the last chunk is always saved
     del trainer.config
-    resumed, hist2, _ = fit(trainer, jax.random.key(0), ckpt_dir=ckpt, resume=True, progress=False, chunk=2,
-                            checkpoint_every=3)  # fmt: skip
+    resumed, hist2, _ = fit(
+        trainer, jax.random.key(0), ckpt_dir=ckpt, resume=True, progress=False, chunk=2, checkpoint_every=3
+    )
     with Checkpointer(ckpt) as ck:
         assert ck.all_steps() == [6, 8]  # chunk 3 (iteration 6) as in an uninterrupted run, then the end
     assert np.asarray(resumed.w).tobytes() == np.asarray(full.w).tobytes() and hist2 == hist
@@ -162,8 +170,9 @@ def _kill_after_checkpoints(env, run, out, n):
     """Start the run, SIGKILL it once n checkpoints have appeared; return the latest complete step."""
     ckpt = out / "ps_airl" / "ckpt"
     with open(out.parent / f"{out.name}.stderr", "w") as err:
-        proc = subprocess.Popen(_cmd(*run, "--no-progress", "--out", str(out)), env=env,
-                                stdout=subprocess.DEVNULL, stderr=err)  # fmt: skip
+        proc = subprocess.Popen(
+            _cmd(*run, "--no-progress", "--out", str(out)), env=env, stdout=subprocess.DEVNULL, stderr=err
+        )
         seen: set[int] = set()
         deadline = time.monotonic() + 600
         while proc.poll() is None and len(seen) < n and time.monotonic() < deadline:
@@ -180,8 +189,9 @@ def _kill_after_checkpoints(env, run, out, n):
 
 
 @pytest.mark.parametrize("after", KILL_AFTER, ids=[f"after-checkpoint-{n}" for n in KILL_AFTER])
-def test_a_killed_run_resumes_from_its_last_checkpoint_to_the_same_final_parameters(runs, job_args, cli_env, tmp_path,
-                                                                                      capsys, after):  # fmt: skip
+def test_a_killed_run_resumes_from_its_last_checkpoint_to_the_same_final_parameters(
+    runs, job_args, cli_env, tmp_path, capsys, after
+):
     reference = runs[0]
     out = tmp_path / "killed"
     last = _kill_after_checkpoints(cli_env, job_args, out, after)
@@ -205,6 +215,9 @@ def test_a_diverging_run_exits_with_status_3_naming_the_quantity_and_iteration(j
     assert proc.returncode == 3, proc.stderr[-3000:]
     assert "Traceback" not in proc.stderr and proc.stdout == ""
     last = proc.stderr.strip().splitlines()[-1]
-    assert re.fullmatch(rf"error: training diverged: non-finite \w+ at iteration 1 of {N_ITER}; "
-                        r"no checkpoint had been written yet", last), last  # fmt: skip
+    assert re.fullmatch(
+        rf"error: training diverged: non-finite \w+ at iteration 1 of {N_ITER}; "
+        r"no checkpoint had been written yet",
+        last,
+    ), last
     assert not (out / "results.json").exists()

@@ -78,36 +78,56 @@ def test_numbers_and_tables():
         "| N | seed 0 | seed 1 | min | w |\n"
         "|---:|---:|---:|---:|---:|\n"
         "| 10 | 0.950 | 0.900 | **0.900** | a |\n"
-        "| 20 | - | 1.000 | **1.000** | b |")
+        "| 20 | - | 1.000 | **1.000** | b |"
+    )
 
 
 def test_run_command_names_the_flags_that_differ_from_the_defaults():
-    job = {"scenario": "vicsek", "agents": 10, "neighbours": 10, "demos": 50, "seed": 3, "algos": ["ps-airl"],
-           "budget": 200000, "airl_overrides": {"bc_warm_start": 0}}
-    assert report.run_command(job, {}) == ("python -m psairl_jax.run --scenario vicsek --demos 50 --seed 3 "
-                                           "--algos ps-airl --budget 200000 --config C")
+    job = {
+        "scenario": "vicsek",
+        "agents": 10,
+        "neighbours": 10,
+        "demos": 50,
+        "seed": 3,
+        "algos": ["ps-airl"],
+        "budget": 200000,
+        "airl_overrides": {"bc_warm_start": 0},
+    }
+    assert report.run_command(job, {}) == (
+        "python -m psairl_jax.run --scenario vicsek --demos 50 --seed 3 --algos ps-airl --budget 200000 --config C"
+    )
     assert report.run_command(job, {"agents": "N", "seed": "S"}) == (
         "python -m psairl_jax.run --scenario vicsek --agents N --demos 50 --seed S --algos ps-airl --budget 200000 "
-        "--config C")
+        "--config C"
+    )
     with pytest.raises(ValueError, match="different commands"):
-        report.one_command([("a", {"config": {"job": job}}), ("b", {"config": {"job": {**job, "demos": 80}}})],
-                           {"agents": "N", "seed": "S"})
+        report.one_command(
+            [("a", {"config": {"job": job}}), ("b", {"config": {"job": {**job, "demos": 80}}})],
+            {"agents": "N", "seed": "S"},
+        )
 
 
 # --- render functions on hand-made result files ----------------------------------------------------------
 
 
 def run_result(agents, seed, norm, overrides=None):
-    job = {"scenario": "vicsek", "agents": agents, "seed": seed, "algos": ["ps-airl"],
-           "airl_overrides": overrides or {}}
+    job = {
+        "scenario": "vicsek",
+        "agents": agents,
+        "seed": seed,
+        "algos": ["ps-airl"],
+        "airl_overrides": overrides or {},
+    }
     return {"agents": agents, "seed": seed, "normalised": {"ps_airl": norm}, "config": {"job": job}}
 
 
 def test_vicsek_seeds():
     runs = [("f", run_result(10, 1, 0.85)), ("f", run_result(10, 0, 0.9514)), ("f", run_result(20, 0, 1.0))]
     text, command, machine = report.vicsek_seeds({"runs": runs})
-    assert text == ("| N | seed 0 | seed 1 | min |\n|---:|---:|---:|---:|\n| 10 | 0.951 | 0.850 | **0.850** |\n"
-                    "| 20 | 1.000 | - | **1.000** |\n\nTarget (≥ 0.9 on every seed): missed (lowest 0.850).")
+    assert text == (
+        "| N | seed 0 | seed 1 | min |\n|---:|---:|---:|---:|\n| 10 | 0.951 | 0.850 | **0.850** |\n"
+        "| 20 | 1.000 | - | **1.000** |\n\nTarget (≥ 0.9 on every seed): missed (lowest 0.850)."
+    )
     assert command == "`python -m psairl_jax.run --scenario vicsek --agents N --seed S --algos ps-airl`"
     assert machine is None
     runs = [("f", run_result(10, s, 0.95, {"policy_freeze": 10})) for s in (0, 1)]
@@ -118,14 +138,31 @@ def test_vicsek_seeds():
 
 def test_main_results():
     ref = lambda m, s: {"mean": m, "std": s}
-    rdv = {"agents": 10, "demos": 100, "seed": 0, "expert": ref(-20, 1), "ps_airl": ref(-30, 2), "bc": ref(-40, 3),
-           "random": ref(-220, 4), "scripted": ref(-10, 0.5), "normalised": {"ps_airl": 0.95, "bc": None},
-           "timings_s": {"expert": 100.4, "ps_airl_train": 200.6, "ps_airl_compile": 50.2, "bc": 80, "total": 500},
-           "config": {"job": {"scenario": "rendezvous", "eval_seeds": 5, "eval_episodes": 10}}}
-    vic = {**rdv, "scripted": None, "agents": 20, "expert": ref(296, 1), "random": ref(85, 2), "ps_airl": ref(290, 3),
-           "bc": ref(294, 4), "normalised": {"ps_airl": 0.97156, "bc": 0.99052},
-           "timings_s": {"expert": 0.0, "ps_airl_train": 150, "ps_airl_compile": 36, "bc": 62, "total": 240.5},
-           "config": {"job": {"scenario": "vicsek", "agents": 20, "eval_seeds": 5, "eval_episodes": 10}}}
+    rdv = {
+        "agents": 10,
+        "demos": 100,
+        "seed": 0,
+        "expert": ref(-20, 1),
+        "ps_airl": ref(-30, 2),
+        "bc": ref(-40, 3),
+        "random": ref(-220, 4),
+        "scripted": ref(-10, 0.5),
+        "normalised": {"ps_airl": 0.95, "bc": None},
+        "timings_s": {"expert": 100.4, "ps_airl_train": 200.6, "ps_airl_compile": 50.2, "bc": 80, "total": 500},
+        "config": {"job": {"scenario": "rendezvous", "eval_seeds": 5, "eval_episodes": 10}},
+    }
+    vic = {
+        **rdv,
+        "scripted": None,
+        "agents": 20,
+        "expert": ref(296, 1),
+        "random": ref(85, 2),
+        "ps_airl": ref(290, 3),
+        "bc": ref(294, 4),
+        "normalised": {"ps_airl": 0.97156, "bc": 0.99052},
+        "timings_s": {"expert": 0.0, "ps_airl_train": 150, "ps_airl_compile": 36, "bc": 62, "total": 240.5},
+        "config": {"job": {"scenario": "vicsek", "agents": 20, "eval_seeds": 5, "eval_episodes": 10}},
+    }
     text, command, machine = report.main_results({"rendezvous": rdv, "vicsek": vic})
     assert text == (
         "`python -m psairl_jax.run --scenario rendezvous` (N = 10, 100 demonstrations, seed 0): **500 s wall** in "
@@ -139,17 +176,24 @@ def test_main_results():
         "**240 s wall** in all (PS-AIRL 150 s of which 36 s compile, BC 62 s; evaluations and demonstrations the "
         "rest).\n\n| Algorithm | episode order parameter (5 seeds × 10 episodes) | normalised |\n|---|---|---|\n"
         "| Expert (rule) | 296.00 ± 1.00 | 1 |\n| PS-AIRL | 290.00 ± 3.00 | **0.972** |\n"
-        "| Behavioural cloning | 294.00 ± 4.00 | 0.991 |\n| Random | 85.00 ± 2.00 | 0 |")
+        "| Behavioural cloning | 294.00 ± 4.00 | 0.991 |\n| Random | 85.00 ± 2.00 | 0 |"
+    )
     assert command == "as stated above each table" and machine is None
 
 
 def test_reward_transfer():
     cell = lambda m, s, n=None: {"mean": m, "std": s} | ({} if n is None else {"normalised": n})
-    row = {"agents": 50, "density_factor": 2, "expert": cell(291.19, 1.29), "random": cell(37.74, 0.41),
-           "ps_airl_transferred": cell(221.87, 56.39, 0.7265), "bc_transferred": cell(230.34, 29.48, 0.759),
-           "ppo_on_learned_g": cell(207.91, 16.28, 0.6714) | {"seed_means": [37.74, 291.19, 164.465]},
-           "retrain_budget": 1600000,
-           "timings": {"wall_s": 400.4, "cpu_s": 120.6}}
+    row = {
+        "agents": 50,
+        "density_factor": 2,
+        "expert": cell(291.19, 1.29),
+        "random": cell(37.74, 0.41),
+        "ps_airl_transferred": cell(221.87, 56.39, 0.7265),
+        "bc_transferred": cell(230.34, 29.48, 0.759),
+        "ppo_on_learned_g": cell(207.91, 16.28, 0.6714) | {"seed_means": [37.74, 291.19, 164.465]},
+        "retrain_budget": 1600000,
+        "timings": {"wall_s": 400.4, "cpu_s": 120.6},
+    }
     doc = {"settings": {"train_agents": 10, "demos": 100, "seeds": 5}, "rows": [row]}
     text, command, _ = report.reward_transfer({"transfer": doc})
     assert text == (
@@ -159,33 +203,60 @@ def test_reward_transfer():
         "| 50 | 2 | 291.19 ± 1.29 | 37.74 ± 0.41 | 0.73 (221.87 ± 56.39) | 0.76 (230.34 ± 29.48) | "
         "0.67 (207.91 ± 16.28) | 0.00 / 1.00 / 0.50 |\n\n"
         "Learned at N = 10 from 100 demonstrations, 5 seeds; re-training budget 1,600,000 agent-steps. The rows' "
-        "timings add up to 400 s wall (121 s CPU) at density × 2.")
+        "timings add up to 400 s wall (121 s CPU) at density × 2."
+    )
     assert command == "`python experiments/reward_transfer.py --eval-agents 50 --densities 2`"
 
 
 def test_table2_and_its_wall_times():
     def cell(n, algo, m, mean, std, norm, seeds):
-        return {"scenario": "vicsek", "agents": n, "demos": m, "algo": algo, "mean": mean, "std": std,
-                "normalised": norm, "seed_means": seeds, "seeds": 2, "settings": {"profile": "pipeline"}}
+        return {
+            "scenario": "vicsek",
+            "agents": n,
+            "demos": m,
+            "algo": algo,
+            "mean": mean,
+            "std": std,
+            "normalised": norm,
+            "seed_means": seeds,
+            "seeds": 2,
+            "settings": {"profile": "pipeline"},
+        }
 
-    cells = [cell(5, "expert", None, 300.0, 1.0, 1.0, [299, 301]), cell(5, "random", None, 100.0, 0.5, 0.0, [100, 100]),
-             cell(5, "ps-airl", 100, 290.0, 2.0, 0.95, [280, 300]), cell(5, "bc", 100, 295.0, 3.0, 0.975, [295, 295])]
-    row = ("| N | expert | random | PS-AIRL (M = 100) | normalised | seeds (normalised) | BC | normalised |\n"
-           "|---:|---|---|---|---|---|---|---|\n"
-           "| 5 | 300.00 ± 1.00 | 100.00 ± 0.50 | 290.00 ± 2.00 | **0.950** | 0.900, 1.000 | 295.00 ± 3.00 | 0.975 |"
-           "\n\n")
-    two = {"a_vicsek_N5": {}, "a_this_invocation": {"wall_s": 1955.5, "cpu_s": 645.4},
-           "b_vicsek_N10": {}, "b_this_invocation": {"wall_s": 1620.2, "cpu_s": 546.0}}
+    cells = [
+        cell(5, "expert", None, 300.0, 1.0, 1.0, [299, 301]),
+        cell(5, "random", None, 100.0, 0.5, 0.0, [100, 100]),
+        cell(5, "ps-airl", 100, 290.0, 2.0, 0.95, [280, 300]),
+        cell(5, "bc", 100, 295.0, 3.0, 0.975, [295, 295]),
+    ]
+    row = (
+        "| N | expert | random | PS-AIRL (M = 100) | normalised | seeds (normalised) | BC | normalised |\n"
+        "|---:|---|---|---|---|---|---|---|\n"
+        "| 5 | 300.00 ± 1.00 | 100.00 ± 0.50 | 290.00 ± 2.00 | **0.950** | 0.900, 1.000 | 295.00 ± 3.00 | 0.975 |"
+        "\n\n"
+    )
+    two = {
+        "a_vicsek_N5": {},
+        "a_this_invocation": {"wall_s": 1955.5, "cpu_s": 645.4},
+        "b_vicsek_N10": {},
+        "b_this_invocation": {"wall_s": 1620.2, "cpu_s": 546.0},
+    }
     text, command, _ = report.table2({"cells": cells, "timings": two})
-    assert text == row + ("Wall time: the 2 processes took 1,956 s (N = 5; 645 s CPU) and 1,620 s (N = 10; 546 s CPU) "
-                          "side by side, 1,191 CPU-s in all.")
-    assert command == ("`python experiments/paper_tables.py --scenarios vicsek --profile pipeline --demos 100 "
-                       "--seeds 2 --agents 5`, in the processes above")
+    assert text == row + (
+        "Wall time: the 2 processes took 1,956 s (N = 5; 645 s CPU) and 1,620 s (N = 10; 546 s CPU) "
+        "side by side, 1,191 CPU-s in all."
+    )
+    assert command == (
+        "`python experiments/paper_tables.py --scenarios vicsek --profile pipeline --demos 100 "
+        "--seeds 2 --agents 5`, in the processes above"
+    )
     # one invocation (the batching engine's workers): its own wording, and no "processes above"
     one = {"vicsek_N5": {}, "vicsek_N20": {}, "this_invocation": {"wall_s": 3001.4, "cpu_s": 800.0}}
     text, command, _ = report.table2({"cells": cells, "timings": one})
-    assert text == row + ("Wall time: 3,001 s in one process (N = 5, 20) on the batching engine's worker processes; "
-                          "800 CPU-s in the main process (the workers' not counted).")
+    assert text == row + (
+        "Wall time: 3,001 s in one process (N = 5, 20) on the batching engine's worker processes; "
+        "800 CPU-s in the main process (the workers' not counted)."
+    )
     assert command.endswith("--seeds 2 --agents 5`")
     # Table I renders the rendezvous cells of its own file the same way
     rdv = [dict(c, scenario="rendezvous") for c in cells]
@@ -198,9 +269,19 @@ def test_table2_and_its_wall_times():
 
 
 def test_time_to_score_and_sweep_speedup():
-    rec = {"scenario": "vicsek", "n_agents": 10, "demos": 50, "target": 0.9, "reached": False, "agent_steps": 80000,
-           "train_wall_s": 30.44, "compile_s": 10.5, "overrides": {"policy_freeze": 20}, "quick": False,
-           "curve": [{"agent_steps": 40000, "normalised": 0.5}, {"agent_steps": 80000, "normalised": 0.8549}]}
+    rec = {
+        "scenario": "vicsek",
+        "n_agents": 10,
+        "demos": 50,
+        "target": 0.9,
+        "reached": False,
+        "agent_steps": 80000,
+        "train_wall_s": 30.44,
+        "compile_s": 10.5,
+        "overrides": {"policy_freeze": 20},
+        "quick": False,
+        "curve": [{"agent_steps": 40000, "normalised": 0.5}, {"agent_steps": 80000, "normalised": 0.8549}],
+    }
     held = {**rec, "overrides": {}, "reached": True, "min_after_reached": 0.8812, "final_normalised": 0.9549}
     text, command, _ = report.time_to_score({"records": [held, rec]})
     assert text == (
@@ -209,19 +290,44 @@ def test_time_to_score_and_sweep_speedup():
         "| shipped defaults | yes | **80,000** | 30 | 10 | 0.88 | 0.95 |\n"
         "| `--set policy_freeze=20` | no | — | — | 10 | — | — |\n\n"
         "vicsek, N = 10, 50 demonstrations, target 0.9; normalised score every 40 k agent-steps:\n"
-        "- shipped defaults: 0.50, 0.85.\n- `--set policy_freeze=20`: 0.50, 0.85.")
-    assert command == ("`python benchmarks/time_to_score.py --demos 50 --json PATH`; "
-                       "`python benchmarks/time_to_score.py --demos 50 --set policy_freeze=20 --json PATH`")
-    run = {"quick": True, "agents": 10, "iterations": 2, "n_envs": 8, "n_steps": 100, "repeats": 1, "configs": 16,
-           "agent_steps_per_config": 16000, "strategy": "processes", "workers": 2, "batched_s": 12.34,
-           "sequential_s": 25.72, "speedup": 2.0843, "speedup_with_compile": 1.051, "max_score_difference": 0.0,
-           "vmapped_s": 46.28, "vmapped_speedup": 0.5558, "vmapped_max_score_difference": 3.971,
-           "seed_std_of_scores": 2.345, "device": "1 x cpu", "cpu_count": 2, "jax": "0.10.2", "load_average": 7.25}
+        "- shipped defaults: 0.50, 0.85.\n- `--set policy_freeze=20`: 0.50, 0.85."
+    )
+    assert command == (
+        "`python benchmarks/time_to_score.py --demos 50 --json PATH`; "
+        "`python benchmarks/time_to_score.py --demos 50 --set policy_freeze=20 --json PATH`"
+    )
+    run = {
+        "quick": True,
+        "agents": 10,
+        "iterations": 2,
+        "n_envs": 8,
+        "n_steps": 100,
+        "repeats": 1,
+        "configs": 16,
+        "agent_steps_per_config": 16000,
+        "strategy": "processes",
+        "workers": 2,
+        "batched_s": 12.34,
+        "sequential_s": 25.72,
+        "speedup": 2.0843,
+        "speedup_with_compile": 1.051,
+        "max_score_difference": 0.0,
+        "vmapped_s": 46.28,
+        "vmapped_speedup": 0.5558,
+        "vmapped_max_score_difference": 3.971,
+        "seed_std_of_scores": 2.345,
+        "device": "1 x cpu",
+        "cpu_count": 2,
+        "jax": "0.10.2",
+        "load_average": 7.25,
+    }
     text, command, machine = report.sweep_speedup({"runs": [("f", run), ("g", {**run, "quick": False, "n_envs": 2})]})
     row = "| 16 | 16,000 | 2 processes | 12.3 | 25.7 | **2.08×** | **1.05×** | 0.00 | 46.3 (0.56×) | 3.97 | 2.35 |"
     assert text.splitlines()[2:] == [f"| 8 envs × 100 steps {row}", f"| 2 envs × 100 steps {row}"]
-    assert command == ("`python benchmarks/sweep_speedup.py --quick`; "
-                       "`python benchmarks/sweep_speedup.py --iterations 2 --n-envs 2 --repeats 1`")
+    assert command == (
+        "`python benchmarks/sweep_speedup.py --quick`; "
+        "`python benchmarks/sweep_speedup.py --iterations 2 --n-envs 2 --repeats 1`"
+    )
     assert machine == "1 x cpu, 2 CPUs, jax 0.10.2, load average 7.2 at the end"
 
 
@@ -235,8 +341,9 @@ def one_table(tmp_path, monkeypatch):
     path.write_text(json.dumps({"x": 1.5}))
     fn = lambda docs: (f"x = {docs['doc']['x']}", "`cmd`", "box, 2 CPUs")
     monkeypatch.setattr(report, "TABLES", {"t": (report.R, {"doc": str(path)}, fn)})
-    monkeypatch.setattr(report, "PINNED", {"t": (report.digest([os.path.relpath(path, report.ROOT)]), "2026-01-02",
-                                                 "the lab machine")})
+    monkeypatch.setattr(
+        report, "PINNED", {"t": (report.digest([os.path.relpath(path, report.ROOT)]), "2026-01-02", "the lab machine")}
+    )
     return path
 
 
@@ -244,7 +351,8 @@ def test_the_caption_takes_date_and_machine_from_the_pin_while_the_file_is_uncha
     warnings = []
     assert report.render("t", warnings.append) == (
         "x = 1.5\n\nCommand: `cmd`. Machine: box, 2 CPUs (recorded); the lab machine. Date: 2026-01-02 (not "
-        f"recorded in the files: the day they were committed). Files: `{one_table}`.\n")
+        f"recorded in the files: the day they were committed). Files: `{one_table}`.\n"
+    )
     assert warnings == []
 
 
@@ -252,18 +360,22 @@ def test_a_changed_file_says_not_recorded_and_asks_for_a_pin_unless_it_records_i
     one_table.write_text(json.dumps({"x": 2.5}))
     warnings = []
     assert report.render("t", warnings.append) == (
-        f"x = 2.5\n\nCommand: `cmd`. Machine: box, 2 CPUs (recorded). Date: not recorded. Files: `{one_table}`.\n")
+        f"x = 2.5\n\nCommand: `cmd`. Machine: box, 2 CPUs (recorded). Date: not recorded. Files: `{one_table}`.\n"
+    )
     assert len(warnings) == 1 and 'PINNED["t"] = ("' in warnings[0]
     one_table.write_text(json.dumps({"x": 2.5, "meta": {"date": "2027-03-04"}}))
     assert "Date: 2027-03-04. Files" in report.render("t", lambda msg: None)
 
 
 def test_a_grid_written_by_several_runs_of_its_groups_sums_every_run_whose_cells_stand():
-    timings = {"this_invocation": {"wall_s": 9.0, "cpu_s": 1.0},  # a later invocation that ran little
-               "vicsek_N5": {"total": {"wall_s": 2304.5}, "demos_run": [50, 150]},
-               "vicsek_N10": {"total": {"wall_s": 606.3}, "demos_run": [50, 80, 100, 150]},
-               "earlier": {"vicsek_N5": [{"total": {"wall_s": 300.2}, "demos_run": [100]}]}}
+    timings = {
+        "this_invocation": {"wall_s": 9.0, "cpu_s": 1.0},  # a later invocation that ran little
+        "vicsek_N5": {"total": {"wall_s": 2304.5}, "demos_run": [50, 150]},
+        "vicsek_N10": {"total": {"wall_s": 606.3}, "demos_run": [50, 80, 100, 150]},
+        "earlier": {"vicsek_N5": [{"total": {"wall_s": 300.2}, "demos_run": [100]}]},
+    }
     assert report.group_runs(timings) == [(5, 300.2, [100]), (5, 2304.5, [50, 150]), (10, 606.3, [50, 80, 100, 150])]
     assert report.wall_line(timings) == (
         "Wall time, one (scenario, N) group after another on the batching engine's worker processes: "
-        "N = 5 (M = 100) 300 s; N = 5 (M = 50, 150) 2,304 s; N = 10 (M = 50, 80, 100, 150) 606 s; 3,211 s in all.")
+        "N = 5 (M = 100) 300 s; N = 5 (M = 50, 150) 2,304 s; N = 10 (M = 50, 80, 100, 150) 606 s; 3,211 s in all."
+    )

@@ -29,11 +29,29 @@ def strict(text: str):
 
 
 def test_strict_json_writes_null_for_nan_and_infinities_and_plain_numbers_for_numpy():
-    obj = {"nan": float("nan"), "inf": np.float32("inf"), "neg": -math.inf, "x": np.float64(1.5), "n": np.int32(3),
-           "arr": np.array([1.0, np.nan]), "tuple": (1, 2), "ok": True, "none": None}  # fmt: skip
+    obj = {
+        "nan": float("nan"),
+        "inf": np.float32("inf"),
+        "neg": -math.inf,
+        "x": np.float64(1.5),
+        "n": np.int32(3),
+        "arr": np.array([1.0, np.nan]),
+        "tuple": (1, 2),
+        "ok": True,
+        "none": None,
+    }
     text = io.dumps(obj)
-    assert strict(text) == {"nan": None, "inf": None, "neg": None, "x": 1.5, "n": 3, "arr": [1.0, None],
-                            "tuple": [1, 2], "ok": True, "none": None}  # fmt: skip
+    assert strict(text) == {
+        "nan": None,
+        "inf": None,
+        "neg": None,
+        "x": 1.5,
+        "n": 3,
+        "arr": [1.0, None],
+        "tuple": [1, 2],
+        "ok": True,
+        "none": None,
+    }
     with pytest.raises(ValueError):
         io.loads('{"a": NaN}')
     assert io.loads(io.jsonl([{"a": float("nan")}, {"b": 1}]).splitlines()[0]) == {"a": None}
@@ -72,8 +90,7 @@ def test_a_failed_write_keeps_the_old_file_and_removes_its_temporary(tmp_path):
 
 def test_saved_demonstrations_have_the_normal_file_mode(tmp_path):
     env, params = make("vicsek", n_agents=3, n_neighbours=2, max_steps=4)
-    demos = collect_demos(env, params, expert_act(env, params), jax.random.key(0), 1, seed=0, score=None,
-                          source="rule")  # fmt: skip
+    demos = collect_demos(env, params, expert_act(env, params), jax.random.key(0), 1, seed=0, score=None, source="rule")
     old = os.umask(0o022)
     try:
         demos_io.save_demos(tmp_path / "d.npz", demos)
@@ -92,9 +109,17 @@ def test_normalised_scores_are_none_without_an_expert_score_or_gap():
 
 
 def test_the_summary_of_demonstrations_without_an_expert_score_says_so():
-    results = {"scenario": "rendezvous", "metric": "episode_return", "agents": 5, "demos": 2,
-               "expert": {"mean": None, "std": None}, "random": {"mean": -300.0, "std": 5.0},
-               "bc": {"mean": -200.0, "std": 3.0}, "normalised": {"bc": None}, "timings_s": {"bc": 1.0}}  # fmt: skip
+    results = {
+        "scenario": "rendezvous",
+        "metric": "episode_return",
+        "agents": 5,
+        "demos": 2,
+        "expert": {"mean": None, "std": None},
+        "random": {"mean": -300.0, "std": 5.0},
+        "bc": {"mean": -200.0, "std": 3.0},
+        "normalised": {"bc": None},
+        "timings_s": {"bc": 1.0},
+    }
     text = summary_markdown(results)
     assert "| 5 | Expert | unknown |  |" in text and "| 5 | Behavioral cloning | -200.00 ± 3.00 |  |" in text
     assert "no expert score" in text

@@ -26,8 +26,25 @@ from psairl_jax.run import main
 
 # conftest's VICSEK_RUN (the `vicsek_run` fixture): PS-AIRL and BC, four iterations, one chunk and checkpoint each
 # --algos bc: the expert stage without a PS-AIRL training after it
-RENDEZVOUS = ["--scenario", "rendezvous", "--agents", "3", "--neighbours", "2", "--expert-budget", "4800", "--demos",
-              "2", "--algos", "bc", "--eval-seeds", "1", "--eval-episodes", "2", "--no-progress"]  # fmt: skip
+RENDEZVOUS = [
+    "--scenario",
+    "rendezvous",
+    "--agents",
+    "3",
+    "--neighbours",
+    "2",
+    "--expert-budget",
+    "4800",
+    "--demos",
+    "2",
+    "--algos",
+    "bc",
+    "--eval-seeds",
+    "1",
+    "--eval-episodes",
+    "2",
+    "--no-progress",
+]
 VOLATILE = ("timings_s", "ps_airl_agent_steps_per_s")
 KILLED = 137  # what a shell reports for kill -9
 
@@ -78,8 +95,9 @@ sys.exit(run.main(argv))
 
 
 def end_at(env, stage, *args):
-    return subprocess.run([sys.executable, "-c", HARNESS, stage, *args], capture_output=True, text=True, env=env,
-                          timeout=600)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-c", HARNESS, stage, *args], capture_output=True, text=True, env=env, timeout=600
+    )
 
 
 def resume(*args):
@@ -130,8 +148,9 @@ LEFT = {
 
 
 @pytest.mark.parametrize("stage", list(LEFT))
-def test_a_run_ended_abruptly_in_any_stage_resumes_to_the_same_results(stage, reference, run_args, cli_env, tmp_path,
-                                                                        strict_json):  # fmt: skip
+def test_a_run_ended_abruptly_in_any_stage_resumes_to_the_same_results(
+    stage, reference, run_args, cli_env, tmp_path, strict_json
+):
     out = tmp_path / "run"
     proc = end_at(cli_env, stage, *run_args, "--out", str(out))
     assert proc.returncode == KILLED, proc.stderr[-3000:]
@@ -145,17 +164,21 @@ def test_a_run_ended_abruptly_in_any_stage_resumes_to_the_same_results(stage, re
     assert {"results.json", "config.json", "ps_airl/metrics.jsonl"} <= set(strict_json(out))
 
 
-def test_a_failure_mid_run_exits_1_with_a_log_and_resumes_to_the_same_results(reference, run_args, cli_env, tmp_path,
-                                                                               strict_json):  # fmt: skip
+def test_a_failure_mid_run_exits_1_with_a_log_and_resumes_to_the_same_results(
+    reference, run_args, cli_env, tmp_path, strict_json
+):
     out = tmp_path / "run"
     proc = end_at(cli_env, "disk-full", *run_args, "--out", str(out))
     assert proc.returncode == 1, proc.stderr[-3000:]
     lines = proc.stderr.strip().splitlines()
     log = out / "error.log"
     assert len(lines) == 1 and proc.stdout == "", proc.stderr[-3000:]
-    assert re.fullmatch(rf"error: the run failed \(OSError: \[Errno 28\] No space left on device\); the traceback "
-                        rf"is in {re.escape(str(log))}; its checkpoints are kept, so --resume continues it once the "
-                        r"cause is fixed", lines[0]), lines[0]  # fmt: skip
+    assert re.fullmatch(
+        rf"error: the run failed \(OSError: \[Errno 28\] No space left on device\); the traceback "
+        rf"is in {re.escape(str(log))}; its checkpoints are kept, so --resume continues it once the "
+        r"cause is fixed",
+        lines[0],
+    ), lines[0]
     text = log.read_text()
     assert "Traceback (most recent call last)" in text and "OSError: [Errno 28]" in text
     with Checkpointer(out / "ps_airl" / "ckpt") as ck:
@@ -194,5 +217,6 @@ def test_a_run_ended_during_expert_training_resumes_to_the_same_results(cli_env,
         runs[name] = out
     assert results(runs["killed"]) == results(runs["reference"])
     assert (tmp_path / "killed" / "expert" / "metrics.jsonl").read_text() == (
-        tmp_path / "reference" / "expert" / "metrics.jsonl").read_text()
+        tmp_path / "reference" / "expert" / "metrics.jsonl"
+    ).read_text()
     strict_json(tmp_path / "killed")

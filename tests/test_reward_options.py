@@ -24,9 +24,20 @@ def test_a_state_only_g_ignores_the_action_and_f_still_depends_on_the_next_obser
 
 
 def test_the_trainer_builds_a_state_only_discriminator_from_its_config():
-    cfg = TrainConfig(scenario="vicsek", n_agents=3, n_neighbours=2, algo="airl", n_envs=1, n_steps=4,
-                      n_iterations=1, n_epochs=1, n_minibatches=1, hidden=(8,), g_hidden=(8,),
-                      h_hidden=(8,))  # fmt: skip
+    cfg = TrainConfig(
+        scenario="vicsek",
+        n_agents=3,
+        n_neighbours=2,
+        algo="airl",
+        n_envs=1,
+        n_steps=4,
+        n_iterations=1,
+        n_epochs=1,
+        n_minibatches=1,
+        hidden=(8,),
+        g_hidden=(8,),
+        h_hidden=(8,),
+    )
     on = Trainer(dataclasses.replace(cfg, g_state_only=True))
     dp = on.init(jax.random.key(0)).disc_params
     o = jnp.ones((2, on.env.obs_size))
@@ -59,9 +70,21 @@ def test_the_mixture_density_of_policy_and_uniform_negatives_is_hand_computed():
 
 
 def test_uniform_negatives_are_counterfactual_steps_from_the_rollouts_states():
-    cfg = TrainConfig(scenario="vicsek", n_agents=3, n_neighbours=2, algo="airl", n_envs=2, n_steps=5,
-                      n_iterations=1, n_epochs=1, n_minibatches=1, hidden=(8,), g_hidden=(8,),
-                      h_hidden=(8,), disc_uniform_frac=0.5)  # fmt: skip
+    cfg = TrainConfig(
+        scenario="vicsek",
+        n_agents=3,
+        n_neighbours=2,
+        algo="airl",
+        n_envs=2,
+        n_steps=5,
+        n_iterations=1,
+        n_epochs=1,
+        n_minibatches=1,
+        hidden=(8,),
+        g_hidden=(8,),
+        h_hidden=(8,),
+        disc_uniform_frac=0.5,
+    )
     tr = Trainer(cfg)
     r = tr.init(jax.random.key(0))
     _, traj, _ = tr._collect(r, jax.random.key(1))
@@ -71,9 +94,9 @@ def test_uniform_negatives_are_counterfactual_steps_from_the_rollouts_states():
     state0 = jax.tree.map(lambda x: x, r.env_state)
     from psairl_jax.rollout import to_env_action
 
-    obs, *_ = jax.vmap(tr.env.step_env, (0, 0, 0, None))(jax.random.split(jax.random.key(2), 2), state0,
-                                                          to_env_action(traj.u_uniform[0], tr.env_params),
-                                                          tr.env_params)  # fmt: skip
+    obs, *_ = jax.vmap(tr.env.step_env, (0, 0, 0, None))(
+        jax.random.split(jax.random.key(2), 2), state0, to_env_action(traj.u_uniform[0], tr.env_params), tr.env_params
+    )
     # Vicsek steps are deterministic given the action, so the key does not matter
     assert jnp.allclose(obs, traj.next_obs_uniform[0], atol=1e-5)
     assert not jnp.allclose(traj.next_obs_uniform[0], traj.next_obs[0], atol=1e-3)

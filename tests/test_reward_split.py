@@ -21,8 +21,9 @@ def test_each_agent_receives_its_own_mean_clipped_distance_and_the_team_their_me
     pos = [[0.0, 0.0], [30.0, 40.0], [90.0, 0.0]]
     shares = np.asarray(pair_distance_shares(jnp.asarray(pos), 70.0, 100.0, "walls"))
     np.testing.assert_allclose(shares, [(50 + 70) / 2 / 70, (50 + 70) / 2 / 70, (70 + 70) / 2 / 70], rtol=1e-6)
-    np.testing.assert_allclose(float(mean_pair_distance(jnp.asarray(pos), 70.0, 100.0, "walls")),
-                               (50 + 70 + 70) / 3 / 70, rtol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(
+        float(mean_pair_distance(jnp.asarray(pos), 70.0, 100.0, "walls")), (50 + 70 + 70) / 3 / 70, rtol=1e-6
+    )
 
     action = jnp.array([[10.0, 0.0], [0.0, jnp.pi], [5.0, -jnp.pi / 2]])
     env_a, params = make("rendezvous", n_agents=3, reward_split="agent")

@@ -17,10 +17,21 @@ from psairl_jax.pipeline import collect_demos
 from psairl_jax.train import TrainConfig, Trainer, expert_from_demos
 
 TINY_AIRL = TrainConfig(
-    scenario="vicsek", n_agents=3, n_neighbours=2, env_overrides=(("max_steps", 12),), algo="airl",
-    n_envs=2, n_steps=8, n_iterations=3, n_epochs=2, n_minibatches=2, disc_steps=2, disc_batch=16, g_hidden=(8,),
+    scenario="vicsek",
+    n_agents=3,
+    n_neighbours=2,
+    env_overrides=(("max_steps", 12),),
+    algo="airl",
+    n_envs=2,
+    n_steps=8,
+    n_iterations=3,
+    n_epochs=2,
+    n_minibatches=2,
+    disc_steps=2,
+    disc_batch=16,
+    g_hidden=(8,),
     action_likelihood="censored",
-)  # fmt: skip
+)
 
 
 def _phi(x: float) -> float:
@@ -39,8 +50,9 @@ def _expert(trainer: Trainer, episodes: int = 2, key: int = 5):
     which = (c.scenario, c.n_agents, c.n_neighbours, c.env_overrides, episodes, key)
     if which not in _EXPERTS:
         env, params = trainer.env, trainer.env_params
-        demos = collect_demos(env, params, expert_act(env, params), jax.random.key(key), episodes, seed=0,
-                              score=None, source="rule")  # fmt: skip
+        demos = collect_demos(
+            env, params, expert_act(env, params), jax.random.key(key), episodes, seed=0, score=None, source="rule"
+        )
         _EXPERTS[which] = (demos, expert_from_demos(demos, params))
     return _EXPERTS[which]
 
@@ -160,9 +172,12 @@ def test_under_the_censored_likelihood_ppo_the_discriminator_and_the_rollout_sco
     assert u.min() >= -1.0 and u.max() <= 1.0 and np.any(np.abs(u) == 1.0)  # clipped, some on a bound
     np.testing.assert_array_equal(np.asarray(batch.actions), u)  # PPO trains on the executed action
     mean, log_std = trainer.policy_apply(r0.params["policy"], batch.obs)
-    np.testing.assert_allclose(np.asarray(batch.log_probs),
-                               np.asarray(networks.censored_log_prob(mean, log_std, jnp.asarray(u))),
-                               rtol=1e-5, atol=1e-5)  # fmt: skip
+    np.testing.assert_allclose(
+        np.asarray(batch.log_probs),
+        np.asarray(networks.censored_log_prob(mean, log_std, jnp.asarray(u))),
+        rtol=1e-5,
+        atol=1e-5,
+    )
 
 
 # --- warm start and freeze -----------------------------------------------------------------------
@@ -176,6 +191,7 @@ def test_policy_freeze_trains_only_the_value_and_the_discriminator_for_its_itera
     r0 = trainer.init(jax.random.key(1), cfg.hparams, expert)
     r1, m1 = it(r0, cfg.hparams, expert)
     r2, _ = it(r1, cfg.hparams, expert)
+
     def same(a, b):
         return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
 
@@ -192,17 +208,34 @@ def test_bc_warm_start_starts_ps_airl_at_the_score_of_behavioural_cloning():
     # must score as BC does. With the shipped observation normalisation it starts lower: the
     # expert's own speed is constant, its std sits on the normaliser's floor (0.05), and the
     # policy's own speed below v_max reaches the network 20 times magnified.
-    cfg = TrainConfig(scenario="vicsek", n_agents=5, algo="airl", n_envs=2, n_steps=100, g_hidden=(64, 64),
-                      action_likelihood="censored", bc_warm_start=4000, init_log_std=-1.0,
-                      normalize_obs=False)  # fmt: skip
+    cfg = TrainConfig(
+        scenario="vicsek",
+        n_agents=5,
+        algo="airl",
+        n_envs=2,
+        n_steps=100,
+        g_hidden=(64, 64),
+        action_likelihood="censored",
+        bc_warm_start=4000,
+        init_log_std=-1.0,
+        normalize_obs=False,
+    )
     trainer = Trainer(cfg)
     env, params = trainer.env, trainer.env_params
     demos, expert = _expert(trainer, episodes=10, key=11)
     obs, acts, _ = demos.flat()
     u = np.asarray(expert.actions)
     # the same number of Adam steps of 1024 samples as the warm start (15,000 rows: 14 per epoch)
-    bc_params, _ = train_bc(jax.random.key(1), obs, u, batch_size=1024, max_epochs=290, patience=290,
-                            likelihood="censored", init_log_std=-1.0)  # fmt: skip
+    bc_params, _ = train_bc(
+        jax.random.key(1),
+        obs,
+        u,
+        batch_size=1024,
+        max_epochs=290,
+        patience=290,
+        likelihood="censored",
+        init_log_std=-1.0,
+    )
     key = jax.random.key(7)
     score = lambda act: evaluate(env, params, act, key, n_seeds=1, n_episodes=16)["mean"]  # noqa: E731
     lo, hi = score(random_act(env, params)), score(expert_act(env, params))
@@ -227,10 +260,24 @@ def test_short_ps_airl_on_vicsek_n20_recovers_through_its_reward_on_three_seeds(
     # The shipped remedies at N = 20 on 3 training seeds, 100 iterations. After the freeze the
     # policy's order first drops (entropy rises while the discriminator is at chance); what brings
     # it back is the AIRL reward, so the test asks for that recovery and a clear margin over random.
-    cfg = TrainConfig(scenario="vicsek", n_agents=20, algo="airl", n_envs=4, n_steps=100, n_iterations=100,
-                      n_epochs=4, n_minibatches=4, disc_steps=8, disc_batch=2048, g_hidden=(64, 64),
-                      init_log_std=-1.0, action_likelihood="censored", bc_warm_start=2000, policy_freeze=10,
-                      anneal_lr=True)  # fmt: skip
+    cfg = TrainConfig(
+        scenario="vicsek",
+        n_agents=20,
+        algo="airl",
+        n_envs=4,
+        n_steps=100,
+        n_iterations=100,
+        n_epochs=4,
+        n_minibatches=4,
+        disc_steps=8,
+        disc_batch=2048,
+        g_hidden=(64, 64),
+        init_log_std=-1.0,
+        action_likelihood="censored",
+        bc_warm_start=2000,
+        policy_freeze=10,
+        anneal_lr=True,
+    )
     cfg = dataclasses.replace(cfg, hparams=dataclasses.replace(cfg.hparams, lr=3e-3, disc_lr=1e-3))
     trainer = Trainer(cfg)
     env, params = trainer.env, trainer.env_params
@@ -245,5 +292,5 @@ def test_short_ps_airl_on_vicsek_n20_recovers_through_its_reward_on_three_seeds(
     for i in range(3):
         end = jax.tree.map(lambda x, i=i: x[i], runners)
         s1 = normalised(score(trainer.act_fn(end.params, end.norm)), lo, hi)
-        dip = order[i, cfg.policy_freeze:].min()
+        dip = order[i, cfg.policy_freeze :].min()
         assert s1 > 0.6 and order[i, -10:].mean() > dip + 0.1, (i, s1, dip, order[i, -10:].mean())

@@ -54,8 +54,17 @@ def test_minibatch_counts_divide_the_batch_nearest_the_requested_size(batch, exp
 
 
 def _airl(rate, peak_gib):
-    return dict(benchmark="train", algo="ps-airl", impl="psairl_jax", scenario="vicsek", n_agents=10_000, n_envs=1,
-                threads=1, agent_steps_per_s=rate, peak_rss_bytes=int(peak_gib * 2**30))  # fmt: skip
+    return dict(
+        benchmark="train",
+        algo="ps-airl",
+        impl="psairl_jax",
+        scenario="vicsek",
+        n_agents=10_000,
+        n_envs=1,
+        threads=1,
+        agent_steps_per_s=rate,
+        peak_rss_bytes=int(peak_gib * 2**30),
+    )
 
 
 @pytest.mark.parametrize(

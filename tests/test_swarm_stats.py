@@ -171,9 +171,7 @@ def test_all_statistics_keys_and_shapes():
 def test_all_statistics_of_a_rotating_ring_mills():
     pts, ang = ring(n=10, centre=(0.0, 0.0))
     omega, dt = 0.3, 0.1
-    frames = [
-        np.stack([2 * np.cos(ang + omega * k * dt), 2 * np.sin(ang + omega * k * dt)], -1) for k in range(20)
-    ]
+    frames = [np.stack([2 * np.cos(ang + omega * k * dt), 2 * np.sin(ang + omega * k * dt)], -1) for k in range(20)]
     stats = ss.all_statistics(np.stack(frames), dt)
     np.testing.assert_allclose(stats["milling"], 1.0, atol=1e-6)
     np.testing.assert_allclose(stats["turning_rate"], omega, atol=1e-9)

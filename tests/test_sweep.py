@@ -14,18 +14,54 @@ from psairl_jax import sweep
 
 # A tiny PS-AIRL sweep: 2 learning rates x 2 seeds, small networks, 2 iterations of 2 x 20 steps.
 TINY = [
-    "--scenario", "vicsek", "--agents", "4", "--neighbours", "3", "--budget", "320", "--demos", "1",
-    "--grid", "ppo.lr=1e-4,1e-2", "--grid", "n_envs=2", "--grid", "n_steps=20", "--grid", "n_epochs=1",
-    "--grid", "n_minibatches=2", "--grid", "disc_steps=1", "--grid", "disc_batch=64", "--grid", "hidden=16",
-    "--grid", "h_hidden=16", "--grid", "policy_freeze=0", "--seeds", "2", "--eval", "stochastic",
-    "--eval-episodes", "2",
-]  # fmt: skip
+    "--scenario",
+    "vicsek",
+    "--agents",
+    "4",
+    "--neighbours",
+    "3",
+    "--budget",
+    "320",
+    "--demos",
+    "1",
+    "--grid",
+    "ppo.lr=1e-4,1e-2",
+    "--grid",
+    "n_envs=2",
+    "--grid",
+    "n_steps=20",
+    "--grid",
+    "n_epochs=1",
+    "--grid",
+    "n_minibatches=2",
+    "--grid",
+    "disc_steps=1",
+    "--grid",
+    "disc_batch=64",
+    "--grid",
+    "hidden=16",
+    "--grid",
+    "h_hidden=16",
+    "--grid",
+    "policy_freeze=0",
+    "--seeds",
+    "2",
+    "--eval",
+    "stochastic",
+    "--eval-episodes",
+    "2",
+]
 ENV = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
 
 
 def _run(args, env=None, timeout=400):
-    return subprocess.run([sys.executable, "-m", "psairl_jax.sweep", *args], capture_output=True, text=True,
-                          env=env or ENV, timeout=timeout)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "psairl_jax.sweep", *args],
+        capture_output=True,
+        text=True,
+        env=env or ENV,
+        timeout=timeout,
+    )
 
 
 def _rows(out):
@@ -37,10 +73,26 @@ def _rows(out):
 
 
 def test_grid_specifications_are_parsed_with_prefixes_aliases_and_widths():
-    grid = sweep.parse_grid(["ppo.lr=1e-4,3e-4", "airl.disc_lr=1e-3", "reward_scale=0.5,1", "hidden=32x32,64",
-                             "g_hidden=linear,16", "n_agents=5,10", "airl.grad_penalty=0,10"])  # fmt: skip
-    assert grid == {"lr": [1e-4, 3e-4], "disc_lr": [1e-3], "reward_scale": [0.5, 1.0], "hidden": [(32, 32), (64,)],
-                    "g_hidden": [(), (16,)], "agents": [5, 10], "grad_penalty": [0.0, 10.0]}  # fmt: skip
+    grid = sweep.parse_grid(
+        [
+            "ppo.lr=1e-4,3e-4",
+            "airl.disc_lr=1e-3",
+            "reward_scale=0.5,1",
+            "hidden=32x32,64",
+            "g_hidden=linear,16",
+            "n_agents=5,10",
+            "airl.grad_penalty=0,10",
+        ]
+    )
+    assert grid == {
+        "lr": [1e-4, 3e-4],
+        "disc_lr": [1e-3],
+        "reward_scale": [0.5, 1.0],
+        "hidden": [(32, 32), (64,)],
+        "g_hidden": [(), (16,)],
+        "agents": [5, 10],
+        "grad_penalty": [0.0, 10.0],
+    }
 
 
 @pytest.mark.parametrize(
@@ -149,9 +201,17 @@ def unsharded(tmp_path_factory):
     hp = sweep.stack_hparams(cfgs)
     keys = np.concatenate([sweep.run_keys(plan.seeds)] * len(idx))
     per_run = sweep.estimate_run_bytes(gcfg, trainer.env.obs_size, 2)
-    res, info = sweep.run_group(trainer, hp, keys, expert, eval_modes=plan.eval_modes, eval_episodes=2,
-                                devices=jax.devices()[:1], max_memory_bytes=int(2.5 * per_run),
-                                strategy="vmap")  # fmt: skip
+    res, info = sweep.run_group(
+        trainer,
+        hp,
+        keys,
+        expert,
+        eval_modes=plan.eval_modes,
+        eval_episodes=2,
+        devices=jax.devices()[:1],
+        max_memory_bytes=int(2.5 * per_run),
+        strategy="vmap",
+    )
     return {"plan": plan, "trainer": trainer, "expert": expert, "hp": hp, "keys": keys, "res": res, "info": info}
 
 
@@ -167,8 +227,17 @@ def test_the_vmapped_result_for_a_configuration_equals_a_single_run(unsharded):
     import jax
 
     u = unsharded
-    single, info = sweep.run_group(u["trainer"], u["hp"], u["keys"], u["expert"], eval_modes=u["plan"].eval_modes,
-                                   eval_episodes=2, devices=jax.devices()[:1], strategy="batch", workers=0)  # fmt: skip
+    single, info = sweep.run_group(
+        u["trainer"],
+        u["hp"],
+        u["keys"],
+        u["expert"],
+        eval_modes=u["plan"].eval_modes,
+        eval_episodes=2,
+        devices=jax.devices()[:1],
+        strategy="batch",
+        workers=0,
+    )
     assert info["strategy"] == "in-process" and info["chunks"] == 4
     assert float(u["hp"]["lr"][3]) == pytest.approx(1e-2)  # run 3: configuration 1 (lr = 1e-2), second seed
     for k in ("policy_norm", "policy_loss", "curve"):  # the trained parameters agree to float precision
@@ -206,8 +275,9 @@ def test_the_command_shards_over_two_devices_and_matches_the_unsharded_sweep(uns
     from psairl_jax.pipeline import airl_config
     from psairl_jax.run import build_parser, job_from_args
 
-    job, _ = job_from_args(build_parser().parse_args(["--scenario", "vicsek", "--config",
-                                                       os.path.join(out, "best_config.json")]))  # fmt: skip
+    job, _ = job_from_args(
+        build_parser().parse_args(["--scenario", "vicsek", "--config", os.path.join(out, "best_config.json")])
+    )
     assert airl_config(job).hparams.lr == pytest.approx(best["ps_airl"]["lr"]) and airl_config(job).n_envs == 2
 
 

@@ -17,9 +17,22 @@ from psairl_jax.train import Expert, Trainer
 
 def _config(bc_warm_start: int):
     cfg = default_airl_config("vicsek", 4, 3, budget=80)
-    return dataclasses.replace(cfg, n_envs=1, n_steps=20, n_epochs=1, n_minibatches=1, disc_steps=1, policy_warmup=0,
-                               disc_batch=16, hidden=(8,), g_hidden=(8,), h_hidden=(8,), policy_freeze=0,
-                               bc_warm_start=bc_warm_start, bc_batch=16)  # fmt: skip
+    return dataclasses.replace(
+        cfg,
+        n_envs=1,
+        n_steps=20,
+        n_epochs=1,
+        n_minibatches=1,
+        disc_steps=1,
+        policy_warmup=0,
+        disc_batch=16,
+        hidden=(8,),
+        g_hidden=(8,),
+        h_hidden=(8,),
+        policy_freeze=0,
+        bc_warm_start=bc_warm_start,
+        bc_batch=16,
+    )
 
 
 @pytest.fixture(scope="module")

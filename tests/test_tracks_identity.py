@@ -72,8 +72,12 @@ def test_no_gap_is_filled_across_a_track_break(tmp_path):
     assert track_stretches(clean.breaks, clean.present) == [(0, 0, 12), (0, 12, T), (1, 0, T)]
     # one track throughout: the same 2-frame gap is filled linearly, (9, 0) -> (12, 50)
     same = [r[:4] + (1,) for r in rows]
-    filled = clean_tracks(load_tracks(_write_csv(tmp_path / "s.csv", same), fps=10.0), max_gap=5,
-                          min_valid_fraction=0.5, to_body_lengths=False)  # fmt: skip
+    filled = clean_tracks(
+        load_tracks(_write_csv(tmp_path / "s.csv", same), fps=10.0),
+        max_gap=5,
+        min_valid_fraction=0.5,
+        to_body_lengths=False,
+    )
     np.testing.assert_allclose(filled.positions[10:12, 0], [[10.0, 50 / 3], [11.0, 100 / 3]])
     assert not filled.breaks.any()
 
@@ -99,8 +103,7 @@ def test_a_gap_longer_than_max_gap_ends_a_track():
     np.testing.assert_array_equal(np.flatnonzero(subsample_breaks(b, 2)[:, 0]), [9])
     b[17], b[0] = False, True
     np.testing.assert_array_equal(np.flatnonzero(subsample_breaks(b, 3)[:, 0]), [0])
-    np.testing.assert_array_equal(gap_breaks(np.array([[0], [1], [0], [0], [1], [1]], bool))[:, 0],
-                                  [0, 0, 0, 0, 1, 0])  # fmt: skip
+    np.testing.assert_array_equal(gap_breaks(np.array([[0], [1], [0], [0], [1], [1]], bool))[:, 0], [0, 0, 0, 0, 1, 0])
 
 
 def _idtracker_file(path, low_frame=7) -> str:
@@ -108,8 +111,11 @@ def _idtracker_file(path, low_frame=7) -> str:
     prob = np.ones((T, 2, 1))
     prob[low_frame, 0, 0] = 0.4  # idtracker.ai was unsure this was individual 0
     prob[3, 1, 0] = np.nan  # an unknown probability keeps its detection
-    np.save(path, {"trajectories": pos, "id_probabilities": prob, "frames_per_second": 10.0,
-                   "body_length": 1.0}, allow_pickle=True)  # fmt: skip
+    np.save(
+        path,
+        {"trajectories": pos, "id_probabilities": prob, "frames_per_second": 10.0, "body_length": 1.0},
+        allow_pickle=True,
+    )
     return str(path)
 
 
@@ -133,8 +139,11 @@ def test_an_identity_threshold_needs_identity_probabilities(tmp_path):
     np.save(tmp_path / "n.npy", {"trajectories": np.zeros((5, 2, 2)), "frames_per_second": 10.0}, allow_pickle=True)
     with pytest.raises(TracksError, match="id_probabilities"):
         load_tracks(tmp_path / "n.npy", min_id_probability=0.5)
-    np.save(tmp_path / "b.npy", {"trajectories": np.zeros((5, 2, 2)), "frames_per_second": 10.0,
-                                 "id_probabilities": np.ones((4, 2))}, allow_pickle=True)  # fmt: skip
+    np.save(
+        tmp_path / "b.npy",
+        {"trajectories": np.zeros((5, 2, 2)), "frames_per_second": 10.0, "id_probabilities": np.ones((4, 2))},
+        allow_pickle=True,
+    )
     with pytest.raises(TracksError, match=r"shape \[T, N\]"):
         load_tracks(tmp_path / "b.npy", min_id_probability=0.5)
     with pytest.raises(TracksError, match="in \\[0, 1\\]"):

@@ -32,37 +32,69 @@ def _options(*flags) -> TracksOptions:
 
 def test_every_tracks_flag_reaches_the_options_with_defaults_that_work():
     assert _options() == TracksOptions() and TracksOptions().seeds == 3 and TracksOptions().turn_horizon == 0.5
-    o = _options("--episode-steps", "20", "--max-gap", "3", "--subsample", "1", "--holdout", "0.25",
-                 "--min-tracked", "0.5", "--seeds", "2", "--turn-horizon", "0.25", "--fps", "30",
-                 "--min-id-probability", "0.9")  # fmt: skip
-    assert (o.episode_steps, o.max_gap, o.subsample, o.holdout, o.min_tracked, o.seeds, o.turn_horizon, o.fps,
-            o.min_id_probability) == (20, 3, 1, 0.25, 0.5, 2, 0.25, 30.0, 0.9)  # fmt: skip
+    o = _options(
+        "--episode-steps",
+        "20",
+        "--max-gap",
+        "3",
+        "--subsample",
+        "1",
+        "--holdout",
+        "0.25",
+        "--min-tracked",
+        "0.5",
+        "--seeds",
+        "2",
+        "--turn-horizon",
+        "0.25",
+        "--fps",
+        "30",
+        "--min-id-probability",
+        "0.9",
+    )
+    assert (
+        o.episode_steps,
+        o.max_gap,
+        o.subsample,
+        o.holdout,
+        o.min_tracked,
+        o.seeds,
+        o.turn_horizon,
+        o.fps,
+        o.min_id_probability,
+    ) == (20, 3, 1, 0.25, 0.5, 2, 0.25, 30.0, 0.9)
 
 
-@pytest.mark.parametrize(("flags", "named"), [
-    (["--holdout", "0"], "--holdout"),
-    (["--holdout", "1.5"], "--holdout"),
-    (["--seeds", "0"], "--seeds"),
-    (["--episode-steps", "0"], "--episode-steps"),
-    (["--min-tracked", "1.5"], "--min-tracked"),
-    (["--max-gap", "-1"], "--max-gap"),
-    (["--subsample", "0"], "--subsample"),
-    (["--turn-horizon", "0"], "--turn-horizon"),
-    (["--max-gap", "2.5"], "--max-gap"),
-    (["--min-id-probability", "1.5"], "--min-id-probability"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("flags", "named"),
+    [
+        (["--holdout", "0"], "--holdout"),
+        (["--holdout", "1.5"], "--holdout"),
+        (["--seeds", "0"], "--seeds"),
+        (["--episode-steps", "0"], "--episode-steps"),
+        (["--min-tracked", "1.5"], "--min-tracked"),
+        (["--max-gap", "-1"], "--max-gap"),
+        (["--subsample", "0"], "--subsample"),
+        (["--turn-horizon", "0"], "--turn-horizon"),
+        (["--max-gap", "2.5"], "--max-gap"),
+        (["--min-id-probability", "1.5"], "--min-id-probability"),
+    ],
+)
 def test_a_bad_tracks_flag_is_named_with_exit_status_2(tmp_path, capsys, school, flags, named):
     code = main(["--scenario", "tracks", "--data", school, "--out", str(tmp_path / "o"), *flags, "--no-progress"])
     err = capsys.readouterr().err
     assert code == 2 and named in err and "Traceback" not in err and not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize(("flags", "named"), [
-    (["--episode-steps", "400"], "--episode-steps"),  # longer than the training part
-    (["--min-tracked", "1.0", "--max-gap", "0"], "--min-tracked"),  # nobody is tracked in every frame
-    (["--subsample", "200"], "--subsample"),  # too few frames left to split
-    (["--min-id-probability", "0.5"], "--min-id-probability"),  # the file has no identity probabilities
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("flags", "named"),
+    [
+        (["--episode-steps", "400"], "--episode-steps"),  # longer than the training part
+        (["--min-tracked", "1.0", "--max-gap", "0"], "--min-tracked"),  # nobody is tracked in every frame
+        (["--subsample", "200"], "--subsample"),  # too few frames left to split
+        (["--min-id-probability", "0.5"], "--min-id-probability"),  # the file has no identity probabilities
+    ],
+)
 def test_an_unusable_setting_for_this_recording_names_the_flag_that_fixes_it(tmp_path, capsys, school, flags, named):
     code = main(["--scenario", "tracks", "--data", school, "--out", str(tmp_path / "o"), *flags, *TINY_JOB])
     err = capsys.readouterr().err
@@ -103,13 +135,33 @@ def test_sixty_animals_with_missing_detections_run_end_to_end_over_two_seeds(tmp
     # search is the same vmapped program, and its size is not what this test is about (it was 40 % of its time).
     from psairl_jax.tracks import options
 
-    small_grid = dict(vicsek_radius_factors=(1.0, float("inf")), vicsek_noises=(0.25, 1.0), vicsek_align_rates=(1.0,),
-                      vicsek_wall_factors=(0.0, 1.0), vicsek_fit_episodes=2)  # fmt: skip
+    small_grid = dict(
+        vicsek_radius_factors=(1.0, float("inf")),
+        vicsek_noises=(0.25, 1.0),
+        vicsek_align_rates=(1.0,),
+        vicsek_wall_factors=(0.0, 1.0),
+        vicsek_fit_episodes=2,
+    )
     full = options.tracks_options
     monkeypatch.setattr(options, "tracks_options", lambda args: dataclasses.replace(full(args), **small_grid))
     out = tmp_path / "school"
-    code = main(["--scenario", "tracks", "--data", school, "--out", str(out), "--seeds", "2", "--episode-steps", "30",
-                 "--turn-horizon", "0.2", *TINY_JOB])  # fmt: skip
+    code = main(
+        [
+            "--scenario",
+            "tracks",
+            "--data",
+            school,
+            "--out",
+            str(out),
+            "--seeds",
+            "2",
+            "--episode-steps",
+            "30",
+            "--turn-horizon",
+            "0.2",
+            *TINY_JOB,
+        ]
+    )
     printed = capsys.readouterr().out
     assert code == 0, printed
     res = _strict((out / "results.json").read_text())
@@ -130,8 +182,13 @@ def test_sixty_animals_with_missing_detections_run_end_to_end_over_two_seeds(tmp
     summary = (out / "summary.md").read_text()
     assert "2 seeds" in summary and "±" in summary and "turning side" in summary and "spread over seeds" in summary
     assert summary in printed.replace("\r", "") or summary.splitlines()[0] in printed
-    for name in ("trajectories.png", "histograms.png", "demos.npz", "ps_airl/seed0/metrics.jsonl",
-                 "ps_airl/seed1/metrics.jsonl"):  # fmt: skip
+    for name in (
+        "trajectories.png",
+        "histograms.png",
+        "demos.npz",
+        "ps_airl/seed0/metrics.jsonl",
+        "ps_airl/seed1/metrics.jsonl",
+    ):
         assert (out / name).stat().st_size > 0
     from psairl_jax.demos import load_demos
 

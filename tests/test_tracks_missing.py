@@ -55,8 +55,16 @@ def knocked15(tmp_path_factory):
     pos[650:690, 7] = np.nan
     pos[100:103, 11] = np.nan
     path = tmp_path_factory.mktemp("knocked") / "fish15_knocked.npy"
-    np.save(path, {"trajectories": pos, "frames_per_second": src.fps, "body_length": src.body_length,
-                   "setup_points": src.setup_points}, allow_pickle=True)  # fmt: skip
+    np.save(
+        path,
+        {
+            "trajectories": pos,
+            "frames_per_second": src.fps,
+            "body_length": src.body_length,
+            "setup_points": src.setup_points,
+        },
+        allow_pickle=True,
+    )
     return str(path), src, pos
 
 
@@ -129,8 +137,14 @@ def test_an_absent_animal_is_no_ones_neighbour_and_its_row_is_zero():
     present = kin.present[t : t + 1].copy()
     present[0, 2] = False  # fish 2 undetected at frame t
     frames = np.where(present[..., None], kin.frames[t : t + 1], 0.0)
-    gone = dataclasses.replace(kin, positions=kin.positions[t : t + 1], frames=frames, present=present,
-                               actions=kin.actions[t : t + 1], valid=kin.valid[t : t + 1])  # fmt: skip
+    gone = dataclasses.replace(
+        kin,
+        positions=kin.positions[t : t + 1],
+        frames=frames,
+        present=present,
+        actions=kin.actions[t : t + 1],
+        valid=kin.valid[t : t + 1],
+    )
     obs = observe_part(env, params, gone)[0]  # [8, D]
     np.testing.assert_array_equal(obs[2], 0.0)
     rows = obs[:, : 10 * 8].reshape(8, 10, 8)
@@ -138,8 +152,15 @@ def test_an_absent_animal_is_no_ones_neighbour_and_its_row_is_zero():
     np.testing.assert_array_equal(rows[np.arange(8) != 2, 6:], 0.0)  # ... the rest are zero rows, valid 0
     # the same as an arena without that animal
     keep = np.arange(8) != 2
-    env7, p7 = make_arena(data.polygon, data.train_starts[:, keep], dt=data.clean.dt, v_max=data.v_max,
-                          omega_max=data.omega_max, n_neighbours=10, radius=float(params.radius))  # fmt: skip
+    env7, p7 = make_arena(
+        data.polygon,
+        data.train_starts[:, keep],
+        dt=data.clean.dt,
+        v_max=data.v_max,
+        omega_max=data.omega_max,
+        n_neighbours=10,
+        radius=float(params.radius),
+    )
     obs7 = np.asarray(env7.observe_frames(jnp.asarray(kin.frames[t : t + 1, keep], jnp.float32), p7))[0]
     np.testing.assert_allclose(obs[keep], obs7, atol=1e-5)
 
@@ -153,8 +174,9 @@ def test_knocked_out_detections_become_masked_transitions(knocked15):
     # the 3-frame gap of fish 11 (frames 100-102) is filled linearly: present after cleaning (every 2nd frame)
     clean = data.clean
     assert clean.present[50:52, 11].all()
-    np.testing.assert_allclose(clean.positions[51, 11], (pos[99, 11] + 3 * (pos[103, 11] - pos[99, 11]) / 4)
-                               / src.body_length, rtol=1e-9)  # fmt: skip
+    np.testing.assert_allclose(
+        clean.positions[51, 11], (pos[99, 11] + 3 * (pos[103, 11] - pos[99, 11]) / 4) / src.body_length, rtol=1e-9
+    )
     assert not clean.present[150:200, 3].any()  # the long gap stays: fish 3 is absent there
     env, params, _ = build_arena(data, 10, 40)
     demos = tracks_demos(data, env, params, episode_steps=40, seed=0)
@@ -210,8 +232,9 @@ def _small_demos(mask=True):
     arr = lambda *s: rng.normal(size=s).astype(np.float32)  # noqa: E731
     meta = demos_io.make_meta("arena", n, 1, d, {"dt": 0.1}, 0, None, "tracks")
     mk = rng.uniform(size=(m, t, n)) > 0.3 if mask else None
-    return demos_io.Demonstrations(arr(m, t, n, d), arr(m, t, n, 2), arr(m, t, n, d), arr(m, t, n, 4),
-                                   np.zeros((m, t), bool), meta, mask=mk)  # fmt: skip
+    return demos_io.Demonstrations(
+        arr(m, t, n, d), arr(m, t, n, 2), arr(m, t, n, d), arr(m, t, n, 4), np.zeros((m, t), bool), meta, mask=mk
+    )
 
 
 def test_the_mask_round_trips_and_flat_leaves_masked_rows_out(tmp_path):
@@ -226,8 +249,15 @@ def test_the_mask_round_trips_and_flat_leaves_masked_rows_out(tmp_path):
     assert back.subset(1).mask.shape == (1, 3, 4)
     assert demos != _small_demos(mask=False)
     with pytest.raises(demos_io.DemosError, match="'mask'"):
-        demos_io.Demonstrations(demos.obs, demos.actions, demos.next_obs, demos.states, demos.truncated, demos.meta,
-                                mask=np.ones((2, 3), bool))  # fmt: skip
+        demos_io.Demonstrations(
+            demos.obs,
+            demos.actions,
+            demos.next_obs,
+            demos.states,
+            demos.truncated,
+            demos.meta,
+            mask=np.ones((2, 3), bool),
+        )
 
 
 def test_a_version_1_file_without_a_mask_still_loads(tmp_path):

@@ -24,8 +24,15 @@ from psairl_jax.tracks_pipeline import (
 HAS_DATA = importlib.util.find_spec("trajectorytools") is not None
 needs_data = pytest.mark.skipif(not HAS_DATA, reason="trajectorytools (the tracked example data) is not installed")
 # a tiny budget: one PS-AIRL iteration of 2 envs x 20 steps, a 2 x 2 Vicsek grid, 4 rollouts per method
-TINY = TracksOptions(vicsek_radius_factors=(1.0, float("inf")), vicsek_noises=(0.5,), vicsek_align_rates=(1.0,),
-                     vicsek_wall_factors=(0.0, 1.0), vicsek_fit_episodes=2, seeds=1, turn_pairs=400)  # fmt: skip
+TINY = TracksOptions(
+    vicsek_radius_factors=(1.0, float("inf")),
+    vicsek_noises=(0.5,),
+    vicsek_align_rates=(1.0,),
+    vicsek_wall_factors=(0.0, 1.0),
+    vicsek_fit_episodes=2,
+    seeds=1,
+    turn_pairs=400,
+)
 
 
 def _data_file(name: str) -> str:
@@ -130,8 +137,18 @@ def test_a_tiny_end_to_end_run_writes_the_comparison(tmp_path, strict_json):
     data = _data_file("test_trajectories_idtrackerai.npy")
     res = run_tracks(data, str(out), _tiny_job(), progress=False, log=lambda *a: None, options=TINY)
     methods = {"ps_airl", "bc", "vicsek", "random"}
-    for k in ("scenario", "data", "agents", "seed", "metric", "distances", "normalised_distances",
-              "mean_normalised_distance", "timings_s", "config"):  # fmt: skip
+    for k in (
+        "scenario",
+        "data",
+        "agents",
+        "seed",
+        "metric",
+        "distances",
+        "normalised_distances",
+        "mean_normalised_distance",
+        "timings_s",
+        "config",
+    ):
         assert k in res
     assert res["scenario"] == "tracks" and res["metric"] == METRIC and res["agents"] == 8
     assert set(res["distances"]) == methods and set(res["mean_normalised_distance"]) == methods

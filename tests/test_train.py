@@ -29,9 +29,16 @@ from psairl_jax.train import (
 # A tiny configuration whose episodes (12 steps) end inside the second rollout of 8 steps, so
 # every shortcut around truncation is exercised.
 TINY = TrainConfig(
-    scenario="rendezvous", n_agents=3, n_neighbours=2, env_overrides=(("max_steps", 12),),
-    n_envs=2, n_steps=8, n_iterations=3, n_epochs=2, n_minibatches=2,
-)  # fmt: skip
+    scenario="rendezvous",
+    n_agents=3,
+    n_neighbours=2,
+    env_overrides=(("max_steps", 12),),
+    n_envs=2,
+    n_steps=8,
+    n_iterations=3,
+    n_epochs=2,
+    n_minibatches=2,
+)
 TINY_AIRL = dataclasses.replace(TINY, scenario="vicsek", algo="airl", disc_steps=2, disc_batch=16, g_hidden=(8,))
 TINY_TRAINER = Trainer(TINY)
 INIT = jax.jit(TINY_TRAINER.init)  # shared by the tests below, so each program compiles once
@@ -53,8 +60,9 @@ def leaves_close(a, b, rtol=1e-5, atol=1e-6):
 
 def tiny_expert(trainer: Trainer, episodes: int = 2):
     env, params = trainer.env, trainer.env_params
-    demos = collect_demos(env, params, expert_act(env, params), jax.random.key(5), episodes, seed=0, score=None,
-                          source="rule")  # fmt: skip
+    demos = collect_demos(
+        env, params, expert_act(env, params), jax.random.key(5), episodes, seed=0, score=None, source="rule"
+    )
     return expert_from_demos(demos, params)
 
 
@@ -280,8 +288,16 @@ def test_airl_without_expert_data_is_refused():
 def test_short_rendezvous_ps_ppo_training_beats_the_random_policy_by_a_clear_margin():
     # each agent trains on its share of eq. 11, as the shipped expert does: with the team reward
     # this budget left training seeds 0 and 3 near random on an AMD EPYC (-218, -173)
-    cfg = TrainConfig(scenario="rendezvous", n_agents=5, n_envs=8, n_steps=100, n_iterations=50, init_log_std=-1.0,
-                      env_overrides=(("reward_split", "agent"),), hparams=HParams(lr=1e-3))  # fmt: skip
+    cfg = TrainConfig(
+        scenario="rendezvous",
+        n_agents=5,
+        n_envs=8,
+        n_steps=100,
+        n_iterations=50,
+        init_log_std=-1.0,
+        env_overrides=(("reward_split", "agent"),),
+        hparams=HParams(lr=1e-3),
+    )
     trainer = Trainer(cfg)
     runner, metrics = jax.jit(make_train(cfg))(jax.random.key(0))
     assert bool(jnp.all(metrics["finite"]))
@@ -294,19 +310,31 @@ def test_short_rendezvous_ps_ppo_training_beats_the_random_policy_by_a_clear_mar
 
 
 def test_tiny_ps_airl_on_vicsek_beats_the_random_policy_by_a_clear_margin():
-    cfg = TrainConfig(scenario="vicsek", n_agents=5, algo="airl", n_envs=8, n_steps=100, n_iterations=80,
-                      g_hidden=(64, 64), init_log_std=-1.0, disc_steps=16, disc_batch=512,
-                      hparams=HParams(lr=1e-3, disc_lr=1e-3))  # fmt: skip
+    cfg = TrainConfig(
+        scenario="vicsek",
+        n_agents=5,
+        algo="airl",
+        n_envs=8,
+        n_steps=100,
+        n_iterations=80,
+        g_hidden=(64, 64),
+        init_log_std=-1.0,
+        disc_steps=16,
+        disc_batch=512,
+        hparams=HParams(lr=1e-3, disc_lr=1e-3),
+    )
     trainer = Trainer(cfg)
     env, params = trainer.env, trainer.env_params
-    demos = collect_demos(env, params, expert_act(env, params), jax.random.key(100), 20, seed=0, score=None,
-                          source="rule")  # fmt: skip
+    demos = collect_demos(
+        env, params, expert_act(env, params), jax.random.key(100), 20, seed=0, score=None, source="rule"
+    )
     runner, metrics = jax.jit(make_train(cfg, expert_from_demos(demos, params)))(jax.random.key(0))
     assert bool(jnp.all(metrics["finite"]))
     key = jax.random.key(7)
     random = evaluate(env, params, random_act(env, params), key, n_seeds=1, n_episodes=8)
-    learned = evaluate(env, params, trainer.act_fn(runner.params, runner.norm, deterministic=True), key,
-                       n_seeds=1, n_episodes=8)  # fmt: skip
+    learned = evaluate(
+        env, params, trainer.act_fn(runner.params, runner.norm, deterministic=True), key, n_seeds=1, n_episodes=8
+    )
     # measured: random 119 +- 3 (sum of the order parameter over 300 steps), learned 233
     # (training seeds 0, 1, 2: 233, 227, 165)
     assert learned["mean"] > random["mean"] + 40

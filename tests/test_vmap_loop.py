@@ -25,9 +25,23 @@ import common  # noqa: E402
 
 def _config():
     cfg = default_airl_config("vicsek", 4, 3)
-    return dataclasses.replace(cfg, n_envs=1, n_steps=20, n_epochs=1, n_minibatches=1, disc_steps=1, policy_warmup=0,
-                               disc_batch=16, hidden=(8,), g_hidden=(8,), h_hidden=(8,), policy_freeze=0,
-                               bc_warm_start=3, bc_batch=16, n_iterations=4)  # fmt: skip
+    return dataclasses.replace(
+        cfg,
+        n_envs=1,
+        n_steps=20,
+        n_epochs=1,
+        n_minibatches=1,
+        disc_steps=1,
+        policy_warmup=0,
+        disc_batch=16,
+        hidden=(8,),
+        g_hidden=(8,),
+        h_hidden=(8,),
+        policy_freeze=0,
+        bc_warm_start=3,
+        bc_batch=16,
+        n_iterations=4,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -35,8 +49,11 @@ def setup():
     trainer = Trainer(_config())
     k_o, k_a, k_n = jax.random.split(jax.random.key(7), 3)
     d = trainer.env.obs_size
-    expert = Expert(jax.random.normal(k_o, (64, d)), jax.random.uniform(k_a, (64, 2), minval=-1.0, maxval=1.0),
-                    jax.random.normal(k_n, (64, d)))  # fmt: skip
+    expert = Expert(
+        jax.random.normal(k_o, (64, d)),
+        jax.random.uniform(k_a, (64, 2), minval=-1.0, maxval=1.0),
+        jax.random.normal(k_n, (64, d)),
+    )
     return trainer, expert
 
 
@@ -45,14 +62,24 @@ def test_the_sweep_and_train_many_give_bit_identical_metrics_for_the_same_keys(s
     cfg = trainer.config
     key_data = sweep.run_keys([3, 4, 5])
     lines: list[str] = []
-    res, info = sweep.run_group(trainer, sweep.stack_hparams([cfg] * 3), key_data, expert, eval_modes=("stochastic",),
-                                eval_episodes=1, devices=jax.devices()[:1], iterations_per_call=2, strategy="vmap",
-                                log=lines.append)  # fmt: skip
+    res, info = sweep.run_group(
+        trainer,
+        sweep.stack_hparams([cfg] * 3),
+        key_data,
+        expert,
+        eval_modes=("stochastic",),
+        eval_episodes=1,
+        devices=jax.devices()[:1],
+        iterations_per_call=2,
+        strategy="vmap",
+        log=lines.append,
+    )
     assert info["chunks"] == 1 and info["iterations_per_call"] == 2
     # the sweep trains with k_train, the first half of each run's key (`Pieces.start`)
     k_train = jax.vmap(lambda k: jax.random.split(jax.random.wrap_key_data(k))[0])(key_data)
-    runners, metrics, _ = common.train_many(trainer, k_train, expert, target_chunks=2, batch_mode="vmap",
-                                            log=lines.append)  # fmt: skip
+    runners, metrics, _ = common.train_many(
+        trainer, k_train, expert, target_chunks=2, batch_mode="vmap", log=lines.append
+    )
     assert metrics["mean_return"].shape == (3, 4) and runners.params["policy"] is not None
     np.testing.assert_array_equal(metrics["mean_return"], res["curve"])
     np.testing.assert_array_equal(metrics["policy_loss"][:, -1], res["policy_loss"])
@@ -77,11 +104,15 @@ def test_a_vmapped_batch_with_one_diverging_run_names_that_run_and_the_iteration
     hp["lr"] = np.asarray([cfg.hparams.lr, np.inf, cfg.hparams.lr], np.float32)
     nv = vl.row_counts(expert, 3)
     runners = vl.BatchedStart(lambda k, h, e: trainer.init(jax.random.wrap_key_data(k), h, e), mesh)(
-        sweep.run_keys([0, 1, 2]), hp, expert, nv)
+        sweep.run_keys([0, 1, 2]), hp, expert, nv
+    )
     h = type(cfg.hparams)(**{f: vl.global_array(v, batch) for f, v in hp.items()})
     args = (h, vl.global_array(nv, batch), expert)
-    with pytest.raises(DivergenceError, match=r"training diverged \(run 1 of the batch\): non-finite .* at "
-                                              r"iteration 1 of 4$"):  # fmt: skip
+    with pytest.raises(
+        DivergenceError,
+        match=r"training diverged \(run 1 of the batch\): non-finite .* at "
+        r"iteration 1 of 4$",
+    ):
         vl.train_chunks(vl.step_program(trainer, 2, mesh), runners, args, n_iterations=4, chunk=2)
 
 
@@ -91,8 +122,11 @@ def test_check_batch_names_the_earliest_run_and_skips_padding():
     vl.check_batch({"finite": finite, "policy_loss": loss}, 4, 8, 3)  # all finite: no error
     finite[2, 0] = False  # run 2 first goes wrong at the chunk's first iteration (5 of 8)
     loss[0, 1] = np.nan  # run 0 at its second (6 of 8)
-    with pytest.raises(DivergenceError, match=r"\(run 12 of the batch\): non-finite parameters or rewards at "
-                                              r"iteration 5 of 8"):  # fmt: skip
+    with pytest.raises(
+        DivergenceError,
+        match=r"\(run 12 of the batch\): non-finite parameters or rewards at "
+        r"iteration 5 of 8",
+    ):
         vl.check_batch({"finite": finite, "policy_loss": loss}, 4, 8, 3, first_run=10)
     with pytest.raises(DivergenceError, match=r"\(run 0 of the batch\): non-finite policy_loss at iteration 6"):
         vl.check_batch({"finite": finite, "policy_loss": loss}, 4, 8, 2)  # row 2 is padding

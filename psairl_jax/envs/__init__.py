@@ -94,8 +94,12 @@ def make(name: str, **overrides) -> tuple[SwarmEnv, EnvParams]:
     )
     if "cell_capacity" not in overrides:
         static["cell_capacity"] = _default_capacity(static["n_agents"], cells)
-    env = cls(grid_cells=cells, knn_cells=nb.knn_grid_side(*geometry), **static,
-              **{k: overrides[k] for k in own if k in overrides})  # fmt: skip
+    env = cls(
+        grid_cells=cells,
+        knn_cells=nb.knn_grid_side(*geometry),
+        **static,
+        **{k: overrides[k] for k in own if k in overrides},
+    )
     return env, EnvParams(**params)
 
 

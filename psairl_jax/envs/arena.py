@@ -336,8 +336,13 @@ def make_arena(
     s = np.concatenate([np.asarray(pos), s[..., 2:]], axis=-1).astype(np.float32)
     wall_scale = float(wall_scale)
     r = diameter if radius is None else float(radius)
-    env = Arena(n_agents=int(s.shape[1]), n_neighbours=int(n_neighbours), max_steps=int(max_steps),
-                n_substeps=int(n_substeps), cell_capacity=int(s.shape[1]))  # fmt: skip
+    env = Arena(
+        n_agents=int(s.shape[1]),
+        n_neighbours=int(n_neighbours),
+        max_steps=int(max_steps),
+        n_substeps=int(n_substeps),
+        cell_capacity=int(s.shape[1]),
+    )
     params = ArenaParams(
         world_size=diameter,
         radius=r,

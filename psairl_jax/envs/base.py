@@ -79,9 +79,15 @@ class SwarmEnv:
     def nearest(self, state: EnvState, params: EnvParams):
         """K nearest visible neighbours: (idx [N,K], disp [N,K,2], dist [N,K], valid [N,K], overflow)."""
         return nb.nearest_neighbours(
-            state.pos, params, self.boundary, self.neighbour_method, self.grid_cells, self.cell_capacity,
-            self.n_neighbours, self.knn_cells,
-        )  # fmt: skip
+            state.pos,
+            params,
+            self.boundary,
+            self.neighbour_method,
+            self.grid_cells,
+            self.cell_capacity,
+            self.n_neighbours,
+            self.knn_cells,
+        )
 
     def neighbour_sums(self, state: EnvState, values: jax.Array, params: EnvParams):
         """(sums [N, F], overflow []): values [N, F] summed over the agents within R, self included."""

@@ -72,8 +72,10 @@ def _sort_by_cell(cell_id, n_cells: int):
     cand = rest[:, None] + (jnp.arange(t, dtype=jnp.int32) << low)  # [N, T] the agents with those bits
     match = (cand < n) & (cell_id[jnp.minimum(cand, n - 1)] == cell[:, None])
     # equal keys are adjacent and at most T: m counts those before (cheaper than a cumulative max)
-    m = sum(jnp.concatenate([jnp.zeros((d,), jnp.int32), (packed[d:] == packed[:-d]).astype(jnp.int32)])
-            for d in range(1, t))  # fmt: skip
+    m = sum(
+        jnp.concatenate([jnp.zeros((d,), jnp.int32), (packed[d:] == packed[:-d]).astype(jnp.int32)])
+        for d in range(1, t)
+    )
     pick = match & (jnp.cumsum(match, axis=1, dtype=jnp.int32) == m[:, None] + 1)
     return jnp.sum(jnp.where(pick, cand, 0), axis=1), cell
 
@@ -100,7 +102,7 @@ def build_cells(pos, params: EnvParams, boundary: str, cells: int, capacity: int
         grid_counts = counts.reshape(g, g)
         extra = grid_counts[:, 0] + grid_counts[:, 1]
         col_base = jnp.concatenate([jnp.zeros((1,), jnp.int32), jnp.cumsum(extra, dtype=jnp.int32)[:-1]])
-        col_len = start[g :: g] - start[: g * g : g]
+        col_len = start[g::g] - start[: g * g : g]
         size = 2 * n + GRID_SLOTS
         ext_sorted = jnp.arange(n, dtype=jnp.int32) + col_base[cx]
         copy_sorted = jnp.where(cy < 2, ext_sorted + col_len[cx], size)
@@ -188,8 +190,9 @@ def grid_sums(pos, values, params: EnvParams, boundary: str, cells: int, capacit
         _, _, d2 = _pair_disp(xi, yi, ext_x[src], ext_y[src], params.world_size, boundary)
         near = (q < tot) & (d2 <= r2) & live[:, None, None]
         parts = [jnp.where(near, e[src], 0.0) for e in ext_v]
-        sums = jax.lax.reduce(parts, [jnp.zeros((), values.dtype)] * f,
-                              lambda a, z: [u + v for u, v in zip(a, z, strict=True)], (2,))  # fmt: skip
+        sums = jax.lax.reduce(
+            parts, [jnp.zeros((), values.dtype)] * f, lambda a, z: [u + v for u, v in zip(a, z, strict=True)], (2,)
+        )
         return t + 1, acc.at[rows].add(jnp.stack(sums, -1), mode="drop")
 
     init = (jnp.int32(0), jnp.zeros((n_blocks * GRID_BLOCK, f), values.dtype))

@@ -82,8 +82,7 @@ def _dense_rows(pos, params: EnvParams, boundary: str, k: int):
     k_eff = min(k, n)
 
     def rows_fn(rows):
-        _, _, d2 = _pair_disp(x[rows][:, None], y[rows][:, None], x[None, :], y[None, :],
-                              params.world_size, boundary)  # fmt: skip
+        _, _, d2 = _pair_disp(x[rows][:, None], y[rows][:, None], x[None, :], y[None, :], params.world_size, boundary)
         visible = (d2 <= r2) & (rows[:, None] != jnp.arange(n, dtype=jnp.int32)[None, :])
         slot, ok = _select(d2, visible, k_eff)
         return jnp.where(ok, slot, n)
@@ -103,8 +102,7 @@ def dense_sums(pos, values, params: EnvParams, boundary: str):
     r2 = params.radius * params.radius
 
     def rows_fn(rows):
-        _, _, d2 = _pair_disp(x[rows][:, None], y[rows][:, None], x[None, :], y[None, :],
-                              params.world_size, boundary)  # fmt: skip
+        _, _, d2 = _pair_disp(x[rows][:, None], y[rows][:, None], x[None, :], y[None, :], params.world_size, boundary)
         near = d2 <= r2
         return jnp.stack([jnp.sum(jnp.where(near, v[None, :], 0.0), axis=-1) for v in values.T], -1)
 

@@ -99,9 +99,7 @@ def choose_method(method: str, n_agents: int, cells: int, wide: bool = False) ->
             return DENSE
         return KNN if (wide or cells < 3) else GRID
     if method == GRID and cells < 3:
-        raise ValueError(
-            f"the grid search needs at least 3 cells per side of width >= R, but the world fits {cells}"
-        )
+        raise ValueError(f"the grid search needs at least 3 cells per side of width >= R, but the world fits {cells}")
     return method
 
 
@@ -127,8 +125,7 @@ def nearest_neighbours(
             idx = jnp.pad(idx, ((0, 0), (0, k - idx.shape[1])), constant_values=n)
     valid = idx < n
     other = pos[jnp.minimum(idx, n - 1)]
-    dx, dy, d2 = _pair_disp(pos[:, None, 0], pos[:, None, 1], other[..., 0], other[..., 1],
-                            params.world_size, boundary)  # fmt: skip
+    dx, dy, d2 = _pair_disp(pos[:, None, 0], pos[:, None, 1], other[..., 0], other[..., 1], params.world_size, boundary)
     disp = jnp.where(valid[..., None], jnp.stack([dx, dy], -1), 0.0)
     dist = jnp.where(valid, jnp.sqrt(d2), jnp.inf)
     return idx, disp, dist, valid, overflow

@@ -120,8 +120,16 @@ def _world_axes(ax, b, *, ylabel: str | None = "y") -> None:
 
 def _arrows(ax, xy, heading, length: float, **style):
     """Heading arrows of `length` data units from xy [..., 2] along heading [...] radians (quiver)."""
-    return ax.quiver(xy[..., 0], xy[..., 1], length * np.cos(heading), length * np.sin(heading),
-                     angles="xy", scale_units="xy", scale=1.0, **style)  # fmt: skip
+    return ax.quiver(
+        xy[..., 0],
+        xy[..., 1],
+        length * np.cos(heading),
+        length * np.sin(heading),
+        angles="xy",
+        scale_units="xy",
+        scale=1.0,
+        **style,
+    )
 
 
 def _star(ax, xy, size: float, **style):

@@ -63,8 +63,13 @@ def plot_learning_curves(path, curves, *, xlabel, ylabel, hlines=None, title=Non
 
     panels = _diagnostic_panels(diagnostics)
     if panels:
-        fig, axes = plt.subplots(1 + len(panels), 1, figsize=(6.4, 4.2 + 2.0 * len(panels)), sharex=True,
-                                 gridspec_kw={"height_ratios": [2.0] + [1.0] * len(panels)})  # fmt: skip
+        fig, axes = plt.subplots(
+            1 + len(panels),
+            1,
+            figsize=(6.4, 4.2 + 2.0 * len(panels)),
+            sharex=True,
+            gridspec_kw={"height_ratios": [2.0] + [1.0] * len(panels)},
+        )
         ax = axes[0]
         for sub, (panel, series) in zip(axes[1:], panels, strict=True):
             for j, (label, sx, sy) in enumerate(series):
@@ -140,8 +145,9 @@ def plot_score_vs(path, x, series, *, xlabel, ylabel, title=None):
     markers = "osD^vP*X"
     for i, (name, mean, std) in enumerate(data):
         colour = f"C{i % 10}"
-        ax.errorbar(xs, mean, yerr=std, color=colour, marker=markers[i % len(markers)], ms=5, lw=1.6, capsize=4,
-                    label=name)  # fmt: skip
+        ax.errorbar(
+            xs, mean, yerr=std, color=colour, marker=markers[i % len(markers)], ms=5, lw=1.6, capsize=4, label=name
+        )
         if std is not None:
             ax.fill_between(xs, mean - std, mean + std, color=colour, alpha=0.12, lw=0)
     if xs.size <= 12 and np.allclose(xs, np.round(xs)):

@@ -189,9 +189,7 @@ def plot_trajectories_side_by_side(path, real, simulated, bounds, *, title=None)
         panels.append((str(name), _array(f"simulated[{name!r}]", xy, (None, None, 2))))
     for name, xy in panels:
         if xy.shape[0] < 1 or xy.shape[1] < 1:
-            raise ValueError(
-                f"{name} trajectories must hold at least one step and one agent, got {xy.shape}."
-            )
+            raise ValueError(f"{name} trajectories must hold at least one step and one agent, got {xy.shape}.")
     b = _bounds(bounds)
     _need_path(path)
     plt = _pyplot()
@@ -274,15 +272,25 @@ def plot_reward_map(
     bar = fig.colorbar(mesh, ax=ax_r)
     bar.set_label(label)
     bi, ai = np.unravel_index(np.nanargmax(z), z.shape)
-    ax_r.plot(v[ai], w[bi], marker="X", ms=13, color="white", mec="black", mew=1.2, ls="none",
-              label=f"argmax (v={v[ai]:.3g}, ω={w[bi]:.3g})")  # fmt: skip
+    ax_r.plot(
+        v[ai],
+        w[bi],
+        marker="X",
+        ms=13,
+        color="white",
+        mec="black",
+        mew=1.2,
+        ls="none",
+        label=f"argmax (v={v[ai]:.3g}, ω={w[bi]:.3g})",
+    )
     if min(w[0], w[-1]) < 0 < max(w[0], w[-1]):
         ax_r.axhline(0.0, color="black", lw=0.8, ls=":", alpha=0.7)
     ax_r.set_xlabel("linear velocity v")
     ax_r.set_ylabel("angular velocity ω (> 0: anticlockwise)")
     ax_r.set_title(f"(a) {label} of the focal agent's actions")
     ax_r.legend(loc="upper right", fontsize="small", framealpha=0.85)
-    plot_swarm(None, p, heading, bounds, focal=focal, mean_heading=True, ax=ax_s,
-               title="(b) swarm, focal agent starred")  # fmt: skip
+    plot_swarm(
+        None, p, heading, bounds, focal=focal, mean_heading=True, ax=ax_s, title="(b) swarm, focal agent starred"
+    )
     _finish(fig, None, title)
     return _save(fig, path, plt)

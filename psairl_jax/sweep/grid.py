@@ -21,14 +21,32 @@ from psairl_jax.train_config import HPARAM_FIELDS, HParams, TrainConfig
 
 PREFIXES = ("ppo.", "airl.")
 # Fields that change shapes or loop counts: one compiled program per distinct combination.
-INT_FIELDS = ("n_envs", "n_steps", "n_epochs", "n_minibatches", "disc_steps", "disc_batch", "agents", "neighbours",
-              "bc_warm_start", "policy_freeze")
+INT_FIELDS = (
+    "n_envs",
+    "n_steps",
+    "n_epochs",
+    "n_minibatches",
+    "disc_steps",
+    "disc_batch",
+    "agents",
+    "neighbours",
+    "bc_warm_start",
+    "policy_freeze",
+)
 ZERO_OK = ("bc_warm_start", "policy_freeze")  # 0 switches the PS-AIRL remedy off
 WIDTH_FIELDS = ("hidden", "g_hidden", "h_hidden")
 STATIC_FIELDS = INT_FIELDS + WIDTH_FIELDS
 ALIASES = {"n_agents": "agents", "n_neighbours": "neighbours"}
-DISC_ONLY = ("disc_lr", "grad_penalty", "disc_steps", "disc_batch", "g_hidden", "h_hidden", "bc_warm_start",
-             "policy_freeze")
+DISC_ONLY = (
+    "disc_lr",
+    "grad_penalty",
+    "disc_steps",
+    "disc_batch",
+    "g_hidden",
+    "h_hidden",
+    "bc_warm_start",
+    "policy_freeze",
+)
 NOT_SWEPT = {
     "scenario": "it is set with --scenario",
     "algo": "it is set with --algo",
@@ -196,4 +214,3 @@ def group_configs(configs: list[dict], make_cfg) -> list[tuple[TrainConfig, list
 def stack_hparams(cfgs: list[TrainConfig]) -> dict:
     """{field: float32 [B]} from the concrete hyperparameters of B configs."""
     return {k: np.asarray([float(getattr(c.hparams, k)) for c in cfgs], np.float32) for k in HPARAM_FIELDS}
-

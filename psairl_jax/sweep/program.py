@@ -156,9 +156,19 @@ def _run_batch(trainer, hp: dict, keys: np.ndarray, expert, eval_modes, eval_epi
         h = {f: float(hp[f][i]) for f in HPARAM_FIELDS}
         data = [np.asarray(jax.random.key_data(k)) for k in (k_train, k_eval)]
         runs.append(Run(data[0], h, None, None, data[1]))
-    outs, binfo = train_batch(trainer, runs, expert, chunk=per_call, eval_modes=eval_modes,
-                              eval_episodes=eval_episodes, guard=False, pool=pool, workers=workers, log=log,
-                              desc="sweep")  # fmt: skip
+    outs, binfo = train_batch(
+        trainer,
+        runs,
+        expert,
+        chunk=per_call,
+        eval_modes=eval_modes,
+        eval_episodes=eval_episodes,
+        guard=False,
+        pool=pool,
+        workers=workers,
+        log=log,
+        desc="sweep",
+    )
     result = {**summarise_metrics(stack_outputs(outs, "metrics")), **stack_outputs(outs, "scores")}
     result = {k: np.asarray(v) for k, v in result.items()}
     info = {
@@ -288,12 +298,21 @@ def run_group(
         h = HParams(**{f: global_array(np.ascontiguousarray(hp_p[f][sl]), batch) for f in HPARAM_FIELDS})
         runner, k_eval = start(keys_p[sl], {f: hp_p[f][sl] for f in HPARAM_FIELDS}, expert_host, n_valid)
         # the sweep records each run's `finite` flag rather than stopping the batch (guard off)
-        runner, metrics, _ = train_chunks(c_step, runner, (h, global_array(n_valid, batch), expert),
-                                          n_iterations=cfg.n_iterations, chunk=per_call, guard=False,
-                                          names=("mean_return", "finite", "policy_loss"),
-                                          n_runs=min(size, n_runs - c * size), first_run=c * size, log=log,
-                                          desc="sweep", where=f"chunk {c + 1}/{n_chunks}: ",
-                                          every=max(1, n_calls // 4))  # fmt: skip
+        runner, metrics, _ = train_chunks(
+            c_step,
+            runner,
+            (h, global_array(n_valid, batch), expert),
+            n_iterations=cfg.n_iterations,
+            chunk=per_call,
+            guard=False,
+            names=("mean_return", "finite", "policy_loss"),
+            n_runs=min(size, n_runs - c * size),
+            first_run=c * size,
+            log=log,
+            desc="sweep",
+            where=f"chunk {c + 1}/{n_chunks}: ",
+            every=max(1, n_calls // 4),
+        )
         out = fetch(c_finish(runner, k_eval))
         out.update({k: np.asarray(v) for k, v in summarise_metrics(metrics).items()})
         outs.append(out)

@@ -23,8 +23,11 @@ def interpolate_gaps(positions: np.ndarray, max_gap: int, breaks: np.ndarray | N
     cut = np.zeros(pos.shape[:2], bool) if breaks is None else np.asarray(breaks, bool)
     for n in range(pos.shape[1]):
         missing = np.isnan(pos[:, n, 0])
-        gaps = [np.arange(s, e) for s, e in _runs(missing)
-                if s > 0 and e < len(t) and e - s <= max_gap and not cut[s : e + 1, n].any()]  # fmt: skip
+        gaps = [
+            np.arange(s, e)
+            for s, e in _runs(missing)
+            if s > 0 and e < len(t) and e - s <= max_gap and not cut[s : e + 1, n].any()
+        ]
         if gaps:
             fill, ok = np.concatenate(gaps), ~missing
             for c in range(2):
@@ -143,8 +146,10 @@ def split_train_test(clean: CleanTracks, test_fraction: float = 0.3) -> tuple[Cl
     if not 1 <= k <= t - 1:
         raise ValueError(f"test_fraction {test_fraction} leaves an empty part of {t} frames.")
     part = lambda sl, first: dataclasses.replace(
-        clean, positions=clean.positions[sl].copy(), valid=clean.valid[sl].copy(), first_frame=first,
+        clean,
+        positions=clean.positions[sl].copy(),
+        valid=clean.valid[sl].copy(),
+        first_frame=first,
         breaks=None if clean.breaks is None else clean.breaks[sl].copy(),
     )
     return part(slice(0, k), clean.first_frame), part(slice(k, t), clean.first_frame + k * clean.frame_step)
-

@@ -22,6 +22,7 @@ CSV_COLUMNS = ("frame", "id", "x", "y")
 CSV_TRACK_COLUMNS = ("track", "track_id", "tracklet")  # optional: a new track of an id where it changes
 _MISSING_CELLS = frozenset({"", "nan", "na", "n/a", "none", "null"})
 
+
 class TracksError(ValueError):
     """A tracking file (or its contents) cannot be used; the message is one sentence naming it."""
 

@@ -77,39 +77,55 @@ def _start_frames(kin: PartKinematics, filled: np.ndarray, skip: int) -> tuple[n
 def prepare_tracks(data_path, options: TracksOptions | None = None) -> TracksData:
     """Load, clean and split the recording; kinematics, action box, arena and start frames. Raises TracksError."""
     options = options or TracksOptions()
-    tracks = load_tracks(data_path, fps=options.fps, body_length=options.body_length,
-                         min_id_probability=options.min_id_probability)  # fmt: skip
-    clean = clean_tracks(tracks, max_gap=options.max_gap, smooth=options.smooth, subsample=options.subsample,
-                         min_valid_fraction=options.min_tracked)  # fmt: skip
+    tracks = load_tracks(
+        data_path, fps=options.fps, body_length=options.body_length, min_id_probability=options.min_id_probability
+    )
+    clean = clean_tracks(
+        tracks,
+        max_gap=options.max_gap,
+        smooth=options.smooth,
+        subsample=options.subsample,
+        min_valid_fraction=options.min_tracked,
+    )
     src = tracks.source
     try:
         train_part, test_part = split_train_test(clean, options.holdout)
     except ValueError as e:
-        raise TracksError(f"Cannot split the tracks from {src} in time ({str(e).rstrip('.')}); "
-                          "pass another --holdout or a smaller --subsample.") from None  # fmt: skip
+        raise TracksError(
+            f"Cannot split the tracks from {src} in time ({str(e).rstrip('.')}); "
+            "pass another --holdout or a smaller --subsample."
+        ) from None
     skip = options.skip_first
     parts = []
     for name, part in (("training", train_part), ("held-out", test_part)):
         if part.positions.shape[0] < skip + 2:
-            raise TracksError(f"Cannot use the tracks from {src}: the {name} part has {part.positions.shape[0]} "
-                              f"frames, fewer than {skip + 2}; pass another --holdout or a smaller "
-                              "--subsample.")  # fmt: skip
+            raise TracksError(
+                f"Cannot use the tracks from {src}: the {name} part has {part.positions.shape[0]} "
+                f"frames, fewer than {skip + 2}; pass another --holdout or a smaller "
+                "--subsample."
+            )
         kin = part_kinematics(part.positions, clean.dt, skip, part.breaks)
         if not kin.valid.any():
-            raise TracksError(f"Cannot use the tracks from {src}: no individual is tracked for {skip + 2} frames "
-                              f"in a row in the {name} part; raise --max-gap or pass another --holdout.")  # fmt: skip
+            raise TracksError(
+                f"Cannot use the tracks from {src}: no individual is tracked for {skip + 2} frames "
+                f"in a row in the {name} part; raise --max-gap or pass another --holdout."
+            )
         parts.append(kin)
     train, test = parts
     if train.n_frames - 1 < options.episode_steps:
-        raise TracksError(f"Cannot use the tracks from {src}: the training part has {train.n_frames - 1} transitions, "
-                          f"fewer than one episode of {options.episode_steps} steps; pass a smaller --episode-steps "
-                          "or --holdout.")  # fmt: skip
+        raise TracksError(
+            f"Cannot use the tracks from {src}: the training part has {train.n_frames - 1} transitions, "
+            f"fewer than one episode of {options.episode_steps} steps; pass a smaller --episode-steps "
+            "or --holdout."
+        )
     acts = train.actions[train.valid]
     v_max = float(np.percentile(acts[:, 0], options.speed_percentile))
     omega_max = float(np.percentile(np.abs(acts[:, 1]), options.omega_percentile))
     if not (v_max > 0 and omega_max > 0 and math.isfinite(v_max) and math.isfinite(omega_max)):
-        raise TracksError(f"Cannot use the tracks from {src}: the individuals do not move or turn in the training "
-                          "part, so no action range can be fitted.")  # fmt: skip
+        raise TracksError(
+            f"Cannot use the tracks from {src}: the individuals do not move or turn in the training "
+            "part, so no action range can be fitted."
+        )
     polygon, arena_source = arena_polygon(clean.setup_points, clean.positions)
     # one time axis for the filling, so an individual absent from a whole part is still placed
     filled = fill_absent(np.concatenate([train.frames, test.frames]), np.concatenate([train.present, test.present]))
@@ -117,23 +133,43 @@ def prepare_tracks(data_path, options: TracksOptions | None = None) -> TracksDat
     test_starts, where = _start_frames(test, filled[train.n_frames :], skip)
     for name, s in (("training", train_starts), ("held-out", test_starts)):
         if s is None:
-            raise TracksError(f"Cannot use the tracks from {src}: no frame of the {name} part has at least "
-                              f"{START_MIN_VALID:.0%} of the individuals tracked; raise --max-gap or lower "
-                              "--min-tracked.")  # fmt: skip
-    missing = {"raw": tracks.missing_fraction, "after_cleaning": float(1.0 - clean.present.mean()),
-               "held_out": float(1.0 - test.present.mean())}  # fmt: skip
-    return TracksData(clean, train, test, v_max, omega_max, polygon, arena_source, train_starts, test_starts,
-                      where, missing)  # fmt: skip
+            raise TracksError(
+                f"Cannot use the tracks from {src}: no frame of the {name} part has at least "
+                f"{START_MIN_VALID:.0%} of the individuals tracked; raise --max-gap or lower "
+                "--min-tracked."
+            )
+    missing = {
+        "raw": tracks.missing_fraction,
+        "after_cleaning": float(1.0 - clean.present.mean()),
+        "held_out": float(1.0 - test.present.mean()),
+    }
+    return TracksData(
+        clean, train, test, v_max, omega_max, polygon, arena_source, train_starts, test_starts, where, missing
+    )
 
 
 def build_arena(data: TracksData, n_neighbours: int, max_steps: int) -> tuple[Arena, ArenaParams, ArenaParams]:
     """(env, params with training start frames, params with held-out start frames)."""
     speeds = data.train.actions[data.train.valid][:, 0]
-    env, params = make_arena(data.polygon, data.train_starts, dt=data.clean.dt, v_max=data.v_max,
-                             omega_max=data.omega_max, n_neighbours=n_neighbours, max_steps=max_steps,
-                             expert_speed=float(np.median(speeds)))  # fmt: skip
-    _, test_params = make_arena(data.polygon, data.test_starts, dt=data.clean.dt, v_max=data.v_max,
-                                omega_max=data.omega_max, n_neighbours=n_neighbours, max_steps=max_steps)  # fmt: skip
+    env, params = make_arena(
+        data.polygon,
+        data.train_starts,
+        dt=data.clean.dt,
+        v_max=data.v_max,
+        omega_max=data.omega_max,
+        n_neighbours=n_neighbours,
+        max_steps=max_steps,
+        expert_speed=float(np.median(speeds)),
+    )
+    _, test_params = make_arena(
+        data.polygon,
+        data.test_starts,
+        dt=data.clean.dt,
+        v_max=data.v_max,
+        omega_max=data.omega_max,
+        n_neighbours=n_neighbours,
+        max_steps=max_steps,
+    )
     return env, params, params.replace(starts=test_params.starts)
 
 
@@ -172,8 +208,9 @@ def episode_windows(n_transitions: int, length: int) -> list[int]:
     return sorted({int(round(x)) for x in np.linspace(0, n_transitions - length, k)})
 
 
-def tracks_demos(data: TracksData, env: Arena, params: ArenaParams, *, episode_steps: int, seed: int,
-                 max_episodes: int | None = None) -> demos_io.Demonstrations:  # fmt: skip
+def tracks_demos(
+    data: TracksData, env: Arena, params: ArenaParams, *, episode_steps: int, seed: int, max_episodes: int | None = None
+) -> demos_io.Demonstrations:
     """The training part -> Demonstrations [M, episode_steps, J, ...] in the simulated schema, with a mask.
 
     One column per track (J >= N: an individual whose identity was lost and re-found has one per
@@ -205,10 +242,23 @@ def tracks_demos(data: TracksData, env: Arena, params: ArenaParams, *, episode_s
     m = len(starts)
     trunc = np.zeros((m, episode_steps), bool)
     trunc[:, -1] = True
-    meta = demos_io.make_meta(scenario=env.name, n_agents=len(tracks), n_neighbours=env.n_neighbours,
-                              obs_size=env.obs_size, env_params=scalar_params(params), seed=seed, expert_score=None,
-                              source="tracks")  # fmt: skip
+    meta = demos_io.make_meta(
+        scenario=env.name,
+        n_agents=len(tracks),
+        n_neighbours=env.n_neighbours,
+        obs_size=env.obs_size,
+        env_params=scalar_params(params),
+        seed=seed,
+        expert_score=None,
+        source="tracks",
+    )
     f32 = lambda x: x.astype(np.float32)  # noqa: E731
-    return demos_io.Demonstrations(obs=f32(take(obs_all, 0)), actions=f32(take(acts, 0)),
-                                   next_obs=f32(take(obs_all, 1)), states=f32(take(states, 0)), truncated=trunc,
-                                   meta=meta, mask=take(valid, 0))  # fmt: skip
+    return demos_io.Demonstrations(
+        obs=f32(take(obs_all, 0)),
+        actions=f32(take(acts, 0)),
+        next_obs=f32(take(obs_all, 1)),
+        states=f32(take(states, 0)),
+        truncated=trunc,
+        meta=meta,
+        mask=take(valid, 0),
+    )

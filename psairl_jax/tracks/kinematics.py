@@ -143,8 +143,9 @@ def part_kinematics(positions, dt: float, skip_first: int = 2, breaks=None) -> P
             f, a = segment_frames(p[s:e, i : i + 1], dt)
             frames[s:e, i], actions[s : e - 1, i], present[s:e, i] = f[:, 0], a[:, 0], True
             valid[s + skip_first : e - 1, i] = True
-    return PartKinematics(np.where(present[..., None], p, np.nan), frames, present, actions, valid,
-                          None if breaks is None else cut.copy())  # fmt: skip
+    return PartKinematics(
+        np.where(present[..., None], p, np.nan), frames, present, actions, valid, None if breaks is None else cut.copy()
+    )
 
 
 def fill_absent(frames, present) -> np.ndarray:

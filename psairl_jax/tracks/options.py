@@ -1,8 +1,8 @@
 """Settings of the tracks job and their command-line flags (no jax import: flags are checked first).
 
-    add_tracks_flags(parser)     # --episode-steps, --max-gap, --subsample, --holdout, --min-tracked,
-                                 # --seeds, --turn-horizon, --min-id-probability
-    tracks_options(args)         # -> TracksOptions, every value checked; UsageError names the flag
+add_tracks_flags(parser)     # --episode-steps, --max-gap, --subsample, --holdout, --min-tracked,
+                             # --seeds, --turn-horizon, --min-id-probability
+tracks_options(args)         # -> TracksOptions, every value checked; UsageError names the flag
 """
 
 from __future__ import annotations
@@ -20,9 +20,15 @@ FLAGS = {
     "--min-tracked": ("min_tracked", float, 0.0, 1.0, True, "fraction of frames an individual needs to be kept"),
     "--seeds": ("seeds", int, 1, 100, True, "train and roll out every method this many times"),
     "--turn-horizon": ("turn_horizon", float, 0.0, 60.0, False, "turning-side horizon in seconds"),
-    "--min-id-probability": ("min_id_probability", float, 0.0, 1.0, True,
-                             "idtracker.ai: drop detections whose identity probability is below this and "
-                             "start a new track after them (0: off)"),
+    "--min-id-probability": (
+        "min_id_probability",
+        float,
+        0.0,
+        1.0,
+        True,
+        "idtracker.ai: drop detections whose identity probability is below this and "
+        "start a new track after them (0: off)",
+    ),
 }
 
 

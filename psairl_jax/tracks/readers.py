@@ -29,8 +29,10 @@ from psairl_jax.tracks.core import (
 from psairl_jax.tracks.identity import dropped_breaks
 from psairl_jax.tracks.unpickle import _RefusedGlobal, restricted_loads
 
-_NO_PROBABILITIES = ("an identity probability threshold (--min-id-probability, min_id_probability= in Python) "
-                     "needs an idtracker.ai file with an 'id_probabilities' entry")  # fmt: skip
+_NO_PROBABILITIES = (
+    "an identity probability threshold (--min-id-probability, min_id_probability= in Python) "
+    "needs an idtracker.ai file with an 'id_probabilities' entry"
+)
 
 
 def _read_npy(path: Path, src: str, fps, body_length, min_prob: float = 0.0) -> Tracks:
@@ -125,8 +127,9 @@ def _drop_uncertain(tracks: Tracks, probabilities, min_prob: float) -> Tracks:
     if prob.ndim == 3 and prob.shape[2] == 1:
         prob = prob[..., 0]
     if prob.shape != pos.shape[:2]:
-        raise _fail(src, f"'id_probabilities' must have shape [T, N] = {pos.shape[:2]} (or [T, N, 1]), "
-                         f"got {prob.shape}")  # fmt: skip
+        raise _fail(
+            src, f"'id_probabilities' must have shape [T, N] = {pos.shape[:2]} (or [T, N, 1]), got {prob.shape}"
+        )
     drop = ~np.isnan(pos[..., 0]) & (prob < min_prob)  # NaN < p is False: an unknown probability is kept
     pos[drop] = np.nan
     if np.isnan(pos).all():
@@ -248,8 +251,9 @@ def _track_changes(rows, who, track_of: list[str], shape) -> np.ndarray:
     return breaks
 
 
-def load_tracks(path, *, fps: float | None = None, body_length: float | None = None,
-                min_id_probability: float = 0.0) -> Tracks:  # fmt: skip
+def load_tracks(
+    path, *, fps: float | None = None, body_length: float | None = None, min_id_probability: float = 0.0
+) -> Tracks:
     """Read tracked trajectories from an idtracker.ai .npy, a plain numeric .npy [T, N, 2] or a CSV file.
 
     fps and body_length, when given, override the file's values; plain arrays and CSV files have no
@@ -270,8 +274,9 @@ def load_tracks(path, *, fps: float | None = None, body_length: float | None = N
             fps = _positive(fps, "the frame rate (fps)", src)
         if body_length is not None:
             body_length = _positive(body_length, "the body length", src)
-        if isinstance(min_id_probability, bool) or not (isinstance(min_id_probability, int | float)
-                                                         and 0.0 <= min_id_probability <= 1.0):  # fmt: skip
+        if isinstance(min_id_probability, bool) or not (
+            isinstance(min_id_probability, int | float) and 0.0 <= min_id_probability <= 1.0
+        ):
             raise _fail(src, f"the identity probability threshold must be in [0, 1], got {min_id_probability!r}")
         if not p.exists():
             raise _fail(src, "the file does not exist")
@@ -292,4 +297,3 @@ def load_tracks(path, *, fps: float | None = None, body_length: float | None = N
         raise _fail(src, f"it cannot be read ({e.strerror or type(e).__name__})") from None
     except Exception as e:  # a safety net: no other exception type escapes for a bad file
         raise _fail(src, f"its contents are not usable ({type(e).__name__})") from None
-

@@ -55,9 +55,15 @@ def compare_methods(values: dict, a: str, b: str, lower_is_better: bool = True) 
     spread = None if sa is None or sb is None else sa + sb
     pairs = [(x, y) for x, y in zip(values[a], values[b], strict=True) if x is not None and y is not None]
     wins = sum((x < y) if lower_is_better else (x > y) for x, y in pairs)
-    return {"better": a, "than": b, "difference": diff, "spread": spread,
-            "exceeds_spread": None if spread is None else bool(abs(diff) > spread), "seeds_won": wins,
-            "seeds": len(pairs)}  # fmt: skip
+    return {
+        "better": a,
+        "than": b,
+        "difference": diff,
+        "spread": spread,
+        "exceeds_spread": None if spread is None else bool(abs(diff) > spread),
+        "seeds_won": wins,
+        "seeds": len(pairs),
+    }
 
 
 def verdict(values: dict, lower_is_better: bool = True) -> dict:
@@ -70,8 +76,9 @@ def verdict(values: dict, lower_is_better: bool = True) -> dict:
     if len(order) > 1:
         out["against_runner_up"] = compare_methods(values, order[0], order[1], lower_is_better)
     if "ps_airl" in methods:
-        out["ps_airl_against"] = {m: compare_methods(values, "ps_airl", m, lower_is_better)
-                                  for m in methods if m != "ps_airl"}  # fmt: skip
+        out["ps_airl_against"] = {
+            m: compare_methods(values, "ps_airl", m, lower_is_better) for m in methods if m != "ps_airl"
+        }
     return out
 
 
@@ -90,9 +97,11 @@ def _sentence(c: dict, what: str) -> str:
         return f"{a} is ahead of {b} by {gap} ({what}); one seed, so no spread to compare with."
     how = "more" if c["exceeds_spread"] else "less"
     sign = "ahead of" if c["difference"] > 0 else "behind"
-    return (f"{a} is {sign} {b} by {abs(c['difference']):.3f} ({what}), {how} than the spread over seeds "
-            f"(sum of the standard deviations {c['spread']:.3f}); {a} is better in {c['seeds_won']} of "
-            f"{c['seeds']} seeds.")  # fmt: skip
+    return (
+        f"{a} is {sign} {b} by {abs(c['difference']):.3f} ({what}), {how} than the spread over seeds "
+        f"(sum of the standard deviations {c['spread']:.3f}); {a} is better in {c['seeds_won']} of "
+        f"{c['seeds']} seeds."
+    )
 
 
 def verdict_lines(v: dict, what: str) -> list[str]:
@@ -102,8 +111,11 @@ def verdict_lines(v: dict, what: str) -> list[str]:
     if "against_runner_up" in v:
         lines.append(_sentence(v["against_runner_up"], what))
     said = {frozenset((v["closest"], v["against_runner_up"]["than"]))} if "against_runner_up" in v else set()
-    lines += [_sentence(c, what) for c in v.get("ps_airl_against", {}).values()
-              if frozenset((c["better"], c["than"])) not in said]  # fmt: skip
+    lines += [
+        _sentence(c, what)
+        for c in v.get("ps_airl_against", {}).values()
+        if frozenset((c["better"], c["than"])) not in said
+    ]
     return lines
 
 
@@ -136,12 +148,20 @@ def summary_markdown(results: dict) -> str:
         side = _pm(acc.get(m), acc_sd.get(m)) if m in acc else ("0.5 (chance)" if m == "random" else "n/a")
         total = "1" if m == "random" else _pm(mean[m], mean_sd[m])
         lines.append(f"| {METHOD_LABELS[m]} | {cells} | **{total}** | {side} |")
-    lines += ["", *verdict_lines(results["verdict"]["distance"], "the mean normalised distance"),
-              *verdict_lines(results["verdict"]["turning_side"], "the turning side")]  # fmt: skip
+    lines += [
+        "",
+        *verdict_lines(results["verdict"]["distance"], "the mean normalised distance"),
+        *verdict_lines(results["verdict"]["turning_side"], "the turning side"),
+    ]
     raw, raw_sd = results["distances"], results["distances_std"]
-    lines += ["", "Raw Wasserstein-1 distances, mean ± std over seeds (units: "
-              f"{'body lengths' if info['units'] == 'body_length' else 'pixels'}, seconds, radians):", "",
-              head + " |", "|---" * (len(stats) + 1) + "|"]  # fmt: skip
+    lines += [
+        "",
+        "Raw Wasserstein-1 distances, mean ± std over seeds (units: "
+        f"{'body lengths' if info['units'] == 'body_length' else 'pixels'}, seconds, radians):",
+        "",
+        head + " |",
+        "|---" * (len(stats) + 1) + "|",
+    ]
     for m in methods:
         lines.append(f"| {METHOD_LABELS[m]} | " + " | ".join(_pm(raw[m][s], raw_sd[m][s], 4) for s in stats) + " |")
     miss = info["missing"]
@@ -160,10 +180,12 @@ def summary_markdown(results: dict) -> str:
     ]
     for r in results["per_seed"]:
         vf = r["vicsek_fit"]
-        lines.append(f"Vicsek fit, seed {r['seed']} (grid search on the training part): speed "
-                     f"{vf['expert_speed']:.3g}, radius {vf['align_radius']:.3g}, noise {vf['noise']:.3g}, "
-                     f"align rate {vf['align_rate']:.3g}, wall range {vf['wall_range']:.3g} "
-                     f"(score {vf['score']:.3f}).")  # fmt: skip
+        lines.append(
+            f"Vicsek fit, seed {r['seed']} (grid search on the training part): speed "
+            f"{vf['expert_speed']:.3g}, radius {vf['align_radius']:.3g}, noise {vf['noise']:.3g}, "
+            f"align rate {vf['align_rate']:.3g}, wall range {vf['wall_range']:.3g} "
+            f"(score {vf['score']:.3f})."
+        )
     if results.get("dropped_statistics"):
         lines.append(f"Dropped statistics (no values for some method): {', '.join(results['dropped_statistics'])}.")
     lines.append("Timings (s): " + ", ".join(f"{k_} {v:.1f}" for k_, v in results["timings_s"].items()))
@@ -183,10 +205,17 @@ def write_plots(out: str, data, env, test_params, first: dict, stats: dict, real
     lo, hi = data.polygon.min(axis=0), data.polygon.max(axis=0)
     pad = 0.02 * float(np.max(hi - lo))
     bounds = (lo[0] - pad, hi[0] + pad, lo[1] - pad, hi[1] + pad)
-    plot_trajectories_side_by_side(os.path.join(out, "trajectories.png"), real, sims, bounds,
-                                   title="held-out data vs rollouts from its first frame")  # fmt: skip
-    hist = {STAT_LABELS[s]: {"real (held out)": real_stats[s], **{METHOD_LABELS[m]: stats[m][s] for m in stats}}
-            for s in swarm_stats.STATISTICS}  # fmt: skip
+    plot_trajectories_side_by_side(
+        os.path.join(out, "trajectories.png"),
+        real,
+        sims,
+        bounds,
+        title="held-out data vs rollouts from its first frame",
+    )
+    hist = {
+        STAT_LABELS[s]: {"real (held out)": real_stats[s], **{METHOD_LABELS[m]: stats[m][s] for m in stats}}
+        for s in swarm_stats.STATISTICS
+    }
     plot_histograms(os.path.join(out, "histograms.png"), hist, title="held-out data vs rollouts")
     if reward is not None:
         trainer, runner = reward
@@ -196,9 +225,18 @@ def write_plots(out: str, data, env, test_params, first: dict, stats: dict, real
         dp = runner.disc_params
         others = trainer.act_fn(runner.params, runner.norm, deterministic=True)
         v, w, vals = reward_map(env, test_params, state, 0, lambda o, u, o2: trainer.reward_g(dp, o, u), others, key)
-        plot_reward_map(os.path.join(out, "reward_map_g.png"), v, w, vals, pos=np.asarray(state.pos),
-                        heading=np.asarray(state.heading), bounds=bounds, focal=0,
-                        title="learned reward g on a held-out frame", label="learned g")  # fmt: skip
+        plot_reward_map(
+            os.path.join(out, "reward_map_g.png"),
+            v,
+            w,
+            vals,
+            pos=np.asarray(state.pos),
+            heading=np.asarray(state.heading),
+            bounds=bounds,
+            focal=0,
+            title="learned reward g on a held-out frame",
+            label="learned g",
+        )
 
 
 def _summaries(stats: dict) -> dict:
@@ -240,13 +278,19 @@ def build_results(s, data_path, seeds: list, per_seed: list, pooled: dict, timin
         "mean_normalised_distance_std": {m: mean_std(v)[1] for m, v in per_mean.items()},
         "ranking": sorted(mean_norm, key=mean_norm.get),
         "turning_side": {
-            "horizon_s": pairs.horizon * clean.dt, "horizon_steps": pairs.horizon, "pairs": pairs.n_pairs,
-            "frames": int(pairs.frames.size), "chance": 0.5, "majority": pairs.majority,
+            "horizon_s": pairs.horizon * clean.dt,
+            "horizon_steps": pairs.horizon,
+            "pairs": pairs.n_pairs,
+            "frames": int(pairs.frames.size),
+            "chance": 0.5,
+            "majority": pairs.majority,
             "accuracy": {m: mean_std(v)[0] for m, v in per_acc.items()},
             "accuracy_std": {m: mean_std(v)[1] for m, v in per_acc.items()},
-        },  # fmt: skip
-        "verdict": {"distance": verdict(per_mean, lower_is_better=True),
-                    "turning_side": verdict(per_acc, lower_is_better=False)},  # fmt: skip
+        },
+        "verdict": {
+            "distance": verdict(per_mean, lower_is_better=True),
+            "turning_side": verdict(per_acc, lower_is_better=False),
+        },
         "dropped_statistics": sorted({k for r in per_seed for k in r["dropped_statistics"]}),
         "real_statistics": _summaries(s.real_stats),
         "simulated_statistics": sim_stats,

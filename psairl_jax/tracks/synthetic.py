@@ -27,8 +27,9 @@ def _zone_mean(dist, lo: float, hi: float, v):
     return (w * v).sum(1) / np.maximum(w.sum(1), 1.0)
 
 
-def synthetic_school(n_animals: int = 60, n_frames: int = 600, fps: float = 30.0, seed: int = 0,
-                     missing: float = 0.0) -> dict:  # fmt: skip
+def synthetic_school(
+    n_animals: int = 60, n_frames: int = 600, fps: float = 30.0, seed: int = 0, missing: float = 0.0
+) -> dict:
     """An idtracker.ai-style dict: trajectories [T, N, 2] (NaN where knocked out, `missing` of them),
     frames_per_second, body_length (1: positions are in body lengths) and setup_points['border']."""
     rng = np.random.default_rng(seed)
@@ -64,12 +65,17 @@ def synthetic_school(n_animals: int = 60, n_frames: int = 600, fps: float = 30.0
         out = knock_out(out, rng, missing)
     angles = np.linspace(0.0, 2.0 * np.pi, 32, endpoint=False)
     border = (TANK_RADIUS + 0.5) * np.stack([np.cos(angles), np.sin(angles)], -1)
-    return {"trajectories": out, "frames_per_second": float(fps), "body_length": 1.0,
-            "setup_points": {"border": border}}  # fmt: skip
+    return {
+        "trajectories": out,
+        "frames_per_second": float(fps),
+        "body_length": 1.0,
+        "setup_points": {"border": border},
+    }
 
 
-def knock_out(positions, rng: np.random.Generator, fraction: float, run_share: float = 0.5,
-              run_lengths: tuple[int, int] = (8, 60)) -> np.ndarray:  # fmt: skip
+def knock_out(
+    positions, rng: np.random.Generator, fraction: float, run_share: float = 0.5, run_lengths: tuple[int, int] = (8, 60)
+) -> np.ndarray:
     """positions [T, N, 2] with about `fraction` of the detections set to NaN: `run_share` of them in
     runs of run_lengths frames (an animal lost for a while), the rest at single random frames."""
     pos = np.array(positions, dtype=np.float64)

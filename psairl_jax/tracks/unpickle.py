@@ -21,7 +21,6 @@ import numpy as np
 MAX_VALUES = 2**28  # largest accepted T * N * 2 (2 GiB of float64): bigger files are refused
 
 
-
 class _Ndarray:
     """Stands for numpy.ndarray in a pickle: accepted only as _reconstruct's first argument, never called."""
 
@@ -245,4 +244,3 @@ def restricted_loads(data: bytes):
     except Exception as e:
         raise pickle.UnpicklingError(f"malformed pickle ({type(e).__name__})") from None
     return _resolve(RestrictedUnpickler(io.BytesIO(data), encoding="latin1").load(), {})
-
