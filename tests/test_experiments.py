@@ -12,7 +12,7 @@ import pytest
 from psairl_jax.train import Expert, Trainer
 
 EXPERIMENTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "experiments")
-sys.path.insert(0, EXPERIMENTS)
+sys.path[:0] = [EXPERIMENTS, os.path.join(EXPERIMENTS, "screens")]
 
 PNG = b"\x89PNG"
 CELL_KEYS = {"scenario", "agents", "demos", "algo", "mean", "std", "normalised", "seeds"}

@@ -125,7 +125,9 @@ def test_the_screen_refuses_bad_input_in_one_sentence_before_training(tmp_path, 
     import os
     import sys
 
-    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments"))
+    sys.path.insert(
+        0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments", "screens")
+    )
     import policy_step_screen
 
     out = tmp_path / "screen.jsonl"

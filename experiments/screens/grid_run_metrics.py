@@ -1,6 +1,6 @@
 """One PS-AIRL run of the paper grid, re-trained alone, with its per-iteration diagnostics.
 
-    python experiments/grid_run_metrics.py --agents 5 --demos 150 --seed 1 --out FILE [--set FIELD=VALUE ...]
+    python experiments/screens/grid_run_metrics.py --agents 5 --demos 150 --seed 1 --out FILE [--set FIELD=VALUE ...]
 
 Re-trains the Vicsek PS-AIRL run that `paper_tables.py --profile pipeline` trains for (N, M, seed):
 the same demonstrations, training key and configuration, on one XLA thread as the batching
@@ -19,7 +19,7 @@ import sys
 os.environ["XLA_FLAGS"] = (
     f"{os.environ.get('XLA_FLAGS', '')} --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 )
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # experiments/
 
 import common  # noqa: E402
 import jax  # noqa: E402
@@ -47,7 +47,7 @@ DIAGNOSTICS = (
 
 
 def parse(argv=None):
-    p = Parser(prog="python experiments/grid_run_metrics.py", description=__doc__.split("\n\n")[0])
+    p = Parser(prog="python experiments/screens/grid_run_metrics.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--agents", type=int, default=5)
     p.add_argument("--demos", type=int, default=150)
     p.add_argument("--seed", type=int, default=0)

@@ -2,7 +2,7 @@
 the BC warm start, the final score, and the dip of the training rollouts' order parameter after the
 freeze (what `policy_warmup` and `target_kl` are meant to remove).
 
-    python experiments/policy_step_screen.py --agents 10 --seeds 0,1,2,3,4 --out FILE.jsonl
+    python experiments/screens/policy_step_screen.py --agents 10 --seeds 0,1,2,3,4 --out FILE.jsonl
         [--set FIELD=VALUE ...]
 
 Per seed: 100 demonstration episodes of the rule expert (key split of the seed as in
@@ -29,7 +29,7 @@ from psairl_jax.train import Trainer, expert_from_demos
 
 
 def parse(argv=None):
-    p = Parser(prog="python experiments/policy_step_screen.py", description=__doc__.split("\n\n")[0])
+    p = Parser(prog="python experiments/screens/policy_step_screen.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--agents", type=int, default=10)
     p.add_argument("--seeds", default="0,1,2,3,4")
     p.add_argument("--out", required=True)

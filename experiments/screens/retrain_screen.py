@@ -1,6 +1,6 @@
 """Screen the settings of re-training PS-PPO on a learned Vicsek reward (the reward-recovery check).
 
-    python experiments/retrain_screen.py --out FILE.jsonl [--seeds 3] [--budget STEPS]
+    python experiments/screens/retrain_screen.py --out FILE.jsonl [--seeds 3] [--budget STEPS]
         [--retrain-budget STEPS] [--airl-set JSON] [--retrain-set JSON] [--rewards true,g,f]
 
 Vicsek, N = 10, 100 rule-expert demonstrations. PS-AIRL (the shipped defaults, plus --airl-set
@@ -19,7 +19,7 @@ import json
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # experiments/
 
 import common  # noqa: E402
 import jax  # noqa: E402
@@ -35,7 +35,7 @@ REWARDS = ("true", "g", "f")
 
 
 def build_parser():
-    p = common.Parser(prog="python experiments/retrain_screen.py", description=__doc__.split("\n\n")[0])
+    p = common.Parser(prog="python experiments/screens/retrain_screen.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", required=True, help="JSON-lines file to append the result to")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--demos", type=int, default=100)

@@ -3,9 +3,9 @@ run_tracks (plots off) on a shipped recording with a few seeds, and one JSON lin
 recording) is appended to the output file: every seed's mean normalised distance and turning-side
 accuracy per method, and PS-AIRL's last-iteration discriminator accuracies and policy entropy.
 
-    python experiments/tracks_screen.py --recording fish8 --seeds 2 --out experiments/results/tracks/screen.jsonl \
-        --setting base '{}' --setting gp10 '{"grad_penalty": 10}'
-    python experiments/tracks_screen.py --summary experiments/results/tracks/screen.jsonl   # the table
+    python experiments/screens/tracks_screen.py --recording fish8 --seeds 2 \
+        --out experiments/results/tracks/screen.jsonl --setting base '{}' --setting gp10 '{"grad_penalty": 10}'
+    python experiments/screens/tracks_screen.py --summary experiments/results/tracks/screen.jsonl   # the table
 
 Settings are PS-AIRL overrides (TrainConfig / HParams fields) applied on top of the tracks job's
 own defaults (tracks_pipeline.TRACKS_AIRL_DEFAULTS); a setting may reset one of them.
