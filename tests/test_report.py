@@ -1,26 +1,41 @@
-"""benchmarks/report.py: the README tables are what the committed result files render (CI fails on a
-stale table), and the rendering itself on small hand-made inputs with hand-computed markdown."""
+"""tools/render_docs.py: the tables of README.md, docs/ and benchmarks/README.md are what the committed
+result files render (CI fails on a stale table), and the rendering itself on small hand-made inputs with
+hand-computed markdown."""
 
+import importlib.util
 import json
 import os
+import shutil
 import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "benchmarks"))
-import report  # noqa: E402
+_spec = importlib.util.spec_from_file_location("render_docs", ROOT / "tools" / "render_docs.py")
+report = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(report)
 
 # --- the committed tree ----------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("readme", [report.R, report.X])
+def test_the_documents_with_tables_are_the_readme_docs_and_the_benchmarks_readme():
+    assert sorted(report.DOCS) == [
+        "README.md",
+        "benchmarks/README.md",
+        "docs/results.md",
+        "docs/sweeps.md",
+        "docs/tracks.md",
+    ]
+    assert sys.path.count(str(ROOT / "benchmarks")) == 0 and str(ROOT / "experiments") not in sys.path
+
+
+@pytest.mark.parametrize("readme", report.DOCS)
 def test_every_readme_table_is_what_its_result_files_render(readme):
     text = (ROOT / readme).read_text(encoding="utf-8")
     new, changed, problems = report.update(text, readme, warn=lambda msg: None)
     assert not problems, problems
-    assert not changed, f"{readme}: tables {changed} differ from their result files; run python benchmarks/report.py"
+    assert not changed, f"{readme}: tables {changed} differ from their result files; run python tools/render_docs.py"
     assert new == text
 
 
@@ -36,27 +51,43 @@ def test_every_table_names_its_command_machine_and_date():
 
 
 def test_check_exits_1_and_names_the_stale_table_and_the_write_mode_repairs_it(tmp_path, monkeypatch, capsys):
-    for d in ("benchmarks", "experiments"):  # the result files through links; README.md a stale copy
-        (tmp_path / d).symlink_to(ROOT / d)
-    good = (ROOT / "README.md").read_text(encoding="utf-8")
+    # the result files through links; the documents copies, benchmarks/README.md a stale one
+    (tmp_path / "experiments").symlink_to(ROOT / "experiments")
+    (tmp_path / "benchmarks").mkdir()
+    (tmp_path / "benchmarks" / "results").symlink_to(ROOT / "benchmarks" / "results")
+    for doc in report.DOCS:
+        (tmp_path / doc).parent.mkdir(exist_ok=True)
+        shutil.copyfile(ROOT / doc, tmp_path / doc)
+    bench = tmp_path / "benchmarks" / "README.md"
+    good = bench.read_text(encoding="utf-8")
     stale = good.replace("| PS-AIRL | 20 | 16 × 128 | 111.9 k |", "| PS-AIRL | 20 | 16 × 128 | 150.0 k |")
     assert stale != good
-    (tmp_path / "README.md").write_text(stale, encoding="utf-8")
+    bench.write_text(stale, encoding="utf-8")
     monkeypatch.setattr(report, "ROOT", str(tmp_path))
     assert report.main(["--check"]) == 1
     err = capsys.readouterr().err
-    assert "README.md: table 'train_throughput' differs" in err and "+| PS-AIRL | 20 | 16 × 128 | 111.9 k |" in err
-    assert (tmp_path / "README.md").read_text(encoding="utf-8") == stale  # --check writes nothing
-    assert report.main([]) == 0 and (tmp_path / "README.md").read_text(encoding="utf-8") == good
+    assert [line for line in err.splitlines() if "differs" in line] == [
+        "benchmarks/README.md: table 'train_throughput' differs from what its result files give "
+        "(python tools/render_docs.py rewrites it):"
+    ]
+    assert "+| PS-AIRL | 20 | 16 × 128 | 111.9 k |" in err
+    assert bench.read_text(encoding="utf-8") == stale  # --check writes nothing
+    assert report.main([]) == 0 and bench.read_text(encoding="utf-8") == good
     assert report.main(["--check"]) == 0
+    for doc in report.DOCS:
+        assert (tmp_path / doc).read_text(encoding="utf-8") == (ROOT / doc).read_text(encoding="utf-8")
 
 
 def test_markers_that_name_no_table_or_are_missing_are_reported():
     text = "a\n<!-- report:nonsense -->\nx\n<!-- /report:nonsense -->\n"
-    out, changed, problems = report.update(text, report.X, warn=lambda msg: None)
+    out, changed, problems = report.update(text, report.RES, warn=lambda msg: None)
     assert out == text and changed == []
-    assert problems[0] == "experiments/README.md: no table 'nonsense' belongs here (TABLES in benchmarks/report.py)"
-    assert {p.split("'")[1] for p in problems[1:]} == {n for n, t in report.TABLES.items() if t[0] == report.X}
+    assert problems[0] == "docs/results.md: no table 'nonsense' belongs here (TABLES in tools/render_docs.py)"
+    assert {p.split("'")[1] for p in problems[1:]} == {n for n, t in report.TABLES.items() if t[0] == report.RES}
+    # a table of another document is refused here, and left as it is
+    text = "<!-- report:scaling -->\nold\n<!-- /report:scaling -->\n"
+    out, changed, problems = report.update(text, report.R, warn=lambda msg: None)
+    assert out == text and changed == [] and "README.md: no table 'scaling' belongs here" in problems[0]
 
 
 # --- reading and formatting ------------------------------------------------------------------------------
@@ -379,3 +410,137 @@ def test_a_grid_written_by_several_runs_of_its_groups_sums_every_run_whose_cells
         "Wall time, one (scenario, N) group after another on the batching engine's worker processes: "
         "N = 5 (M = 100) 300 s; N = 5 (M = 50, 150) 2,304 s; N = 10 (M = 50, 80, 100, 150) 606 s; 3,211 s in all."
     )
+
+
+# --- the tables added with docs/ --------------------------------------------------------------------------
+
+
+def grid_cell(scenario, n, m, algo, mean, norm=None, seeds=5):
+    return {
+        "scenario": scenario,
+        "agents": n,
+        "demos": m,
+        "algo": algo,
+        "mean": mean,
+        "normalised": norm,
+        "seeds": seeds,
+    }
+
+
+def test_paper_headline_ranges_the_shares_of_the_expert_over_the_grid_beside_the_papers():
+    table1 = [
+        grid_cell("rendezvous", 5, None, "expert", -20.0),
+        grid_cell("rendezvous", 5, 50, "ps-airl", -25.0, 0.97),
+        grid_cell("rendezvous", 5, 50, "bc", -40.0, 0.9),
+    ]
+    table2 = [
+        grid_cell("vicsek", 10, None, "expert", 300.0),
+        grid_cell("vicsek", 10, 100, "ps-airl", 291.0, 0.955),
+        grid_cell("vicsek", 10, 100, "bc", 270.0, 0.8),
+        grid_cell("vicsek", 20, None, "expert", 296.0),
+        grid_cell("vicsek", 20, 150, "ps-airl", 296.0, 1.0),
+        grid_cell("vicsek", 20, 150, "bc", 281.2, 0.93),
+    ]
+    text, command, machine = report.paper_headline({"table1": table1, "table2": table2})
+    # paper: rendezvous N = 5, M = 50: 38.86 / 56.78 = 0.684, 38.86 / 78.83 = 0.493; Vicsek N = 10, M = 100:
+    # 263.01 / 293.53 = 0.896, 236.59 / 293.53 = 0.806; N = 20, M = 150: 262.77 / 288.42 = 0.911, 243.62 / 288.42
+    # = 0.845. Ours: 20 / 25, 20 / 40; 291 / 300, 270 / 300; 296 / 296, 281.2 / 296
+    assert text.split("\n\n")[0] == (
+        "|  | learner | paper: share of the expert's score | ours: share of the expert's score | ours: normalised |\n"
+        "|---|---|---:|---:|---:|\n"
+        "| Table I (rendezvous) | PS-AIRL | 0.68 | **0.80** | 0.970 |\n"
+        "| Table I (rendezvous) | BC | 0.49 | **0.50** | 0.900 |\n"
+        "| Table II (Vicsek) | PS-AIRL | 0.90–0.91 | **0.97–1.00** | 0.955–1.000 |\n"
+        "| Table II (Vicsek) | BC | 0.81–0.84 | **0.90–0.95** | 0.800–0.930 |"
+    )
+    assert text.split("\n\n")[1].startswith(
+        "Ranges over the cells: Table I over N = 5 × M = 50 (5 seeds per cell); Table II over N = 10, 20 × "
+        "M = 100, 150 (5 seeds per cell), with the shipped defaults."
+    )
+    assert command is None and machine is None
+
+
+def test_policy_step_screen_groups_the_seeds_of_each_setting_and_n():
+    row = lambda n, seed, o, w, f, low: {  # noqa: E731
+        "n": n,
+        "seed": seed,
+        "overrides": o,
+        "warm": w,
+        "final": f,
+        "min_order_after_freeze": low,
+    }
+    gentle = {"policy_warmup": 20, "bc_warm_start": 5000}
+    rows = [
+        row(10, 1, {}, 0.7948, 0.9911, 0.5739),
+        row(10, 0, {}, 0.7909, 0.9752, 0.3893),
+        row(10, 0, gentle, 0.98, 0.96, 0.84),
+        row(10, 1, gentle, 0.97, 0.971, 0.805),
+    ]
+    text, command, machine = report.policy_step_screen({"rows": rows})
+    assert text == (
+        "| settings | N | warm start (seeds 0–1) | final (seeds 0–1) | lowest rollout order after the freeze |\n"
+        "|---|---:|---|---|---|\n"
+        "| shipped defaults | 10 | 0.79 / 0.79 | 0.98 / 0.99 | 0.39 / 0.57 |\n"
+        "| `bc_warm_start=5000`, `policy_warmup=20` | 10 | 0.98 / 0.97 | 0.96 / 0.97 | 0.84 / 0.81 |"
+    )
+    assert command == (
+        "`python experiments/screens/policy_step_screen.py --agents N --seeds 0,1 --out FILE`; "
+        "`python experiments/screens/policy_step_screen.py --agents N --seeds 0,1 --set bc_warm_start=5000 "
+        "--set policy_warmup=20 --out FILE`"
+    )
+    assert machine is None
+
+
+def test_reward_recovery_and_the_tracks_screen(tmp_path, monkeypatch):
+    scored = lambda x: {"normalised": x}  # noqa: E731
+    row = {
+        "scenario": "vicsek",
+        "agents": 10,
+        "demos": 150,
+        "seeds": 2,
+        "ps_airl": scored(0.9812),
+        "retrain": {"budget": 3200000, "g": scored(0.8749), "f": scored(0.8851)},
+    }
+    text, command, _ = report.reward_recovery({"rows": [row]})
+    assert text.splitlines()[2] == "| vicsek | 10 | 150 | 2 | 0.98 | **0.87** | **0.89** | 3,200,000 |"
+    assert (
+        command
+        == "`python experiments/reward_recovery.py --out experiments/results/reward_recovery --profile pipeline`"
+    )
+    seed = lambda d, t: {
+        "mean_normalised_distance": {"ps_airl": d, "bc": 0.9, "vicsek": 1.0},
+        "turning_side_accuracy": {"ps_airl": t, "bc": 0.56},
+    }  # noqa: E731,E501
+    screen = {
+        "recording": "fish8",
+        "setting": "lr",
+        "overrides": {"lr": 0.001},
+        "per_seed": [seed(0.7, 0.5), seed(0.8, 0.6)],
+    }
+    path = tmp_path / report.TRACKS_SCREEN
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps(screen) + "\n")
+    monkeypatch.setattr(report, "ROOT", str(tmp_path))
+    text, command, _ = report.tracks_screen_table({"rows": [screen]})
+    assert (
+        text.splitlines()[2]
+        == '| fish8 | lr `{"lr": 0.001}` | 2 | 0.750 (0.700, 0.800) | 0.900 | 1.000 | 0.550 | 0.560 |'
+    )
+    assert command.startswith("`python experiments/screens/tracks_screen.py --recording fish8 --seeds 2 --out ")
+
+
+def test_script_loads_a_module_from_its_file_and_leaves_sys_path_as_it_was(tmp_path, monkeypatch):
+    (tmp_path / "lib").mkdir()
+    (tmp_path / "lib" / "sibling_for_render_test.py").write_text("VALUE = 41\n")
+    (tmp_path / "lib" / "main_for_render_test.py").write_text(
+        "from sibling_for_render_test import VALUE\nX = VALUE + 1\n"
+    )
+    monkeypatch.setattr(report, "ROOT", str(tmp_path))
+    before = list(sys.path)
+    try:
+        module = report.script("lib/main_for_render_test.py")
+        assert module.X == 42 and sys.path == before
+        assert report.script("lib/main_for_render_test.py") is module  # loaded once
+    finally:
+        for name in ("main_for_render_test", "sibling_for_render_test"):
+            sys.modules.pop(name, None)

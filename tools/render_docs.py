@@ -1,15 +1,19 @@
-"""The benchmark and experiment tables of README.md and experiments/README.md, rendered from the
-committed result files (benchmarks/results/, experiments/results/).
+"""The generated tables of the documentation (README.md, docs/*.md, benchmarks/README.md), rendered from
+the committed result files (benchmarks/results/, experiments/results/).
 
-    python benchmarks/report.py           # rewrite every table in the two READMEs from the result files
-    python benchmarks/report.py --check   # change nothing; exit 1 naming each table that differs
+    python tools/render_docs.py           # rewrite every table from the result files
+    python tools/render_docs.py --check   # change nothing; exit 1 naming each table that differs (CI runs it)
 
-Each table sits in its README between `<!-- report:NAME -->` and `<!-- /report:NAME -->`; TABLES (at
-the end) maps NAME to its README, its result files and its render function (one per kind of table).
-Result files are read as strict JSON. Each table's caption names its command, machine, date and
-files: from the files where they record them (a `date` field is used where there is one), else from
-PINNED, tied to a digest of the files' bytes, so a re-run file shows "not recorded" (and the script
-prints the digest to pin) rather than the old run's date.
+Each table sits in its file between `<!-- report:NAME -->` and `<!-- /report:NAME -->`; TABLES (at the
+end) maps NAME to its file, its result files and its render function (one per kind of table). Result
+files are read as strict JSON. Each table's caption names its command, machine, date and files: from
+the files where they record them (a `date` field is used where there is one), else from PINNED, tied
+to a digest of the files' bytes, so a re-run file shows "not recorded" (and the script prints the
+digest to pin) rather than the old run's date.
+
+The few helpers it shares with the scripts that write the results (benchmarks/scaling.py,
+benchmarks/thread_policy.py, experiments/tracks_tables.py, experiments/compare_paper.py,
+experiments/screens/tracks_screen.py: none imports jax) are loaded from their files by `script`.
 """
 
 from __future__ import annotations
@@ -18,22 +22,48 @@ import argparse
 import difflib
 import glob
 import hashlib
+import importlib.util
 import json
 import os
 import re
 import sys
 from pathlib import Path
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-ROOT = os.path.dirname(HERE)
-sys.path[:0] = [p for p in (HERE, os.path.join(ROOT, "experiments")) if p not in sys.path]
-import scaling  # noqa: E402  (benchmarks/scaling.py: its README tables and targets; imports no jax)
-import thread_policy  # noqa: E402  (benchmarks/thread_policy.py: its README table; imports no jax)
-import tracks_tables  # noqa: E402  (experiments/tracks_tables.py: the tracks tables)
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def script(path: str):
+    """The module of ROOT/path, loaded from its file under its base name. Sibling modules it imports by
+    name (scaling.py's `from bench_io import ...`) are found in its own folder, which is on sys.path only
+    while it loads."""
+    full = os.path.join(ROOT, path)
+    name = os.path.splitext(os.path.basename(path))[0]
+    if name in sys.modules and getattr(sys.modules[name], "__file__", None) == full:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, full)
+    module = importlib.util.module_from_spec(spec)
+    saved = list(sys.path)
+    sys.path.insert(0, os.path.dirname(full))
+    try:
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    except BaseException:
+        sys.modules.pop(name, None)
+        raise
+    finally:
+        sys.path[:] = saved
+    return module
+
+
+scaling = script("benchmarks/scaling.py")  # its tables and targets
+thread_policy = script("benchmarks/thread_policy.py")  # its table
+tracks_tables = script("experiments/tracks_tables.py")  # the tracks tables
+compare_paper = script("experiments/compare_paper.py")  # the paper's Tables I and II
+tracks_screen = script("experiments/screens/tracks_screen.py")  # the tracks screen's table
 
 DEV = "the 2-core development machine (no GPU)"
 SHARED = f"{DEV}, shared with other jobs (load average 4-9)"
-PINNED = {  # table: (digest of its files, date, machine) for files that record neither: as the README said
+PINNED = {  # table: (digest of its files, date, machine) for files that record neither: as the docs said
     "tracks": (
         "bc0b6ad7eeee",
         "2026-12-15 (fish8, fish15) and 2026-12-21 (fish100, school80)",
@@ -58,16 +88,16 @@ PINNED = {  # table: (digest of its files, date, machine) for files that record 
         f"{DEV}, the batching engine's 2 workers; N = 10-20 on 2026-12-15 (diagnostic runs and a second grid "
         "shared the cores for most of it), N = 5 on 2026-12-21 beside a CI run and then the tracks jobs",
     ),
-    "table2_policy_warmup": (
-        "76c8ea60dd58",
+    "policy_step_screen": ("541a450f7eb5", "2026-12-15", f"{DEV}, other jobs under `nice -n 15`"),
+    "reward_recovery": (
+        "0e0f57ec2ac0",
         "2026-12-15",
-        f"{DEV}, one process on the batching engine's 2 workers, "
-        "beside the shipped-defaults grid for its first 25 minutes and diagnostic runs",
+        f"{DEV}, the batching engine's 2 worker processes, other jobs under `nice -n 15` (438 s wall)",
     ),
-    "table2_adam_through_freeze": (
-        "6985ccc01b93",
+    "tracks_screen": (
+        "3b2345889eaa",
         "2026-12-15",
-        f"{DEV}, one process on the batching engine's 2 workers, nothing else running",
+        f"{DEV}, load average 6-10 from other jobs, each screen under `nice -n 15` (wall times in the file)",
     ),
     "reward_transfer": ("b1d6864f8a1b", "2026-12-15", f"{DEV}, load average 6-12 from other jobs"),
 }
@@ -169,7 +199,7 @@ def seed_grid(values: dict, extra: dict | None = None) -> str:
 lowest = lambda values: min((x, n, s) for n, row in values.items() for s, x in row.items())  # (value, N, seed)
 
 
-# --- README.md -------------------------------------------------------------------------------------------
+# --- tables of docs/ and benchmarks/README.md ------------------------------------------------------------
 
 
 def tracks(docs: dict):
@@ -426,7 +456,7 @@ def scaling_tables(docs: dict):
     return scaling.markdown(d["records"], d["meta"]).strip(), f"`{d['meta']['command']}`", bench_machine(d["meta"])
 
 
-# --- experiments/README.md -------------------------------------------------------------------------------
+# --- the paper grid and the experiments (docs/results.md) ------------------------------------------------
 
 
 cell_index = lambda cells: {(c["scenario"], c["agents"], c["demos"], c["algo"]): c for c in cells}
@@ -682,7 +712,7 @@ def experiment_targets(docs: dict):
                 what,
                 ", ".join(f"{span(v.values())} (N = {n})" for n, v in sorted(norms.items()))
                 + f", seeds {min(min(v) for v in norms.values())}–{max(max(v) for v in norms.values())} "
-                "(main README)",
+                "(below)",
                 yes(lowest(norms)[0] >= 0.9),
             ]
         )
@@ -690,7 +720,7 @@ def experiment_targets(docs: dict):
     rows.append(
         [
             "rendezvous PS-PPO expert ≥ 0.9 of scripted on every seed, N = 5…20",
-            f"lowest {low['norm']:.3f} (N = {low['N']}, seed {low['seed']}) (main README)",
+            f"lowest {low['norm']:.3f} (N = {low['N']}, seed {low['seed']}) (below)",
             yes(low["norm"] >= 0.9),
         ]
     )
@@ -699,7 +729,7 @@ def experiment_targets(docs: dict):
     rows.append(
         [
             "a policy re-trained on the learned Vicsek reward ≥ 0.9",
-            f"{g:.2f} (g, N = 10, {docs['transfer']['settings']['seeds']} seeds; section 2)",
+            f"{g:.2f} (g, N = 10, {docs['transfer']['settings']['seeds']} seeds; the transfer table below)",
             yes(g >= 0.9),
         ]
     )
@@ -724,26 +754,140 @@ def experiment_targets(docs: dict):
     return md_table(["target", "measured", "met?"], rows, "lll"), None, None
 
 
-# --- the tables, the READMEs and the command line --------------------------------------------------------
+def paper_headline(docs: dict):
+    """README's one table: PS-AIRL and BC against the paper's Tables I and II, as ranges over the grid's cells."""
+    rows, grids = [], []
+    for scenario, name, key in (
+        ("rendezvous", "Table I (rendezvous)", "table1"),
+        ("vicsek", "Table II (Vicsek)", "table2"),
+    ):
+        cells, paper, frac = cell_index(docs[key]), compare_paper.PAPER[scenario], compare_paper.expert_fraction
+        grid = [(n, m) for m, ns in paper_ms(cells, scenario).items() for n in ns]
+        expert = {n: cells[(scenario, n, None, "expert")]["mean"] for n, _ in grid}
+        for algo, label in (("ps-airl", "PS-AIRL"), ("bc", "BC")):
+            theirs = [
+                frac(scenario, paper[n][algo][compare_paper.DEMOS.index(m)][0], paper[n]["expert"][0]) for n, m in grid
+            ]
+            ours = [frac(scenario, cells[(scenario, n, m, algo)]["mean"], expert[n]) for n, m in grid]
+            norm = [cells[(scenario, n, m, algo)]["normalised"] for n, m in grid]
+            rows.append([name, label, span(theirs, 2), f"**{span(ours, 2)}**", span(norm, 3)])
+        ns, ms = (", ".join(str(x) for x in sorted({g[i] for g in grid})) for i in (0, 1))
+        seeds = ", ".join(str(s) for s in sorted({c["seeds"] for c in docs[key] if c["algo"] == "ps-airl"}))
+        grids.append(f"{name.split(' (')[0]} over N = {ns} × M = {ms} ({seeds} seeds per cell)")
+    head = [
+        "",
+        "learner",
+        "paper: share of the expert's score",
+        "ours: share of the expert's score",
+        "ours: normalised",
+    ]
+    text = md_table(head, rows, "llrrr") + (
+        f"\n\nRanges over the cells: {'; '.join(grids)}, with the shipped defaults. Share of the expert's "
+        "score: score / expert for Vicsek, expert / score for rendezvous (returns are negative), as "
+        "`experiments/compare_paper.py` computes it; the paper reports no random baseline, so only ours is also "
+        "normalised (random 0, expert 1)."
+    )
+    return text, None, None
 
-R, X, B, E = "README.md", "experiments/README.md", "benchmarks/results/", "experiments/results/"
-TABLES = {  # name: (README, {key: a file (its JSON) or a glob ([(path, JSON)])}, render function)
-    "tracks": (R, {"runs": E + "tracks/*/results.json"}, tracks),
-    "sweep_speedup": (R, {"runs": B + "sweep_speedup*.json"}, sweep_speedup),
-    "main_results": (
+
+def policy_step_screen(docs: dict):
+    """PS-AIRL's warm start, final score and post-freeze fall per (settings, N), one column per seed."""
+    groups: dict = {}
+    for r in docs["rows"]:
+        groups.setdefault((json.dumps(r["overrides"], sort_keys=True), r["n"]), []).append(r)
+    label = lambda o: ", ".join(f"`{k}={json.dumps(v)}`" for k, v in json.loads(o).items()) or "shipped defaults"
+    seeds = sorted({r["seed"] for r in docs["rows"]})
+    cols = lambda rs, k: " / ".join(f"{r[k]:.2f}" for r in sorted(rs, key=lambda r: r["seed"]))  # noqa: E731
+    body = [
+        [label(o), n, cols(rs, "warm"), cols(rs, "final"), cols(rs, "min_order_after_freeze")]
+        for (o, n), rs in sorted(groups.items(), key=lambda kv: (kv[0][0] != "{}", kv[0]))
+    ]
+    seed_span = f"seeds {seeds[0]}–{seeds[-1]}"
+    head = [
+        "settings",
+        "N",
+        f"warm start ({seed_span})",
+        f"final ({seed_span})",
+        "lowest rollout order after the freeze",
+    ]
+    commands = []
+    for o in dict.fromkeys(o for o, _ in sorted(groups, key=lambda k: (k[0] != "{}", k))):
+        sets = "".join(f" --set {k}={json.dumps(v)}" for k, v in json.loads(o).items())
+        commands.append(
+            f"`python experiments/screens/policy_step_screen.py --agents N --seeds {','.join(map(str, seeds))}"
+            f"{sets} --out FILE`"
+        )
+    return md_table(head, body, "lrlll"), "; ".join(commands), None
+
+
+def reward_recovery(docs: dict):
+    """PS-AIRL's policy and PS-PPO re-trained from scratch on the frozen learned g and f, normalised."""
+    body = [
+        [
+            r["scenario"],
+            r["agents"],
+            r["demos"],
+            r["seeds"],
+            f"{r['ps_airl']['normalised']:.2f}",
+            f"**{r['retrain']['g']['normalised']:.2f}**",
+            f"**{r['retrain']['f']['normalised']:.2f}**",
+            f"{r['retrain']['budget']:,}",
+        ]
+        for r in docs["rows"]
+    ]
+    head = [
+        "scenario",
+        "N",
+        "M",
+        "seeds",
+        "PS-AIRL policy",
+        "PPO on learned g",
+        "PPO on learned f",
+        "re-training agent-steps",
+    ]
+    command = "`python experiments/reward_recovery.py --out experiments/results/reward_recovery --profile pipeline`"
+    return md_table(head, body, "lrrrrrrr"), command, None
+
+
+def tracks_screen_table(docs: dict):
+    """The tracks screen's rows, as `tracks_screen.py --summary` prints them."""
+    text = tracks_screen.summary(os.path.join(ROOT, TRACKS_SCREEN))
+    recs = sorted({r["recording"] for r in docs["rows"]})
+    command = (
+        f"`python experiments/screens/tracks_screen.py --recording {'|'.join(recs)} --seeds 2 --out {TRACKS_SCREEN} "
+        "--setting NAME JSON`"
+    )
+    return text, command, None
+
+
+# --- the tables, their files and the command line ------------------------------------------------------
+
+R, RES, TR, SW, BR = "README.md", "docs/results.md", "docs/tracks.md", "docs/sweeps.md", "benchmarks/README.md"
+B, E = "benchmarks/results/", "experiments/results/"
+TRACKS_SCREEN = E + "tracks/screen.jsonl"
+TABLES = {  # name: (the file it is in, {key: a file (its JSON) or a glob ([(path, JSON)])}, render function)
+    "paper_headline": (
         R,
+        {"table1": E + "paper_tables_rendezvous/cells.json", "table2": E + "paper_tables/cells.json"},
+        paper_headline,
+    ),
+    "tracks": (TR, {"runs": E + "tracks/*/results.json"}, tracks),
+    "tracks_screen": (TR, {"rows": TRACKS_SCREEN}, tracks_screen_table),
+    "sweep_speedup": (SW, {"runs": B + "sweep_speedup*.json"}, sweep_speedup),
+    "main_results": (
+        RES,
         {"rendezvous": E + "main_rendezvous/results.json", "vicsek": E + "main_vicsek/results.json"},
         main_results,
     ),
-    "vicsek_seeds": (R, {"runs": E + "main_vicsek_seeds/*.json"}, vicsek_seeds),
-    "vicsek_large_n": (R, {"runs": E + "main_vicsek_large_n/*.json"}, vicsek_large_n),
-    "expert_seeds": (R, {"rows": E + "experts/expert_seeds.jsonl"}, expert_seeds),
-    "train_throughput": (R, {"records": B + "train_throughput.json"}, train_throughput),
-    "time_to_score": (R, {"records": B + "time_to_score.json"}, time_to_score),
-    "scaling": (R, {"scaling": B + "scaling.json"}, scaling_tables),
-    "thread_policy": (R, {"thread_policy": B + "thread_policy.json"}, thread_policy_table),
+    "vicsek_seeds": (RES, {"runs": E + "main_vicsek_seeds/*.json"}, vicsek_seeds),
+    "vicsek_large_n": (RES, {"runs": E + "main_vicsek_large_n/*.json"}, vicsek_large_n),
+    "expert_seeds": (RES, {"rows": E + "experts/expert_seeds.jsonl"}, expert_seeds),
+    "train_throughput": (BR, {"records": B + "train_throughput.json"}, train_throughput),
+    "time_to_score": (BR, {"records": B + "time_to_score.json"}, time_to_score),
+    "scaling": (BR, {"scaling": B + "scaling.json"}, scaling_tables),
+    "thread_policy": (BR, {"thread_policy": B + "thread_policy.json"}, thread_policy_table),
     "targets": (
-        X,
+        RES,
         {
             "cells": E + "paper_tables/cells.json",
             "timings": E + "paper_tables/timings.json",
@@ -758,30 +902,17 @@ TABLES = {  # name: (README, {key: a file (its JSON) or a glob ([(path, JSON)])}
         experiment_targets,
     ),
     "table1": (
-        X,
+        RES,
         {"cells": E + "paper_tables_rendezvous/cells.json", "timings": E + "paper_tables_rendezvous/timings.json"},
         table1,
     ),
-    "table2": (X, {"cells": E + "paper_tables/cells.json", "timings": E + "paper_tables/timings.json"}, table2),
-    "table2_policy_warmup": (
-        X,
-        {
-            "cells": E + "paper_tables_policy_warmup/cells.json",
-            "timings": E + "paper_tables_policy_warmup/timings.json",
-        },
-        table2,
-    ),
-    "table2_adam_through_freeze": (
-        X,
-        {
-            "cells": E + "paper_tables_adam_through_freeze/cells.json",
-            "timings": E + "paper_tables_adam_through_freeze/timings.json",
-        },
-        table2,
-    ),
-    "reward_transfer": (X, {"transfer": E + "reward_transfer/reward_transfer.json"}, reward_transfer),
-    "retrain_screen": (X, {"rows": E + "retrain_screen/retrain_screen.jsonl"}, retrain_screen),
+    "table2": (RES, {"cells": E + "paper_tables/cells.json", "timings": E + "paper_tables/timings.json"}, table2),
+    "retrain_screen": (RES, {"rows": E + "retrain_screen/retrain_screen.jsonl"}, retrain_screen),
+    "policy_step_screen": (RES, {"rows": E + "policy_step_screen/screen.jsonl"}, policy_step_screen),
+    "reward_recovery": (RES, {"rows": E + "reward_recovery/reward_recovery.json"}, reward_recovery),
+    "reward_transfer": (RES, {"transfer": E + "reward_transfer/reward_transfer.json"}, reward_transfer),
 }
+DOCS = list(dict.fromkeys(t[0] for t in TABLES.values()))  # every file with a table, in TABLES' order
 MARKER = re.compile(r"<!-- report:([\w-]+) -->\n(.*?)<!-- /report:\1 -->", re.S)
 
 
@@ -799,7 +930,7 @@ def render(name: str, warn=lambda msg: print(msg, file=sys.stderr)) -> str:
     for key, pattern in sources.items():
         found = sorted(os.path.relpath(p, ROOT) for p in glob.glob(os.path.join(ROOT, pattern)))
         if not found:
-            raise FileNotFoundError(f"benchmarks/report.py: no result file {pattern}")
+            raise FileNotFoundError(f"tools/render_docs.py: no result file {pattern}")
         loaded = [(p, load(p)) for p in found]
         docs[key] = loaded if glob.has_magic(pattern) else loaded[0][1]
         paths += found
@@ -814,7 +945,7 @@ def render(name: str, warn=lambda msg: print(msg, file=sys.stderr)) -> str:
     if pin_sha not in (None, sha):
         warn(
             f"report: {name}: the result files changed since their date and machine were pinned; when known, set "
-            f'PINNED["{name}"] = ("{sha}", "YYYY-MM-DD", "machine") in benchmarks/report.py'
+            f'PINNED["{name}"] = ("{sha}", "YYYY-MM-DD", "machine") in tools/render_docs.py'
         )
     dates = sorted({str(d["date"]) for d in dicts if d.get("date")})
     date = (
@@ -836,7 +967,7 @@ def update(text: str, readme: str, warn) -> tuple[str, list[str], list[str]]:
         name = m.group(1)
         seen.add(name)
         if TABLES.get(name, (None,))[0] != readme:
-            problems.append(f"{readme}: no table {name!r} belongs here (TABLES in benchmarks/report.py)")
+            problems.append(f"{readme}: no table {name!r} belongs here (TABLES in tools/render_docs.py)")
             return m.group(0)
         new = render(name, warn)
         if new != m.group(2):
@@ -854,17 +985,17 @@ def update(text: str, readme: str, warn) -> tuple[str, list[str], list[str]]:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--check", action="store_true", help="change nothing; exit 1 if a README table is stale")
+    p.add_argument("--check", action="store_true", help="change nothing; exit 1 if a rendered table is stale")
     args = p.parse_args(argv)
     say, bad = lambda msg: print(msg, file=sys.stderr), False
-    for readme in (R, X):
+    for readme in DOCS:
         path = os.path.join(ROOT, readme)
         with open(path, encoding="utf-8") as f:
             old = f.read()
         new, changed, problems = update(old, readme, say)
         if args.check:
             problems += [
-                f"{readme}: table {n!r} differs from what its result files give (python benchmarks/report.py "
+                f"{readme}: table {n!r} differs from what its result files give (python tools/render_docs.py "
                 "rewrites it):"
                 for n in changed
             ]
