@@ -8,7 +8,7 @@ engine's workers run it (so it reproduces the grid's run up to float reduction o
 it with the grid's evaluation key. FILE (JSON) gets the score, normalised by the grid's expert and
 random references, and one row per iteration: training return, approximate KL, policy entropy,
 discriminator accuracy on expert and policy samples, mean AIRL reward and log pi. It is how a
-failed cell of the grid is looked into (experiments/README.md, "A collapse after the freeze").
+failed cell of the grid is looked into (docs/results.md, "A collapse at N = 5").
 """
 
 from __future__ import annotations
