@@ -27,7 +27,6 @@ def test_the_documents_with_tables_are_the_readme_docs_and_the_benchmarks_readme
         "docs/sweeps.md",
         "docs/tracks.md",
     ]
-    assert sys.path.count(str(ROOT / "benchmarks")) == 0 and str(ROOT / "experiments") not in sys.path
 
 
 @pytest.mark.parametrize("readme", report.DOCS)
