@@ -23,6 +23,7 @@ def test_the_documents_with_tables_are_the_readme_docs_and_the_benchmarks_readme
     assert sorted(report.DOCS) == [
         "README.md",
         "benchmarks/README.md",
+        "docs/method.md",
         "docs/results.md",
         "docs/sweeps.md",
         "docs/tracks.md",
@@ -543,3 +544,28 @@ def test_script_loads_a_module_from_its_file_and_leaves_sys_path_as_it_was(tmp_p
     finally:
         for name in ("main_for_render_test", "sibling_for_render_test"):
             sys.modules.pop(name, None)
+
+
+def test_ablations_sit_beside_the_shipped_run_of_their_n_and_seed():
+    def run(n, seed, norm, overrides, likelihood="censored", warm=2000, freeze=10):
+        r = run_result(n, seed, norm, overrides)
+        r["config"]["ps_airl"] = {"action_likelihood": likelihood, "bc_warm_start": warm, "policy_freeze": freeze}
+        return r
+
+    shipped = {"action_likelihood": "censored"}
+    docs = {
+        "runs": [("x/ablations/gauss/a.json", run(20, 1, 0.99551, {"action_likelihood": "gaussian"}, "gaussian"))],
+        "shipped": [
+            ("x/seeds/b.json", run(20, 1, 0.9949, shipped)),
+            ("x/seeds/c.json", run(20, 2, 1.0, shipped)),  # no ablation at seed 2: left out
+        ],
+    }
+    text, command, machine = report.ablations(docs)
+    assert text == (
+        "| N | seed | run | likelihood | BC warm start | freeze | the file C | PS-AIRL normalised |\n"
+        "|---:|---:|---|---|---:|---:|---|---|\n"
+        '| 20 | 1 | shipped defaults | censored | 2000 | 10 | `{"action_likelihood": "censored"}` | **0.995** |\n'
+        '| 20 | 1 | `gauss/` | gaussian | 2000 | 10 | `{"action_likelihood": "gaussian"}` | **0.996** |'
+    )
+    assert command == "`python -m psairl_jax.run --scenario vicsek --agents N --seed S --algos ps-airl --config C`"
+    assert machine is None

@@ -88,6 +88,7 @@ PINNED = {  # table: (digest of its files, date, machine) for files that record 
         f"{DEV}, the batching engine's 2 workers; N = 10-20 on 2026-12-15 (diagnostic runs and a second grid "
         "shared the cores for most of it), N = 5 on 2026-12-21 beside a CI run and then the tracks jobs",
     ),
+    "ablations": ("681ed48c4b32", "2026-12-15", DEV),
     "policy_step_screen": ("541a450f7eb5", "2026-12-15", f"{DEV}, other jobs under `nice -n 15`"),
     "reward_recovery": (
         "0e0f57ec2ac0",
@@ -860,6 +861,30 @@ def tracks_screen_table(docs: dict):
     return text, command, None
 
 
+def ablations(docs: dict):
+    """The ablation runs of docs/method.md beside the shipped defaults' runs of the same N and seed."""
+    runs = docs["runs"]
+    pairs = {(r["agents"], r["seed"]) for _, r in runs}
+    shipped = [(p, r) for p, r in docs["shipped"] if (r["agents"], r["seed"]) in pairs]
+    body = []
+    for path, r in sorted(runs + shipped, key=lambda pr: (pr[1]["agents"], pr[1]["seed"], pr[0] not in dict(shipped))):
+        a = r["config"]["ps_airl"]
+        body.append(
+            [
+                r["agents"],
+                r["seed"],
+                "shipped defaults" if (path, r) in shipped else f"`{os.path.basename(os.path.dirname(path))}/`",
+                a["action_likelihood"],
+                a["bc_warm_start"],
+                a["policy_freeze"],
+                f"`{json.dumps(r['config']['job']['airl_overrides'], sort_keys=True)}`",
+                f"**{r['normalised']['ps_airl']:.3f}**",
+            ]
+        )
+    head = ["N", "seed", "run", "likelihood", "BC warm start", "freeze", "the file C", "PS-AIRL normalised"]
+    return md_table(head, body, "rrllrrll"), one_command(runs + shipped, {"agents": "N", "seed": "S"}), None
+
+
 # --- the tables, their files and the command line ------------------------------------------------------
 
 R, RES, TR, SW, BR = "README.md", "docs/results.md", "docs/tracks.md", "docs/sweeps.md", "benchmarks/README.md"
@@ -880,6 +905,11 @@ TABLES = {  # name: (the file it is in, {key: a file (its JSON) or a glob ([(pat
         main_results,
     ),
     "vicsek_seeds": (RES, {"runs": E + "main_vicsek_seeds/*.json"}, vicsek_seeds),
+    "ablations": (
+        "docs/method.md",
+        {"runs": E + "ablations/*/*.json", "shipped": E + "main_vicsek_seeds/*.json"},
+        ablations,
+    ),
     "vicsek_large_n": (RES, {"runs": E + "main_vicsek_large_n/*.json"}, vicsek_large_n),
     "expert_seeds": (RES, {"rows": E + "experts/expert_seeds.jsonl"}, expert_seeds),
     "train_throughput": (BR, {"records": B + "train_throughput.json"}, train_throughput),
