@@ -569,3 +569,32 @@ def test_ablations_sit_beside_the_shipped_run_of_their_n_and_seed():
     )
     assert command == "`python -m psairl_jax.run --scenario vicsek --agents N --seed S --algos ps-airl --config C`"
     assert machine is None
+
+
+def test_grid_runs_name_the_first_unfrozen_and_the_largest_step():
+    def run(overrides, kls, score, norm):
+        its = [{"iteration": i + 1, "approx_kl": kl} for i, kl in enumerate(kls)]
+        return {
+            "agents": 5,
+            "demos": 150,
+            "seed": 1,
+            "overrides": overrides,
+            "policy_freeze": 2,
+            "score": score,
+            "normalised": norm,
+            "iterations": its,
+        }
+
+    runs = [
+        ("b", run({"policy_warmup": 20}, [0.0, 0.0, 0.01, 0.094, 0.05], 284.3, 0.9481)),
+        ("a", run({}, [0, 0, 49.68, 0.4], 106.84, -0.0767)),
+    ]
+    text, command, _ = report.grid_runs({"runs": runs})
+    assert text.splitlines()[2:] == [
+        "| 5 | 150 | 1 | no `--set` | 49.68 | 49.68 (iteration 3) | 106.84 | **−0.077** |",
+        "| 5 | 150 | 1 | `policy_warmup=20` | 0.01 | 0.09 (iteration 4) | 284.30 | **0.948** |",
+    ]
+    assert command == (
+        "`python experiments/screens/grid_run_metrics.py --agents N --demos M --seed S --out FILE` with no `--set`, "
+        "`--set policy_warmup=20`"
+    )

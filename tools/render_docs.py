@@ -89,6 +89,7 @@ PINNED = {  # table: (digest of its files, date, machine) for files that record 
         "shared the cores for most of it), N = 5 on 2026-12-21 beside a CI run and then the tracks jobs",
     ),
     "ablations": ("681ed48c4b32", "2026-12-15", DEV),
+    "grid_runs": ("b505d200003d", "2026-12-15", f"{DEV}, one XLA thread, as the grid's workers run"),
     "policy_step_screen": ("541a450f7eb5", "2026-12-15", f"{DEV}, other jobs under `nice -n 15`"),
     "reward_recovery": (
         "0e0f57ec2ac0",
@@ -885,6 +886,35 @@ def ablations(docs: dict):
     return md_table(head, body, "rrllrrll"), one_command(runs + shipped, {"agents": "N", "seed": "S"}), None
 
 
+def grid_runs(docs: dict):
+    """Runs of the paper grid re-trained alone (grid_run_metrics.py): the policy's largest step and the score."""
+    body, commands = [], []
+    for _, r in sorted(docs["runs"], key=lambda pr: (pr[1]["agents"], pr[1]["demos"], pr[1]["seed"], pr[0])):
+        its = r["iterations"]
+        top = max(its, key=lambda i: i["approx_kl"])
+        first = next(i for i in its if i["iteration"] == r["policy_freeze"] + 1)
+        sets = "".join(f" --set {k}={json.dumps(v)}" for k, v in r["overrides"].items())
+        body.append(
+            [
+                r["agents"],
+                r["demos"],
+                r["seed"],
+                ", ".join(f"`{k}={json.dumps(v)}`" for k, v in r["overrides"].items()) or "no `--set`",
+                f"{first['approx_kl']:.2f}",
+                f"{top['approx_kl']:.2f} (iteration {top['iteration']})",
+                f"{r['score']:.2f}",
+                f"**{num(r['normalised'], 3)}**",
+            ]
+        )
+        commands.append(sets)
+    head = ["N", "M", "seed", "settings", "KL, first unfrozen iteration", "largest KL", "score", "normalised"]
+    command = (
+        "`python experiments/screens/grid_run_metrics.py --agents N --demos M --seed S --out FILE` with "
+        + ", ".join(dict.fromkeys(f"`{c.strip()}`" if c else "no `--set`" for c in commands))
+    )
+    return md_table(head, body, "rrrlrrrr"), command, None
+
+
 # --- the tables, their files and the command line ------------------------------------------------------
 
 R, RES, TR, SW, BR = "README.md", "docs/results.md", "docs/tracks.md", "docs/sweeps.md", "benchmarks/README.md"
@@ -937,6 +967,7 @@ TABLES = {  # name: (the file it is in, {key: a file (its JSON) or a glob ([(pat
         table1,
     ),
     "table2": (RES, {"cells": E + "paper_tables/cells.json", "timings": E + "paper_tables/timings.json"}, table2),
+    "grid_runs": (RES, {"runs": E + "grid_runs/*.json"}, grid_runs),
     "retrain_screen": (RES, {"rows": E + "retrain_screen/retrain_screen.jsonl"}, retrain_screen),
     "policy_step_screen": (RES, {"rows": E + "policy_step_screen/screen.jsonl"}, policy_step_screen),
     "reward_recovery": (RES, {"rows": E + "reward_recovery/reward_recovery.json"}, reward_recovery),
