@@ -443,7 +443,7 @@ def time_to_score(docs: dict):
         "agent-steps:\n" + "\n".join(f"- {row[0]}: {c}." for row, c in zip(rows, curves, strict=True))
     )
     loads = [r["load_average"] for r in docs["records"] if r.get("load_average") is not None]
-    machine = f"{DEV}, load average {min(loads):.1f}–{max(loads):.1f}" if loads else None
+    machine = f"{DEV}, load average {span(loads, 1)}" if loads else None
     return text, "; ".join(commands), machine
 
 
@@ -915,6 +915,11 @@ def grid_runs(docs: dict):
     return md_table(head, body, "rrrlrrrr"), command, None
 
 
+def time_to_score_variants(docs: dict):
+    """The time-to-score runs of other settings, one file each, as the main table renders them."""
+    return time_to_score({"records": [rec for _, d in docs["runs"] for rec in d]})
+
+
 # --- the tables, their files and the command line ------------------------------------------------------
 
 R, RES, TR, SW, BR = "README.md", "docs/results.md", "docs/tracks.md", "docs/sweeps.md", "benchmarks/README.md"
@@ -944,6 +949,7 @@ TABLES = {  # name: (the file it is in, {key: a file (its JSON) or a glob ([(pat
     "expert_seeds": (RES, {"rows": E + "experts/expert_seeds.jsonl"}, expert_seeds),
     "train_throughput": (BR, {"records": B + "train_throughput.json"}, train_throughput),
     "time_to_score": (BR, {"records": B + "time_to_score.json"}, time_to_score),
+    "time_to_score_variants": (BR, {"runs": B + "time_to_score_*.json"}, time_to_score_variants),
     "scaling": (BR, {"scaling": B + "scaling.json"}, scaling_tables),
     "thread_policy": (BR, {"thread_policy": B + "thread_policy.json"}, thread_policy_table),
     "targets": (
