@@ -454,8 +454,8 @@ def test_paper_headline_ranges_the_shares_of_the_expert_over_the_grid_beside_the
         "| Table II (Vicsek) | BC | 0.81–0.84 | **0.90–0.95** | 0.800–0.930 |"
     )
     assert text.split("\n\n")[1].startswith(
-        "Ranges over the cells: Table I over N = 5 × M = 50 (5 seeds per cell); Table II over N = 10, 20 × "
-        "M = 100, 150 (5 seeds per cell), with the shipped defaults."
+        "Ranges over the cells of Table I (N = 5 × M = 50, 5 seeds per cell); Table II (N = 10, 20 × M = 100, 150, "
+        "5 seeds per cell), with the shipped defaults."
     )
     assert command is None and machine is None
 

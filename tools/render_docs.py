@@ -775,7 +775,7 @@ def paper_headline(docs: dict):
             rows.append([name, label, span(theirs, 2), f"**{span(ours, 2)}**", span(norm, 3)])
         ns, ms = (", ".join(str(x) for x in sorted({g[i] for g in grid})) for i in (0, 1))
         seeds = ", ".join(str(s) for s in sorted({c["seeds"] for c in docs[key] if c["algo"] == "ps-airl"}))
-        grids.append(f"{name.split(' (')[0]} over N = {ns} × M = {ms} ({seeds} seeds per cell)")
+        grids.append((name.split(" (")[0], f"N = {ns} × M = {ms}, {seeds} seeds per cell"))
     head = [
         "",
         "learner",
@@ -784,7 +784,13 @@ def paper_headline(docs: dict):
         "ours: normalised",
     ]
     text = md_table(head, rows, "llrrr") + (
-        f"\n\nRanges over the cells: {'; '.join(grids)}, with the shipped defaults. Share of the expert's "
+        "\n\nRanges over the cells of "
+        + (
+            f"each table ({grids[0][1]})"
+            if len({g for _, g in grids}) == 1
+            else "; ".join(f"{t} ({g})" for t, g in grids)
+        )
+        + ", with the shipped defaults. Share of the expert's "
         "score: score / expert for Vicsek, expert / score for rendezvous (returns are negative), as "
         "`experiments/compare_paper.py` computes it; the paper reports no random baseline, so only ours is also "
         "normalised (random 0, expert 1)."
