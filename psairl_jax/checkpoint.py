@@ -5,6 +5,10 @@ Each step directory holds three items: ``state`` (the pytree, via ``StandardSave
 ``<step>.orbax-checkpoint-tmp`` and renames it when complete, so a crash mid-save
 leaves only a temporary directory, which is never listed as a step.
 
+A step that cannot be read (a truncated or corrupted file) is reported in one line and set aside
+as ``<step>.damaged``; ``restore`` and ``read_config`` of the latest step then fall back to the
+newest readable one. Every step is deterministic, so a run resumed from there ends where it would have.
+
 Typed PRNG keys (``jax.random.key``) are stored as their raw ``key_data`` and wrapped
 back on restore using the template's key implementation.
 
@@ -16,12 +20,15 @@ from __future__ import annotations
 
 import numbers
 import os
+import sys
+from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from psairl_jax.errors import fault_errno
 from psairl_jax.io import finite
 
 STATE, CONFIG, EXTRA = "state", "config", "extra"
@@ -31,9 +38,18 @@ class CheckpointError(ValueError):
     """A checkpoint directory or step cannot be used; the message is one sentence for people."""
 
 
+class DamagedCheckpointError(CheckpointError):
+    """A step whose files cannot be read (truncated, corrupted), as opposed to one that does not fit."""
+
+
+def _warn(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
 def _one_line(e: BaseException) -> str:
     lines = str(e).strip().splitlines()
-    return f"{type(e).__name__}: {lines[0] if lines else ''}"
+    first = lines[0].split(" See full TensorStore details")[0] if lines else ""  # the rest is a repr
+    return f"{type(e).__name__}: {first}"
 
 
 def _is_key(x: Any) -> bool:
@@ -90,7 +106,10 @@ class Checkpointer:
     steps are kept (oldest deleted first; None keeps all). Instances are context managers.
     """
 
-    def __init__(self, directory: str | os.PathLike, max_to_keep: int | None = 3):
+    def __init__(
+        self, directory: str | os.PathLike, max_to_keep: int | None = 3, report: Callable[[str], None] = _warn
+    ):
+        """`report` gets the one line saying that a damaged step was set aside (default: stderr)."""
         import orbax.checkpoint as ocp
         from absl import logging as absl_logging
 
@@ -101,6 +120,7 @@ class Checkpointer:
         if max_to_keep is not None and max_to_keep < 1:
             raise ValueError(f"max_to_keep must be at least 1, not {max_to_keep}.")
         self.directory = os.path.abspath(os.fspath(directory))
+        self.report = report
         try:
             os.makedirs(self.directory, exist_ok=True)
         except FileExistsError:
@@ -158,11 +178,11 @@ class Checkpointer:
         try:
             saved = self._manager.save(step, args=args)
             self._manager.wait_until_finished()
-        except OSError as e:
-            raise CheckpointError(
-                f"Could not write checkpoint step {step} in {self.directory}: {e.strerror or e}."
-            ) from e
         except Exception as e:  # tensorstore reports a full disk as ValueError("RESOURCE_EXHAUSTED: ...")
+            code = fault_errno(e)  # a full disk, no permission, a read-only file system: its name is enough
+            if code is not None or isinstance(e, OSError):
+                why = os.strerror(code) if code is not None else (e.strerror or str(e))
+                raise CheckpointError(f"Could not write checkpoint step {step} in {self.directory}: {why}.") from e
             raise CheckpointError(
                 f"Could not write checkpoint step {step} in {self.directory} ({_one_line(e)})."
             ) from e
@@ -191,7 +211,7 @@ class Checkpointer:
         try:
             stored = ocp.tree.to_flat_dict(self._manager.item_metadata(step)[STATE].tree)
         except Exception as e:
-            raise CheckpointError(f"{where} has unreadable state metadata ({_one_line(e)}).") from None
+            raise DamagedCheckpointError(f"{where} is damaged: unreadable state metadata ({_one_line(e)}).") from None
         wanted = ocp.tree.to_flat_dict(abstract)
         name = lambda path: "/".join(map(str, path))
         only_stored = sorted(name(p) for p in set(stored) - set(wanted))
@@ -209,16 +229,52 @@ class Checkpointer:
                     f"stored but {want_shape} in the template."
                 )
 
+    def _set_aside(self, step: int) -> str:
+        """Rename a damaged step out of the list of steps (kept for inspection); returns its new path."""
+        path = os.path.join(self.directory, str(step))
+        aside, n = f"{path}.damaged", 1
+        while os.path.exists(aside):
+            n += 1
+            aside = f"{path}.damaged{n}"
+        os.rename(path, aside)
+        self._manager.reload()
+        return aside
+
+    def _newest_readable(self, read: Callable[[int], Any], step: int | None) -> Any:
+        """read(step), or for step None read(latest), falling back past damaged steps (each set
+        aside and reported in one line) to the newest step that reads."""
+        if step is not None:
+            return read(self._step(step))
+        while True:
+            latest = self._step(None)
+            try:
+                return read(latest)
+            except DamagedCheckpointError as e:
+                steps = self.all_steps()
+                aside = self._set_aside(latest)
+                older = [s for s in steps if s < latest]
+                if not older:
+                    raise CheckpointError(
+                        f"{str(e).rstrip('.')}; it is set aside as {aside} and no older step is left to resume from."
+                    ) from None
+                self.report(
+                    f"warning: {str(e).rstrip('.')}; it is set aside as {os.path.basename(aside)} and step "
+                    f"{older[-1]}, the next newest, is used instead"
+                )
+
     def restore(self, template: Any, step: int | None = None) -> tuple[Any, dict, dict]:
-        """Restore ``(state, config, extra)`` of ``step`` (default: the latest).
+        """Restore ``(state, config, extra)`` of ``step`` (default: the latest readable step).
 
         ``template`` gives the tree structure, dtypes, shapes and shardings of ``state``: a
         concrete state (e.g. freshly initialised) or its ``jax.eval_shape``. Python scalar
-        leaves come back as Python scalars, typed PRNG keys as typed keys.
+        leaves come back as Python scalars, typed PRNG keys as typed keys. With step None a
+        damaged latest step is set aside and reported, and the next newest one is tried.
         """
+        return self._newest_readable(lambda s: self._restore(template, s), step)
+
+    def _restore(self, template: Any, step: int) -> tuple[Any, dict, dict]:
         import orbax.checkpoint as ocp
 
-        step = self._step(step)
         abstract = _abstract(template)
         self._check_template(step, abstract)
         args = ocp.args.Composite(
@@ -231,11 +287,14 @@ class Checkpointer:
         try:
             restored = self._manager.restore(step, args=args)
         except Exception as e:
-            # Orbax and tensorstore raise many types for a state that does not fit the template.
-            raise CheckpointError(
-                f"Checkpoint step {step} in {self.directory} could not be restored into the given state "
-                f"template ({_one_line(e)})."
+            # the tree paths and shapes fit (checked above), so what fails here is the files themselves
+            raise DamagedCheckpointError(
+                f"Checkpoint step {step} in {self.directory} is damaged ({_one_line(e)})."
             ) from None
+        if not isinstance(restored[CONFIG], dict) or not isinstance(restored[EXTRA], dict):
+            raise DamagedCheckpointError(
+                f"Checkpoint step {step} in {self.directory} is damaged: a config not an object."
+            )
         state = jax.tree.map(
             lambda x, t: jax.random.wrap_key_data(x, impl=_key_impl(t)) if _is_key(t) else x,
             restored[STATE],
@@ -244,17 +303,25 @@ class Checkpointer:
         return state, restored[CONFIG], restored[EXTRA]
 
     def read_config(self, step: int | None = None) -> dict:
-        """The config saved with ``step`` (default: the latest), without needing a state template."""
+        """The config saved with ``step`` (default: the latest readable step, as for ``restore``),
+        without needing a state template."""
+        return self._newest_readable(self._read_config, step)
+
+    def _read_config(self, step: int) -> dict:
         import orbax.checkpoint as ocp
 
-        step = self._step(step)
         args = ocp.args.Composite(**{CONFIG: ocp.args.JsonRestore()})
         try:
-            return self._manager.restore(step, args=args)[CONFIG]
+            config = self._manager.restore(step, args=args)[CONFIG]
         except Exception as e:
-            raise CheckpointError(
-                f"The config of checkpoint step {step} in {self.directory} could not be read ({_one_line(e)})."
+            raise DamagedCheckpointError(
+                f"Checkpoint step {step} in {self.directory} is damaged: unreadable config ({_one_line(e)})."
             ) from None
+        if not isinstance(config, dict):
+            raise DamagedCheckpointError(
+                f"Checkpoint step {step} in {self.directory} is damaged: a config not an object."
+            )
+        return config
 
     def close(self) -> None:
         """Wait for pending work and release orbax's resources."""

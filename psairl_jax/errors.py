@@ -2,7 +2,8 @@
 
     0 done; 1 an unexpected failure during a run (one line on stderr, the traceback in a log file,
     checkpoints kept for --resume); 2 bad input, rejected before anything runs; 3 divergence;
-    130 interrupted (Ctrl-C).
+    130 interrupted (Ctrl-C); 143 terminated (SIGTERM, what `timeout` and cluster schedulers send),
+    handled exactly as Ctrl-C is.
 
 This module imports no command (psairl_jax.run imports it), and the project's exception types
 only when `bad_input_errors` is called, so a bad flag is reported before jax is imported.
@@ -12,9 +13,11 @@ from __future__ import annotations
 
 import contextlib
 import datetime
+import errno
 import gc
 import logging
 import os
+import signal
 import sys
 import tempfile
 import threading
@@ -24,6 +27,7 @@ EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
 EXIT_DIVERGED = 3
 EXIT_INTERRUPTED = 130
+EXIT_TERMINATED = 128 + signal.SIGTERM  # 143, what a shell reports for a process ended by SIGTERM
 ERROR_LOG = "error.log"
 
 
@@ -53,6 +57,91 @@ def failure_line(e: BaseException) -> str:
     ours = type(e).__module__.startswith("psairl_jax")
     text = one_line(e).rstrip(".")
     return text if ours and str(e).strip() else f"{type(e).__name__}: {text}"
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread where Ctrl-C raises KeyboardInterrupt, so that every stage
+    stops the same way: checkpoints closed and kept, one line, and --resume continues."""
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt():
+    """Within the block, SIGTERM raises `Terminated` (a KeyboardInterrupt) in the main thread.
+
+    Python's default for SIGTERM is to die at once: no message, no cleanup, orbax's save threads cut
+    off. Outside the main thread (where signal handlers cannot be set) the block changes nothing.
+    """
+    try:
+        previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def interrupted(e: KeyboardInterrupt, after: str | None = "continue with --resume") -> int:
+    """Report an interrupt in one line on stderr (`after`, when given, says what now); returns its
+    exit status, 143 for SIGTERM and 130 for Ctrl-C."""
+    what = "terminated (SIGTERM)" if isinstance(e, Terminated) else "interrupted"
+    print(what + (f"; {after}" if after else ""), file=sys.stderr)
+    return EXIT_TERMINATED if isinstance(e, Terminated) else EXIT_INTERRUPTED
+
+
+# errno -> the cause as people name it
+CAUSES = {
+    errno.ENOSPC: "the disk is full",
+    errno.EDQUOT: "the disk quota is exhausted",
+    errno.EACCES: "permission denied",
+    errno.EPERM: "permission denied",
+    errno.EROFS: "the file system is read-only",
+}
+REMEDIES = {
+    errno.ENOSPC: "once space is freed",
+    errno.EDQUOT: "once space is freed",
+    errno.EACCES: "once the permissions are fixed",
+    errno.EPERM: "once the permissions are fixed",
+    errno.EROFS: "once the file system is writable",
+}
+
+
+def fault_errno(e: BaseException) -> int | None:
+    """The errno of a file-system fault behind `e` (ENOSPC, EDQUOT, EACCES, EPERM, EROFS), or None.
+
+    Follows the exception's causes and contexts: orbax wraps the OSError of a failed write, and
+    tensorstore reports a full disk as ValueError("RESOURCE_EXHAUSTED: ... No space left on device").
+    """
+    seen = set()
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, OSError) and e.errno in CAUSES:
+            return e.errno
+        text = str(e)
+        if "RESOURCE_EXHAUSTED" in text or "No space left on device" in text:
+            return errno.ENOSPC
+        if "Read-only file system" in text:
+            return errno.EROFS
+        if "Permission denied" in text or "PERMISSION_DENIED" in text:
+            return errno.EACCES
+        e = e.__cause__ or e.__context__
+    return None
+
+
+def failure_message(e: BaseException, log_path: str | None) -> str:
+    """The one line for a failure during a run: the cause (a full disk, no permission, a read-only
+    file system named as such), where the traceback is, and that --resume continues."""
+    where = f"the traceback is in {log_path}" if log_path else "no log file could be written"
+    code = fault_errno(e)
+    cause = f"{CAUSES[code]} ({failure_line(e)})" if code is not None else f"({failure_line(e)})"
+    fixed = REMEDIES.get(code, "once the cause is fixed")
+    sep = ": " if code is not None else " "
+    return f"error: the run failed{sep}{cause}; {where}; its checkpoints are kept, so --resume continues it {fixed}"
 
 
 def write_error_log(out: str, e: BaseException, notes: list[str] = ()) -> str | None:

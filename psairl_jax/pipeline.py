@@ -119,24 +119,41 @@ def default_expert_dir(out: str, job: JobConfig, cfg: TrainConfig) -> str:
 
 
 def get_expert(job: JobConfig, out: str, expert_dir: str | None, progress: bool, log):
-    """The expert's config (None for a rule expert) and its ActFn; a PS-PPO expert is trained once and cached."""
+    """The expert's config (None for a rule expert) and its ActFn; a PS-PPO expert is trained once and cached.
+
+    Runs side by side share the cache entry: it is trained under an inter-process lock (a process
+    that finds it being trained waits, with a line saying for whom), in a hidden sibling directory
+    that is renamed into place when training ends (see psairl_jax.cache), and reused by the others.
+    """
+    import contextlib
+
+    from psairl_jax.cache import building, entry_lock
+
     if job.scenario != "rendezvous":
         trainer = Trainer(airl_config(job))
         return None, expert_act(trainer.env, trainer.env_params)
     cfg = default_expert_config(job.agents, job.neighbours, job.expert_budget)
     trainer = Trainer(cfg)
-    where = expert_dir or default_expert_dir(out, job, cfg)
-    log(f"[expert] PS-PPO on the true reward: {cfg.n_iterations} iterations, cached in {where}")
-    runner, _, _ = fit(
-        trainer,
-        jax.random.key(job.seed),
-        ckpt_dir=os.path.join(where, "ckpt"),
-        resume=True,
-        log_path=os.path.join(where, "metrics.jsonl"),
-        progress=progress,
-        desc="expert",
-        checkpoint_every=job.checkpoint_every,
-    )
+    where = os.path.abspath(expert_dir or default_expert_dir(out, job, cfg))
+    with entry_lock(where, f"the expert of {os.path.abspath(out)}", log):
+        # an entry present was published whole (or filled in place before entries were built aside:
+        # resuming from its checkpoints completes it)
+        fresh = not os.path.exists(where)
+        if fresh:
+            log(f"[expert] PS-PPO on the true reward: {cfg.n_iterations} iterations, cached in {where}")
+        else:
+            log(f"[expert] reusing the expert cached in {where}")
+        with building(where) if fresh else contextlib.nullcontext(where) as directory:
+            runner, _, _ = fit(
+                trainer,
+                jax.random.key(job.seed),
+                ckpt_dir=os.path.join(directory, "ckpt"),
+                resume=True,
+                log_path=os.path.join(directory, "metrics.jsonl"),
+                progress=progress,
+                desc="expert",
+                checkpoint_every=job.checkpoint_every,
+            )
     return cfg, trainer.act_fn(runner.params, runner.norm)
 
 

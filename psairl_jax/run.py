@@ -29,11 +29,14 @@ from psairl_jax.errors import (  # noqa: F401  (EXIT_* re-exported: the tests an
     EXIT_DIVERGED,
     EXIT_FAILED,
     EXIT_INTERRUPTED,
+    EXIT_TERMINATED,
     UsageError,
     bad_input_errors,
-    failure_line,
+    failure_message,
+    interrupted,
     library_noise_to,
     one_line,
+    sigterm_as_interrupt,
     write_error_log,
 )
 
@@ -92,6 +95,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite an existing --out directory")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--json", action="store_true", help="print the results JSON to stdout instead of the summary")
+    p.add_argument(
+        "--reward-from",
+        default=None,
+        metavar="RUN_DIR",
+        help="train PS-PPO from scratch on the learned reward g of this finished PS-AIRL run (vicsek or "
+        "rendezvous) at --agents N and --density, and score it; g rather than f = g + gamma h(o') - h(o), "
+        "whose shaping term h is fitted to the training swarm and changes no optimal policy (docs/reward.md)",
+    )
+    p.add_argument(
+        "--density",
+        type=float,
+        default=None,
+        help="with --reward-from: k times the training run's agents per area (the square world's side "
+        "grown as sqrt(N / (k N0)); default 1)",
+    )
     return p
 
 
@@ -238,6 +256,12 @@ def job_from_args(args) -> tuple:
     """Check every flag and config value (types and ranges); returns (JobConfig, out dir)."""
     from psairl_jax.pipeline import JobConfig
 
+    if args.reward_from is not None:
+        from psairl_jax.reward_from import job_from_args as reward_from_job
+
+        return reward_from_job(args)
+    if args.density is not None:
+        raise UsageError("--density applies only to --reward-from (k times the training run's density)")
     if args.scenario not in SCENARIOS:
         raise UsageError(f"unknown scenario {args.scenario!r}; choose one of {', '.join(SCENARIOS)}")
     env_scenario = args.scenario if args.scenario != "tracks" else "vicsek"
@@ -313,6 +337,10 @@ def check_job(job, args, out: str) -> None:
     from psairl_jax.envs import make
     from psairl_jax.pipeline import airl_config, default_expert_config
 
+    if args.reward_from is not None:
+        from psairl_jax.reward_from import check_args
+
+        return check_args(job, args, out)
     try:
         cfg = airl_config(job)
         cfg.validate()
@@ -417,6 +445,11 @@ def prepare_out(out: str, resume: bool, force: bool) -> None:
 
 
 def main(argv=None) -> int:
+    with sigterm_as_interrupt():  # SIGTERM (timeout, a scheduler) stops every stage as Ctrl-C does
+        return _main(argv)
+
+
+def _main(argv) -> int:
     try:  # validation: exit status 2, and nothing has run
         args = build_parser().parse_args(argv)
         job, out = job_from_args(args)
@@ -426,9 +459,8 @@ def main(argv=None) -> int:
     except bad_input_errors() as e:
         print(f"error: {one_line(e)}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as e:
+        return interrupted(e, None)
 
     from psairl_jax.loop import DivergenceError
 
@@ -441,17 +473,10 @@ def main(argv=None) -> int:
     except DivergenceError as e:
         print(f"error: {one_line(e)}", file=sys.stderr)
         return EXIT_DIVERGED
-    except KeyboardInterrupt:
-        print("interrupted; continue with --resume", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as e:
+        return interrupted(e)
     except Exception as e:  # a failure during the run, not bad input: the log keeps what a person needs
-        path = write_error_log(out, e, notes)
-        where = f"the traceback is in {path}" if path else "no log file could be written"
-        print(
-            f"error: the run failed ({failure_line(e)}); {where}; its checkpoints are kept, "
-            "so --resume continues it once the cause is fixed",
-            file=sys.stderr,
-        )
+        print(failure_message(e, write_error_log(out, e, notes)), file=sys.stderr)
         return EXIT_FAILED
     report(results, out, args.json)
     return 0
@@ -461,6 +486,10 @@ def run(job, args, out: str) -> dict:
     """The job's pipeline (tracks, the expert alone, or the whole job) into `out`; returns its results."""
     log = (lambda *a, **k: None) if args.no_progress else (lambda m: print(m, file=sys.stderr))
     progress = not args.no_progress
+    if args.reward_from is not None:
+        from psairl_jax.reward_from import run_from_args
+
+        return run_from_args(job, args, out)
     if args.scenario == "tracks":
         from psairl_jax.tracks.options import tracks_options
         from psairl_jax.tracks_pipeline import run_tracks

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from psairl_jax.errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, one_line
+from psairl_jax.errors import EXIT_BAD_INPUT, interrupted, one_line, sigterm_as_interrupt
 from psairl_jax.io import dumps
 from psairl_jax.sweep.grid import STATIC_FIELDS, SweepError, _fmt_value, describe, run_budget, stack_hparams
 from psairl_jax.sweep.plan import Plan, build_parser, plan_from_args, references_and_expert
@@ -112,7 +112,13 @@ def run_plan(plan: Plan, log) -> dict:
 
 
 def main(argv=None) -> int:
-    """The command: 0 done, 2 bad input (one line on stderr, nothing compiled), 130 interrupted."""
+    """The command: 0 done, 2 bad input (one line on stderr, nothing compiled), 130 interrupted
+    (Ctrl-C), 143 terminated (SIGTERM, handled as Ctrl-C is)."""
+    with sigterm_as_interrupt():
+        return _main(argv)
+
+
+def _main(argv) -> int:
     try:
         args = build_parser().parse_args(argv)
         if args.distributed:  # before anything touches a backend
@@ -130,9 +136,8 @@ def main(argv=None) -> int:
         return EXIT_BAD_INPUT
     try:
         best = run_plan(plan, log)
-    except KeyboardInterrupt:
-        print("interrupted; no outputs were written", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as e:
+        return interrupted(e, "no outputs were written")
     if best:
         print(dumps({"best": best["config"], "normalised": best[plan.eval_modes[0]]["normalised"][0], "out": args.out}))
     return 0
