@@ -2,7 +2,7 @@
 
 16 PS-AIRL configurations (4 lr x 4 disc_lr) on Vicsek with N = 10 agents, each trained and
 evaluated as `sweep.run_group` trains them:
-  batched:    the sweep's CPU strategy (`psairl_jax.batch`): the runs spread over worker processes,
+  batched:    the sweep's CPU strategy (`psairl_jax.engine.runs`): the runs spread over worker processes,
               one per core (XLA on one thread each), each running its share one after another;
   sequential: the same runs one after another in this process (`run_group(..., workers=0)`: each
               run as `run` trains it, XLA's default threads);
@@ -32,10 +32,12 @@ import bench_io
 import jax
 import numpy as np
 
-from psairl_jax import batch, sweep, workers
+from psairl_jax import sweep
+from psairl_jax.engine import runs as batch
+from psairl_jax.engine import workers
+from psairl_jax.engine.program import Trainer, expert_from_demos
 from psairl_jax.evaluate import expert_act
 from psairl_jax.pipeline import collect_demos
-from psairl_jax.train import Trainer, expert_from_demos
 
 
 def main(argv=None) -> int:

@@ -1,7 +1,7 @@
 """Shared pieces of the experiment scripts: batched training, batched scoring, result files.
 
 Batched training. `train_many` trains B runs of one static configuration with the project's
-batching engine (`psairl_jax.batch`: every run by the one host loop, `loop.train_run`, spread
+batching engine (`psairl_jax.engine.runs`: every run by the one host loop, `loop.train_run`, spread
 over worker processes on a CPU's cores), or, on an accelerator, as one vmapped program.
 
 Demonstrations of different sizes share one program: each run samples its expert rows (for the
@@ -28,10 +28,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from psairl_jax.cli import Parser, UsageError  # noqa: F401  (re-exported: the scripts read common.Parser)
+from psairl_jax.engine.loop import chunk_length
+from psairl_jax.engine.program import Expert, Trainer, expert_from_demos
 from psairl_jax.io import atomic_write, write_json
-from psairl_jax.loop import chunk_length
 from psairl_jax.rollout import from_env_action, score_episodes
-from psairl_jax.train import Expert, Trainer, expert_from_demos
 
 
 # --------------------------------------------------------------------------- training
@@ -60,7 +60,7 @@ BATCH_MODES = ("map", "vmap")
 
 
 def default_batch_mode() -> str:
-    """ "map" (the engine, psairl_jax.batch: each run by the one host loop with the single-run
+    """ "map" (the engine, psairl_jax.engine.runs: each run by the one host loop with the single-run
     program, spread over worker processes on the cores) on a CPU, "vmap" elsewhere.
 
     Measured on the 2-core machine: 5 vmapped PS-AIRL runs at N = 15 trained at about half the
@@ -86,7 +86,7 @@ def train_many(
 ):
     """Train B = len(keys) runs of trainer.config.
 
-    batch_mode "map" (the CPU default): `psairl_jax.batch.train_batch`, each run trained alone by
+    batch_mode "map" (the CPU default): `psairl_jax.engine.runs.train_batch`, each run trained alone by
     `loop.train_run` (worker processes on the cores by `batch.plan_workers`, or one after another
     here), so a run's result depends only on its key, data and settings; "vmap": one vmapped
     program for the batch (accelerators). pool: a `workers.Pool` kept open by the caller.
@@ -113,8 +113,8 @@ def train_many(
             disc_params=disc_params,
             check_finite=check_finite,
         )
-    from psairl_jax.batch import Run, hp_dict, stack_outputs, stack_runners, to_host, train_batch
-    from psairl_jax.loop import DivergenceError
+    from psairl_jax.engine.loop import DivergenceError
+    from psairl_jax.engine.runs import Run, hp_dict, stack_outputs, stack_runners, to_host, train_batch
 
     cfg = trainer.config
     b = len(keys)
@@ -171,12 +171,12 @@ def _train_vmapped(
     check_finite: bool = True,
 ):
     """train_many's "vmap" mode: B runs side by side in one vmapped program on one device
-    (accelerators), by the vmapped strategy's host loop (`psairl_jax.vmap_loop`, shared with
+    (accelerators), by the vmapped strategy's host loop (`psairl_jax.engine.vmapped`, shared with
     `sweep.run_group`): each run started alone (`BatchedStart`, its own expert rows for the BC warm
     start), then chunks of `Trainer.run` over the batch; a diverged run raises FloatingPointError
     naming it and the iteration."""
-    from psairl_jax import vmap_loop as vl
-    from psairl_jax.loop import DivergenceError
+    from psairl_jax.engine import vmapped as vl
+    from psairl_jax.engine.loop import DivergenceError
 
     cfg = trainer.config
     n_iter = cfg.n_iterations

@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import jax
 
-from psairl_jax.train import HParams, TrainConfig
+from psairl_jax.engine.program import HParams, TrainConfig
 
 # The paper's PS-AIRL as published (no BC warm start, the policy trained from the first update, the
 # Gaussian density on the unclipped sample): `--config` with {"ps_airl": PAPER_VARIANT} runs it.

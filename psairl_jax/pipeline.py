@@ -31,12 +31,12 @@ from psairl_jax.config import (  # noqa: F401  (re-exported: callers read the jo
     job_keys,
     with_budget,
 )
+from psairl_jax.engine.loop import fit
+from psairl_jax.engine.program import TrainConfig, Trainer, expert_from_demos
 from psairl_jax.envs import param_dict
 from psairl_jax.evaluate import METRICS, evaluate, expert_act, normalised, random_act, reward_map
 from psairl_jax.io import atomic_write, write_json
-from psairl_jax.loop import fit
 from psairl_jax.rollout import from_env_action, run_episodes
-from psairl_jax.train import TrainConfig, Trainer, expert_from_demos
 
 
 def collect_demos(env, params, act, key, n_episodes: int, *, seed: int, score: float | None, source: str):

@@ -46,10 +46,11 @@ import numpy as np
 
 from psairl_jax import demos as demos_io
 from psairl_jax import normalizer, swarm_stats
+from psairl_jax.engine.loop import ResumeError, fit
+from psairl_jax.engine.program import TrainConfig, Trainer, expert_from_demos
 from psairl_jax.envs.arena import Arena, ArenaParams
 from psairl_jax.evaluate import expert_act, random_act
 from psairl_jax.io import atomic_write, write_json
-from psairl_jax.loop import ResumeError, fit
 from psairl_jax.tracks import TracksError, segment_frames  # noqa: F401  (re-exported)
 from psairl_jax.tracks.data import (  # noqa: F401  (re-exported: the job's data side)
     TracksData,
@@ -65,7 +66,6 @@ from psairl_jax.tracks.report import METHOD_LABELS, STAT_LABELS, build_results, 
 from psairl_jax.tracks.report import write_plots as _plots
 from psairl_jax.tracks.stats import masked_statistics
 from psairl_jax.tracks.turning import accuracy, simulate_turns, turning_pairs
-from psairl_jax.train import TrainConfig, Trainer, expert_from_demos
 
 __all__ = ["METHOD_LABELS", "METRIC", "STAT_LABELS", "TracksOptions", "run_tracks", "summary_markdown"]
 

@@ -1,4 +1,4 @@
-"""The batching engine (psairl_jax.batch, psairl_jax.workers): a run's result depends only on its own
+"""The batching engine (psairl_jax.engine.runs, psairl_jax.engine.workers): a run's result depends only on its own
 key, data and settings, never on the batch it is in, its place there, or which process trained it;
 the rule that picks worker processes; errors in a worker reach the caller."""
 
@@ -10,9 +10,10 @@ import jax
 import numpy as np
 import pytest
 
-from psairl_jax import batch, workers
 from psairl_jax.config import default_airl_config
-from psairl_jax.train import Expert, TrainConfig, Trainer
+from psairl_jax.engine import runs as batch
+from psairl_jax.engine import workers
+from psairl_jax.engine.program import Expert, TrainConfig, Trainer
 
 
 def _config(**kw):

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from psairl_jax.checkpoint import Checkpointer
-from psairl_jax.loop import DivergenceError, _first_bad, chunk_length, fit, load_policy
-from psairl_jax.train import HParams, TrainConfig, Trainer
+from psairl_jax.engine.loop import DivergenceError, chunk_length, first_bad, fit, load_policy
+from psairl_jax.engine.program import HParams, TrainConfig, Trainer
 
 # Episodes of 12 steps inside rollouts of 8: six iterations cross four episode boundaries.
 CFG = TrainConfig(
@@ -90,10 +90,10 @@ def test_first_bad_names_the_earliest_non_finite_metric_and_its_index():
         "value_loss": np.array([0.0, 0.0, np.inf]),
         "episodes": np.array([0, 0, 1]),
     }
-    assert _first_bad(metrics) == (1, "policy_loss")
+    assert first_bad(metrics) == (1, "policy_loss")
     # the flag alone (non-finite parameters, nothing in the reported metrics)
-    assert _first_bad({"finite": np.array([True, False]), "policy_loss": np.zeros(2)}) == (1, "parameters or rewards")
-    assert _first_bad({"finite": np.array([True, True]), "policy_loss": np.zeros(2)}) is None
+    assert first_bad({"finite": np.array([True, False]), "policy_loss": np.zeros(2)}) == (1, "parameters or rewards")
+    assert first_bad({"finite": np.array([True, True]), "policy_loss": np.zeros(2)}) is None
 
 
 def test_fit_traces_the_training_program_once_for_all_chunks(finished):

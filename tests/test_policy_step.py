@@ -7,9 +7,9 @@ import jax
 import numpy as np
 import pytest
 
+from psairl_jax.engine.program import TrainConfig, Trainer, expert_from_demos
 from psairl_jax.evaluate import expert_act
 from psairl_jax.pipeline import collect_demos
-from psairl_jax.train import TrainConfig, Trainer, expert_from_demos
 
 TINY = TrainConfig(
     scenario="vicsek",
@@ -138,7 +138,7 @@ def test_the_screen_refuses_bad_input_in_one_sentence_before_training(tmp_path, 
 
 
 def _adam_mu(opt_state):
-    """The policy's first moments in the shared Adam's state (optim._optimizer's chain)."""
+    """The policy's first moments in the shared Adam's state (optim.adam_optimizer's chain)."""
     found = jax.tree.leaves(opt_state, is_leaf=lambda s: hasattr(s, "mu"))
     (state,) = [s for s in found if hasattr(s, "mu")]
     return _leaves(state.mu["policy"])

@@ -64,5 +64,5 @@ def test_find_cycle_reports_a_circle_and_accepts_a_tree():
 
 def test_no_two_modules_of_the_package_import_each_other_even_through_others():
     graph = import_graph()
-    assert "psairl_jax.train" in graph and "psairl_jax.networks" in graph["psairl_jax.train"]
+    assert "psairl_jax.engine.program" in graph and "psairl_jax.networks" in graph["psairl_jax.engine.program"]
     assert find_cycle(graph) is None, " -> ".join(find_cycle(graph))

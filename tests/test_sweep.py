@@ -189,7 +189,7 @@ def unsharded(tmp_path_factory):
     """The TINY sweep vmapped in-process on one device, chunks of 2 forced by the memory budget."""
     import jax
 
-    from psairl_jax.train import Trainer
+    from psairl_jax.engine.program import Trainer
 
     out = str(tmp_path_factory.mktemp("sweep") / "unsharded")
     plan = sweep.plan_from_args(sweep.build_parser().parse_args([*TINY, "--out", out]))

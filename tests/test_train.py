@@ -12,19 +12,18 @@ import optax
 import pytest
 
 from psairl_jax import networks, ppo
-from psairl_jax.evaluate import evaluate, expert_act, random_act
-from psairl_jax.pipeline import collect_demos
-from psairl_jax.rollout import to_env_action
-from psairl_jax.train import (
+from psairl_jax.engine.optim import adam_optimizer, fast_permutation
+from psairl_jax.engine.program import (
     HParams,
     TrainConfig,
     Trainer,
-    _optimizer,
-    _permutation,
     check_hparams,
     expert_from_demos,
     make_train,
 )
+from psairl_jax.evaluate import evaluate, expert_act, random_act
+from psairl_jax.pipeline import collect_demos
+from psairl_jax.rollout import to_env_action
 
 # A tiny configuration whose episodes (12 steps) end inside the second rollout of 8 steps, so
 # every shortcut around truncation is exercised.
@@ -152,7 +151,7 @@ def test_rollout_replays_with_the_environments_own_step_and_bootstraps_from_true
 
 @pytest.mark.parametrize("n", [1, 2, 7, 1000, 40960])
 def test_permutation_holds_every_index_exactly_once(n):
-    p = np.asarray(_permutation(jax.random.key(n), n))
+    p = np.asarray(fast_permutation(jax.random.key(n), n))
     assert p.dtype == np.int32
     np.testing.assert_array_equal(np.sort(p), np.arange(n))
     if n > 2:
@@ -162,7 +161,7 @@ def test_permutation_holds_every_index_exactly_once(n):
 def test_permutation_sends_each_index_to_each_position_equally_often():
     """20000 permutations of 5: every (index, position) count is 4000 within 5 standard deviations
     (binomial std sqrt(20000 * 0.2 * 0.8) = 57)."""
-    perms = np.asarray(jax.jit(jax.vmap(lambda k: _permutation(k, 5)))(jax.random.split(jax.random.key(0), 20000)))
+    perms = np.asarray(jax.jit(jax.vmap(lambda k: fast_permutation(k, 5)))(jax.random.split(jax.random.key(0), 20000)))
     counts = np.stack([np.bincount(perms[:, pos], minlength=5) for pos in range(5)])
     assert np.all(np.abs(counts - 4000) < 5 * 57)
 
@@ -224,7 +223,7 @@ def test_vmap_over_two_learning_rates_trains_two_different_policies(three_vmappe
 def test_annealed_learning_rate_decays_linearly_to_zero_over_the_updates():
     # A constant gradient makes every Adam step (m_hat / sqrt(v_hat)) exactly 1, so the k-th move
     # is lr * (1 - k / 4): 0.1, 0.075, 0.05, 0.025, then 0 once the 4 updates are spent.
-    opt = _optimizer(0.1, 1e9, anneal_over=4)
+    opt = adam_optimizer(0.1, 1e9, anneal_over=4)
     x = jnp.zeros(())
     state = opt.init(x)
     path = []

@@ -1,4 +1,4 @@
-"""The vmapped strategy's one host loop (`psairl_jax.vmap_loop`): its two callers, `sweep.run_group(
+"""The vmapped strategy's one host loop (`psairl_jax.engine.vmapped`): its two callers, `sweep.run_group(
 strategy="vmap")` and `train_many(batch_mode="vmap")`, train the same keys to bit-identical metrics,
 and a batch with one diverging run raises naming that run and the iteration, as `train_run` does."""
 
@@ -14,10 +14,10 @@ import optax
 import pytest
 
 from psairl_jax import sweep
-from psairl_jax import vmap_loop as vl
 from psairl_jax.config import default_airl_config
-from psairl_jax.loop import DivergenceError
-from psairl_jax.train import Expert, Trainer
+from psairl_jax.engine import vmapped as vl
+from psairl_jax.engine.loop import DivergenceError
+from psairl_jax.engine.program import Expert, Trainer
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "experiments"))
 import common  # noqa: E402

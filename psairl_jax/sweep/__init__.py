@@ -11,7 +11,7 @@ and largest value given for each field) is trained for every seed. Traced fields
 leaves: lr, clip_eps, ent_coef, vf_coef, vf_clip, gamma, lam, max_grad_norm, disc_lr,
 grad_penalty, reward_scale; prefixes `ppo.` and `airl.` are accepted and dropped) become a batch
 of runs over configurations x seeds. On one CPU device the batch goes to the batching engine
-(`psairl_jax.batch`: each run by the one host loop with the single-run program, spread over worker
+(`psairl_jax.engine.runs`: each run by the one host loop with the single-run program, spread over worker
 processes, one per core; measured faster there, benchmarks/sweep_speedup.py); with several devices
 or on an accelerator the whole training is one `jax.jit(jax.vmap(Trainer.run))` program, followed
 by a vmapped evaluation of the final policies. Each run starts as `run` starts

@@ -24,8 +24,8 @@ def run_plan(plan: Plan, log) -> dict:
     """Collect references and demonstrations, run every group, write the outputs. Returns the best entry."""
     import jax
 
+    from psairl_jax.engine.program import Trainer
     from psairl_jax.evaluate import METRICS
-    from psairl_jax.train import Trainer
 
     args = plan.args
     devices = jax.devices()

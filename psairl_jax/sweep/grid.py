@@ -16,8 +16,8 @@ import math
 import numpy as np
 
 from psairl_jax.config import apply_overrides, default_airl_config, with_budget
+from psairl_jax.engine.config import HPARAM_FIELDS, HParams, TrainConfig
 from psairl_jax.errors import UsageError
-from psairl_jax.train_config import HPARAM_FIELDS, HParams, TrainConfig
 
 PREFIXES = ("ppo.", "airl.")
 # Fields that change shapes or loop counts: one compiled program per distinct combination.

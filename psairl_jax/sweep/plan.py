@@ -11,8 +11,8 @@ import math
 import os
 
 from psairl_jax.cli import Parser, at_least
+from psairl_jax.engine.config import TrainConfig
 from psairl_jax.sweep.grid import DISC_ONLY, SweepError, describe, expand, group_configs, parse_grid, train_config
-from psairl_jax.train_config import TrainConfig
 
 SCENARIOS = ("vicsek", "rendezvous")
 EVAL_MODES = ("stochastic", "deterministic", "both")
@@ -129,7 +129,7 @@ def plan_from_args(args) -> Plan:
             raise SweepError(f"configuration {describe(c)} is invalid: {e}") from None
         cfgs.append(cfg)
     groups = group_configs(configs, make_cfg)
-    from psairl_jax.train import Trainer
+    from psairl_jax.engine.program import Trainer
 
     for g, _ in groups:
         try:
@@ -179,9 +179,9 @@ def references_and_expert(plan: Plan, cfg: TrainConfig, log):
     for Vicsek the rule. `best_config.json` therefore means the same thing in both commands.
     """
     from psairl_jax.config import JobConfig, job_keys
+    from psairl_jax.engine.program import Trainer, expert_from_demos
     from psairl_jax.evaluate import evaluate, expert_act, random_act
     from psairl_jax.pipeline import collect_demos, get_expert
-    from psairl_jax.train import Trainer, expert_from_demos
 
     args = plan.args
     trainer = Trainer(cfg)

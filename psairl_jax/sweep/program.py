@@ -1,7 +1,7 @@
-"""The sweep's programs: on one CPU device the runs go to the batching engine (`psairl_jax.batch`,
+"""The sweep's programs: on one CPU device the runs go to the batching engine (`psairl_jax.engine.runs`,
 `run_group(strategy="batch")`); otherwise one run as pure pieces (start, run, finish), vmapped over
 the batch of configurations x seeds, sharded over the devices and split into chunks that fit in memory, each
-chunk trained by the vmapped strategy's one host loop (`psairl_jax.vmap_loop`, shared with
+chunk trained by the vmapped strategy's one host loop (`psairl_jax.engine.vmapped`, shared with
 `experiments/common.train_many`). The start (`Trainer.init` with the expert: the BC warm start) runs
 run by run on each device (`BatchedStart`), so every run starts exactly as `run` starts it.
 
@@ -21,8 +21,16 @@ import time
 
 import numpy as np
 
-from psairl_jax.train_config import HPARAM_FIELDS, HParams, TrainConfig
-from psairl_jax.vmap_loop import BatchedStart, batch_mesh, fetch, global_array, row_counts, step_program, train_chunks
+from psairl_jax.engine.config import HPARAM_FIELDS, HParams, TrainConfig
+from psairl_jax.engine.vmapped import (
+    BatchedStart,
+    batch_mesh,
+    fetch,
+    global_array,
+    row_counts,
+    step_program,
+    train_chunks,
+)
 
 # --------------------------------------------------------------------------- one run
 
@@ -53,7 +61,7 @@ class Pieces:
     def finish(self, runner, k_eval_data):
         import jax
 
-        from psairl_jax.batch import score_final
+        from psairl_jax.engine.runs import score_final
 
         k_eval = jax.random.wrap_key_data(k_eval_data)
         return score_final(self.trainer, runner, k_eval, self.eval_modes, self.eval_episodes)
@@ -148,7 +156,7 @@ def _run_batch(trainer, hp: dict, keys: np.ndarray, expert, eval_modes, eval_epi
     split as `Pieces.start` splits them, so a run's result depends only on its key and settings."""
     import jax
 
-    from psairl_jax.batch import Run, stack_outputs, train_batch
+    from psairl_jax.engine.runs import Run, stack_outputs, train_batch
 
     runs = []
     for i in range(keys.shape[0]):
@@ -208,7 +216,7 @@ def run_group(
 
     strategy: "batch" (`batch.train_batch`: worker processes on the cores, or one after another
     here, by `batch.plan_workers`), "vmap" (below), or None: "batch" on one CPU device in one
-    process (measured faster there: the module doc of psairl_jax.batch), else "vmap".
+    process (measured faster there: the module doc of psairl_jax.engine.runs), else "vmap".
     pool: a `workers.Pool` for "batch" (kept open across groups by the caller); workers: overrides
     `batch.plan_workers`' choice (0: one after another in this process).
     hp: {HParams field: float32 [B]}; keys: uint32 [B, 2] (see run_keys); expert: Expert or None.

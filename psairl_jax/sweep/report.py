@@ -14,11 +14,11 @@ import sys
 
 import numpy as np
 
+from psairl_jax.engine.config import HPARAM_FIELDS
 from psairl_jax.evaluate import normalised
 from psairl_jax.io import atomic_write, jsonl, write_json
 from psairl_jax.sweep.grid import STATIC_FIELDS, describe, run_budget
 from psairl_jax.sweep.plan import Plan
-from psairl_jax.train_config import HPARAM_FIELDS
 
 
 def _mean_std(x) -> tuple[float, float]:

@@ -143,7 +143,7 @@ class Pool:
     dict a worker keeps for one payload (compiled programs), `chan` a `Channel` (progress lines go
     to the parent's `log`). The first error raised in a worker is raised here.
 
-    The workers are `python -m psairl_jax.workers` child processes (not multiprocessing's spawn,
+    The workers are `python -m psairl_jax.engine.workers` child processes (not multiprocessing's spawn,
     which re-runs the caller's main script in each child), each talking over one end of a socket
     pair; they get this process's sys.path (so what the payload references imports there too),
     write their stdout to this process's stderr, and stop when the pool closes or this process dies.
@@ -165,7 +165,7 @@ class Pool:
             for i in range(n):
                 mine, theirs = socket.socketpair()
                 core = str(cores[i % len(cores)]) if pin and len(cores) > 1 else "-"
-                cmd = [sys.executable, "-m", "psairl_jax.workers", str(theirs.fileno()), core, self.cache]
+                cmd = [sys.executable, "-m", "psairl_jax.engine.workers", str(theirs.fileno()), core, self.cache]
                 proc = subprocess.Popen(
                     cmd,
                     pass_fds=(theirs.fileno(),),
@@ -264,7 +264,7 @@ class Pool:
 
 
 def main(argv: list[str]) -> int:
-    """`python -m psairl_jax.workers FD CORE CACHE`: serve on the socket FD (CORE "-": not pinned)."""
+    """`python -m psairl_jax.engine.workers FD CORE CACHE`: serve on the socket FD (CORE "-": not pinned)."""
     from multiprocessing.connection import Connection
 
     fd, core, cache = argv

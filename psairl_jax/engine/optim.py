@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import optax
 
 
-def _optimizer(lr, max_grad_norm, anneal_over: int | None = None):
+def adam_optimizer(lr, max_grad_norm, anneal_over: int | None = None):
     """Adam after global-norm clipping; with `anneal_over` updates, lr decays linearly to 0 over them."""
     if anneal_over is None:
         return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(lr, eps=1e-5))
@@ -32,12 +32,12 @@ def policy_step(iteration, freeze: int, warmup: int) -> jax.Array:
     return jnp.clip(after / max(warmup, 1), 0.0, 1.0)
 
 
-def _all_finite(tree) -> jax.Array:
+def all_finite(tree) -> jax.Array:
     leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)]
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
 
 
-def _permutation(key, n: int) -> jax.Array:
+def fast_permutation(key, n: int) -> jax.Array:
     """A uniformly random permutation of range(n), int32 [n], built from single-operand sorts.
 
     XLA:CPU sorts a plain uint32 array several times faster than the (key, index) pair that

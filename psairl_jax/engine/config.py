@@ -75,7 +75,7 @@ class TrainConfig:
     # value function train on its rollouts (so the reward and the advantages mean something first)
     policy_freeze: int = 0
     # PS-AIRL only: after the freeze, the policy's step size ramps linearly to full over this many
-    # iterations (optim.policy_step); 0 = full steps at once
+    # iterations (engine.optim.policy_step); 0 = full steps at once
     policy_warmup: int = 0
     # PS-AIRL only: the policy's Adam moments follow its PPO gradients during the freeze (only its steps
     # are withheld). Policy and value share one Adam, whose step count runs on through the freeze; with

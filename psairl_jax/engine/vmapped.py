@@ -21,8 +21,8 @@ import time
 
 import numpy as np
 
-from psairl_jax.loop import DivergenceError, divergence_message
-from psairl_jax.train_config import HPARAM_FIELDS, HParams
+from psairl_jax.engine.config import HPARAM_FIELDS, HParams
+from psairl_jax.engine.loop import DivergenceError, divergence_message
 
 
 def batch_mesh(devices):

@@ -14,7 +14,7 @@ Where the runs go (`plan_workers`, a rule):
 - otherwise (one core, one run, a short batch, or a GPU/TPU backend) in this process, the runs one
   after another. (On an accelerator the callers that can vmap a batch, `sweep.run_group` on several
   devices and `experiments/common.train_many` with batch_mode "vmap", keep their vmapped programs,
-  both through the vmapped strategy's one host loop, `psairl_jax.vmap_loop`.)
+  both through the vmapped strategy's one host loop, `psairl_jax.engine.vmapped`.)
 `PSAIRL_WORKERS=n` (or `workers=n`) overrides the rule: 0 or 1 in process, n >= 2 processes.
 
 Why not vmap on a CPU: measured on the 2-core machine, 16 vmapped PS-AIRL configurations trained
@@ -31,7 +31,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from psairl_jax.train_config import HPARAM_FIELDS, TrainConfig
+from psairl_jax.engine.config import HPARAM_FIELDS, TrainConfig
 
 WORKERS_ENV = "PSAIRL_WORKERS"
 # One-core training rates used to estimate a batch's time (agent-steps/s, conservative, on the 2-core
@@ -113,7 +113,7 @@ def estimate_seconds(cfg: TrainConfig, n_runs: int) -> float:
 
 def plan_workers(cfg: TrainConfig, n_runs: int, workers: int | None = None, platform: str | None = None) -> int:
     """How many worker processes a batch gets (0: in this process), by the rule in the module doc."""
-    from psairl_jax.workers import usable_cores
+    from psairl_jax.engine.workers import usable_cores
 
     if workers is None and os.environ.get(WORKERS_ENV, "").strip():
         try:
@@ -152,8 +152,8 @@ def _one_run(payload: dict, run: Run, cache: dict, chan) -> dict:
     """Train (and score) one run: what each worker, or this process, does for each run."""
     import jax
 
-    from psairl_jax.loop import train_run
-    from psairl_jax.train import HParams
+    from psairl_jax.engine.loop import train_run
+    from psairl_jax.engine.program import HParams
 
     trainer, expert = payload["trainer"], payload["expert"]
     t0 = time.time()
@@ -220,7 +220,7 @@ def train_batch(
     """
     import jax
 
-    from psairl_jax.loop import chunk_length
+    from psairl_jax.engine.loop import chunk_length
 
     log = log or (lambda m: None)
     cfg = trainer.config
@@ -244,7 +244,7 @@ def train_batch(
         log(f"[{desc}] the trainer does not pickle (a lambda in it?): the runs stay in this process")
         n_workers = 0
     if n_workers >= 2:
-        from psairl_jax.workers import Pool
+        from psairl_jax.engine.workers import Pool
 
         log(f"[{desc}] {len(runs)} runs on {n_workers} worker processes (one core, one XLA thread each)")
         own = pool is None
@@ -257,7 +257,7 @@ def train_batch(
         strategy = "processes"
     else:
         log(f"[{desc}] {len(runs)} runs in this process, one after another")
-        from psairl_jax.workers import Channel
+        from psairl_jax.engine.workers import Channel
 
         if fp is None or fp != _LOCAL["fingerprint"]:
             _LOCAL.update(fingerprint=fp, cache={})
