@@ -264,7 +264,15 @@ class _Job:
 def _shared(data_path, out, job, options: TracksOptions) -> _Job:
     data = prepare_tracks(data_path, options)
     env, params, test_params = build_arena(data, job.neighbours, options.episode_steps)
-    demos = tracks_demos(data, env, params, episode_steps=options.episode_steps, seed=job.seed, max_episodes=job.demos)
+    demos = tracks_demos(
+        data,
+        env,
+        params,
+        episode_steps=options.episode_steps,
+        seed=job.seed,
+        max_episodes=job.demos,
+        mirror=options.mirror,
+    )
     cfg = airl_config_for(job, data.n_agents, job.neighbours)
     dt = data.clean.dt
     pairs = turning_pairs(data.test, dt, options.turn_horizon, options.turn_pairs)

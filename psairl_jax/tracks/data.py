@@ -33,6 +33,7 @@ from psairl_jax.tracks import (
     split_train_test,
 )
 from psairl_jax.tracks.identity import split_columns, track_stretches
+from psairl_jax.tracks.mirror import mirror_demos
 from psairl_jax.tracks.options import TracksOptions
 
 PARK_DIAMETERS = 100.0  # absent individuals wait this many arena diameters away: beyond any radius used
@@ -209,7 +210,14 @@ def episode_windows(n_transitions: int, length: int) -> list[int]:
 
 
 def tracks_demos(
-    data: TracksData, env: Arena, params: ArenaParams, *, episode_steps: int, seed: int, max_episodes: int | None = None
+    data: TracksData,
+    env: Arena,
+    params: ArenaParams,
+    *,
+    episode_steps: int,
+    seed: int,
+    max_episodes: int | None = None,
+    mirror: bool = False,
 ) -> demos_io.Demonstrations:
     """The training part -> Demonstrations [M, episode_steps, J, ...] in the simulated schema, with a mask.
 
@@ -219,7 +227,8 @@ def tracks_demos(
     transitions (episode_windows); mask[m, t, j] is the transition's validity (PartKinematics.valid:
     present at t and t + 1 in the same track, past the first skip_first transitions of its run),
     False outside the track's stretch. Masked rows hold zeros. Windows without any valid transition
-    are left out. meta n_agents is J.
+    are left out. meta n_agents is J. mirror: the episodes, then their left-right reflections
+    (tracks.mirror; max_episodes counts the recording's own windows).
     """
     kin = data.train
     tracks = part_tracks(kin)
@@ -253,7 +262,7 @@ def tracks_demos(
         source="tracks",
     )
     f32 = lambda x: x.astype(np.float32)  # noqa: E731
-    return demos_io.Demonstrations(
+    demos = demos_io.Demonstrations(
         obs=f32(take(obs_all, 0)),
         actions=f32(take(acts, 0)),
         next_obs=f32(take(obs_all, 1)),
@@ -262,3 +271,4 @@ def tracks_demos(
         meta=meta,
         mask=take(valid, 0),
     )
+    return mirror_demos(demos, env.n_neighbours) if mirror else demos

@@ -1,7 +1,7 @@
 """Settings of the tracks job and their command-line flags (no jax import: flags are checked first).
 
 add_tracks_flags(parser)     # --episode-steps, --max-gap, --subsample, --holdout, --min-tracked,
-                             # --seeds, --turn-horizon, --min-id-probability
+                             # --seeds, --turn-horizon, --min-id-probability, --mirror
 tracks_options(args)         # -> TracksOptions, every value checked; UsageError names the flag
 """
 
@@ -30,6 +30,14 @@ FLAGS = {
         "start a new track after them (0: off)",
     ),
 }
+# switches: flag -> (TracksOptions field, help); passing the flag turns it on
+SWITCHES = {
+    "--mirror": (
+        "mirror",
+        "also learn from the recording reflected left-right (y -> -y: bearings and omega change sign), "
+        "doubling the demonstration transitions",
+    ),
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,6 +57,7 @@ class TracksOptions:
     seeds: int = 3
     turn_horizon: float = 0.5  # seconds
     min_id_probability: float = 0.0  # idtracker.ai id_probabilities threshold (tracks.identity); 0 = off
+    mirror: bool = False  # demonstrations plus their left-right reflections (tracks.mirror)
     turn_pairs: int = 4000  # at most about this many (held-out frame, focal animal) pairs are scored
     speed_percentile: float = 99.0
     omega_percentile: float = 99.0
@@ -62,6 +71,9 @@ class TracksOptions:
     def __post_init__(self):
         for flag, (name, kind, low, high, closed, _) in FLAGS.items():
             check_value(f"{name} ({flag})", getattr(self, name), kind, low, high, closed)
+        for flag, (name, _) in SWITCHES.items():
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} ({flag}) must be true or false, got {getattr(self, name)!r}")
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -89,11 +101,14 @@ def add_tracks_flags(parser) -> None:
     default = TracksOptions()
     for flag, (name, kind, *_, text) in FLAGS.items():
         parser.add_argument(flag, type=kind, default=None, help=f"tracks: {text} (default {getattr(default, name)})")
+    for flag, (name, text) in SWITCHES.items():
+        parser.add_argument(flag, action="store_const", const=True, default=None, dest=name, help=f"tracks: {text}")
 
 
 def given_tracks_flags(args) -> list[str]:
     """The tracks flags that were passed on the command line."""
-    return [flag for flag, (name, *_) in FLAGS.items() if getattr(args, name, None) is not None]
+    both = [*FLAGS.items(), *SWITCHES.items()]
+    return [flag for flag, (name, *_) in both if getattr(args, name, None) is not None]
 
 
 def tracks_options(args) -> TracksOptions:
@@ -112,4 +127,7 @@ def tracks_options(args) -> TracksOptions:
                 values[name] = check_value(flag, v, kind, low, high, closed)
             except ValueError as e:
                 raise UsageError(str(e)) from None
+    for name, _ in SWITCHES.values():
+        if getattr(args, name, None) is not None:
+            values[name] = True
     return TracksOptions(**values)
