@@ -18,6 +18,8 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy.special import ndtr  # the standard normal CDF (scipy comes with jax)
+from scipy.stats import rankdata
 
 from psairl_jax.tracks import PartKinematics
 
@@ -97,3 +99,49 @@ def accuracy(turns, pairs: TurnPairs) -> float | None:
     score = np.where(s == 0, 0.5, (s == pairs.side).astype(np.float64))
     out = float(score[pairs.ok].mean())
     return out if math.isfinite(out) else None
+
+
+# --------------------------------------------------------------------------------------------------
+# The field's scores (Heras et al. 2019): accuracy at a horizon, the majority side, the gain, an AUC
+# --------------------------------------------------------------------------------------------------
+
+
+def left_probability(mean_turn, step_std, horizon: int = 1) -> np.ndarray:
+    """P(the summed turn of `horizon` steps > 0), the summed turn taken as Gaussian with mean
+    mean_turn [...] and variance horizon x step_std^2 (step_std: the policy's std of one step's turn,
+    omega std x dt). For one step this is exact for a Gaussian policy over omega: P(omega > 0) =
+    Phi(mu / sigma), unchanged by the symmetric clip to the action box. For h > 1 steps it treats the
+    steps' noises as independent and ignores their feedback on the later states and the clip: the
+    mean is the mean-action rollout's summed turn. A positive turn is to the left (counter-clockwise);
+    P(right) = 1 - P(left), and the AUC below is the same either way."""
+    z = np.asarray(mean_turn, np.float64) / (float(step_std) * math.sqrt(max(int(horizon), 1)))
+    return ndtr(z)
+
+
+def auc(scores, labels) -> float | None:
+    """Area under the ROC curve of scores [M] for the binary labels [M] (True = positive): the chance
+    that a random positive scores above a random negative, ties counted 1/2 (Mann-Whitney U / n+ n-).
+    None when one class is empty."""
+    s = np.asarray(scores, np.float64).ravel()
+    y = np.asarray(labels, bool).ravel()
+    pos, neg = s[y], s[~y]
+    if pos.size == 0 or neg.size == 0:
+        return None
+    r = rankdata(np.concatenate([pos, neg]))  # 1-based, ties get their average rank
+    u = r[: pos.size].sum() - pos.size * (pos.size + 1) / 2.0
+    return float(u / (pos.size * neg.size))
+
+
+def side_scores(turns, pairs: TurnPairs, left_prob=None) -> dict:
+    """{accuracy, majority, gain (accuracy - majority), auc} of a method's summed turns [F, N] on the
+    scored pairs; the AUC ranks the pairs by left_prob [F, N] (the policy's probability of turning
+    left, left_probability) when given, else by the summed turn itself (a deterministic rule)."""
+    acc = accuracy(turns, pairs)
+    score = np.asarray(turns if left_prob is None else left_prob, np.float64)
+    area = auc(score[pairs.ok], pairs.side[pairs.ok] > 0) if pairs.n_pairs else None
+    return {
+        "accuracy": acc,
+        "majority": pairs.majority,
+        "gain": None if acc is None else acc - pairs.majority,
+        "auc": area,
+    }
