@@ -8,10 +8,12 @@ import time
 
 
 def run_info(quick: bool, started: float, **extra) -> dict:
-    """jax / Python versions, machine, CPU count, --quick and seconds since `started` (perf_counter)."""
+    """jax / Python versions, machine, CPU count, --quick, the date, the 1-minute load average and
+    seconds since `started` (perf_counter). `extra` adds fields or replaces these (a caller may
+    pass its own load_average, e.g. one read at the start of the run); total_s is always last."""
     import jax
 
-    return dict(
+    info = dict(
         jax=jax.__version__,
         python=platform.python_version(),
         machine=platform.machine(),
@@ -19,9 +21,10 @@ def run_info(quick: bool, started: float, **extra) -> dict:
         quick=quick,
         date=time.strftime("%Y-%m-%d", time.gmtime()),
         load_average=os.getloadavg()[0],
-        **extra,
-        total_s=time.perf_counter() - started,
     )
+    info.update(extra)  # dict(**base, **extra) would raise on a shared key
+    info["total_s"] = time.perf_counter() - started
+    return info
 
 
 def write_json(path: str, obj, indent: int = 1) -> None:

@@ -37,13 +37,15 @@ import time
 from bench_io import run_info, write_json
 
 SIZES = (5, 10, 20, 100, 1000, 10000)
-QUICK_SIZES = (20, 1000)
+QUICK_SIZES = (10,)  # --quick: a smoke run in seconds that writes the same records (not a measurement)
+QUICK_DYNAMICS = ((10, 8), (100, 1))
+QUICK_MEMORY_N = 1000
 ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
 
 def batch_sizes(n: int, quick: bool) -> tuple[int, ...]:
     if quick:
-        return (64,) if n <= 20 else (1,)
+        return (8,) if n <= 20 else (1,)
     if n <= 20:
         return (1, 64, 256)
     if n <= 100:
@@ -52,14 +54,16 @@ def batch_sizes(n: int, quick: bool) -> tuple[int, ...]:
 
 
 def n_steps(scenario: str, n: int, e: int, quick: bool) -> int:
-    """Steps per timed call: about 2 M agent-steps (0.5 M quick), at least 2, at most 200.
+    """Steps per timed call: about 2 M agent-steps, at least 2, at most 200.
 
-    Rendezvous above 1,000 agents: 2 steps (its world is one cell of radius R = 70, so every
+    --quick: 10 steps. Rendezvous above 1,000 agents: 2 steps (its world is one cell of radius R = 70, so every
     step is O(N^2): all pairs for eq. 11 and the K nearest among all agents).
     """
     if scenario == "rendezvous" and n > 1000:
         return 2
-    target = 5e5 if quick else 2e6
+    if quick:
+        return 10
+    target = 2e6
     return int(min(200, max(2, target // (n * e))))
 
 
@@ -141,7 +145,7 @@ def bench_step_obs(scenario: str, n: int, e: int, quick: bool) -> dict:
 
 def vicsek_steps(n: int, quick: bool) -> int:
     if quick:
-        return 30
+        return 10
     return 200 if n <= 1000 else 100
 
 
@@ -299,6 +303,11 @@ def table(records: list[dict]) -> str:
         "|---|---|---|---:|---:|---:|---:|---:|---:|---|---|",
     ]
     for r in records:
+        if r.get("skipped"):
+            lines.append(
+                f"| {r['benchmark']} | {r['scenario']} | {r['impl']} | | | | | | | | skipped: {r['skipped']} |"
+            )
+            continue
         if r["benchmark"] == "memory":
             note = f"compiled {r['compiled_bytes'] / 2**20:.0f} MiB"
             if r.get("peak_rss_bytes"):
@@ -318,7 +327,11 @@ def table(records: list[dict]) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--quick", action="store_true", help="fewer sizes and steps (about a minute)")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="a smoke run in seconds: N = 10 and 100, 10 steps (same records, not a measurement)",
+    )
     p.add_argument("--json", metavar="PATH", help="also write the records to PATH as a JSON list")
     p.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -352,7 +365,7 @@ def main(argv=None) -> int:
             for e in batch_sizes(n, args.quick):
                 add(bench_step_obs(scenario, n, e, args.quick))
 
-    dyn_sizes = ((20, 64), (1000, 1)) if args.quick else ((20, 64), (20, 256), (1000, 1), (10000, 1))
+    dyn_sizes = QUICK_DYNAMICS if args.quick else ((20, 64), (20, 256), (1000, 1), (10000, 1))
     for n, e in dyn_sizes:
         add(bench_vicsek_jax(n, e, args.quick))
     for n, e in dyn_sizes if not args.quick else ():
@@ -366,9 +379,12 @@ def main(argv=None) -> int:
                 add(bench_pyvicsek(n, args.quick))
     except ImportError:
         print("  pyvicsek is not installed: skipping the comparison", flush=True)
+        records.append(
+            dict(benchmark="vicsek_dynamics", scenario="vicsek", impl="pyvicsek", skipped="pyvicsek is not installed")
+        )
 
     for scenario in ("vicsek",) if args.quick else ("vicsek", "rendezvous"):
-        rec = memory_record(scenario, 10000)
+        rec = memory_record(scenario, QUICK_MEMORY_N if args.quick else 10000)
         if not args.quick:
             rec["peak_rss_bytes"] = int(run_child(["--child", "rss", scenario, "10000"]))
         worst = max(rec["compiled_bytes"], rec.get("peak_rss_bytes", 0))

@@ -46,12 +46,13 @@ from env_scaling import fmt_rate, make_env, peak_rss_bytes, timed
 from xla_threads import allowed_cores, use_threads
 
 SIZES = (10, 100, 1000, 10_000, 100_000)
-QUICK_SIZES = (10, 1000)
+QUICK_SIZES = (10,)  # --quick: a smoke run in seconds that writes the same records (not a measurement)
 BATCHED = ((10, 64), (20, 64), (100, 64))  # (N, E): batches of small swarms, as training runs them
-QUICK_BATCHED = ((20, 64),)
+QUICK_BATCHED = ((20, 4),)
+QUICK_STEPS = 10
 REWARD_MAX = 10_000  # rendezvous step_env (all-pairs reward) up to this N
 TRAIN = {10: (32, 128), 100: (4, 128), 1000: (1, 64), 10_000: (1, 8)}  # N: (E, T)
-QUICK_TRAIN = {10: (8, 32)}
+QUICK_TRAIN = {10: (1, 16)}
 TRAIN_MAX = {"ppo": 10_000, "ps-airl": 10_000}
 TRAIN_DENSITY = 10.0  # PS-AIRL's Vicsek world: the training density, side sqrt(N / 10) (experiments/large_swarm.py)
 MINIBATCH_ROWS = 10_240  # PPO minibatches of about this many rows (at least 4 per epoch)
@@ -60,9 +61,12 @@ THREADS = (1, 2)
 CHILD_TIMEOUT = 600
 
 
+PEERS = {"pyvicsek": "vicsek", "esquilax": "esquilax"}  # optional implementations: their import names
+
+
 def n_steps(n: int, e: int, quick: bool) -> int:
-    """Steps per timed call: about 1 M agent-steps (0.2 M quick), between 3 and 200."""
-    return int(min(200, max(3, (2e5 if quick else 1e6) // (n * e))))
+    """Steps per timed call: about 1 M agent-steps, between 3 and 200 (--quick: QUICK_STEPS)."""
+    return QUICK_STEPS if quick else int(min(200, max(3, 1e6 // (n * e))))
 
 
 def compiled_bytes(compiled) -> int | None:
@@ -200,6 +204,7 @@ def bench_train(algo: str, n: int, e: int, t: int, quick: bool) -> dict:
         density=TRAIN_DENSITY,
         demo_rows=DEMO_ROWS,
         minibatch_rows=MINIBATCH_ROWS,
+        quick=quick,
     )
     rec["benchmark"] = "train"
     rec["impl"] = "psairl_jax"
@@ -269,8 +274,11 @@ def run_child(kind: str, threads: int, spec: list[str], quick: bool, log) -> lis
     return recs
 
 
-def plan(quick: bool, threads: tuple[int, ...] | None = None) -> list[tuple[str, int, list[str]]]:
-    """(kind, threads, specs) of every child, in run order."""
+def plan(
+    quick: bool, threads: tuple[int, ...] | None = None, impls: tuple[str, ...] = ("psairl_jax", *PEERS)
+) -> list[tuple[str, int, list[str]]]:
+    """(kind, threads, specs) of every child, in run order; `impls`: the Vicsek implementations to time.
+    --quick puts each kind's specs in one child (fewer processes to start and compile in)."""
     sizes = QUICK_SIZES if quick else SIZES
     batched = QUICK_BATCHED if quick else BATCHED
     threads = threads or ((1,) if quick else THREADS)
@@ -279,14 +287,26 @@ def plan(quick: bool, threads: tuple[int, ...] | None = None) -> list[tuple[str,
         for scenario in ("vicsek", "rendezvous"):
             specs = [f"{scenario}:{n}:1" for n in sizes] + [f"{scenario}:{n}:{e}" for n, e in batched]
             jobs.append(("step_obs", th, specs))
-        for impl in ("psairl_jax", "pyvicsek", "esquilax"):
+        for impl in impls:
             jobs.append(("dynamics", th, [f"{impl}:{n}" for n in sizes]))
     jobs.append(("step_env", 1, [f"rendezvous:{n}:1" for n in sizes if n <= REWARD_MAX]))
     for algo in ("ppo", "ps-airl"):
         for n, (e, t) in (QUICK_TRAIN if quick else TRAIN).items():
             if n <= TRAIN_MAX[algo]:
                 jobs.append(("train", 1, [f"{algo}:{n}:{e}:{t}"]))
+    if quick:  # one child per (kind, threads), its specs in run order
+        merged: dict = {}
+        for kind, th, specs in jobs:
+            merged.setdefault((kind, th), []).extend(specs)
+        jobs = [(kind, th, specs) for (kind, th), specs in merged.items()]
     return jobs
+
+
+def missing_peers() -> list[str]:
+    """The optional implementations (PEERS) that are not installed here."""
+    import importlib.util
+
+    return [impl for impl, module in PEERS.items() if importlib.util.find_spec(module) is None]
 
 
 def cpu_rate(r: dict) -> float | None:
@@ -514,7 +534,11 @@ def targets_markdown(records: list[dict], meta: dict | None = None) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--quick", action="store_true", help="N = 10 and 1,000, one thread, tiny training (a few minutes)")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="a smoke run in seconds, same records: N = 10, one thread, tiny training (not a measurement)",
+    )
     p.add_argument("--json", metavar="PATH", help="write {meta, records} to PATH")
     p.add_argument("--plot", metavar="PATH", help="log-log plot of cost per agent-step against N")
     p.add_argument("--markdown", metavar="JSON", help="print the README tables of a saved run (and --plot it)")
@@ -550,7 +574,12 @@ def main(argv=None) -> int:
 
     only = set(args.only.split(",")) if args.only else None
     counts = tuple(int(t) for t in args.threads.split(",")) if args.threads else None
-    for kind, threads, spec in plan(args.quick, counts):
+    missing = missing_peers() if only is None or "dynamics" in only else []
+    for impl in missing:
+        print(f"  {impl} is not installed: skipping it", flush=True)
+        records.append(dict(benchmark="vicsek_dynamics", impl=impl, skipped="not installed", agent_steps_per_s=None))
+    impls = tuple(i for i in ("psairl_jax", *PEERS) if i not in missing)
+    for kind, threads, spec in plan(args.quick, counts, impls):
         if only is None or kind in only:
             records += run_child(kind, threads, spec, args.quick, log)
     meta = run_info(

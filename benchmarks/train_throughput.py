@@ -23,7 +23,10 @@ shared machine a long call is preempted more often than a short one, which infla
 ratio). One iteration per call: on XLA:CPU a vmapped scan over iterations was seen to wedge the
 thread pool (see psairl_jax/sweep.py).
 
---quick: N = 20 only with T = 64, only the PPO update timed apart (for the FLOP fraction), no vmap.
+--quick: a smoke run that writes the same records in seconds, not a measurement: N = 20 only with
+E x T = 1 x 16, one timed call, a 20-step BC warm start and about 2,000 demonstration rows, only the
+PPO update timed apart (for the FLOP fraction), a 512^3 matmul reference, and the vmap measurement
+with 2 seeds.
 
     python benchmarks/train_throughput.py [--quick] [--json PATH] [--xla-flags FLAGS]
 
@@ -49,8 +52,12 @@ SIZES = (5, 20, 100, 1000)
 QUICK_SIZES = (20,)
 # (E, T) per N: about 40-64 k agent-steps per iteration
 SHAPES = {5: (64, 128), 20: (16, 128), 100: (4, 128), 1000: (1, 64)}
-QUICK_SHAPES = {20: (16, 64)}
+QUICK_SHAPES = {20: (1, 16)}
 VMAP_SEEDS = 8
+QUICK_VMAP_SEEDS = 2
+QUICK_BC_STEPS = 20  # --quick: BC warm-start steps (the shipped 2,000 take seconds of their own)
+QUICK_DEMO_ROWS = 2_000
+MATMUL_SIZE, QUICK_MATMUL_SIZE = 2048, 512
 VICSEK_DENSITY = 20.0  # agents per unit area of PS-AIRL's Vicsek world here (its N = 20 default)
 
 
@@ -103,10 +110,18 @@ def split(batch: int, rows: int) -> int:
     return min(ways, key=lambda m: (abs(batch / m - rows), m))
 
 
-def make_config(algo: str, n: int, e: int, t: int, density: float = VICSEK_DENSITY, minibatch_rows: int | None = None):
+def make_config(
+    algo: str,
+    n: int,
+    e: int,
+    t: int,
+    density: float = VICSEK_DENSITY,
+    minibatch_rows: int | None = None,
+    bc_steps: int | None = None,
+):
     """The pipeline's configuration with E envs of T steps; Vicsek's world side sqrt(N / density),
     never below 1 (its default); 4 PPO minibatches, or with `minibatch_rows` the number (`split`)
-    that gives minibatches nearest that many rows."""
+    that gives minibatches nearest that many rows; `bc_steps` replaces PS-AIRL's BC warm start."""
     from psairl_jax.pipeline import default_airl_config, default_expert_config
 
     if algo == "ppo":
@@ -115,6 +130,8 @@ def make_config(algo: str, n: int, e: int, t: int, density: float = VICSEK_DENSI
         cfg = default_airl_config("vicsek", n)
         if n > density:
             cfg = dataclasses.replace(cfg, env_overrides=(("world_size", math.sqrt(n / density)),))
+    if bc_steps is not None and algo != "ppo":
+        cfg = dataclasses.replace(cfg, bc_warm_start=bc_steps)
     minibatches = 4 if minibatch_rows is None else split(n * e * t, minibatch_rows)
     return dataclasses.replace(cfg, n_envs=e, n_steps=t, n_epochs=4, n_minibatches=minibatches, hidden=(64, 64))
 
@@ -165,11 +182,13 @@ def bench_config(
     density: float = VICSEK_DENSITY,
     demo_rows: int | None = None,
     minibatch_rows: int | None = None,
+    quick: bool = False,
 ) -> dict:
     """One configuration: compile, steady-state throughput, parts, FLOPs, peak memory.
 
     PS-AIRL's Vicsek world has `density` agents per unit area; its demonstrations (`demo_shape`)
     are bounded to about `demo_rows` transitions when given; `minibatch_rows`: see `make_config`.
+    quick: QUICK_BC_STEPS of BC, at most QUICK_DEMO_ROWS demonstrations, a QUICK_MATMUL_SIZE matmul.
     """
     import jax
     import jax.numpy as jnp
@@ -178,10 +197,10 @@ def bench_config(
     from psairl_jax import ppo
     from psairl_jax.train import Trainer
 
-    cfg = make_config(algo, n, e, t, density, minibatch_rows)
+    cfg = make_config(algo, n, e, t, density, minibatch_rows, QUICK_BC_STEPS if quick else None)
     trainer = Trainer(cfg)
     hp = cfg.hparams
-    episodes, steps = demo_shape(n, trainer.env.max_steps, demo_rows)
+    episodes, steps = demo_shape(n, trainer.env.max_steps, QUICK_DEMO_ROWS if quick else demo_rows)
     expert = make_expert(trainer, episodes, steps) if trainer.airl else None
     runner = jax.jit(trainer.init)(jax.random.key(0), hp, expert)
 
@@ -257,7 +276,8 @@ def bench_config(
     rec["ppo_update_s"], rec["matmul_flop_per_s"] = math.inf, 0.0
     for _ in range(reps + 2):
         rec["ppo_update_s"] = min(rec["ppo_update_s"], best_time(lambda: update(r, hp, batch, k), 1))
-        rec["matmul_flop_per_s"] = max(rec["matmul_flop_per_s"], matmul_flops_per_s(reps=3))
+        size = QUICK_MATMUL_SIZE if quick else MATMUL_SIZE
+        rec["matmul_flop_per_s"] = max(rec["matmul_flop_per_s"], matmul_flops_per_s(size, reps=3))
     rec["update_flop_per_s"] = rec["update_flops"] / rec["ppo_update_s"]
     rec["flops_fraction"] = rec["update_flop_per_s"] / rec["matmul_flop_per_s"]
     rec["rollout_s"] = rec["disc_s"] = rec["other_s"] = None
@@ -383,7 +403,7 @@ def main(argv=None) -> int:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="N = 20 only, T = 64, no per-part timings, no vmap measurement (a minute or two)",
+        help="a smoke run in seconds, same records: N = 20 only, 1 x 16 steps, 2 vmapped seeds (not a measurement)",
     )
     p.add_argument("--json", metavar="PATH", help="also write the records to PATH as a JSON list")
     p.add_argument("--xla-flags", default=None, help="XLA_FLAGS for the measuring subprocesses")
@@ -392,8 +412,8 @@ def main(argv=None) -> int:
     if args.child:
         kind, algo, *nums = args.child
         if kind == "config":
-            n, e, t, reps, chunk, parts = map(int, nums)
-            print(json.dumps(bench_config(algo, n, e, t, reps, chunk, bool(parts))))
+            n, e, t, reps, chunk, parts, quick = map(int, nums)
+            print(json.dumps(bench_config(algo, n, e, t, reps, chunk, bool(parts), quick=bool(quick))))
         elif kind == "vmap":
             n, e, t, seeds, reps = map(int, nums)
             print(json.dumps(bench_vmap(algo, n, e, t, seeds, reps)))
@@ -402,11 +422,12 @@ def main(argv=None) -> int:
     import jax
 
     started = time.perf_counter()
-    peak = matmul_flops_per_s()
+    size = QUICK_MATMUL_SIZE if args.quick else MATMUL_SIZE
+    peak = matmul_flops_per_s(size)
     flags = args.xla_flags if args.xla_flags is not None else os.environ.get("XLA_FLAGS", "")
     print(
         f"jax {jax.__version__}, {os.cpu_count()} CPUs, XLA_FLAGS={flags!r}; "
-        f"dense float32 matmul (2048^3): {peak / 1e9:.1f} GFLOP/s",
+        f"dense float32 matmul ({size}^3): {peak / 1e9:.1f} GFLOP/s",
         flush=True,
     )
     records: list[dict] = [
@@ -419,16 +440,18 @@ def main(argv=None) -> int:
             flops_fraction=1.0,
             peak_rss_mb=peak_rss_mb(),
             flop_per_s=peak,
-            size=2048,
+            size=size,
         )
     ]
     shapes = QUICK_SHAPES if args.quick else SHAPES
-    reps = 2 if args.quick else 3
+    reps = 1 if args.quick else 3
+    chunk, parts, quick = ("1", "0", "1") if args.quick else ("2", "1", "0")
     for algo in ALGOS:
         for n in QUICK_SIZES if args.quick else SIZES:
             e, t = shapes[n]
-            parts = "0" if args.quick else "1"
-            rec = run_child(["config", algo, str(n), str(e), str(t), str(reps), "2", parts], args.xla_flags, 900)
+            rec = run_child(
+                ["config", algo, str(n), str(e), str(t), str(reps), chunk, parts, quick], args.xla_flags, 900
+            )
             records.append(rec)
             print(
                 f"  {algo:8s} N={n:<5d} E={e:<3d} T={t:<4d} {fmt_rate(rec['agent_steps_per_s']):>9s} agent-steps/s  "
@@ -436,19 +459,18 @@ def main(argv=None) -> int:
                 f"(t = {time.perf_counter() - started:.0f} s)",
                 flush=True,
             )
-    for algo in () if args.quick else ("ppo",):
+    seeds = QUICK_VMAP_SEEDS if args.quick else VMAP_SEEDS
+    for algo in ("ppo",):
         e, t = shapes[20]
-        rec = run_child(["vmap", algo, "20", str(e), str(t), str(VMAP_SEEDS), str(reps)], args.xla_flags, 900)
+        rec = run_child(["vmap", algo, "20", str(e), str(t), str(seeds), str(reps)], args.xla_flags, 900)
         records.append(rec)
         print(
-            f"  vmap {algo:8s} {VMAP_SEEDS} seeds / 1 seed: {rec['ratio']:.2f} x wall, {rec['cpu_ratio']:.2f} x CPU  "
+            f"  vmap {algo:8s} {seeds} seeds / 1 seed: {rec['ratio']:.2f} x wall, {rec['cpu_ratio']:.2f} x CPU  "
             f"(t = {time.perf_counter() - started:.0f} s)",
             flush=True,
         )
 
-    meta = run_info(
-        args.quick, started, xla_flags=flags, parent_matmul_flop_per_s=peak, load_average=os.getloadavg()[0]
-    )
+    meta = run_info(args.quick, started, xla_flags=flags, parent_matmul_flop_per_s=peak)
     for r in records:
         r.update(meta)
     print()
