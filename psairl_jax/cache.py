@@ -27,6 +27,7 @@ import json
 import os
 import socket
 import sys
+import time
 from collections.abc import Callable, Iterator
 
 import filelock
@@ -34,6 +35,7 @@ import filelock
 from psairl_jax.io import atomic_write
 
 POLL_S = 0.1  # between attempts to take a busy lock: a waiter starts within this of the holder's end
+NOTE_WAIT_S = 2.0  # how long a waiter looks for the holder's note before naming it "another process"
 
 
 def _stderr(message: str) -> None:
@@ -68,6 +70,21 @@ def describe_holder(note: dict | None) -> str:
         return "another process"
     who = note.get("purpose", "another process")
     return f"{who} (pid {note.get('pid', '?')} on {note.get('host', '?')}, since {note.get('since', '?')})"
+
+
+def _alive(note: dict | None) -> bool:
+    """Whether the note is of a live process (one on another host is taken to be alive)."""
+    if not note:
+        return False
+    if note.get("host") != socket.gethostname():
+        return True
+    try:
+        os.kill(int(note.get("pid", -1)), 0)
+    except ProcessLookupError:
+        return False
+    except (OSError, ValueError):
+        return True  # it exists, and belongs to someone else
+    return True
 
 
 def _lock(target: str) -> filelock.FileLock:
@@ -106,11 +123,21 @@ def entry_lock(
     """
     target = os.path.abspath(os.fspath(target))
     lock = _lock(target)
-    try:
-        lock.acquire(timeout=0)
-    except filelock.Timeout:
-        log(f"[cache] waiting for {describe_holder(holder(target))} to finish {target}")
-        lock.acquire(timeout=timeout)
+    start, wait = time.monotonic(), 0.0
+    while True:
+        try:
+            lock.acquire(timeout=wait)
+            break
+        except filelock.Timeout:
+            # the holder writes its note just after taking the lock: give it a moment before naming it
+            note = holder(target)
+            if not _alive(note) and time.monotonic() - start < NOTE_WAIT_S:
+                wait = POLL_S
+                continue
+            log(f"[cache] waiting for {describe_holder(note if _alive(note) else None)} to finish {target}")
+            left = -1 if timeout < 0 else max(0.0, timeout - (time.monotonic() - start))
+            lock.acquire(timeout=left)
+            break
     try:
         _write_note(target, purpose)
         yield

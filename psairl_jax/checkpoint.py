@@ -46,6 +46,19 @@ def _warn(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
+def _drop_abandoned_reads() -> None:
+    """Collect the reads a failed restore left pending now, quietly: left to the garbage collector,
+    each would print its own report of the damage (already reported in one line) at some later point."""
+    import gc
+
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda unraisable: None
+    try:
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
+
+
 def _one_line(e: BaseException) -> str:
     lines = str(e).strip().splitlines()
     first = lines[0].split(" See full TensorStore details")[0] if lines else ""  # the rest is a repr
@@ -250,6 +263,7 @@ class Checkpointer:
             try:
                 return read(latest)
             except DamagedCheckpointError as e:
+                _drop_abandoned_reads()
                 steps = self.all_steps()
                 aside = self._set_aside(latest)
                 older = [s for s in steps if s < latest]

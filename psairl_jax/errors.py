@@ -101,6 +101,7 @@ CAUSES = {
     errno.EACCES: "permission denied",
     errno.EPERM: "permission denied",
     errno.EROFS: "the file system is read-only",
+    errno.EFBIG: "a file reached the file-size limit",
 }
 REMEDIES = {
     errno.ENOSPC: "once space is freed",
@@ -108,6 +109,7 @@ REMEDIES = {
     errno.EACCES: "once the permissions are fixed",
     errno.EPERM: "once the permissions are fixed",
     errno.EROFS: "once the file system is writable",
+    errno.EFBIG: "once the limit is raised",
 }
 
 
@@ -115,14 +117,20 @@ def fault_errno(e: BaseException) -> int | None:
     """The errno of a file-system fault behind `e` (ENOSPC, EDQUOT, EACCES, EPERM, EROFS), or None.
 
     Follows the exception's causes and contexts: orbax wraps the OSError of a failed write, and
-    tensorstore reports a full disk as ValueError("RESOURCE_EXHAUSTED: ... No space left on device").
+    tensorstore reports one as ValueError("RESOURCE_EXHAUSTED: ... No space left on device
+    [os_error_code='28']").
     """
+    import re
+
     seen = set()
     while e is not None and id(e) not in seen:
         seen.add(id(e))
         if isinstance(e, OSError) and e.errno in CAUSES:
             return e.errno
         text = str(e)
+        code = re.search(r"os_error_code='(\d+)'", text)
+        if code and int(code.group(1)) in CAUSES:
+            return int(code.group(1))
         if "RESOURCE_EXHAUSTED" in text or "No space left on device" in text:
             return errno.ENOSPC
         if "Read-only file system" in text:

@@ -8,7 +8,9 @@ in the README.
 """
 
 import json
+import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -20,7 +22,7 @@ import numpy as np
 import pytest
 from flax import struct
 
-from psairl_jax.checkpoint import Checkpointer
+from psairl_jax.checkpoint import Checkpointer, CheckpointError
 from psairl_jax.loop import DivergenceError, fit, load_policy
 from psairl_jax.run import main
 
@@ -221,3 +223,169 @@ def test_a_diverging_run_exits_with_status_3_naming_the_quantity_and_iteration(j
         last,
     ), last
     assert not (out / "results.json").exists()
+
+
+# --- a damaged checkpoint, a write failing inside orbax ---------------------------------------------
+
+
+def _state(i):
+    return {"w": jnp.arange(1000.0) * i, "key": jax.random.key(i)}
+
+
+def _damage(step_dir, how):
+    """Truncate the largest array file of a step to half, or overwrite its config with non-JSON."""
+    if how == "truncated":
+        data = max((p for p in (step_dir / "state").rglob("*") if p.is_file()), key=lambda p: p.stat().st_size)
+        os.truncate(data, data.stat().st_size // 2)
+    else:
+        (step_dir / "config" / "metadata").write_text("{not json")
+
+
+@pytest.mark.parametrize("how", ["truncated", "corrupted-config"])
+def test_a_damaged_newest_checkpoint_is_set_aside_in_one_line_and_the_next_newest_is_restored(tmp_path, how):
+    lines = []
+    with Checkpointer(tmp_path, max_to_keep=None, report=lines.append) as ck:
+        for i in (1, 2, 3):
+            ck.save(i, _state(i), {"i": i}, {"history": [i]})
+    _damage(tmp_path / "3", how)
+    with Checkpointer(tmp_path, report=lines.append) as ck:
+        assert ck.read_config() == {"i": 2 if how != "truncated" else 3}  # a truncated array leaves the config readable
+        state, config, extra = ck.restore(_state(0))
+        assert config == {"i": 2} and extra == {"history": [2]}
+        np.testing.assert_array_equal(np.asarray(state["w"]), np.arange(1000.0) * 2)
+        assert ck.all_steps() == [1, 2]
+        ck.save(3, _state(3), {"i": 3})  # the step is free again for the resumed run
+    assert len(lines) == 1 and "\n" not in lines[0], lines
+    assert lines[0].startswith(f"warning: Checkpoint step 3 in {tmp_path} is damaged")
+    assert lines[0].endswith("it is set aside as 3.damaged and step 2, the next newest, is used instead")
+    assert sorted(os.listdir(tmp_path)) == ["1", "2", "3", "3.damaged"]
+
+
+def test_with_every_step_damaged_restore_is_one_checkpoint_error(tmp_path):
+    with Checkpointer(tmp_path) as ck:
+        ck.save(1, _state(1), {"i": 1})
+    _damage(tmp_path / "1", "truncated")
+    with Checkpointer(tmp_path, report=pytest.fail) as ck, pytest.raises(CheckpointError) as err:
+        ck.restore(_state(0))
+    assert "\n" not in str(err.value) and str(err.value).endswith("no older step is left to resume from.")
+
+
+@pytest.fixture
+def unfinished_copy(vicsek_run, tmp_path):
+    """The finished reference run copied with only config, demonstrations and PS-AIRL kept: what a run
+    killed while evaluating PS-AIRL leaves (its checkpoints at iterations 3 and 4)."""
+    out = tmp_path / "run"
+    shutil.copytree(vicsek_run.out, out)
+    for p in out.iterdir():
+        if p.name not in ("config.json", "demos.npz", "ps_airl"):
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
+    return out
+
+
+def test_resume_with_the_newest_checkpoint_truncated_falls_back_in_one_line_and_gives_the_same_results(
+    vicsek_run, unfinished_copy, capsys
+):
+    out, ckpt = unfinished_copy, unfinished_copy / "ps_airl" / "ckpt"
+    with Checkpointer(ckpt) as ck:
+        assert ck.all_steps() == [3, 4]
+    _damage(ckpt / "4", "truncated")
+    assert main([*vicsek_run.args, "--resume", "--out", str(out)]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"warning: Checkpoint step 4 in {ckpt} is damaged"), err
+    assert err[0].endswith("step 3, the next newest, is used instead")
+    assert results(out) == results(vicsek_run.out)
+    assert final_state(out) == final_state(vicsek_run.out)
+    assert (out / "ps_airl" / "metrics.jsonl").read_text() == (vicsek_run.out / "ps_airl" / "metrics.jsonl").read_text()
+    assert (ckpt / "4.damaged").is_dir()
+
+
+# The child: PS-AIRL's second checkpoint is written under a file-size limit of 1,000 bytes, so that
+# tensorstore's own writer threads fail (EFBIG) inside orbax's asynchronous save, as on a full disk.
+WRITE_FAILS = r"""
+import resource, signal, sys
+from psairl_jax import checkpoint, run
+
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG instead of killing
+save = checkpoint.Checkpointer.save
+
+def limited(self, step, *a, **k):
+    if not (self.directory.endswith("ps_airl/ckpt") and step == 2):
+        return save(self, step, *a, **k)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (1000, resource.RLIM_INFINITY))
+    try:
+        return save(self, step, *a, **k)
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
+
+checkpoint.Checkpointer.save = limited
+sys.exit(run.main(sys.argv[1:]))
+"""
+
+
+def test_a_write_failing_inside_orbax_is_one_line_naming_the_cause_and_resume_gives_the_same_results(
+    vicsek_run, cli_env, tmp_path
+):
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-c", WRITE_FAILS, *vicsek_run.args, "--out", str(out)],
+        capture_output=True,
+        text=True,
+        env=cli_env,
+        timeout=600,
+    )
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) <= 3 and "Traceback" not in proc.stderr and proc.stdout == "", proc.stderr[-3000:]
+    log = out / "error.log"
+    assert lines[-1].startswith(
+        f"error: the run failed: a file reached the file-size limit (Could not write checkpoint step 2 in "
+        f"{out / 'ps_airl' / 'ckpt'}: File too large)"
+    ), lines
+    assert lines[-1].endswith(
+        f"the traceback is in {log}; its checkpoints are kept, so --resume continues it once the limit is raised"
+    )
+    text = log.read_text()
+    assert "Traceback (most recent call last)" in text and "File too large" in text
+    assert "messages logged during the run" in text  # orbax's own reports of the failure, kept off the terminal
+    assert main([*vicsek_run.args, "--resume", "--out", str(out)]) == 0
+    assert results(out) == results(vicsek_run.out)
+    assert final_state(out) == final_state(vicsek_run.out)
+
+
+@pytest.mark.parametrize(
+    "error, cause",
+    [
+        (OSError(28, "No space left on device"), "the disk is full"),
+        (PermissionError(13, "Permission denied"), "permission denied"),
+        (OSError(30, "Read-only file system"), "the file system is read-only"),
+        # tensorstore's report, as measured on a full tmpfs during a PS-AIRL checkpoint
+        (
+            ValueError(
+                'RESOURCE_EXHAUSTED: Error writing "disc_opt_state.0.mu" in OCDBT database at local file "/t/": '
+                "Failed to write 162872 bytes to file 4: No space left on device [os_error_code='28']"
+            ),
+            "the disk is full",
+        ),
+        (RuntimeError("something else"), None),
+    ],
+    ids=["ENOSPC", "EACCES", "EROFS", "tensorstore-ENOSPC", "other"],
+)
+def test_the_failure_line_names_the_file_system_fault_behind_an_error(error, cause):
+    from psairl_jax.checkpoint import CheckpointError as CE
+    from psairl_jax.errors import failure_message
+
+    try:
+        try:
+            raise error
+        except Exception as e:
+            raise CE("Could not write checkpoint step 2 in /r/ckpt.") from e
+    except CE as wrapped:
+        line = failure_message(wrapped, "/r/error.log")
+    assert "\n" not in line
+    if cause is None:
+        assert line == (
+            "error: the run failed (Could not write checkpoint step 2 in /r/ckpt); the traceback is in "
+            "/r/error.log; its checkpoints are kept, so --resume continues it once the cause is fixed"
+        )
+    else:
+        assert line.startswith(f"error: the run failed: {cause} (Could not write checkpoint step 2 in /r/ckpt);")

@@ -72,8 +72,8 @@ def end_at(owner, name, when=lambda *a, **k: True, before=False, fail=None):
     setattr(owner, name, wrapper)
 
 ckpt = lambda part, step: (lambda self, s, *a, **k: self.directory.endswith(part + "/ckpt") and s == step)
-if stage == "expert":  # during expert training (--expert-dir .../expert), after its first checkpoint
-    end_at(checkpoint.Checkpointer, "save", ckpt("expert", 1))
+if stage == "expert":  # during expert training (--expert-dir .../expert, built in .expert.partial), after checkpoint 1
+    end_at(checkpoint.Checkpointer, "save", ckpt(".expert.partial", 1))
 elif stage == "demonstrations":  # demos.npz written, PS-AIRL not started
     end_at(demos, "save_demos")
 elif stage == "ps-airl":  # during PS-AIRL training, after its second checkpoint
@@ -174,9 +174,9 @@ def test_a_failure_mid_run_exits_1_with_a_log_and_resumes_to_the_same_results(
     log = out / "error.log"
     assert len(lines) == 1 and proc.stdout == "", proc.stderr[-3000:]
     assert re.fullmatch(
-        rf"error: the run failed \(OSError: \[Errno 28\] No space left on device\); the traceback "
-        rf"is in {re.escape(str(log))}; its checkpoints are kept, so --resume continues it once the "
-        r"cause is fixed",
+        rf"error: the run failed: the disk is full \(OSError: \[Errno 28\] No space left on device\); the "
+        rf"traceback is in {re.escape(str(log))}; its checkpoints are kept, so --resume continues it once "
+        r"space is freed",
         lines[0],
     ), lines[0]
     text = log.read_text()
@@ -209,7 +209,8 @@ def test_a_run_ended_during_expert_training_resumes_to_the_same_results(cli_env,
         if name == "killed":
             proc = end_at(cli_env, "expert", *args)
             assert proc.returncode == KILLED, proc.stderr[-3000:]
-            with Checkpointer(tmp_path / name / "expert" / "ckpt") as ck:
+            assert not (tmp_path / name / "expert").exists()  # not published while it is being built
+            with Checkpointer(tmp_path / name / ".expert.partial" / "ckpt") as ck:
                 assert ck.latest_step() == 1
             assert resume(*args) == 0
         else:
