@@ -507,6 +507,21 @@ def train_key(seed: int):
 def airl_models(
     trainer: Trainer, demos, ms: list[int], seeds: int, cache: str | None, *, log=log_to_stderr, desc="ps-airl"
 ) -> tuple[dict, dict]:
+    """`_airl_models` under the inter-process lock of this config's models in `cache`: invocations
+    side by side train each model once, the later ones wait (a line says for whom) and load it."""
+    if not cache:
+        return _airl_models(trainer, demos, ms, seeds, cache, log=log, desc=desc)
+    from psairl_jax.cache import entry_lock
+
+    cfg = trainer.config
+    group = os.path.join(cache, f"airl_{cfg.scenario}_N{cfg.n_agents}_{config_digest(cfg)}")
+    with entry_lock(group, f"the PS-AIRL models of {desc}", log):
+        return _airl_models(trainer, demos, ms, seeds, cache, log=log, desc=desc)
+
+
+def _airl_models(
+    trainer: Trainer, demos, ms: list[int], seeds: int, cache: str | None, *, log=log_to_stderr, desc="ps-airl"
+) -> tuple[dict, dict]:
     """{M: Models [seeds]} of PS-AIRL trained on the first M episodes of `demos`, seeds 0..seeds-1.
 
     Models found in `cache` (same scenario, N, M, iteration count and seeds) are loaded; the rest are
