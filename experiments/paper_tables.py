@@ -36,6 +36,7 @@ import common  # noqa: E402
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
+from psairl_jax.cache import entry_lock  # noqa: E402
 from psairl_jax.cli import field_overrides  # noqa: E402
 from psairl_jax.config import apply_overrides, with_overrides  # noqa: E402
 from psairl_jax.envs.swarm import EnvState  # noqa: E402
@@ -183,6 +184,10 @@ class CellStore:
         self.path = path
         self.records = common.read_json(path, [])
 
+    def reload(self) -> None:
+        """Re-read the file: another invocation sharing DIR may have finished cells meanwhile."""
+        self.records = common.read_json(self.path, [])
+
     @staticmethod
     def key(r: dict) -> tuple:
         return (r["scenario"], r["agents"], r["demos"], r["algo"])
@@ -194,11 +199,14 @@ class CellStore:
         return None
 
     def put(self, new: list[dict]) -> None:
-        keys = {self.key(r) for r in new}
-        self.records = [r for r in self.records if self.key(r) not in keys] + new
-        order = {a: i for i, a in enumerate(ALGOS)}
-        self.records.sort(key=lambda r: (r["scenario"], r["agents"], r["demos"] or 0, order.get(r["algo"], 9)))
-        common.atomic_json(self.path, self.records)
+        # merged into the file as it is now, under its lock: invocations side by side keep each other's cells
+        with entry_lock(self.path, f"cells.json of process {os.getpid()}", common.log_to_stderr):
+            self.reload()
+            keys = {self.key(r) for r in new}
+            self.records = [r for r in self.records if self.key(r) not in keys] + new
+            order = {a: i for i, a in enumerate(ALGOS)}
+            self.records.sort(key=lambda r: (r["scenario"], r["agents"], r["demos"] or 0, order.get(r["algo"], 9)))
+            common.atomic_json(self.path, self.records)
 
 
 def record(scenario, agents, demos, algo, scores, settings, metric, ref=None) -> dict:
@@ -568,7 +576,14 @@ def main(argv=None) -> int:
     clock = common.Clock()
     store = CellStore(os.path.join(st.out, "cells.json"))
     timings = common.read_json(os.path.join(st.out, "timings.json"), {})
-    ran = [run_group(st, store, scenario, n, timings, log) for scenario in st.scenarios for n in st.agents]
+    ran = []
+    for scenario in st.scenarios:
+        for n in st.agents:
+            # a group is claimed: an invocation sharing DIR waits for it, then finds its cells finished
+            group = os.path.join(st.out, f"cells_{scenario}_N{n}")
+            with entry_lock(group, f"the {scenario} N={n} cells of the paper grid", log):
+                store.reload()
+                ran.append(run_group(st, store, scenario, n, timings, log))
     recs = [
         r
         for r in store.records
