@@ -49,7 +49,6 @@ SIZES = (10, 100, 1000, 10_000, 100_000)
 QUICK_SIZES = (10,)  # --quick: a smoke run in seconds that writes the same records (not a measurement)
 BATCHED = ((10, 64), (20, 64), (100, 64))  # (N, E): batches of small swarms, as training runs them
 QUICK_BATCHED = ((20, 4),)
-QUICK_STEPS = 10
 REWARD_MAX = 10_000  # rendezvous step_env (all-pairs reward) up to this N
 TRAIN = {10: (32, 128), 100: (4, 128), 1000: (1, 64), 10_000: (1, 8)}  # N: (E, T)
 QUICK_TRAIN = {10: (1, 16)}
@@ -65,8 +64,8 @@ PEERS = {"pyvicsek": "vicsek", "esquilax": "esquilax"}  # optional implementatio
 
 
 def n_steps(n: int, e: int, quick: bool) -> int:
-    """Steps per timed call: about 1 M agent-steps, between 3 and 200 (--quick: QUICK_STEPS)."""
-    return QUICK_STEPS if quick else int(min(200, max(3, 1e6 // (n * e))))
+    """Steps per timed call: about 1 M agent-steps (0.2 M quick), between 3 and 200."""
+    return int(min(200, max(3, (2e5 if quick else 1e6) // (n * e))))
 
 
 def compiled_bytes(compiled) -> int | None:

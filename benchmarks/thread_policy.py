@@ -11,6 +11,7 @@ the best rate of each (mode, configuration) is kept. Modes:
 - ``2``: XLA's default pool on both cores.
 
     python benchmarks/thread_policy.py [--rounds 2] [--json PATH]
+    python benchmarks/thread_policy.py --quick --json PATH   # a smoke run in seconds: 1 round, 2 small configs
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from bench_io import run_info, write_json
 
 MODES = ("1-pinned", "1-free", "2")
 CONFIGS = ("vicsek:10:1", "vicsek:20:64", "rendezvous:20:64", "vicsek:100:1", "vicsek:1000:1")
+QUICK_CONFIGS = ("vicsek:10:1", "rendezvous:10:4")  # --quick: same records, not a measurement
 
 
 def child(mode: str, configs: list[str]) -> None:
@@ -76,6 +78,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--rounds", type=int, default=2, help="alternations of the three modes (default 2)")
     p.add_argument("--json", metavar="PATH", help="write {meta, records, best} to PATH")
+    p.add_argument("--quick", action="store_true", help="one round of two small configurations (a smoke run)")
     p.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.child:
@@ -86,10 +89,11 @@ def main(argv=None) -> int:
         return 2
     started, load_start = time.perf_counter(), os.getloadavg()[0]
     records = []
-    for rnd in range(args.rounds):
+    configs = QUICK_CONFIGS if args.quick else CONFIGS
+    for rnd in range(1 if args.quick else args.rounds):
         for mode in MODES:
             out = subprocess.run(
-                [sys.executable, os.path.abspath(__file__), "--child", mode, *CONFIGS],
+                [sys.executable, os.path.abspath(__file__), "--child", mode, *configs],
                 capture_output=True,
                 text=True,
                 timeout=900,
@@ -112,7 +116,7 @@ def main(argv=None) -> int:
         best[key] = max(best.get(key, 0.0), r["agent_steps_per_s"])
     print(table(best))
     meta = run_info(
-        True,
+        args.quick,
         started,
         load_average_start=load_start,
         load_average_end=os.getloadavg()[0],

@@ -3,6 +3,9 @@
     python benchmarks/time_to_score.py [--quick] [--json PATH] [--agents 10] [--demos 100] [--target 0.9]
                                        [--set FIELD=VALUE ...]
 
+--quick is a smoke run in seconds that writes the same record (not a measurement): 5 demonstrations,
+1 env x 16 steps, a 20-step BC warm start, 2 chunks, 2 evaluation episodes.
+
 --set overrides a TrainConfig or HParams field of the PS-AIRL config (e.g. --set disc_steps=4), to
 measure how a setting changes the time to the target.
 
@@ -29,7 +32,7 @@ from bench_io import write_json
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--quick", action="store_true")
+    p.add_argument("--quick", action="store_true", help="a smoke run in seconds (same record, not a measurement)")
     p.add_argument("--json", default=None)
     p.add_argument("--agents", type=int, default=10)
     p.add_argument("--demos", type=int, default=100)
@@ -51,27 +54,33 @@ def main(argv=None) -> int:
     except UsageError as e:
         p.error(str(e))
 
+    import dataclasses
+
     from psairl_jax.config import apply_overrides, default_airl_config, with_budget
     from psairl_jax.evaluate import evaluate, expert_act, normalised, random_act
     from psairl_jax.pipeline import collect_demos
     from psairl_jax.train import Trainer, expert_from_demos
 
     demos_n = 5 if args.quick else args.demos
-    cfg = default_airl_config("vicsek", args.agents, budget=160_000 if args.quick else None)
+    chunk = 5
+    cfg = default_airl_config("vicsek", args.agents)
     budget = cfg.n_iterations * cfg.agent_steps_per_iteration  # the default budget (its lr schedule too)
-    cfg = with_budget(apply_overrides(cfg, overrides), budget)
+    cfg = apply_overrides(cfg, overrides)
+    if args.quick:
+        cfg = dataclasses.replace(cfg, n_envs=1, n_steps=16, bc_warm_start=20)
+        budget = 2 * chunk * cfg.agent_steps_per_iteration
+    cfg = with_budget(cfg, budget)
     trainer = Trainer(cfg)
     env, params = trainer.env, trainer.env_params
     key = jax.random.key(args.seed)
     k_demo, k_train, k_eval = jax.random.split(key, 3)
-    n_eval = 4 if args.quick else 10
+    n_eval = 2 if args.quick else 10
     score = lambda act: evaluate(env, params, act, k_eval, 1, n_eval)["mean"]  # noqa: E731
     expert_score, random_score = score(expert_act(env, params)), score(random_act(env, params))
     demos = collect_demos(
         env, params, expert_act(env, params), k_demo, demos_n, seed=args.seed, score=expert_score, source="rule"
     )
     expert = expert_from_demos(demos, params)
-    chunk = 5
 
     t0 = time.perf_counter()
     runner = jax.jit(trainer.init)(k_train, cfg.hparams, expert)
