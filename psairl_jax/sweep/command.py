@@ -5,6 +5,7 @@ configuration as one JSON line on stdout.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import sys
@@ -119,6 +120,13 @@ def main(argv=None) -> int:
 
 
 def _main(argv) -> int:
+    with contextlib.ExitStack() as claim:
+        return _claimed_main(argv, claim)
+
+
+def _claimed_main(argv, claim: contextlib.ExitStack) -> int:
+    from psairl_jax.cache import describe_holder, holder, try_claim
+
     try:
         args = build_parser().parse_args(argv)
         if args.distributed:  # before anything touches a backend
@@ -128,6 +136,9 @@ def _main(argv) -> int:
         plan = plan_from_args(args)
         log = (lambda m: None) if args.no_progress else (lambda m: print(m, file=sys.stderr, flush=True))
         if not args.distributed or jax.process_index() == 0:
+            # the output folder is claimed first: a second sweep started into it meanwhile stops here
+            if not claim.enter_context(try_claim(args.out, f"the sweep into {os.path.abspath(args.out)}")):
+                raise SweepError(f"output directory {args.out} is being written by {describe_holder(holder(args.out))}")
             if os.path.isdir(args.out) and args.force:
                 shutil.rmtree(args.out)
             os.makedirs(args.out, exist_ok=True)
