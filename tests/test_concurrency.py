@@ -125,6 +125,25 @@ def test_a_claimed_cell_is_left_to_its_claimant(tmp_path):
     assert holder(cell) is None
 
 
+def test_a_sweep_into_a_folder_another_sweep_is_writing_stops_with_one_line_and_touches_nothing(tmp_path, capsys):
+    from psairl_jax import sweep
+
+    out, go = tmp_path / "o", tmp_path / "go"
+    go.touch()
+    other = _start(out, "sweep", go, pause=600)  # holds the claim of `out`, as a running sweep does
+    try:
+        assert other.stdout.readline() == "building\n"
+        argv = ["--scenario", "vicsek", "--grid", "reward_scale=0.5,1", "--out", str(out), "--force"]
+        assert sweep.main(argv) == 2
+        err = capsys.readouterr().err.splitlines()
+        assert len(err) == 1 and err[0].startswith(f"error: output directory {out} is being written by worker sweep")
+        assert f"(pid {other.pid} on " in err[0]
+        assert not out.exists()  # --force removed nothing
+    finally:
+        other.kill()
+        other.wait()
+
+
 # --- the command: runs side by side share the expert ------------------------------------------------
 
 RUN = [
