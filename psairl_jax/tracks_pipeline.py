@@ -65,7 +65,8 @@ from psairl_jax.tracks.options import TracksOptions
 from psairl_jax.tracks.report import METHOD_LABELS, STAT_LABELS, build_results, summary_markdown
 from psairl_jax.tracks.report import write_plots as _plots
 from psairl_jax.tracks.stats import masked_statistics
-from psairl_jax.tracks.turning import accuracy, simulate_turns, turning_pairs
+from psairl_jax.tracks.turning import FIELD_HORIZONS, make_turn_scorer
+from psairl_jax.tracks.zones import learned_reward_zones
 
 __all__ = ["METHOD_LABELS", "METRIC", "STAT_LABELS", "TracksOptions", "run_tracks", "summary_markdown"]
 
@@ -257,8 +258,8 @@ class _Job:
     train_stats: dict
     turn_pairs: object
     policy_rollout: object  # (policy params, normaliser state, key, starts) -> positions
-    policy_turns: object  # (policy params, normaliser state) -> turns [F, N]
-    rule_turns: object  # (arena params) -> turns [F, N]
+    turning: object  # tracks.turning.TurnScorer at --turn-horizon and FIELD_HORIZONS
+    log_std: object  # policy params -> the policy's log std [2] (a state-independent Gaussian)
 
 
 def _shared(data_path, out, job, options: TracksOptions) -> _Job:
@@ -275,21 +276,20 @@ def _shared(data_path, out, job, options: TracksOptions) -> _Job:
     )
     cfg = airl_config_for(job, data.n_agents, job.neighbours)
     dt = data.clean.dt
-    pairs = turning_pairs(data.test, dt, options.turn_horizon, options.turn_pairs)
     replay = park_absent(data.test.frames, data.test.present, test_params)
     pol = Trainer(cfg, env, params)
+    horizons = sorted({options.turn_horizon, *FIELD_HORIZONS})
+    turning = make_turn_scorer(
+        env, test_params, data.test, replay, dt, horizons, options.turn_pairs, lambda p, n: pol.act_fn(p, n, True)
+    )
+    pairs = turning.pairs[options.turn_horizon]
+    log_std = jax.jit(lambda p: pol.policy_apply(p["policy"], jnp.zeros((1, env.obs_size)))[1][0])
     eval_steps = options.eval_steps or options.episode_steps
     policy_rollout = jax.jit(
         lambda p, nrm, k, s: rollout_positions(
             env, test_params, pol.act_fn(p, nrm, job.eval_deterministic), k, s, eval_steps
         )
     )
-    policy_turns = jax.jit(
-        lambda p, nrm: simulate_turns(
-            env, test_params, replay, pairs.frames, pairs.horizon, pol.act_fn(p, nrm, deterministic=True)
-        )
-    )
-    rule_turns = jax.jit(lambda p: simulate_turns(env, p, replay, pairs.frames, pairs.horizon, expert_act(env, p)))
     return _Job(
         job,
         options,
@@ -304,8 +304,8 @@ def _shared(data_path, out, job, options: TracksOptions) -> _Job:
         statistics([track_positions(data.train)], dt),
         pairs,
         policy_rollout,
-        policy_turns,
-        rule_turns,
+        turning,
+        log_std,
     )
 
 
@@ -374,9 +374,14 @@ def _seed_run(s: _Job, seed: int, *, resume: bool, progress: bool, log) -> tuple
     timings["evaluate"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    turns = {name: s.policy_turns(*pn) for name, pn in policies.items()}
-    turns["vicsek"] = s.rule_turns(vic_params.replace(noise=0.0))  # the rule's own choice, without its noise
-    side = {name: accuracy(np.asarray(v), s.turn_pairs) for name, v in turns.items()}
+    tz = s.turning
+    turns = {name: {h: tz.policy[h](*pn) for h in tz.pairs} for name, pn in policies.items()}
+    # the rule's own choice, without its noise
+    turns["vicsek"] = {h: tz.rule[h](vic_params.replace(noise=0.0)) for h in tz.pairs}
+    # Gaussian policies: AUC from P(turn left); omega's std of one step's turn = omega_max e^log_std dt
+    stds = {m: float(s.test_params.omega_max * np.exp(s.log_std(pn[0])[1]) * dt) for m, pn in policies.items()}
+    scores = tz.scores(turns, stds)
+    side = {name: sc[f"{options.turn_horizon:g}"]["accuracy"] for name, sc in scores.items()}
     timings["turning_side"] = time.perf_counter() - t
     result = {
         "seed": seed,
@@ -385,6 +390,7 @@ def _seed_run(s: _Job, seed: int, *, resume: bool, progress: bool, log) -> tuple
         "mean_normalised_distance": mean_norm,
         "dropped_statistics": dropped,
         "turning_side_accuracy": side,
+        "turning_side_scores": scores,  # {method: {horizon s: accuracy, majority, gain, auc}}
         "vicsek_fit": vicsek,
         **extra,
         "timings_s": timings,
@@ -464,7 +470,7 @@ def run_tracks(
         f"(dt = {data.clean.dt:.4g} s, {1 - demos.mask.mean():.1%} of the transitions masked), arena from "
         f"{data.arena_source}; {len(seeds)} seed(s)"
     )
-    per_seed, pooled = [], {}
+    per_seed, pooled, zones = [], {}, None
     with _seeds_share_compilations(len(seeds)):
         for i, seed in enumerate(seeds):
             t = time.perf_counter()
@@ -488,9 +494,20 @@ def run_tracks(
                     jax.random.split(jax.random.key(seed), 6)[5],
                 )
                 timings["plots"] = time.perf_counter() - tp
+                if reward is not None:  # the learned reward read as zones (tracks.zones), first seed
+                    trainer, runner = reward
+                    zones = learned_reward_zones(
+                        s.env,
+                        s.test_params,
+                        functools.partial(trainer.reward_g, runner.disc_params),
+                        os.path.join(out, "reward_zones.png"),
+                        "body lengths" if data.clean.units == "body_length" else "pixels",
+                    )
             timings[f"seed_{seed}"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0
     results = build_results(s, data_path, seeds, per_seed, pooled, timings, METRIC)
+    if zones is not None:
+        results["reward_zones"] = zones
     atomic_write(os.path.join(out, "summary.md"), summary_markdown(results))
     write_json(os.path.join(out, "results.json"), results)
     return results

@@ -164,6 +164,16 @@ def test_a_tiny_end_to_end_run_writes_the_comparison(tmp_path, strict_json):
         assert (out / name).stat().st_size > 0
     assert len(json.loads((out / "vicsek_grid.json").read_text())) == 4  # the 2 x 1 x 1 x 2 grid
     assert {"results.json", "config.json", "vicsek_grid.json"} <= set(strict_json(out))
+    # the field's turning-side scores at 0.5 s and 1 s, and the learned reward read as zones (issue 24)
+    by_h = res["turning_side"]["by_horizon"]
+    assert set(by_h) == {"0.5", "1"} and by_h["1"]["horizon_steps"] == 2 * by_h["0.5"]["horizon_steps"]
+    for h in by_h.values():
+        assert set(h["auc"]) == {"ps_airl", "bc", "vicsek"} and all(0.0 <= v <= 1.0 for v in h["auc"].values())
+        assert h["gain"]["bc"] == pytest.approx(h["accuracy"]["bc"] - h["majority"])
+    assert by_h["0.5"]["accuracy"] == res["turning_side"]["accuracy"]  # --turn-horizon 0.5: the same pairs
+    assert set(res["reward_zones"]["radii"]) == {"repulsion", "attraction", "alignment"}
+    assert (out / "reward_zones.png").stat().st_size > 0
+    assert "Turning side as the field scores it" in summary and "reward_zones.png" in summary
 
 
 def test_the_tracks_job_trains_ps_airl_with_its_own_defaults_and_the_config_wins():

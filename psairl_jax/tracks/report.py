@@ -152,6 +152,8 @@ def summary_markdown(results: dict) -> str:
         "",
         *verdict_lines(results["verdict"]["distance"], "the mean normalised distance"),
         *verdict_lines(results["verdict"]["turning_side"], "the turning side"),
+        *field_lines(turn.get("by_horizon", {})),
+        *zone_lines(results.get("reward_zones"), "body lengths" if info["units"] == "body_length" else "pixels"),
     ]
     raw, raw_sd = results["distances"], results["distances_std"]
     lines += [
@@ -239,6 +241,67 @@ def write_plots(out: str, data, env, test_params, first: dict, stats: dict, real
         )
 
 
+def field_scores(per_seed: list[dict], turning) -> dict:
+    """{horizon s: {"horizon_steps", "pairs", "majority", and per score (accuracy, gain, auc) {method:
+    mean} and {method: std} over seeds ("accuracy_std", ...)}} from each seed's turning_side_scores."""
+    out: dict = {}
+    methods = list(per_seed[0].get("turning_side_scores", {}))
+    for h, pairs in turning.pairs.items():
+        key = f"{h:g}"
+        row = {"horizon_steps": pairs.horizon, "pairs": pairs.n_pairs, "majority": pairs.majority}
+        for score in ("accuracy", "gain", "auc"):
+            vals = {m: [r["turning_side_scores"][m][key][score] for r in per_seed] for m in methods}
+            row[score] = {m: mean_std(v)[0] for m, v in vals.items()}
+            row[f"{score}_std"] = {m: mean_std(v)[1] for m, v in vals.items()}
+        out[key] = row
+    return out
+
+
+def field_lines(by_horizon: dict) -> list[str]:
+    """summary.md's table of the turning side as the field scores it (one row per method)."""
+    if not by_horizon:
+        return []
+    hs = list(by_horizon)
+    methods = list(next(iter(by_horizon.values()))["accuracy"])
+    head = " | ".join(f"{h} s: accuracy | gain | AUC" for h in hs)
+    lines = [
+        "",
+        "Turning side as the field scores it (Heras et al. 2019): accuracy at each horizon, its gain over "
+        "always answering the more frequent side, and the AUC of the method's probability of turning left "
+        "(PS-AIRL and BC: their Gaussian policy's, in closed form; Vicsek: its noise-free summed turn); "
+        "mean ± std over seeds. Majority side: "
+        + ", ".join(f"{by_horizon[h]['majority']:.3f} at {h} s ({by_horizon[h]['pairs']} pairs)" for h in hs)
+        + ".",
+        "",
+        f"| Method | {head} |",
+        "|---" * (1 + 3 * len(hs)) + "|",
+    ]
+    for m in methods:
+        cells = []
+        for h in hs:
+            r = by_horizon[h]
+            cells += [_pm(r[k][m], r[f"{k}_std"][m]) for k in ("accuracy", "gain", "auc")]
+        lines.append(f"| {METHOD_LABELS.get(m, m)} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def zone_lines(zones: dict | None, units: str) -> list[str]:
+    """summary.md's sentence on the learned reward's zones (tracks.zones), if there are any."""
+    if not zones:
+        return []
+    r = zones["radii"]
+    say = lambda v: "none found" if v is None else f"{v:.3g}"  # noqa: E731
+    return [
+        "",
+        f"Learned reward against one neighbour (`reward_zones.png`, {units}): it prefers a farther neighbour "
+        f"below and a closer one above {say(r['repulsion'])} (repulsion radius), stops preferring a closer "
+        f"one at {say(r['attraction'])} (attraction radius), and prefers a neighbour swimming the same way "
+        f"up to {say(r['alignment'])} (alignment radius); every sign change of the profiles: "
+        + "; ".join(f"{k} {', '.join(f'{x:.3g}' for x in v) or 'none'}" for k, v in zones["sign_changes"].items())
+        + ".",
+    ]
+
+
 def _summaries(stats: dict) -> dict:
     return {
         k: {"mean": float(np.mean(v)), "std": float(np.std(v)), "n": int(v.size)} for k, v in stats.items() if v.size
@@ -286,6 +349,7 @@ def build_results(s, data_path, seeds: list, per_seed: list, pooled: dict, timin
             "majority": pairs.majority,
             "accuracy": {m: mean_std(v)[0] for m, v in per_acc.items()},
             "accuracy_std": {m: mean_std(v)[1] for m, v in per_acc.items()},
+            "by_horizon": field_scores(per_seed, s.turning) if hasattr(s, "turning") else {},
         },
         "verdict": {
             "distance": verdict(per_mean, lower_is_better=True),

@@ -145,3 +145,52 @@ def side_scores(turns, pairs: TurnPairs, left_prob=None) -> dict:
         "gain": None if acc is None else acc - pairs.majority,
         "auc": area,
     }
+
+
+FIELD_HORIZONS = (0.5, 1.0)  # seconds: Heras et al. 2019 score the side 1 s ahead; 0.5 s is the job's default
+
+
+@dataclasses.dataclass(frozen=True)
+class TurnScorer:
+    """The turning side at several horizons of one held-out part: pairs {horizon_s: TurnPairs}, and
+    per horizon one compiled simulation for policies, policy(params, norm) -> turns [F, N], and one
+    for the arena's rule, rule(arena params) -> turns [F, N] (simulate_turns)."""
+
+    pairs: dict
+    policy: dict
+    rule: dict
+    dt: float
+
+    def scores(self, name_turns: dict, left_step_std: dict | None = None) -> dict:
+        """{method: {horizon (str, seconds): side_scores}} from {method: {horizon_s: turns}};
+        left_step_std {method: std of one step's turn (omega std x dt)} gives that method's AUC from
+        its probability of turning left (left_probability), else from its summed turn."""
+        out = {}
+        for m, by_h in name_turns.items():
+            out[m] = {}
+            for h, turns in by_h.items():
+                pairs = self.pairs[h]
+                std = (left_step_std or {}).get(m)
+                prob = None if std is None else left_probability(np.asarray(turns), std, pairs.horizon)
+                out[m][f"{h:g}"] = side_scores(np.asarray(turns), pairs, prob)
+        return out
+
+
+def make_turn_scorer(env, test_params, kin: PartKinematics, replay, dt: float, horizons, max_pairs: int, act_of):
+    """TurnScorer over the horizons (seconds) for the part kin (replay [T, N, 5]: its frames with absent
+    animals parked); act_of(policy params, norm) -> a deterministic act(key, obs, state)."""
+    pairs = {float(h): turning_pairs(kin, dt, float(h), max_pairs) for h in horizons}
+
+    def policy_sim(p):
+        return jax.jit(
+            lambda params, norm: simulate_turns(env, test_params, replay, p.frames, p.horizon, act_of(params, norm))
+        )
+
+    def rule_sim(p):
+        from psairl_jax.evaluate import expert_act
+
+        return jax.jit(lambda ap: simulate_turns(env, ap, replay, p.frames, p.horizon, expert_act(env, ap)))
+
+    return TurnScorer(
+        pairs, {h: policy_sim(p) for h, p in pairs.items()}, {h: rule_sim(p) for h, p in pairs.items()}, float(dt)
+    )

@@ -155,3 +155,29 @@ def plot_reward_zones(path: str, values, zones: dict, true: dict | None = None, 
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+REACH = 0.6  # the grid's largest distance, as a fraction of the tank's radius (the centre-to-border distance)
+
+
+def learned_reward_zones(
+    env,
+    params,
+    reward,
+    path: str | None = None,
+    units: str = "body lengths",
+    n_distances: int = 48,
+    n_bearings: int = 24,
+) -> dict:
+    """zone_profile of reward(obs [M, D], u [M, 2]) with the focal at the expert (median) speed, not
+    turning, over n_distances distances up to REACH x the tank's radius and n_bearings bearings; writes
+    plot_reward_zones to path when given."""
+    reach = REACH * float(params.wall_scale)
+    d = np.linspace(reach / n_distances, reach, n_distances)
+    b = np.linspace(-np.pi, np.pi, n_bearings, endpoint=False)
+    u = np.array([2.0 * float(params.expert_speed) / float(params.v_max) - 1.0, 0.0])
+    values = reward_grid(reward, one_neighbour_observations(env, params, d, b), u)
+    zones = zone_profile(values, d, b)
+    if path is not None:
+        plot_reward_zones(path, values, zones, units=units)
+    return zones
