@@ -83,3 +83,19 @@ def masked_statistics(pos, dt: float) -> dict[str, np.ndarray]:
         "polarisation": polar[frames],
         "milling": mill[frames],
     }
+
+
+def pooled_statistics(trajectories, dt: float) -> dict[str, np.ndarray]:
+    """{statistic: 1-D sample} pooled over a list of trajectories [T, N, 2] (T >= 2; NaN where absent),
+    non-finite values dropped: the samples the tracks job compares (its `statistics`)."""
+    pooled: dict[str, list] = {k: [] for k in swarm_stats.STATISTICS}
+    for pos in trajectories:
+        if pos.shape[0] < 2:
+            continue
+        for k, v in masked_statistics(pos, dt).items():
+            pooled[k].append(np.asarray(v, np.float64))
+    out = {}
+    for k, parts in pooled.items():
+        a = np.concatenate(parts) if parts else np.zeros(0)
+        out[k] = a[np.isfinite(a)]
+    return out

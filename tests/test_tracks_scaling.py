@@ -1,0 +1,56 @@
+"""experiments/tracks_scaling.py: a --quick cell runs the tracks job on a synthetic school, scores the
+generating rule itself beside it, writes scaling.json / .md / .png, and is skipped when run again."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+
+import pytest
+
+PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "experiments", "tracks_scaling.py")
+
+
+@pytest.fixture(scope="module")
+def scaling():
+    spec = importlib.util.spec_from_file_location("tracks_scaling", PATH)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_a_quick_cell_scores_every_method_and_the_generating_rule_then_is_skipped(scaling, tmp_path, monkeypatch):
+    out = str(tmp_path / "scaling")
+    flags = ["--out", out, "--quick", "--models", "fov", "--frames", "150", "--algos", "bc", "--seeds", "1"]
+    assert scaling.main(flags) == 0
+    cell = os.path.join(out, "fov_n5_f150")
+    for name in ("school.npy", "results.json", "reference.json", "summary.md"):
+        assert os.path.getsize(os.path.join(cell, name)) > 0
+    rows = json.load(open(os.path.join(out, "scaling.json"), encoding="utf-8"))["rows"]
+    by = {r["method"]: r for r in rows}
+    assert set(by) == {"bc", "vicsek", "random", "reference"} and by["random"]["distance"] == 1.0
+    # the rule that generated the school is closer to its held-out frames than random actions
+    assert by["reference"]["distance"] < 0.8
+    side = by["reference"]["turning_side"]["1"]
+    assert set(by["reference"]["turning_side"]) == {"0.5", "1"} and 0.0 <= side["accuracy"] <= 1.0
+    md = open(os.path.join(out, "scaling.md"), encoding="utf-8").read()
+    assert "fov model, 5 animals" in md and "| 150 | generating rule |" in md
+    assert open(os.path.join(out, "scaling.png"), "rb").read(4) == b"\x89PNG"
+
+    import psairl_jax.tracks_pipeline as tp
+
+    def refuse(*a, **k):
+        raise AssertionError("a finished cell was run again")
+
+    monkeypatch.setattr(tp, "run_tracks", refuse)
+    assert scaling.main(flags) == 0  # skipped: nothing rerun, the tables rewritten from the files
+
+
+@pytest.mark.parametrize(
+    ("flags", "named"),
+    [(["--models", "boids"], "--models"), (["--frames", "0"], "--frames"), (["--algos", "gail"], "--algos")],
+)
+def test_bad_flags_are_named_with_exit_status_2(scaling, tmp_path, capsys, flags, named):
+    assert scaling.main(["--out", str(tmp_path / "o"), *flags]) == 2
+    assert named in capsys.readouterr().err and not (tmp_path / "o").exists()
