@@ -52,6 +52,22 @@ def _compact(v: dict, what: str, best: str, worse: str, better: str) -> str:
     return f"- {what}: {best} {head}{tail}."
 
 
+def field_lines(by_horizon: dict) -> list[str]:
+    """One line per horizon of the turning side as the field scores it (results.json turning_side.by_horizon,
+    written since issue 24): each method's accuracy, its gain over the majority side, and its AUC."""
+    out = []
+    for h, row in by_horizon.items():
+        parts = [
+            f"{NAMES.get(m, m)} {_pm(acc, row['accuracy_std'].get(m))} (gain {row['gain'][m]:+.3f}, AUC "
+            + ("n/a" if row["auc"].get(m) is None else f"{row['auc'][m]:.3f}")
+            + ")"
+            for m, acc in row["accuracy"].items()
+            if acc is not None
+        ]
+        out.append(f"- turning side at {h} s: majority side {row['majority']:.3f}; " + ", ".join(parts) + ".")
+    return out
+
+
 def table(run_dir: str) -> str:
     with open(os.path.join(run_dir, "results.json"), encoding="utf-8") as f:
         r = json.load(f)
@@ -80,6 +96,7 @@ def table(run_dir: str) -> str:
         _compact(r["verdict"]["distance"], "distance", "closest", "worse", "better"),
         _compact(r["verdict"]["turning_side"], "turning side", "best", "lower", "higher"),
     ]
+    lines += field_lines(turn.get("by_horizon") or {})
     wall = r["timings_s"]["total"]
     lines += [
         "",

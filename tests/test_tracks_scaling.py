@@ -54,3 +54,20 @@ def test_a_quick_cell_scores_every_method_and_the_generating_rule_then_is_skippe
 def test_bad_flags_are_named_with_exit_status_2(scaling, tmp_path, capsys, flags, named):
     assert scaling.main(["--out", str(tmp_path / "o"), *flags]) == 2
     assert named in capsys.readouterr().err and not (tmp_path / "o").exists()
+
+
+def test_the_tracks_tables_print_the_field_scores_when_the_results_have_them():
+    spec = importlib.util.spec_from_file_location("tracks_tables", PATH.replace("tracks_scaling", "tracks_tables"))
+    tables = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tables)
+    row = {
+        "majority": 0.55,
+        "accuracy": {"ps_airl": 0.61, "bc": None},
+        "accuracy_std": {"ps_airl": 0.02, "bc": None},
+        "gain": {"ps_airl": 0.06, "bc": None},
+        "auc": {"ps_airl": 0.64, "bc": None},
+    }
+    assert tables.field_lines({"1": row}) == [
+        "- turning side at 1 s: majority side 0.550; PS-AIRL 0.610 ± 0.020 (gain +0.060, AUC 0.640)."
+    ]
+    assert tables.field_lines({}) == []
