@@ -186,8 +186,9 @@ def library_noise_to(notes: list[str]):
     When a checkpoint write fails (a full disk), every one of orbax's background tasks and threads
     reports it: "Task exception was never retrieved" and "Event loop is closed" tracebacks through
     the asyncio and absl loggers and the exception hooks, hundreds of lines. The command reports the
-    failure once and puts these in its error log. After a failure, garbage is collected before the
-    hooks are restored, so that abandoned tasks report here rather than at exit.
+    failure once and puts these in its error log. After a failure, garbage is collected so that
+    abandoned tasks report here, and the loggers and hooks stay quiet afterwards: what is still
+    referenced would report again when the process ends.
     """
 
     class Collect(logging.Handler):
@@ -208,12 +209,24 @@ def library_noise_to(notes: list[str]):
     sys.excepthook = lambda kind, value, tb: note("uncaught", value)  # C code printing an error lands here
     threading.excepthook = lambda args: note(f"thread {getattr(args.thread, 'name', '?')}", args.exc_value)
     sys.unraisablehook = lambda u: note(u.err_msg or "unraisable", u.exc_value)
+    failed = False
     try:
         yield
     except BaseException:
+        failed = True
         gc.collect()
         raise
     finally:
-        for lg, (propagate, handlers) in zip(loggers, saved, strict=True):
-            lg.handlers, lg.propagate = handlers, propagate
-        sys.excepthook, threading.excepthook, sys.unraisablehook = hooks
+        if failed:
+            # Futures of the failed save that are still referenced report it again when the process
+            # ends ("Future exception was never retrieved", hundreds of lines, measured): the command
+            # ends now, so after a failure these reports stay off the terminal for good.
+            for lg in loggers:
+                lg.handlers, lg.propagate = [logging.NullHandler()], False
+            sys.excepthook = hooks[0]
+            threading.excepthook = lambda args: None
+            sys.unraisablehook = lambda unraisable: None
+        else:
+            for lg, (propagate, handlers) in zip(loggers, saved, strict=True):
+                lg.handlers, lg.propagate = handlers, propagate
+            sys.excepthook, threading.excepthook, sys.unraisablehook = hooks

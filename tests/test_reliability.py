@@ -389,3 +389,27 @@ def test_the_failure_line_names_the_file_system_fault_behind_an_error(error, cau
         )
     else:
         assert line.startswith(f"error: the run failed: {cause} (Could not write checkpoint step 2 in /r/ckpt);")
+
+
+def test_after_a_failure_the_libraries_background_reports_stay_off_the_terminal(caplog):
+    """What orbax's abandoned futures log when they are collected at exit must not reach the terminal."""
+    import logging
+    import threading
+
+    from psairl_jax.errors import library_noise_to
+
+    loggers = [logging.getLogger(n) for n in ("asyncio", "absl")]
+    saved = [(lg.handlers[:], lg.propagate) for lg in loggers]
+    hooks = (sys.excepthook, threading.excepthook, sys.unraisablehook)
+    notes = []
+    try:
+        with pytest.raises(OSError), library_noise_to(notes):
+            raise OSError(28, "No space left on device")
+        caplog.clear()
+        logging.getLogger("asyncio").error("Future exception was never retrieved")  # as at exit
+        assert caplog.records == [] and notes == []  # reached no handler: neither the root's nor stderr
+        assert sys.excepthook is hooks[0]  # an error of the command itself still prints
+    finally:
+        for lg, (handlers, propagate) in zip(loggers, saved, strict=True):
+            lg.handlers, lg.propagate = handlers, propagate
+        sys.excepthook, threading.excepthook, sys.unraisablehook = hooks
