@@ -103,3 +103,11 @@ def test_the_mirror_flag_is_off_by_default_and_doubles_the_job_demonstrations(tm
     both = tracks_demos(data, env, params, episode_steps=10, seed=0, mirror=True)
     assert both.n_episodes == 2 * plain.n_episodes and both.flat()[0].shape[0] == 2 * plain.flat()[0].shape[0]
     assert np.array_equal(both.obs[plain.n_episodes :], mirror_observations(plain.obs, 3))
+
+
+def test_the_mirror_flag_is_refused_for_the_simulated_scenarios(tmp_path, capsys):
+    from psairl_jax.run import main
+
+    assert main(["--scenario", "vicsek", "--mirror", "--out", str(tmp_path / "o")]) == 2
+    assert "--mirror is read only by --scenario tracks" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
