@@ -209,11 +209,13 @@ def run_reward_from(
     resume: bool = False,
     log=print,
     train_key=None,
+    overrides: dict | None = None,
 ) -> dict:
     """Train PS-PPO on the source's g at N = agents and `density` times its density, score it and
     check for exploitation; writes config.json, ppo_on_g/ (checkpoints, metrics.jsonl),
     learning_curve.png, summary.md and results.json (last) into `out`; returns the results.
-    train_key: PS-PPO's key (default: the job's PS-AIRL key of `seed`, config.job_keys)."""
+    train_key: PS-PPO's key (default: the job's PS-AIRL key of `seed`, config.job_keys); overrides:
+    PS-PPO settings by name (config.apply_overrides) on top of `retrain_config`, at its budget."""
     from psairl_jax import exploit
     from psairl_jax.config import job_keys
     from psairl_jax.evaluate import METRICS, evaluate, expert_act, normalised, random_act
@@ -227,6 +229,10 @@ def run_reward_from(
     world = world_side(float(airl_trainer.env_params.world_size), agents, scfg.n_agents, density)
     env_kept = tuple((k, v) for k, v in scfg.env_overrides if k != "world_size")
     pcfg = retrain_config(scfg.scenario, agents, budget, world, neighbours=scfg.n_neighbours, env=env_kept)
+    if overrides:
+        from psairl_jax.config import with_overrides
+
+        pcfg = with_overrides(pcfg, overrides)
     trainer = learned_reward_trainer(pcfg, airl_trainer)
     env, ep = trainer.env, trainer.env_params
     scale = g_scale(airl_trainer, source.disc_params, source.demos_obs, source.demos_u)
@@ -296,6 +302,7 @@ def run_reward_from(
         "rollout_episodes": CHECK_EPISODES,
     }
     check.update(exploit.learned_vs_true(float(g_pol.mean()), float(g_ref.mean()), float(g_demos.std()), norm))
+    check.update(reference=reference, normalised_by=reference)
     # the learned-reward trainer's `true_reward` metric is the frozen reward's mean (train.Trainer)
     check["training"] = exploit.history_trend(history, "true_reward", "mean_return")
     results["exploitation"] = check
@@ -329,19 +336,10 @@ def _learning_curve(out: str, history: list[dict], results: dict, pcfg, env) -> 
     )
 
 
-def exploitation_sentence(check: dict) -> str | None:
-    """One sentence when the check signals exploitation, else None."""
-    if not check.get("exploited"):
-        return None
-    gap, true = check["learned_gap"], check["true_normalised"]
-    return (
-        f"Warning: this learned reward is exploited: it rates the policy {gap:+.2f} demonstration stds "
-        f"against the expert while the policy reaches only {true:.2f} of the expert's true score."
-    )
-
-
 def summary_markdown(results: dict) -> str:
     """The scores at the new N and density, and the exploitation check, as a short table."""
+    from psairl_jax import exploit
+
     s = results["reward_from"]
     ref = results["reference"]
     fmt = lambda r: f"{r['mean']:.2f} ± {r['std']:.2f}"  # noqa: E731
@@ -367,7 +365,7 @@ def summary_markdown(results: dict) -> str:
         f"Exploitation check: g rates the policy {num(c['learned_gap'], '+.2f')} demonstration stds "
         f"against the {ref}; Pearson(g, true per-agent reward) on its rollouts {num(c['pearson_g_true'], '.3f')}."
     )
-    warn = exploitation_sentence(c)
+    warn = exploit.summary_line(c)
     if warn:
         lines += ["", warn]
     lines += ["", "Timings (s): " + ", ".join(f"{k} {v:.1f}" for k, v in results["timings_s"].items())]
