@@ -11,7 +11,7 @@ the best rate of each (mode, configuration) is kept. Modes:
 - ``2``: XLA's default pool on both cores.
 
     python benchmarks/thread_policy.py [--rounds 2] [--json PATH]
-    python benchmarks/thread_policy.py --quick --json PATH   # a smoke run in seconds: 1 round, 2 small configs
+    python benchmarks/thread_policy.py --quick --json PATH   # a smoke run in seconds: 1 round, 1 small config
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from bench_io import run_info, write_json
 
 MODES = ("1-pinned", "1-free", "2")
 CONFIGS = ("vicsek:10:1", "vicsek:20:64", "rendezvous:20:64", "vicsek:100:1", "vicsek:1000:1")
-QUICK_CONFIGS = ("vicsek:10:1", "rendezvous:10:4")  # --quick: same records, not a measurement
+QUICK_CONFIGS = ("vicsek:10:1",)  # --quick: same records, not a measurement
 
 
 def child(mode: str, configs: list[str]) -> None:
@@ -78,7 +78,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--rounds", type=int, default=2, help="alternations of the three modes (default 2)")
     p.add_argument("--json", metavar="PATH", help="write {meta, records, best} to PATH")
-    p.add_argument("--quick", action="store_true", help="one round of two small configurations (a smoke run)")
+    p.add_argument("--quick", action="store_true", help="one round of one small configuration (a smoke run)")
     p.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.child:

@@ -1,0 +1,195 @@
+"""Every benchmark script runs (issue 28 item 5): each `--quick` once, in a subprocess writing its JSON
+into a temporary folder, and the JSON has the fields the README tables read (benchmarks/report.py's
+renderers and the scripts' own table functions, called here on the output where the README uses them).
+
+Marked slow: each script compiles its training or environment programs (a smoke run is seconds of
+arithmetic but 10-60 s of XLA compilation per script on the 2-core machine). The subprocesses run with
+JAX_DISABLE_MOST_OPTIMIZATIONS=1, which compiles about a third faster: the numbers are not looked at,
+only the files' shape. The peers (pyvicsek, esquilax) are optional: a missing one is a skipped record.
+"""
+
+import ast
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCH = ROOT / "benchmarks"
+sys.path.insert(0, str(BENCH))
+import bench_io  # noqa: E402
+
+# script: extra arguments of its quick run (each writes JSON to --json PATH)
+QUICK = {
+    "env_scaling.py": [],
+    "iteration_profile.py": ["--plot", "{tmp}/profile.png"],
+    "scaling.py": [],
+    "sweep_speedup.py": [],
+    "thread_policy.py": [],
+    "time_to_score.py": [],
+    "train_throughput.py": [],
+}
+NOT_SCRIPTS = {"report.py"}  # the README renderer (moving out of benchmarks/), not a benchmark
+
+
+def _refuse(token):
+    raise ValueError(f"{token} is not JSON")
+
+
+def run_quick(script: str, tmp_path: Path):
+    out = tmp_path / "out.json"
+    args = [a.replace("{tmp}", str(tmp_path)) for a in QUICK[script]]
+    env = dict(os.environ, JAX_DISABLE_MOST_OPTIMIZATIONS="1", MPLBACKEND="Agg")
+    proc = subprocess.run(
+        [sys.executable, str(BENCH / script), "--quick", "--json", str(out), *args],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert proc.returncode == 0, f"{script} --quick exited {proc.returncode}: {proc.stderr[-2000:]}"
+    return json.loads(out.read_text(), parse_constant=_refuse)  # strict: no NaN / Infinity
+
+
+def has(rec: dict, *fields):
+    missing = [f for f in fields if f not in rec]
+    assert not missing, f"{rec.get('benchmark', '?')} record lacks {missing}"
+
+
+MACHINE = ("machine", "cpus", "jax", "load_average", "quick", "date", "total_s")
+
+
+def check_train_throughput(recs, tmp_path):
+    kinds = {}
+    for r in recs:
+        kinds.setdefault(r["benchmark"], []).append(r)
+        has(r, *MACHINE)
+        assert r["quick"] is True
+    (m,) = kinds["matmul_peak"]
+    has(m, "size", "flop_per_s", "xla_flags")
+    assert m["flop_per_s"] > 0
+    train = {r["algo"]: r for r in kinds["train_throughput"]}
+    assert set(train) == {"ppo", "ps-airl"}  # the README's N = 20 target reads both
+    for r in train.values():
+        has(r, "n_envs", "n_steps", "agent_steps_per_s", "compile_s", "iteration_s", "rollout_s", "disc_s")
+        has(r, "ppo_update_s", "flops_fraction", "peak_rss_mb", "update_flops")
+        assert r["n_agents"] == 20 and (r["n_envs"], r["n_steps"]) == (1, 16)
+        assert r["agent_steps_per_s"] == pytest.approx(320 / r["iteration_s"])  # 1 x 16 x 20 per iteration
+        assert 0 < r["flops_fraction"] and r["compile_s"] > 0
+    (v,) = kinds["vmap_seeds"]
+    has(v, "seeds", "ratio", "cpu_ratio", "agent_steps_per_s")
+    assert v["seeds"] == 2 and v["ratio"] > 0
+
+
+def check_time_to_score(recs, tmp_path):
+    (r,) = recs
+    has(r, "scenario", "n_agents", "demos", "target", "overrides", "quick", "reached", "agent_steps")
+    has(r, "train_wall_s", "compile_s", "min_after_reached", "final_normalised", "curve", "load_average")
+    # 2 chunks of 5 iterations of 1 env x 16 steps x 10 agents = 160 agent-steps
+    assert [c["agent_steps"] for c in r["curve"]] == [800, 1600]
+    assert r["final_normalised"] == r["curve"][-1]["normalised"] and r["demos"] == 5
+
+
+def check_scaling(d, tmp_path):
+    import scaling
+
+    has(d["meta"], *MACHINE, "command", "load_average_start", "load_average_end")
+    ran = [r for r in d["records"] if r.get("agent_steps_per_s")]
+    for r in ran:
+        has(r, "benchmark", "scenario", "impl", "threads", "n_agents", "n_envs", "peak_rss_bytes")
+    assert {r["benchmark"] for r in ran} == {"step_obs", "step_env", "vicsek_dynamics", "train"}
+    impls = {r["impl"] for r in d["records"] if r["benchmark"] == "vicsek_dynamics"}
+    assert impls == {"psairl_jax", *scaling.PEERS}  # a missing peer is there as a skipped record
+    skipped = {r["impl"] for r in d["records"] if r.get("skipped")}
+    assert skipped == set(scaling.missing_peers())
+    assert not any(r.get("failed") for r in d["records"])
+    assert "1 thread: agent-steps/s" in scaling.markdown(d["records"], d["meta"])  # the README's table
+
+
+def check_thread_policy(d, tmp_path):
+    import thread_policy
+
+    has(d["meta"], *MACHINE, "command")
+    modes = {r["mode"] for r in d["records"]}
+    assert modes == set(thread_policy.MODES)  # every mode ran
+    best = {(b["mode"], b["config"]): b["agent_steps_per_s"] for b in d["best"]}
+    assert set(best) == {(m, c) for m in thread_policy.MODES for c in thread_policy.QUICK_CONFIGS}
+    assert "Vicsek N = 10, 1 env" in thread_policy.table(best)
+
+
+def check_sweep_speedup(r, tmp_path):
+    has(r, *MACHINE, "agents", "iterations", "n_envs", "n_steps", "repeats", "configs", "agent_steps_per_config")
+    has(r, "workers", "strategy", "batched_s", "sequential_s", "speedup", "speedup_with_compile")
+    has(r, "max_score_difference", "vmapped_s", "vmapped_speedup", "vmapped_max_score_difference")
+    has(r, "seed_std_of_scores", "device", "cpu_count")
+    assert r["agent_steps_per_config"] == r["iterations"] * r["n_envs"] * r["n_steps"] * r["agents"]
+
+
+def check_env_scaling(recs, tmp_path):
+    for r in recs:
+        has(r, "benchmark", "scenario", "impl", *MACHINE)
+    ran = [r for r in recs if not r.get("skipped")]
+    assert {r["benchmark"] for r in ran} == {"step_obs", "vicsek_dynamics", "memory"}
+    for r in ran:
+        if r["benchmark"] != "memory":
+            assert r["agent_steps_per_s"] == pytest.approx(r["n_agents"] * r["n_envs"] * r["steps"] / r["run_s"])
+
+
+def check_iteration_profile(d, tmp_path):
+    import iteration_profile as ip
+
+    has(d["meta"], *MACHINE, "command", "phases")
+    (r,) = d["records"]
+    has(r, "iteration_s", "iteration_compile_s", "matmul_flop_per_s", "iteration_flops", "phases", "unaccounted_s")
+    assert (r["scenario"], r["n_agents"], r["threads"], r["batch"], r["chunk"]) == ("vicsek", 5, 1, 40, 2)
+    assert list(r["phases"]) == list(ip.PHASES)
+    for name, ph in r["phases"].items():
+        has(ph, "s", "compile_s", "flops", "flop_per_s", "matmul_fraction", "share")
+        if name not in ("host", "rollout_other"):
+            assert ph["s"] > 0 and ph["flops"] > 0, name
+            assert ph["matmul_fraction"] == pytest.approx(ph["flops"] / ph["s"] / r["matmul_flop_per_s"])
+    # the device phases and the host, plus what they leave unaccounted, make up the iteration
+    total = sum(ph["s"] for ph in r["phases"].values()) + r["unaccounted_s"]
+    assert total == pytest.approx(r["iteration_s"])
+    assert (tmp_path / "profile.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+CHECKS = {
+    "env_scaling.py": check_env_scaling,
+    "iteration_profile.py": check_iteration_profile,
+    "scaling.py": check_scaling,
+    "sweep_speedup.py": check_sweep_speedup,
+    "thread_policy.py": check_thread_policy,
+    "time_to_score.py": check_time_to_score,
+    "train_throughput.py": check_train_throughput,
+}
+
+
+def test_every_benchmark_script_has_a_quick_run_here():
+    """A script (a file with a __main__ block) added to benchmarks/ without a quick run here fails."""
+    scripts = set()
+    for path in BENCH.glob("*.py"):
+        tree = ast.parse(path.read_text())
+        if any(isinstance(n, ast.If) and "__main__" in ast.unparse(n.test) for n in tree.body):
+            scripts.add(path.name)
+    assert scripts - NOT_SCRIPTS == set(QUICK) == set(CHECKS)
+    for name in QUICK:
+        assert '"--quick"' in (BENCH / name).read_text(), name
+
+
+def test_run_info_takes_a_callers_own_field_over_its_default():
+    # train_throughput passed load_average itself: dict(load_average=..., **extra) raised TypeError
+    info = bench_io.run_info(True, 0.0, load_average=123.5, command="x")
+    assert info["load_average"] == 123.5 and info["command"] == "x" and info["quick"] is True
+    assert list(info)[-1] == "total_s" and info["total_s"] > 0  # seconds since perf_counter() = 0
+    assert bench_io.run_info(False, 0.0)["load_average"] >= 0.0  # its own, where the caller gives none
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("script", sorted(QUICK))
+def test_quick_run_writes_the_fields_the_tables_read(script, tmp_path):
+    CHECKS[script](run_quick(script, tmp_path), tmp_path)
