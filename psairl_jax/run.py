@@ -9,8 +9,10 @@ Every flag, config value and input file is checked before anything compiles: bad
 sentence on stderr and exit status 2, and nothing in --out is touched. An unexpected failure during
 the run exits with status 1: one line on stderr names it and the log file holding its traceback
 (OUT/error.log), and the checkpoints are kept. A run that diverges (a non-finite loss, parameter or
-reward) stops with exit status 3 and keeps its last good checkpoint. A killed or failed run
-continues bit for bit with --resume; on a finished run --resume only reports.
+reward) stops with exit status 3 and keeps its last good checkpoint. Ctrl-C (status 130) and
+SIGTERM (143, what `timeout` and schedulers send) stop any stage with one line, keeping the
+checkpoints. A killed, stopped or failed run continues bit for bit with --resume (past a damaged
+newest checkpoint, from the newest readable one); on a finished run --resume only reports.
 """
 
 from __future__ import annotations
