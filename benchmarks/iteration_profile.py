@@ -406,8 +406,10 @@ def ints(text: str, allowed: tuple | None, flag: str) -> tuple[int, ...]:
         vals = tuple(int(x) for x in text.split(","))
     except ValueError:
         raise ValueError(f"{flag} takes comma-separated integers, got {text!r}") from None
-    if not vals or min(vals) < 1 or (allowed and not set(vals) <= set(allowed)):
-        raise ValueError(f"{flag} must list values from {', '.join(map(str, allowed or ()))} or positive integers")
+    if allowed and not set(vals) <= set(allowed):
+        raise ValueError(f"{flag} must list values from {', '.join(map(str, allowed))}, got {text!r}")
+    if min(vals) < 1:
+        raise ValueError(f"{flag} must list positive integers, got {text!r}")
     return vals
 
 

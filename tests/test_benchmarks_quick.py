@@ -189,6 +189,27 @@ def test_run_info_takes_a_callers_own_field_over_its_default():
     assert bench_io.run_info(False, 0.0)["load_average"] >= 0.0  # its own, where the caller gives none
 
 
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--threads", "3"], "--threads must list values from 1, 2, got '3'"),
+        (["--sizes", "5,x"], "--sizes takes comma-separated integers, got '5,x'"),
+        (["--sizes", "0"], "--sizes must list positive integers, got '0'"),
+        (["--scenarios", "tracks"], "--scenarios must list values from vicsek, rendezvous, got 'tracks'"),
+    ],
+)
+def test_iteration_profile_refuses_bad_flags_in_one_line(args, message, tmp_path):
+    out = tmp_path / "p.json"
+    proc = subprocess.run(
+        [sys.executable, str(BENCH / "iteration_profile.py"), *args, "--json", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert (proc.returncode, proc.stderr) == (2, f"iteration_profile.py: {message}\n")
+    assert not out.exists()
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("script", sorted(QUICK))
 def test_quick_run_writes_the_fields_the_tables_read(script, tmp_path):
