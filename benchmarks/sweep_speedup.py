@@ -1,12 +1,12 @@
 """The sweep's batched training against the same configurations run one after another.
 
 16 PS-AIRL configurations (4 lr x 4 disc_lr) on Vicsek with N = 10 agents, each trained and
-evaluated as `sweep.run_group` trains them:
+evaluated as `sweep.train_group` trains them:
   batched:    the sweep's CPU strategy (`psairl_jax.engine.runs`): the runs spread over worker processes,
               one per core (XLA on one thread each), each running its share one after another;
-  sequential: the same runs one after another in this process (`run_group(..., workers=0)`: each
+  sequential: the same runs one after another in this process (`train_group(..., workers=0)`: each
               run as `run` trains it, XLA's default threads);
-  vmapped:    one `jit(vmap(...))` program over the 16 configurations (`run_group(...,
+  vmapped:    one `jit(vmap(...))` program over the 16 configurations (`train_group(...,
               strategy="vmap")`, one device), measured once.
 "With compile" is a cold start: the first call, workers started and programs compiled from
 nothing (the workers get a fresh, empty compilation cache); the run time is the best of the
@@ -81,16 +81,16 @@ def main(argv=None) -> int:
         walls, scores, info0 = [], None, None
         for _ in range(repeats + 1):
             t = time.perf_counter()
-            res, info = sweep.run_group(trainer, hp, keys, expert, **common, **kw)
+            res, info = sweep.train_group(trainer, hp, keys, expert, **common, **kw)
             walls.append(time.perf_counter() - t)
             scores, info0 = res["score_stochastic"], info0 or info
         return walls[0], min(walls[1:]) if repeats else None, np.asarray(scores), info0
 
-    seq_cold, seq_s, seq_scores, _ = timed(a.repeats, strategy="batch", workers=0)
+    seq_cold, seq_s, seq_scores, _ = timed(a.repeats, strategy="sequential", workers=0)
     # the spread over seeds of one configuration (the first), for scale: 16 seeds, same programs
     seed_hp = {k: np.repeat(v[:1], len(cfgs)) for k, v in hp.items()}
-    seed_res, _ = sweep.run_group(
-        trainer, seed_hp, sweep.run_keys(range(len(cfgs))), expert, **common, strategy="batch", workers=0
+    seed_res, _ = sweep.train_group(
+        trainer, seed_hp, sweep.run_keys(range(len(cfgs))), expert, **common, strategy="sequential", workers=0
     )
     seed_scores = np.asarray(seed_res["score_stochastic"])
     n_workers = batch.plan_workers(base, len(cfgs))
@@ -99,7 +99,7 @@ def main(argv=None) -> int:
         pool = workers.Pool(max(n_workers, 2), cache=cache) if n_workers >= 2 else None
         start_s = time.perf_counter() - t
         try:
-            b_cold, b_s, b_scores, b_info = timed(a.repeats, strategy="batch", pool=pool, workers=n_workers)
+            b_cold, b_s, b_scores, b_info = timed(a.repeats, strategy="workers", pool=pool, workers=n_workers)
         finally:
             if pool is not None:
                 pool.close()

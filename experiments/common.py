@@ -1,8 +1,8 @@
 """Shared pieces of the experiment scripts: batched training, batched scoring, result files.
 
-Batched training. `train_many` trains B runs of one static configuration with the project's
-batching engine (`psairl_jax.engine.runs`: every run by the one host loop, `loop.train_run`, spread
-over worker processes on a CPU's cores), or, on an accelerator, as one vmapped program.
+Batched training. `train_many` trains B runs of one static configuration by the project's one
+training dispatcher (`psairl_jax.engine.runs.train_runs`: on a CPU every run by the one host loop,
+`loop.train_run`, spread over worker processes on its cores; on an accelerator one vmapped program).
 
 Demonstrations of different sizes share one program: each run samples its expert rows (for the
 discriminator and the BC warm start) from the first `n_valid` rows of one shared `Expert`
@@ -28,6 +28,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from psairl_jax.cli import Parser, UsageError  # noqa: F401  (re-exported: the scripts read common.Parser)
+from psairl_jax.defaults import (  # noqa: F401  (re-exported: the grid profile, read by the scripts as common.*)
+    GRID_BATCH,
+    GRID_BUDGET,
+    GRID_DISC_BATCH,
+    PROFILES,
+)
+from psairl_jax.defaults import GRID_BC_BATCH as BC_BATCH
+from psairl_jax.defaults import GRID_BC_STEPS as BC_STEPS
+from psairl_jax.defaults import grid_airl_config as airl_config  # noqa: F401  (the scripts' common.airl_config)
 from psairl_jax.engine.loop import chunk_length
 from psairl_jax.engine.program import Expert, Trainer, expert_from_demos
 from psairl_jax.io import atomic_write, write_json
@@ -56,20 +65,6 @@ def index_tree(tree, i: int):
     return jax.tree.map(lambda x: x[i], tree)
 
 
-BATCH_MODES = ("map", "vmap")
-
-
-def default_batch_mode() -> str:
-    """ "map" (the engine, psairl_jax.engine.runs: each run by the one host loop with the single-run
-    program, spread over worker processes on the cores) on a CPU, "vmap" elsewhere.
-
-    Measured on the 2-core machine: 5 vmapped PS-AIRL runs at N = 15 trained at about half the
-    agent-steps/s of one run alone (the working set of 5 runs falls out of cache, and a single run
-    already fills the cores); benchmarks/sweep_speedup.py measures the engine against both.
-    """
-    return "map" if jax.default_backend() == "cpu" else "vmap"
-
-
 def train_many(
     trainer: Trainer,
     keys,
@@ -81,40 +76,21 @@ def train_many(
     target_chunks: int = 5,
     disc_params=None,
     check_finite: bool = True,
-    batch_mode: str | None = None,
+    strategy: str | None = None,
     pool=None,
 ):
-    """Train B = len(keys) runs of trainer.config.
-
-    batch_mode "map" (the CPU default): `psairl_jax.engine.runs.train_batch`, each run trained alone by
-    `loop.train_run` (worker processes on the cores by `batch.plan_workers`, or one after another
-    here), so a run's result depends only on its key, data and settings; "vmap": one vmapped
-    program for the batch (accelerators). pool: a `workers.Pool` kept open by the caller.
+    """Train B = len(keys) runs of trainer.config by the one dispatcher, `engine.runs.train_runs`
+    (strategy "sequential", "workers" or "vmap"; None: its choice, each run alone by the one host
+    loop on a CPU, vmapped on an accelerator). pool: a `workers.Pool` kept open by the caller.
 
     keys [B] typed keys; expert: Expert (shared by all runs; n_valid [B] int32 per run) or
     None for PPO on the environment's reward. disc_params (leading [B] axis), when given, replace
     the initial discriminator parameters (a learned-reward trainer keeps its reward there).
     Returns (runners with a leading [B] axis, metrics
-    {name: numpy [B, n_iterations]}, timings {compile_s, run_s, cpu_s}).
-    check_finite: a diverged run raises FloatingPointError naming it.
+    {name: numpy [B, n_iterations]}, timings {compile_s, run_s, cpu_s, wall_s, strategy, workers}).
+    check_finite: a diverged run raises loop.DivergenceError naming it.
     """
-    mode = batch_mode or default_batch_mode()
-    if mode not in BATCH_MODES:
-        raise ValueError(f"batch_mode must be one of {', '.join(BATCH_MODES)}, got {mode!r}")
-    if mode == "vmap":
-        return _train_vmapped(
-            trainer,
-            keys,
-            expert,
-            n_valid,
-            log=log,
-            desc=desc,
-            target_chunks=target_chunks,
-            disc_params=disc_params,
-            check_finite=check_finite,
-        )
-    from psairl_jax.engine.loop import DivergenceError
-    from psairl_jax.engine.runs import Run, hp_dict, stack_outputs, stack_runners, to_host, train_batch
+    from psairl_jax.engine.runs import Run, hp_dict, stack_outputs, stack_runners, to_host, train_runs
 
     cfg = trainer.config
     b = len(keys)
@@ -132,21 +108,19 @@ def train_many(
     ]
     log(f"[{desc}] {b} runs x {cfg.n_iterations} iterations of {cfg.agent_steps_per_iteration} agent-steps")
     c0 = time.process_time()
-    try:
-        outs, info = train_batch(
-            trainer,
-            runs,
-            expert,
-            chunk=chunk_length(cfg.n_iterations, target_chunks),
-            keep_runner=True,
-            guard=check_finite,
-            pool=pool,
-            log=log,
-            desc=desc,
-        )
-    except DivergenceError as e:
-        raise FloatingPointError(f"[{desc}] {e}") from None
-    metrics = stack_outputs(outs, "metrics")
+    outs, info = train_runs(
+        trainer,
+        runs,
+        expert,
+        strategy=strategy,
+        chunk=chunk_length(cfg.n_iterations, target_chunks),
+        keep_runner=True,
+        guard=check_finite,
+        pool=pool,
+        devices=jax.devices()[:1],
+        log=log,
+        desc=desc,
+    )
     timings = {
         "compile_s": info["compile_s"],
         "run_s": info["wall_s"] - info["compile_s"],
@@ -155,58 +129,7 @@ def train_many(
         "strategy": info["strategy"],
         "workers": info["workers"],
     }
-    return stack_runners(outs), metrics, timings
-
-
-def _train_vmapped(
-    trainer: Trainer,
-    keys,
-    expert=None,
-    n_valid=None,
-    *,
-    log=log_to_stderr,
-    desc="train",
-    target_chunks: int = 5,
-    disc_params=None,
-    check_finite: bool = True,
-):
-    """train_many's "vmap" mode: B runs side by side in one vmapped program on one device
-    (accelerators), by the vmapped strategy's host loop (`psairl_jax.engine.vmapped`, shared with
-    `sweep.run_group`): each run started alone (`BatchedStart`, its own expert rows for the BC warm
-    start), then chunks of `Trainer.run` over the batch; a diverged run raises FloatingPointError
-    naming it and the iteration."""
-    from psairl_jax.engine import vmapped as vl
-    from psairl_jax.engine.loop import DivergenceError
-
-    cfg = trainer.config
-    n_iter = cfg.n_iterations
-    chunk = chunk_length(n_iter, target_chunks)
-    b = len(keys)
-    mesh = vl.batch_mesh(jax.devices()[:1])
-    batch = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
-    hp = vl.stacked_hparams(cfg.hparams, b)
-    nv = vl.row_counts(expert, b, n_valid)
-    t0, c0 = time.perf_counter(), time.process_time()
-    start = vl.BatchedStart(lambda k, h, ex: trainer.init(jax.random.wrap_key_data(k), h, ex), mesh)
-    runners = start(np.asarray(jax.random.key_data(keys)), hp, expert, nv)
-    if disc_params is not None:
-        runners = runners.replace(disc_params=jax.device_put(disc_params, batch))
-    hp_b = type(cfg.hparams)(**{f: vl.global_array(v, batch) for f, v in hp.items()})
-    args = (hp_b, vl.global_array(nv, batch), expert)
-    compiled = vl.step_program(trainer, chunk, mesh).lower(runners, *args).compile()
-    compile_s = time.perf_counter() - t0
-    log(
-        f"[{desc}] {b} runs x {n_iter} iterations of {cfg.agent_steps_per_iteration} agent-steps; "
-        f"compiled in {compile_s:.1f} s"
-    )
-    try:
-        runners, metrics, run_s = vl.train_chunks(
-            compiled, runners, args, n_iterations=n_iter, chunk=chunk, guard=check_finite, log=log, desc=desc
-        )
-    except DivergenceError as e:
-        raise FloatingPointError(f"[{desc}] {e}") from None
-    timings = {"compile_s": compile_s, "run_s": run_s, "cpu_s": time.process_time() - c0}
-    return runners, metrics, timings
+    return stack_runners(outs), stack_outputs(outs, "metrics"), timings
 
 
 # --------------------------------------------------------------------------- scoring
@@ -449,37 +372,6 @@ def model_path(cache: str, scenario: str, n: int, m: int, cfg, seeds: int, demos
 
 
 # --------------------------------------------------------------------------- the experiments' PS-AIRL config
-PROFILES = ("grid", "pipeline")
-GRID_BUDGET = 400_000  # agent-steps per PS-AIRL training in the "grid" profile (README: how it was chosen)
-GRID_BATCH = 2_000  # agent-steps per iteration the grid profile aims at, whatever N
-GRID_DISC_BATCH = 512
-
-
-def airl_config(scenario: str, n: int, budget: int | None = None, profile: str = "grid"):
-    """PS-AIRL TrainConfig of the experiments.
-
-    "pipeline": pipeline.default_airl_config unchanged (8 envs x 100 steps, discriminator batches
-    of 2048; default budget 1.6M agent-steps Vicsek, 2.4M rendezvous).
-    "grid": the same networks and optimiser settings with ~2,000 agent-steps per iteration
-    (n_envs = max(1, round(2000 / (100 N)))) and discriminator batches of 512, default budget
-    400k agent-steps: about the same number of iterations as the pipeline default, at a third
-    of the cost per iteration (measured: the discriminator update dominates an iteration, and
-    learning progresses with iterations rather than agent-steps).
-    """
-    import dataclasses
-    import math
-
-    from psairl_jax.pipeline import default_airl_config
-
-    if profile not in PROFILES:
-        raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
-    if profile == "pipeline":
-        return default_airl_config(scenario, n, budget=budget)
-    cfg = default_airl_config(scenario, n)
-    n_envs = max(1, round(GRID_BATCH / (cfg.n_steps * n)))
-    cfg = dataclasses.replace(cfg, n_envs=n_envs, disc_batch=GRID_DISC_BATCH)
-    iters = max(1, math.ceil((budget or GRID_BUDGET) / cfg.agent_steps_per_iteration))
-    return dataclasses.replace(cfg, n_iterations=iters)
 
 
 def load_cached_models(cache: str, cfg, n: int, m: int, seeds: int, trainer, demos):
@@ -552,8 +444,6 @@ def _airl_models(
 
 
 # --------------------------------------------------------------------------- behavioural cloning, batched
-BC_STEPS = 4000
-BC_BATCH = 256
 
 
 def bc_many(
@@ -573,17 +463,14 @@ def bc_many(
 ):
     """Behavioural cloning of B runs in one program: policy params with a leading [B] axis.
 
-    `likelihood` is the PS-AIRL policy's action likelihood (`TrainConfig.action_likelihood`); under
-    "censored" the expert actions are clipped into [-1, 1] first.
-
-    The loss, network and optimiser of psairl_jax.bc.train_bc (maximum likelihood of the expert's
-    normalised actions under the Gaussian PolicyNet, Adam 1e-3, minibatches of 256), but a fixed
-    number of steps instead of early stopping, so runs on different amounts of data (run b uses
-    the first n_valid[b] rows of the flattened demonstrations) share one vmapped program.
+    `bc.clone_steps` (the BC of the warm start: maximum likelihood of the expert's normalised actions
+    under the PolicyNet, Adam 1e-3, minibatches of 256 drawn with replacement) for a fixed number of
+    steps, vmapped, so runs on different amounts of data (run b uses the first n_valid[b] rows of the
+    flattened demonstrations) share one program. `likelihood` is the PS-AIRL policy's action
+    likelihood (`TrainConfig.action_likelihood`); under "censored" the expert actions are clipped
+    into [-1, 1] first. Returns (params [B], final loss [B]: the mean of the last 100 steps).
     """
-    import optax
-
-    from psairl_jax.bc import bc_loss
+    from psairl_jax.bc import clone_steps
     from psairl_jax.networks import PolicyNet
 
     obs, actions, _ = demos.flat()
@@ -592,19 +479,10 @@ def bc_many(
     if likelihood == "censored":
         u = jnp.clip(u, -1.0, 1.0)
     policy = PolicyNet(tuple(hidden), 2, init_log_std)
-    tx = optax.adam(lr)
 
     def one(params, key, count, obs, u):
-        opt_state = tx.init(params)
-
-        def step(carry, k):
-            p, s = carry
-            idx = jax.random.randint(k, (batch,), 0, count)
-            loss, g = jax.value_and_grad(bc_loss)(p, policy.apply, obs[idx], u[idx], likelihood)
-            upd, s = tx.update(g, s, p)
-            return (optax.apply_updates(p, upd), s), loss
-
-        (params, _), losses = jax.lax.scan(step, (params, opt_state), jax.random.split(key, steps))
+        kw = {"steps": steps, "batch": batch, "lr": lr, "likelihood": likelihood, "n_rows": count}
+        params, losses = clone_steps(params, policy.apply, obs, u, key, **kw)
         return params, losses[-100:].mean()
 
     @jax.jit

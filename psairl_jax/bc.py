@@ -1,4 +1,14 @@
-"""Behavioural cloning: maximum likelihood of expert actions under the Gaussian PolicyNet.
+"""Behavioural cloning: maximum likelihood of expert actions under the Gaussian PolicyNet, for
+every caller (the job's BC baseline, the tracks job's, the experiments' batched BC and PS-AIRL's
+warm start).
+
+One loss (`bc_loss`) and one Adam step (`bc_update`), driven two ways:
+- `clone_steps`: a fixed number of steps on minibatches drawn with replacement from the first
+  n_rows rows: pure and jittable, so it runs inside `Trainer.init` (the warm start) and vmapped
+  over runs with different amounts of data (`experiments/common.bc_many`);
+- `train_bc`: epochs of shuffled minibatches with early stopping on a held-out split (whole
+  episodes when their ids are given); `clone_demos` runs it on a Demonstrations object, with the
+  settings of the job or of the tracks job (`defaults.BC_JOB`, `defaults.BC_TRACKS`).
 
 The likelihood is the one the policy is trained with (`networks.action_log_prob`): under
 "censored" an expert action on a bound of the box [-1, 1]^A is scored by its probability mass, so
@@ -34,6 +44,74 @@ def bc_loss(
     chex.assert_equal_shape_prefix([obs, actions], 1)
     mean, log_std = policy_apply(policy_params, obs)
     return -jnp.mean(action_log_prob(mean, log_std, actions, likelihood))
+
+
+def bc_update(tx, policy_apply, likelihood: str = "gaussian"):
+    """`update(params, opt_state, obs [B, D], actions [B, A]) -> (params, opt_state, loss [])`: one
+    step of optimiser `tx` on `bc_loss`."""
+
+    def update(params, opt_state, obs, actions):
+        loss, grads = jax.value_and_grad(bc_loss)(params, policy_apply, obs, actions, likelihood)
+        updates, opt_state = tx.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, loss
+
+    return update
+
+
+def clone_steps(
+    policy_params: Params,
+    policy_apply,
+    obs: jnp.ndarray,
+    actions: jnp.ndarray,
+    key: jax.Array,
+    *,
+    steps: int,
+    batch: int,
+    lr: float,
+    likelihood: str = "gaussian",
+    n_rows=None,
+) -> tuple[Params, jnp.ndarray]:
+    """`steps` Adam steps (lr `lr`) of `bc_loss` from `policy_params`, each on `batch` rows drawn
+    with replacement from the first n_rows ([] int, traced; None: all M) of obs [M, D] and actions
+    [M, A] (already in the policy's action space). Pure and jittable. Returns (params, losses [steps])."""
+    tx = optax.adam(lr)
+    update = bc_update(tx, policy_apply, likelihood)
+    m = obs.shape[0] if n_rows is None else n_rows
+
+    def step(carry, k):
+        idx = jax.random.randint(k, (batch,), 0, m)
+        p, s, loss = update(*carry, obs[idx], actions[idx])
+        return (p, s), loss
+
+    (params, _), losses = jax.lax.scan(step, (policy_params, tx.init(policy_params)), jax.random.split(key, steps))
+    return params, losses
+
+
+def clone_demos(
+    key,
+    demos,
+    env_params,
+    *,
+    hidden,
+    settings: dict,
+    likelihood: str = "gaussian",
+    by_episode: bool = True,
+    clip_actions: bool = False,
+):
+    """`train_bc` on a Demonstrations object's valid transitions (`Demonstrations.flat`), its actions
+    normalised into the policy's space (clipped into [-1, 1] with clip_actions); settings:
+    batch_size, max_epochs, patience (`defaults.BC_JOB`, `defaults.BC_TRACKS`). by_episode: the
+    validation split holds whole episodes (when there are at least 2).
+    Returns (params, {"best_val_loss", "epochs_run"})."""
+    from psairl_jax.rollout import from_env_action
+
+    obs, actions, _ = demos.flat()
+    u = np.asarray(from_env_action(jnp.asarray(actions), env_params))
+    if clip_actions:
+        u = np.clip(u, -1.0, 1.0)
+    ids = demos.flat_episode_ids() if by_episode and demos.obs.shape[0] >= 2 else None
+    params, info = train_bc(key, obs, u, hidden=tuple(hidden), likelihood=likelihood, episode_ids=ids, **settings)
+    return params, {"best_val_loss": float(info["best_val_loss"]), "epochs_run": int(info["epochs_run"])}
 
 
 def train_bc(
@@ -97,7 +175,7 @@ def train_bc(
         perm = np.asarray(jax.random.permutation(perm_key, m))
         val_idx, train_idx = perm[:n_val], perm[n_val:]
     else:
-        val_idx, train_idx = _episode_split(perm_key, np.asarray(episode_ids), val_fraction)
+        val_idx, train_idx = episode_split(perm_key, np.asarray(episode_ids), val_fraction)
     n_train = len(train_idx)
     val_obs, val_act = obs[val_idx], actions[val_idx]
     train_obs, train_act = obs[train_idx], actions[train_idx]
@@ -109,6 +187,8 @@ def train_bc(
     bs = min(batch_size, n_train)
     n_batches = n_train // bs
 
+    update = bc_update(tx, policy.apply, likelihood)
+
     def loss_fn(p, o, a):
         return bc_loss(p, policy.apply, o, a, likelihood)
 
@@ -117,10 +197,8 @@ def train_bc(
         idx = jax.random.permutation(key, n_train)[: n_batches * bs].reshape(n_batches, bs)
 
         def step(carry, batch_idx):
-            p, s = carry
-            loss, grads = jax.value_and_grad(loss_fn)(p, train_obs[batch_idx], train_act[batch_idx])
-            updates, s = tx.update(grads, s, p)
-            return (optax.apply_updates(p, updates), s), loss
+            p, s, loss = update(*carry, train_obs[batch_idx], train_act[batch_idx])
+            return (p, s), loss
 
         (params, opt_state), losses = jax.lax.scan(step, (params, opt_state), idx)
         return params, opt_state, jnp.mean(losses), loss_fn(params, val_obs, val_act)
@@ -150,7 +228,7 @@ def train_bc(
     return best_params, info
 
 
-def _episode_split(key, episode_ids: np.ndarray, val_fraction: float) -> tuple[np.ndarray, np.ndarray]:
+def episode_split(key, episode_ids: np.ndarray, val_fraction: float) -> tuple[np.ndarray, np.ndarray]:
     """(validation indices, training indices) with whole episodes in each: round(val_fraction x
     episodes) episodes, at least one, drawn at random, go to validation. episode_ids [M] int."""
     episodes = np.unique(episode_ids)

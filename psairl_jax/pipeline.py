@@ -20,7 +20,7 @@ import numpy as np
 from psairl_jax import demos as demos_io
 from psairl_jax.checkpoint import Checkpointer
 from psairl_jax.config import (  # noqa: F401  (re-exported: callers read the job's defaults here too)
-    ALGOS,
+    LEARNERS,
     RESULT_KEYS,
     JobConfig,
     airl_config,
@@ -31,12 +31,12 @@ from psairl_jax.config import (  # noqa: F401  (re-exported: callers read the jo
     job_keys,
     with_budget,
 )
-from psairl_jax.engine.loop import fit
 from psairl_jax.engine.program import TrainConfig, Trainer, expert_from_demos
+from psairl_jax.engine.runs import fit
 from psairl_jax.envs import param_dict
 from psairl_jax.evaluate import METRICS, evaluate, expert_act, normalised, random_act, reward_map
 from psairl_jax.io import atomic_write, write_json
-from psairl_jax.rollout import from_env_action, run_episodes
+from psairl_jax.rollout import run_episodes
 
 
 def collect_demos(env, params, act, key, n_episodes: int, *, seed: int, score: float | None, source: str):
@@ -66,37 +66,23 @@ def collect_demos(env, params, act, key, n_episodes: int, *, seed: int, score: f
 def train_bc_policy(
     demos, env_params, key, out_dir: str | None, hidden=(64, 64), resume: bool = False, likelihood: str = "gaussian"
 ):
-    """Behavioural cloning on the demonstrations; the parameters are checkpointed for reuse.
+    """The job's BC stage: `bc.clone_demos` with the job's settings (`defaults.BC_JOB`), the
+    parameters checkpointed for reuse.
 
     `likelihood` is the PS-AIRL policy's (`TrainConfig.action_likelihood`); validation holds out
     whole episodes.
     """
-    from psairl_jax.bc import train_bc
+    from psairl_jax.bc import clone_demos
+    from psairl_jax.defaults import BC_JOB
 
     ckpt_dir = os.path.join(out_dir, "ckpt") if out_dir else None
-    obs, actions, _ = demos.flat()
     if ckpt_dir and resume and os.path.isdir(ckpt_dir):
         with Checkpointer(ckpt_dir) as ck:
             if ck.latest_step() is not None:
-                template = jax.eval_shape(lambda: _bc_template(hidden, obs.shape[-1]))
+                template = jax.eval_shape(lambda: _bc_template(hidden, demos.obs.shape[-1]))
                 params, _, extra = ck.restore(template)
                 return params, extra
-    u = np.asarray(from_env_action(jnp.asarray(actions), env_params))
-    m = demos.obs.shape[0]
-    episode_ids = demos.flat_episode_ids()  # aligned with demos.flat(), masked rows left out
-    # large demonstration sets: bigger minibatches and fewer epochs keep BC to seconds, not minutes
-    params, info = train_bc(
-        key,
-        obs,
-        u,
-        hidden=tuple(hidden),
-        batch_size=1024,
-        max_epochs=60,
-        patience=5,
-        likelihood=likelihood,
-        episode_ids=episode_ids if m >= 2 else None,
-    )
-    info = {"best_val_loss": float(info["best_val_loss"]), "epochs_run": int(info["epochs_run"])}
+    params, info = clone_demos(key, demos, env_params, hidden=hidden, settings=BC_JOB, likelihood=likelihood)
     if ckpt_dir:
         with Checkpointer(ckpt_dir) as ck:
             ck.save(0, params, {"bc": {"hidden": list(hidden)}}, info)
@@ -176,7 +162,7 @@ def run_expert_job(
     results = {"scenario": job.scenario, "agents": job.agents, "seed": job.seed, "metric": METRICS[job.scenario]}
     results.update(expert=ev(act), scripted=ev(expert_act(env, params)), random=ev(random_act(env, params)))
     results["normalised"] = {
-        "expert": _normalised(results["expert"]["mean"], results["random"]["mean"], results["scripted"]["mean"])
+        "expert": normalised_or_none(results["expert"]["mean"], results["random"]["mean"], results["scripted"]["mean"])
     }
     timings["evaluate"] = time.perf_counter() - t
     results["timings_s"] = timings
@@ -253,7 +239,7 @@ def run_job(
             )
         demos = demos.subset(job.demos)
         if "expert" not in results:
-            results["expert"] = _demo_score(env, env_params, demos)
+            results["expert"] = demo_score(env, env_params, demos)
     elif resume and os.path.exists(demos_path):
         demos = demos_io.load_demos(
             demos_path,
@@ -305,6 +291,9 @@ def run_job(
         results["ps_airl"] = ev(trainer.act_fn(runner.params, runner.norm, job.eval_deterministic))
         timings["ps_airl_evaluate"] = time.perf_counter() - t
         _reward_maps(out, trainer, runner, demos, k_map)
+        from psairl_jax.exploit import after_ps_airl  # is g exploited on the policy's own rollouts?
+
+        results["exploitation"] = after_ps_airl(trainer, runner, demos, jax.random.fold_in(k_map, 1), results)
     if "bc" in job.algos:
         t = time.perf_counter()
         log("[bc] behavioural cloning")
@@ -316,7 +305,9 @@ def run_job(
         timings["bc"] = time.perf_counter() - t
 
     lo, hi = results["random"]["mean"], results["expert"]["mean"]
-    results["normalised"] = {k: _normalised(results[k]["mean"], lo, hi) for k in ("ps_airl", "bc") if k in results}
+    results["normalised"] = {
+        k: normalised_or_none(results[k]["mean"], lo, hi) for k in ("ps_airl", "bc") if k in results
+    }
     timings["total"] = sum(v for k, v in timings.items() if not k.endswith("compile"))
     results["timings_s"] = timings
     results["config"] = {
@@ -330,7 +321,7 @@ def run_job(
     return results
 
 
-def _normalised(score: float, lo: float, hi: float | None) -> float | None:
+def normalised_or_none(score: float, lo: float, hi: float | None) -> float | None:
     """`normalised`, or None where it is undefined: no expert score, or expert and random equal."""
     if hi is None or score is None:
         return None
@@ -338,7 +329,7 @@ def _normalised(score: float, lo: float, hi: float | None) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def _demo_score(env, env_params, demos) -> dict:
+def demo_score(env, env_params, demos) -> dict:
     """Expert score measured from the demonstrations themselves (for --demos-file).
 
     Vicsek: the order parameter after each step, summed over the episode, as `rollout.score_episodes`
@@ -467,6 +458,10 @@ def summary_markdown(results: dict) -> str:
     lines += ["", f"Mean ± std over seeds × episodes; normalised: {scale}."]
     if not expert_only and not expert_known:
         lines.append("The demonstrations carry no expert score, so nothing is normalised.")
+    from psairl_jax.exploit import summary_line
+
+    if warn := summary_line(results.get("exploitation")):
+        lines += ["", warn]
     lines.append("")
     lines.append("Timings (s): " + ", ".join(f"{k} {v:.1f}" for k, v in results.get("timings_s", {}).items()))
     return "\n".join(lines) + "\n"

@@ -125,7 +125,7 @@ def _widths(name: str, v) -> tuple:
 
 
 def _algos(name: str, v) -> tuple:
-    from psairl_jax.pipeline import ALGOS
+    from psairl_jax.pipeline import LEARNERS as ALGOS
 
     if isinstance(v, str):
         v = [a.strip() for a in v.split(",") if a.strip()]
@@ -302,7 +302,7 @@ def job_from_args(args) -> tuple:
         base["algos"] = _algos("--algos", args.algos)
     base["scenario"] = env_scenario
     if args.algo is not None and args.algo != "expert":
-        from psairl_jax.pipeline import ALGOS
+        from psairl_jax.pipeline import LEARNERS as ALGOS
 
         raise UsageError(f"--algo accepts only 'expert' (use --algos for {', '.join(ALGOS)}), got {args.algo!r}")
     if args.algo == "expert" and args.scenario != "rendezvous":

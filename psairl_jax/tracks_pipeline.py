@@ -17,11 +17,11 @@ Stages (all in the data's units: body lengths, or pixels without a body length, 
    every position. The training part is cut into episodes of `episode_steps` steps (windows spread
    evenly over it); their invalid transitions are masked (Demonstrations.mask), so the
    discriminator, the BC warm start and BC never see them. Meta: scenario "arena", source "tracks".
-5. For each of `seeds` seeds (job.seed, job.seed + 1, ...): PS-AIRL (pipeline.default_airl_config
+5. For each of `seeds` seeds (job.seed, job.seed + 1, ...): PS-AIRL (defaults.default_airl_config
    with TRACKS_AIRL_DEFAULTS, then the job's overrides; budget `job.budget` agent-steps, default
-   DEFAULT_ITERATIONS iterations), BC (train_bc_tracks), a Vicsek-style rule fitted to the training
-   part (fit_vicsek) and random actions, each rolled out for `eval_steps` steps from held-out start
-   frames (job.eval_seeds x job.eval_episodes episodes).
+   DEFAULT_ITERATIONS iterations), BC (bc.clone_demos with defaults.BC_TRACKS), a Vicsek-style
+   rule fitted to the training part (fit_vicsek) and random actions, each rolled out for
+   `eval_steps` steps from held-out start frames (job.eval_seeds x job.eval_episodes episodes).
 6. Scores per seed: speed, turning rate, nearest-neighbour distance, polarisation and milling of the
    rollouts against the held-out data (tracks.stats.masked_statistics: only what was observed) by
    1-D Wasserstein distance, each divided by the random policy's (random = 1, lower is better),
@@ -46,8 +46,17 @@ import numpy as np
 
 from psairl_jax import demos as demos_io
 from psairl_jax import normalizer, swarm_stats
-from psairl_jax.engine.loop import ResumeError, fit
+from psairl_jax.bc import clone_demos
+from psairl_jax.defaults import (  # noqa: F401  (TRACKS_AIRL_DEFAULTS re-exported: the job's settings)
+    BC_TRACKS,
+    TRACKS_AIRL_DEFAULTS,
+    TRACKS_ITERATIONS,
+    default_airl_config,
+)
+from psairl_jax.engine.config import with_budget
+from psairl_jax.engine.loop import ResumeError
 from psairl_jax.engine.program import TrainConfig, Trainer, expert_from_demos
+from psairl_jax.engine.runs import fit
 from psairl_jax.envs.arena import Arena, ArenaParams
 from psairl_jax.evaluate import expert_act, random_act
 from psairl_jax.io import atomic_write, write_json
@@ -71,9 +80,9 @@ from psairl_jax.tracks.zones import learned_reward_zones
 __all__ = ["METHOD_LABELS", "METRIC", "STAT_LABELS", "TracksOptions", "run_tracks", "summary_markdown"]
 
 METRIC = "mean_normalised_wasserstein"
-# Default PS-AIRL budget, in iterations (each n_steps x n_envs x N agent-steps): the same number of
-# updates whatever the group size; for 8 fish about 1M agent-steps, a few minutes on 2 CPU cores.
-DEFAULT_ITERATIONS = 160
+# the tracks job's PS-AIRL settings and budget in iterations (defaults.TRACKS_AIRL_DEFAULTS,
+# defaults.TRACKS_ITERATIONS: what measured them is written there)
+DEFAULT_ITERATIONS = TRACKS_ITERATIONS
 
 
 # --------------------------------------------------------------------------------------------------
@@ -81,27 +90,17 @@ DEFAULT_ITERATIONS = 160
 # --------------------------------------------------------------------------------------------------
 
 
-# The tracks job's own PS-AIRL settings on top of pipeline.default_airl_config (short recordings: a
-# few thousand demonstration animal-steps); job.airl_overrides (--config) win over these. A slower
-# policy (lr 1e-3, not 3e-3) and a shorter BC warm start (500 Adam steps, not 2000: about 300 epochs
-# of 1,600 animal-steps, where 2000 overfit them) measured best in experiments/tracks_screen.py on the
-# 8-fish recording (experiments/results/tracks/screen.jsonl; discriminator regularisation was worse).
-TRACKS_AIRL_DEFAULTS: dict = {"lr": 1e-3, "bc_warm_start": 500}
-
-
 def airl_config_for(job, n_agents: int, n_neighbours: int) -> TrainConfig:
-    """pipeline.default_airl_config for the arena, then TRACKS_AIRL_DEFAULTS, then job.airl_overrides;
+    """defaults.default_airl_config for the arena, then TRACKS_AIRL_DEFAULTS, then job.airl_overrides;
     the budget is job.budget agent-steps when given, else n_iterations from the overrides, else
     DEFAULT_ITERATIONS."""
-    from psairl_jax.pipeline import apply_overrides, default_airl_config
+    from psairl_jax.config import apply_overrides
 
     overrides = {**TRACKS_AIRL_DEFAULTS, **dict(job.airl_overrides)}
     cfg = apply_overrides(default_airl_config("arena", n_agents, n_neighbours, 1), overrides)
     if job.budget is not None:
-        iterations = max(1, math.ceil(job.budget / cfg.agent_steps_per_iteration))
-    else:
-        iterations = int(overrides.get("n_iterations", DEFAULT_ITERATIONS))
-    return dataclasses.replace(cfg, n_iterations=iterations)
+        return with_budget(cfg, job.budget)
+    return dataclasses.replace(cfg, n_iterations=int(overrides.get("n_iterations", DEFAULT_ITERATIONS)))
 
 
 def rollout_positions(env: Arena, params: ArenaParams, act, key, starts, n_steps: int) -> jax.Array:
@@ -223,19 +222,6 @@ def fit_vicsek(
     }
 
 
-def train_bc_tracks(demos, env_params, key, hidden) -> tuple[dict, dict]:
-    """Behavioural cloning sized for small tracked data sets: bc.train_bc on the valid transitions
-    (Demonstrations.flat leaves the masked ones out) with minibatches of 256 and up to 400 epochs,
-    stopping after 20 epochs without a better loss on its 10 % validation split."""
-    from psairl_jax.bc import train_bc
-    from psairl_jax.rollout import from_env_action
-
-    obs, actions, _ = demos.flat()
-    u = np.clip(np.asarray(from_env_action(jnp.asarray(actions), env_params)), -1.0, 1.0)
-    params, info = train_bc(key, obs, u, hidden=tuple(hidden), batch_size=256, max_epochs=400, patience=20)
-    return params, {"best_val_loss": float(info["best_val_loss"]), "epochs_run": int(info["epochs_run"])}
-
-
 # --------------------------------------------------------------------------------------------------
 # The job
 # --------------------------------------------------------------------------------------------------
@@ -344,7 +330,9 @@ def _seed_run(s: _Job, seed: int, *, resume: bool, progress: bool, log) -> tuple
     if "bc" in job.algos:
         t = time.perf_counter()
         log(f"[bc seed {seed}] behavioural cloning")
-        bc_params, extra["bc_fit"] = train_bc_tracks(s.demos, s.params, k_bc, s.cfg.hidden)
+        bc_params, extra["bc_fit"] = clone_demos(
+            k_bc, s.demos, s.params, hidden=s.cfg.hidden, settings=BC_TRACKS, by_episode=False, clip_actions=True
+        )
         # BC learns on raw observations: the untouched normaliser state (mean 0, std 1) is the identity
         policies["bc"] = ({"policy": bc_params}, normalizer.init(env.obs_size) if s.cfg.normalize_obs else None)
         timings["bc"] = time.perf_counter() - t

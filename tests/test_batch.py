@@ -75,8 +75,8 @@ def _run(seed: int, n_valid: int | None, trainer=TRAINER) -> batch.Run:
 
 def _leaves(tree):
     return [
-        np.asarray(x.data if isinstance(x, batch._KeyData) else x)
-        for x in jax.tree.leaves(tree, is_leaf=lambda x: isinstance(x, batch._KeyData))
+        np.asarray(x.data if isinstance(x, batch.KeyData) else x)
+        for x in jax.tree.leaves(tree, is_leaf=lambda x: isinstance(x, batch.KeyData))
     ]
 
 
@@ -103,15 +103,15 @@ def test_a_run_alone_and_inside_a_batch_of_worker_processes_gets_the_same_result
     (XLA's default threads, maybe another reduction order) the run agrees to float precision."""
     runs = [_run(1, None, PPO), _run(2, None, PPO), _run(5, None, PPO), _run(3, None, PPO)]
     with workers.Pool(2) as pool:
-        (alone,), info = batch.train_batch(PPO, [runs[2]], pool=pool, keep_runner=True)
-        outs, info = batch.train_batch(PPO, runs, pool=pool, keep_runner=True)
-        assert (info["strategy"], info["workers"]) == ("processes", 2)
+        (alone,), info = batch.train_runs(PPO, [runs[2]], pool=pool, keep_runner=True)
+        outs, info = batch.train_runs(PPO, runs, pool=pool, keep_runner=True)
+        assert (info["strategy"], info["workers"]) == ("workers", 2)
         with pytest.raises(ValueError, match="item 1 refused"):
             pool.map(_boom, None, [1])
     alone["scores"] = outs[2]["scores"] = {}
     assert_same_run(alone, outs[2])
     assert not np.array_equal(outs[3]["metrics"]["policy_loss"], outs[2]["metrics"]["policy_loss"])  # seeds matter
-    (here,), _ = batch.train_batch(PPO, [runs[2]], workers=0)
+    (here,), _ = batch.train_runs(PPO, [runs[2]], workers=0)
     for k in ("policy_loss", "value_loss", "mean_return"):
         np.testing.assert_allclose(here["metrics"][k], alone["metrics"][k], rtol=1e-4, atol=1e-6, err_msg=k)
 
@@ -123,8 +123,8 @@ def test_a_run_of_a_batch_in_process_equals_the_run_alone():
     keep the batch order; the same seed on other rows is another run."""
     expert = _expert()
     kw = dict(eval_modes=("stochastic",), eval_episodes=1, keep_runner=True, workers=0)
-    (alone,), _ = batch.train_batch(TRAINER, [_run(5, 40)], expert, **kw)
-    outs, _ = batch.train_batch(TRAINER, [_run(2, 20), _run(5, 40), _run(5, 64)], expert, **kw)
+    (alone,), _ = batch.train_runs(TRAINER, [_run(5, 40)], expert, **kw)
+    outs, _ = batch.train_runs(TRAINER, [_run(2, 20), _run(5, 40), _run(5, 64)], expert, **kw)
     assert_same_run(alone, outs[1])
     assert not np.array_equal(outs[2]["metrics"]["disc_loss"], outs[1]["metrics"]["disc_loss"])
     stacked = batch.stack_outputs(outs, "metrics")

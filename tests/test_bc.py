@@ -72,10 +72,10 @@ def test_train_bc_rejects_bad_inputs_with_a_clear_value_error(obs_shape, act_sha
 
 
 def test_the_validation_split_holds_whole_episodes_never_seen_in_training():
-    from psairl_jax.bc import _episode_split
+    from psairl_jax.bc import episode_split
 
     episode_ids = np.repeat(np.arange(10), 30)  # 10 episodes of 30 transitions
-    val, train = _episode_split(jax.random.key(0), episode_ids, 0.2)
+    val, train = episode_split(jax.random.key(0), episode_ids, 0.2)
     assert set(episode_ids[val]).isdisjoint(set(episode_ids[train]))
     assert len(set(episode_ids[val])) == 2 and len(val) == 60 and len(train) == 240
     assert sorted(np.concatenate([val, train]).tolist()) == list(range(300))

@@ -51,7 +51,7 @@ def pair_d2(boundary: str):
     """jit((pos [N, 2], world) -> [N, N]): the searches' squared distance of every pair (XLA may fuse
     dx * dx + dy * dy into one multiply-add, so NumPy's float32 arithmetic can differ in the last bit)."""
     return jax.jit(
-        lambda q, w: nb._pair_disp(q[:, None, 0], q[:, None, 1], q[None, :, 0], q[None, :, 1], w, boundary)[2]
+        lambda q, w: nb.pair_disp(q[:, None, 0], q[:, None, 1], q[None, :, 0], q[None, :, 1], w, boundary)[2]
     )
 
 
@@ -124,8 +124,8 @@ def test_knn_is_exact_at_scale_with_a_wide_radius_through_all_three_stages(bound
     def run(q):
         gr = nb.build_knn_grid(q, p, boundary, cells)
         rows = jnp.arange(n)
-        first = nb._block_search(gr, rows, p, boundary, cells, nb.KNN_REACH, k)[1]
-        far = nb._block_search(gr, rows, p, boundary, cells, nb.KNN_FAR_REACH, k)[1]
+        first = nb.block_search(gr, rows, p, boundary, cells, nb.KNN_REACH, k)[1]
+        far = nb.block_search(gr, rows, p, boundary, cells, nb.KNN_FAR_REACH, k)[1]
         return nb.knn_nearest(q, p, boundary, cells, k)[0], nb.dense_nearest(q, p, boundary, k), first, far
 
     knn, dense, first, far = jax.jit(run)(jnp.asarray(pos))
@@ -188,7 +188,7 @@ def test_sort_by_cell_is_a_permutation_sorted_by_cell_when_the_packed_key_does_n
     """Large swarms on fine grids: the sort key keeps only the index's low bits (many equal keys when few
     cells are used); the result must still be a permutation ordered by cell."""
     ids = jax.random.randint(jax.random.key(n), (n,), 0, spread)
-    order, cells = (np.asarray(a) for a in jax.jit(lambda c: nb._sort_by_cell(c, n_cells))(ids))
+    order, cells = (np.asarray(a) for a in jax.jit(lambda c: nb.sort_by_cell(c, n_cells))(ids))
     np.testing.assert_array_equal(np.sort(order), np.arange(n))
     np.testing.assert_array_equal(np.asarray(ids)[order], cells)
     assert np.all(np.diff(cells) >= 0)

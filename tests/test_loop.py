@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from psairl_jax.checkpoint import Checkpointer
-from psairl_jax.engine.loop import DivergenceError, chunk_length, first_bad, fit, load_policy
+from psairl_jax.engine.loop import DivergenceError, chunk_length, first_bad, load_policy
 from psairl_jax.engine.program import HParams, TrainConfig, Trainer
+from psairl_jax.engine.runs import fit
 
 # Episodes of 12 steps inside rollouts of 8: six iterations cross four episode boundaries.
 CFG = TrainConfig(

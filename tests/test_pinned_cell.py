@@ -83,7 +83,7 @@ def test_the_pinned_cell_trains_ps_airl_and_bc_to_the_recorded_numbers(cell):
 
 def test_the_main_commands_training_and_bc_reach_the_recorded_numbers(cell):
     from psairl_jax import pipeline
-    from psairl_jax.engine.loop import fit
+    from psairl_jax.engine.runs import fit
 
     trainer, demos, n_valid = cell
     expert = common.prefix_expert(demos, trainer.env_params).with_rows(int(n_valid[0]))

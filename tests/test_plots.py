@@ -86,10 +86,10 @@ def test_animate_swarm_writes_gif_with_capped_frames(tmp_path):
 
 
 def test_frame_indices_cover_the_episode_and_respect_the_cap():
-    idx = plots._frame_indices(1000, plots.MAX_FRAMES)
+    idx = plots.frame_indices(1000, plots.MAX_FRAMES)
     assert len(idx) == plots.MAX_FRAMES and idx[0] == 0 and idx[-1] == 999
     assert np.all(np.diff(idx) > 0)
-    np.testing.assert_array_equal(plots._frame_indices(7, 150), np.arange(7))
+    np.testing.assert_array_equal(plots.frame_indices(7, 150), np.arange(7))
 
 
 def test_animate_swarm_rejects_mismatched_shapes(tmp_path):
@@ -226,6 +226,6 @@ def test_jax_arrays_are_accepted(tmp_path):
 
 def test_wrap_around_jumps_are_not_drawn_across_the_world():
     xy = np.array([[[9.8, 5.0]], [[9.9, 5.0]], [[0.1, 5.0]], [[0.2, 5.0]]])  # [T=4, N=1, 2] on a torus
-    out = plots._break_jumps(xy, BOUNDS)
+    out = plots.break_jumps(xy, BOUNDS)
     assert out.shape == (5, 1, 2) and np.isnan(out[2]).all()
-    np.testing.assert_array_equal(plots._break_jumps(xy[:2], BOUNDS), xy[:2])
+    np.testing.assert_array_equal(plots.break_jumps(xy[:2], BOUNDS), xy[:2])

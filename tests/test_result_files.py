@@ -14,7 +14,7 @@ from psairl_jax import demos as demos_io
 from psairl_jax import io
 from psairl_jax.envs import make, param_dict
 from psairl_jax.evaluate import expert_act
-from psairl_jax.pipeline import _demo_score, _normalised, collect_demos, summary_markdown
+from psairl_jax.pipeline import collect_demos, demo_score, normalised_or_none, summary_markdown
 from psairl_jax.rollout import episode_scores, run_episodes
 
 
@@ -103,9 +103,9 @@ def test_saved_demonstrations_have_the_normal_file_mode(tmp_path):
 
 
 def test_normalised_scores_are_none_without_an_expert_score_or_gap():
-    assert _normalised(5.0, 0.0, 10.0) == 0.5
-    assert _normalised(5.0, 0.0, None) is None and _normalised(None, 0.0, 1.0) is None
-    assert _normalised(5.0, 3.0, 3.0) is None  # expert equal to random: no scale
+    assert normalised_or_none(5.0, 0.0, 10.0) == 0.5
+    assert normalised_or_none(5.0, 0.0, None) is None and normalised_or_none(None, 0.0, 1.0) is None
+    assert normalised_or_none(5.0, 3.0, 3.0) is None  # expert equal to random: no scale
 
 
 def test_the_summary_of_demonstrations_without_an_expert_score_says_so():
@@ -143,7 +143,7 @@ def test_the_vicsek_demonstration_score_is_the_order_parameter_after_each_step(v
     """The same score rollout.score_episodes gives a policy: eq. 13 on the state after each step."""
     env, params, demos, ep = vicsek_demos
     want = np.asarray(episode_scores("vicsek", ep), np.float64)
-    got = _demo_score(env, params, demos)
+    got = demo_score(env, params, demos)
     np.testing.assert_allclose(got["mean"], want.mean(), rtol=1e-6)
     np.testing.assert_allclose(got["std"], want.std(), rtol=1e-4, atol=1e-6)
     # the pre-step headings (the old score) are one step off: they miss the last step, count the first

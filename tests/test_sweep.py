@@ -176,9 +176,9 @@ def test_an_existing_output_directory_is_not_overwritten_without_force(tmp_path,
 
 
 def test_chunking_pads_to_a_multiple_of_the_device_count():
-    assert sweep._chunking(5, 100, 2) == (6, 1)
-    assert sweep._chunking(5, 1, 2) == (2, 3)
-    assert sweep._chunking(17, 8, 1) == (6, 3)  # three chunks of 6 rather than 8 + 8 + 1
+    assert sweep.chunking(5, 100, 2) == (6, 1)
+    assert sweep.chunking(5, 1, 2) == (2, 3)
+    assert sweep.chunking(17, 8, 1) == (6, 3)  # three chunks of 6 rather than 8 + 8 + 1
 
 
 # --------------------------------------------------------------------------- training (compiles)
@@ -201,7 +201,7 @@ def unsharded(tmp_path_factory):
     hp = sweep.stack_hparams(cfgs)
     keys = np.concatenate([sweep.run_keys(plan.seeds)] * len(idx))
     per_run = sweep.estimate_run_bytes(gcfg, trainer.env.obs_size, 2)
-    res, info = sweep.run_group(
+    res, info = sweep.train_group(
         trainer,
         hp,
         keys,
@@ -222,12 +222,12 @@ def test_the_memory_guard_splits_the_batch_into_chunks(unsharded):
 
 
 def test_the_vmapped_result_for_a_configuration_equals_a_single_run(unsharded):
-    """The CPU strategy (`strategy="batch"`: each run alone by the one host loop, its key split as
+    """The CPU strategy (`strategy="sequential"`: each run alone by the one host loop, its key split as
     `Pieces.start` splits it) is the single-run reference the vmapped batch must match."""
     import jax
 
     u = unsharded
-    single, info = sweep.run_group(
+    single, info = sweep.train_group(
         u["trainer"],
         u["hp"],
         u["keys"],
@@ -235,10 +235,10 @@ def test_the_vmapped_result_for_a_configuration_equals_a_single_run(unsharded):
         eval_modes=u["plan"].eval_modes,
         eval_episodes=2,
         devices=jax.devices()[:1],
-        strategy="batch",
+        strategy="sequential",
         workers=0,
     )
-    assert info["strategy"] == "in-process" and info["chunks"] == 4
+    assert info["strategy"] == "sequential" and info["chunks"] == 4
     assert float(u["hp"]["lr"][3]) == pytest.approx(1e-2)  # run 3: configuration 1 (lr = 1e-2), second seed
     for k in ("policy_norm", "policy_loss", "curve"):  # the trained parameters agree to float precision
         np.testing.assert_allclose(single[k], u["res"][k], rtol=1e-4, atol=1e-5, err_msg=k)

@@ -52,7 +52,7 @@ def _policy(runner, b=None):
 
 
 def test_the_sweep_starts_each_run_from_the_warm_start_that_run_trains(expert):
-    """The batched start of `run_group` on two seeds: each runner's policy is `Trainer.init(k_train,
+    """The batched start of `train_group` on two seeds: each runner's policy is `Trainer.init(k_train,
     hp, expert)` (what `loop.fit` starts from in `run`), not the cold `init` without the expert."""
     from jax.sharding import Mesh
 

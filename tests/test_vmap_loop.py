@@ -1,6 +1,7 @@
-"""The vmapped strategy's one host loop (`psairl_jax.engine.vmapped`): its two callers, `sweep.run_group(
-strategy="vmap")` and `train_many(batch_mode="vmap")`, train the same keys to bit-identical metrics,
-and a batch with one diverging run raises naming that run and the iteration, as `train_run` does."""
+"""The vmapped strategy's one host loop (`psairl_jax.engine.vmapped`): its two callers,
+`sweep.train_group(strategy="vmap")` and `train_many(strategy="vmap")`, both through
+`engine.runs.train_runs`, train the same keys to bit-identical metrics, and a batch with one
+diverging run raises naming that run and the iteration, as `train_run` does."""
 
 from __future__ import annotations
 
@@ -62,7 +63,7 @@ def test_the_sweep_and_train_many_give_bit_identical_metrics_for_the_same_keys(s
     cfg = trainer.config
     key_data = sweep.run_keys([3, 4, 5])
     lines: list[str] = []
-    res, info = sweep.run_group(
+    res, info = sweep.train_group(
         trainer,
         sweep.stack_hparams([cfg] * 3),
         key_data,
@@ -78,7 +79,7 @@ def test_the_sweep_and_train_many_give_bit_identical_metrics_for_the_same_keys(s
     # the sweep trains with k_train, the first half of each run's key (`Pieces.start`)
     k_train = jax.vmap(lambda k: jax.random.split(jax.random.wrap_key_data(k))[0])(key_data)
     runners, metrics, _ = common.train_many(
-        trainer, k_train, expert, target_chunks=2, batch_mode="vmap", log=lines.append
+        trainer, k_train, expert, target_chunks=2, strategy="vmap", log=lines.append
     )
     assert metrics["mean_return"].shape == (3, 4) and runners.params["policy"] is not None
     np.testing.assert_array_equal(metrics["mean_return"], res["curve"])
@@ -88,9 +89,9 @@ def test_the_sweep_and_train_many_give_bit_identical_metrics_for_the_same_keys(s
     assert np.all(res["finite"]) and len(np.unique(res["policy_loss"])) == 3
     norms = jax.vmap(optax.global_norm)(runners.params["policy"])  # the trained policies agree too
     np.testing.assert_allclose(np.asarray(norms), res["policy_norm"], rtol=1e-6)
-    # both progress through the one loop's lines; the sweep's name the chunk of runs
+    # both progress through the one loop's lines, each naming its chunk of runs
     assert any(m.startswith("[sweep]   chunk 1/1: iteration 4/4") for m in lines)
-    assert any(m.startswith("[train]   iteration 2/4") for m in lines)
+    assert any(m.startswith("[train]   chunk 1/1: iteration 2/4") for m in lines)
 
 
 def test_a_vmapped_batch_with_one_diverging_run_names_that_run_and_the_iteration(setup):

@@ -4,13 +4,15 @@ and `HParams` (what a sweep may vary without recompiling), with their range chec
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 from flax import struct
 
 from psairl_jax import networks
 
-ALGOS = ("ppo", "airl")
+# the training program's algorithms (TrainConfig.algo); the job's learners are config.LEARNERS
+TRAIN_ALGOS = ("ppo", "airl")
 
 
 @struct.dataclass
@@ -116,8 +118,8 @@ class TrainConfig:
 
     def validate(self) -> None:
         """Raise ValueError (one sentence) for a setting out of range."""
-        if self.algo not in ALGOS:
-            raise ValueError(f"unknown algorithm {self.algo!r}; choose one of {', '.join(ALGOS)}")
+        if self.algo not in TRAIN_ALGOS:
+            raise ValueError(f"unknown algorithm {self.algo!r}; choose one of {', '.join(TRAIN_ALGOS)}")
         for k in (
             "n_envs",
             "n_steps",
@@ -152,6 +154,13 @@ class TrainConfig:
         if any(w < 1 for w in self.hidden + self.g_hidden + self.h_hidden):
             raise ValueError("layer widths must be positive")
         check_hparams(self.hparams)
+
+
+def with_budget(cfg: TrainConfig, budget: int) -> TrainConfig:
+    """The config with as many iterations as `budget` agent-steps need (rounded up, at least 1): the
+    one budget -> iterations rule of the job, the tracks job and the experiments."""
+    iters = max(1, math.ceil(budget / cfg.agent_steps_per_iteration))
+    return dataclasses.replace(cfg, n_iterations=iters)
 
 
 def check_hparams(hp: HParams) -> None:

@@ -9,8 +9,6 @@ config, so an interrupted and resumed run follows the same sequence as an uninte
 from __future__ import annotations
 
 import contextlib
-import math
-import sys
 import time
 
 import jax
@@ -28,7 +26,6 @@ __all__ = [
     "chunk_length",
     "divergence_message",
     "first_bad",
-    "fit",
     "load_policy",
     "train_run",
 ]
@@ -242,64 +239,6 @@ def train_run(
     }
     metrics = {k: np.concatenate([np.asarray(m[k]) for m in trained]) for k in trained[0]}
     return runner, metrics, history, timings
-
-
-def fit(
-    trainer: Trainer,
-    key,
-    hp: HParams | None = None,
-    expert=None,
-    *,
-    ckpt_dir: str | None = None,
-    resume: bool = False,
-    log_path: str | None = None,
-    progress: bool = True,
-    desc: str = "train",
-    checkpoint_every: int = 1,
-    chunk: int | None = None,
-) -> tuple[RunnerState, list[dict], dict]:
-    """Train one run to `config.n_iterations` with a progress bar; returns (runner, history rows, timings).
-
-    `train_run` with a tqdm bar. timings: compile_s, run_s and agent_steps_per_s (None when the
-    checkpoint had already finished). The runner is checkpointed after every `checkpoint_every`-th
-    chunk (counted from iteration 0, so a resumed run checkpoints at the same iterations) and after
-    the last one. A non-finite loss, parameter or reward raises DivergenceError naming it and its
-    iteration; no checkpoint is written for the diverged chunk, so the last good one is kept.
-    """
-    cfg: TrainConfig = trainer.config
-    chunk = chunk or chunk_length(cfg.n_iterations)
-    bars: list = []
-
-    def on_start(iteration):
-        from tqdm.auto import tqdm
-
-        bars.append(
-            tqdm(total=cfg.n_iterations, initial=iteration, desc=desc, unit="it", file=sys.stderr, dynamic_ncols=True)
-        )
-
-    def on_chunk(iteration, seconds, row):
-        rate = chunk * cfg.agent_steps_per_iteration / max(seconds, 1e-9)
-        bars[0].set_postfix_str(f"agent-steps/s {rate:,.0f} return {row.get('mean_return', math.nan):.2f}")
-        bars[0].update(chunk)
-
-    try:
-        runner, _, history, timings = train_run(
-            trainer,
-            key,
-            hp,
-            expert,
-            chunk=chunk,
-            ckpt_dir=ckpt_dir,
-            resume=resume,
-            log_path=log_path,
-            checkpoint_every=checkpoint_every,
-            on_start=on_start if progress else None,
-            on_chunk=on_chunk if progress else None,
-        )
-    finally:
-        for bar in bars:
-            bar.close()
-    return runner, history, timings
 
 
 def load_policy(ckpt_dir: str, deterministic: bool = False):

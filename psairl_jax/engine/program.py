@@ -17,14 +17,14 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from psairl_jax import airl, networks, normalizer, ppo
-from psairl_jax.engine.config import ALGOS, HPARAM_FIELDS, HParams, TrainConfig, check_hparams
+from psairl_jax import airl, bc, networks, normalizer, ppo
+from psairl_jax.engine.config import HPARAM_FIELDS, TRAIN_ALGOS, HParams, TrainConfig, check_hparams
 from psairl_jax.engine.optim import adam_optimizer, all_finite, fast_permutation, policy_step
 from psairl_jax.envs import make
 from psairl_jax.rollout import from_env_action, to_env_action
 
 __all__ = [
-    "ALGOS",
+    "TRAIN_ALGOS",
     "HPARAM_FIELDS",
     "HParams",
     "TrainConfig",
@@ -182,7 +182,7 @@ class Trainer:
             if cfg.normalize_obs:  # statistics of the run's own expert rows only
                 valid = jnp.arange(expert.obs.shape[0]) < expert.rows()
                 norm = normalizer.update(norm, expert.obs, valid)
-            params = {**params, "policy": self._behaviour_clone(params["policy"], norm, expert, k_bc)}
+            params = {**params, "policy": self.behaviour_clone(params["policy"], norm, expert, k_bc)}
         return RunnerState(
             params=params,
             opt_state=opt_state,
@@ -198,28 +198,25 @@ class Trainer:
             episodes=jnp.zeros((), jnp.int32),
         )
 
-    def _behaviour_clone(self, policy_params, norm, expert: Expert, key):
-        """`bc_warm_start` Adam steps (lr `bc_lr`) of maximum likelihood of the expert's actions
-        under the configured action likelihood, minibatches of `bc_batch` drawn with replacement."""
+    def behaviour_clone(self, policy_params, norm, expert: Expert, key):
+        """The warm start: `bc.clone_steps` of `bc_warm_start` Adam steps (lr `bc_lr`, minibatches of
+        `bc_batch` drawn with replacement from the expert's rows) under the configured action
+        likelihood, on observations normalised by `norm`."""
         cfg = self.config
-        opt = optax.adam(cfg.bc_lr)
-        m = expert.rows()
-
-        def loss(p, obs, u):
-            mean, log_std = self.policy_apply(p, self.normalize(norm, obs))
-            return -jnp.mean(self.log_prob(mean, log_std, u))
-
-        def step(carry, k):
-            p, s = carry
-            idx = jax.random.randint(k, (cfg.bc_batch,), 0, m)
-            g = jax.grad(loss)(p, expert.obs[idx], expert.actions[idx])
-            upd, s = opt.update(g, s, p)
-            return (optax.apply_updates(p, upd), s), None
-
-        (p, _), _ = jax.lax.scan(
-            step, (policy_params, opt.init(policy_params)), jax.random.split(key, cfg.bc_warm_start)
+        apply = lambda p, obs: self.policy_apply(p, self.normalize(norm, obs))  # noqa: E731
+        params, _ = bc.clone_steps(
+            policy_params,
+            apply,
+            expert.obs,
+            expert.actions,
+            key,
+            steps=cfg.bc_warm_start,
+            batch=cfg.bc_batch,
+            lr=cfg.bc_lr,
+            likelihood=cfg.action_likelihood,
+            n_rows=expert.rows(),
         )
-        return p
+        return params
 
     def optimizer(self, hp: HParams):
         """The policy/value optimiser (linear lr decay to 0 over the run when `anneal_lr`)."""

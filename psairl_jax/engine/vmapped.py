@@ -1,8 +1,8 @@
-"""The vmapped batch strategy's one host loop: B runs of one static config side by side in one
-`jit(vmap(Trainer.run))` program (accelerators, several devices), for `sweep.run_group(
-strategy="vmap")` and `experiments/common.train_many(batch_mode="vmap")` alike.
+"""The "vmap" strategy of `engine.runs.train_runs`: B runs of one static config side by side in one
+`jit(vmap(Trainer.run))` program (accelerators, several devices), in memory-sized chunks of runs
+(`train_vmapped`).
 
-The pieces, composed by the callers (the sweep adds memory-sized chunks of runs and evaluation):
+The pieces:
 - `BatchedStart`: each run's `Trainer.init` (the BC warm start included) run by run on its own
   device, so a run starts exactly as a single run starts, whatever its batch;
 - `step_program`: `length` iterations of every run, vmapped over runners [B], HParams [B] and the
@@ -17,12 +17,15 @@ Axes: B runs, I iterations, D observation features.
 from __future__ import annotations
 
 import functools
+import math
+import os
 import time
 
 import numpy as np
 
-from psairl_jax.engine.config import HPARAM_FIELDS, HParams
+from psairl_jax.engine.config import HPARAM_FIELDS, HParams, TrainConfig
 from psairl_jax.engine.loop import DivergenceError, divergence_message
+from psairl_jax.engine.spec import score_final, to_host
 
 
 def batch_mesh(devices):
@@ -232,3 +235,216 @@ def train_chunks(
             )
     metrics = {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}
     return runners, metrics, time.perf_counter() - t0
+
+
+# --------------------------------------------------------------------------- memory-sized chunks of runs
+
+
+def estimate_run_bytes(cfg: TrainConfig, obs_size: int, eval_episodes: int) -> int:
+    """Rough peak memory of one run: the rollout [T, E, N] with its copies in GAE, PPO and the
+    discriminator (about six observation-sized arrays per transition), plus evaluation."""
+    transitions = cfg.n_steps * cfg.n_envs * cfg.n_agents
+    floats = transitions * (6 * obs_size + 24)
+    floats += cfg.disc_batch * 4 * (2 * obs_size + 8)
+    floats += eval_episodes * cfg.n_agents * (4 * obs_size + cfg.n_agents * 4)
+    return int(1.5 * 4 * floats) + (8 << 20)
+
+
+def default_memory_budget(devices) -> int:
+    """Bytes one chunk may use over the local devices: 80 % of accelerator memory, else half the free RAM."""
+    local = [d for d in devices if d.process_index == devices[0].client.process_index()]
+    if local and local[0].platform != "cpu":
+        try:
+            limits = [d.memory_stats()["bytes_limit"] for d in local]
+            return int(0.8 * sum(limits))
+        except Exception:  # noqa: BLE001 - memory_stats is optional on some platforms
+            pass
+    try:
+        avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        avail = 8 << 30
+    return int(0.5 * avail)
+
+
+def compiled_bytes(compiled) -> int | None:
+    """Peak bytes of a compiled program by XLA's memory analysis (None where the backend has none)."""
+    try:
+        m = compiled.memory_analysis()
+        total = m.temp_size_in_bytes + m.argument_size_in_bytes + m.output_size_in_bytes - m.alias_size_in_bytes
+        return int(total)
+    except Exception:  # noqa: BLE001 - not every backend reports it
+        return None
+
+
+def chunking(n_runs: int, per_device: int, n_dev: int) -> tuple[int, int]:
+    """(chunk size, number of chunks): chunks of at most per_device * n_dev runs, padding minimised."""
+    cap = max(1, per_device) * n_dev
+    n_chunks = max(1, math.ceil(n_runs / cap))
+    size = math.ceil(math.ceil(n_runs / n_chunks) / n_dev) * n_dev
+    return size, n_chunks
+
+
+# --------------------------------------------------------------------------- the strategy
+
+
+def train_vmapped(
+    trainer,
+    runs: list,
+    expert=None,
+    *,
+    chunk: int,
+    eval_modes: tuple = (),
+    eval_episodes: int = 10,
+    keep_runner: bool = False,
+    guard: bool = True,
+    devices=None,
+    max_memory_bytes: int | None = None,
+    metric_names=None,
+    log=None,
+    desc: str = "train",
+) -> tuple[list[dict], dict]:
+    """Train `runs` (engine.spec.Run, all with one static config) vmapped and sharded over `devices`
+    (default: all), in chunks of runs that fit `max_memory_bytes` (default `default_memory_budget`).
+
+    Each chunk: `BatchedStart` (every run's `Trainer.init` alone, its own expert rows), then
+    `train_chunks` (one compiled `step_program` of `chunk` iterations per call; with guard a
+    non-finite run raises DivergenceError naming it, else its `finite` flags record it), then the
+    runs with an eval_key scored by `score_final`. Padding runs (to a multiple of the device count)
+    repeat the last run and are dropped. metric_names: the metrics gathered (default all).
+    Returns (per run: metrics {name: numpy [n_iterations]}, scores, runner (keep_runner: numpy tree),
+    info: strategy, chunk size, chunks, devices, compile_s, run_s, wall_s, memory figures).
+    """
+    import jax
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    log = log or (lambda m: None)
+    t_wall = time.perf_counter()
+    devices = list(devices if devices is not None else jax.devices())
+    n_dev, n_runs = len(devices), len(runs)
+    cfg = trainer.config
+    n_calls = cfg.n_iterations // chunk
+    mesh = batch_mesh(devices)
+    batch = NamedSharding(mesh, PartitionSpec("batch"))
+    repl = NamedSharding(mesh, PartitionSpec())
+    evaluate = bool(eval_modes) and all(r.eval_key is not None for r in runs)
+    start = BatchedStart(lambda k, h, e: trainer.init(jax.random.wrap_key_data(k), h, e), mesh)
+    step = step_program(trainer, chunk, mesh)
+    modes = tuple(eval_modes)
+    finish = jax.jit(
+        jax.vmap(lambda r, k: score_final(trainer, r, jax.random.wrap_key_data(k), modes, eval_episodes)),
+        in_shardings=(batch, batch),
+        out_shardings=batch,
+    )
+
+    n_local = sum(1 for d in devices if d.process_index == jax.process_index())
+    budget = max_memory_bytes if max_memory_bytes is not None else default_memory_budget(devices)
+    per_device_budget = budget / max(n_local, 1)
+    per_run = estimate_run_bytes(cfg, trainer.env.obs_size, eval_episodes if evaluate else 0)
+    size, n_chunks = chunking(n_runs, max(1, int(per_device_budget // per_run)), n_dev)
+    expert_host = expert  # each device's start takes its own copy (BatchedStart)
+    if expert is not None:
+        expert = jax.tree.map(lambda x: global_array(x, repl), expert)
+    hp_of = lambda r: r.hp if r.hp is not None else {f: getattr(cfg.hparams, f) for f in HPARAM_FIELDS}  # noqa: E731
+    keys = np.stack([np.asarray(r.key, np.uint32) for r in runs])
+    hp_all = {f: np.asarray([hp_of(r)[f] for r in runs], np.float32) for f in HPARAM_FIELDS}
+    n_valid_all = np.asarray(
+        [0 if expert_host is None else int(expert_host.rows() if r.n_valid is None else r.n_valid) for r in runs],
+        np.int32,
+    )
+    with_disc = any(r.disc_params is not None for r in runs)
+
+    def compile_all(size):
+        h = HParams(**{f: jax.ShapeDtypeStruct((size,), np.float32, sharding=batch) for f in HPARAM_FIELDS})
+        n = jax.ShapeDtypeStruct((size,), np.int32, sharding=batch)
+        r_shape = start.compile(size, expert_host)
+        r_abs = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=batch), r_shape)
+        compiled = [step.lower(r_abs, h, n, expert).compile()]
+        if evaluate:
+            k_abs = jax.ShapeDtypeStruct((size, 2), np.uint32, sharding=batch)
+            compiled.append(finish.lower(r_abs, k_abs).compile())
+        sizes = [compiled_bytes(c) for c in compiled]
+        return compiled, (None if None in sizes else max(sizes))
+
+    t0 = time.perf_counter()
+    programs, measured = compile_all(size)
+    for _ in range(4):  # XLA's figure overrides the estimate when a chunk does not fit
+        per_dev_runs = size // n_dev
+        if measured is None or measured <= per_device_budget or per_dev_runs <= 1:
+            break
+        new = min(per_dev_runs - 1, max(1, int(per_dev_runs * per_device_budget / measured)))
+        log(f"[{desc}]   {measured / 2**20:.0f} MiB per device exceeds the budget; chunks of {new * n_dev} runs")
+        size, n_chunks = chunking(n_runs, new, n_dev)
+        programs, measured = compile_all(size)
+    if measured is not None and measured > per_device_budget:
+        log(f"[{desc}]   warning: one run per device needs ~{measured / 2**20:.0f} MiB, above the memory budget")
+    compile_s = time.perf_counter() - t0
+    mem = f"{measured / 2**20:.0f} MiB per device (XLA)" if measured is not None else "memory unknown"
+    log(
+        f"[{desc}]   {n_runs} runs x {cfg.n_iterations} iterations of {cfg.agent_steps_per_iteration} agent-steps "
+        f"compiled in {compile_s:.1f} s; {n_chunks} chunk(s) of {size} runs on {n_dev} device(s), "
+        f"{n_calls} call(s) of {chunk} iteration(s) each; {mem}"
+    )
+    c_step = programs[0]
+
+    pad = size * n_chunks - n_runs
+    padded = lambda x: np.concatenate([x, np.repeat(x[-1:], pad, 0)]) if pad else x  # noqa: E731
+    keys_p, nv_p = padded(keys), padded(n_valid_all)
+    hp_p = {f: padded(v) for f, v in hp_all.items()}
+    outs: list[dict] = []
+    t_run = time.perf_counter()
+    for c in range(n_chunks):
+        t = time.perf_counter()
+        sl = slice(c * size, (c + 1) * size)
+        mine = runs[sl]
+        h = HParams(**{f: global_array(np.ascontiguousarray(hp_p[f][sl]), batch) for f in HPARAM_FIELDS})
+        runner = start(keys_p[sl], {f: hp_p[f][sl] for f in HPARAM_FIELDS}, expert_host, nv_p[sl])
+        if with_disc:  # a frozen learned reward per run (padding repeats the chunk's last run)
+            trees = [r.disc_params for r in mine] + [mine[-1].disc_params] * (size - len(mine))
+            stacked = jax.tree.map(lambda *x: np.stack([np.asarray(a) for a in x]), *trees)
+            runner = runner.replace(disc_params=jax.tree.map(lambda x: global_array(x, batch), stacked))
+        runner, metrics, _ = train_chunks(
+            c_step,
+            runner,
+            (h, global_array(nv_p[sl], batch), expert),
+            n_iterations=cfg.n_iterations,
+            chunk=chunk,
+            guard=guard,
+            names=metric_names,
+            n_runs=len(mine),
+            first_run=c * size,
+            log=log,
+            desc=desc,
+            where=f"chunk {c + 1}/{n_chunks}: ",
+            every=max(1, n_calls // 4),
+        )
+        scores = None
+        if evaluate:
+            eval_keys = [r.eval_key for r in mine] + [mine[-1].eval_key] * (size - len(mine))
+            k_eval = np.stack([np.asarray(k, np.uint32) for k in eval_keys])
+            scores = fetch(programs[1](runner, global_array(k_eval, batch)))
+        host = to_host(runner) if keep_runner else None
+        for j in range(len(mine)):
+            out = {"metrics": {k: v[j] for k, v in metrics.items()}}
+            if scores is not None:
+                out["scores"] = {k: v[j] for k, v in scores.items()}
+            if host is not None:
+                out["runner"] = jax.tree.map(lambda x, j=j: x[j], host)
+            outs.append(out)
+        log(f"[{desc}]   chunk {c + 1}/{n_chunks} ({size} runs) in {time.perf_counter() - t:.1f} s")
+    run_s = time.perf_counter() - t_run
+    info = {
+        "strategy": "vmap",
+        "workers": 1,
+        "runs": n_runs,
+        "chunk_size": size,
+        "chunks": n_chunks,
+        "devices": n_dev,
+        "iterations_per_call": chunk,
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "wall_s": time.perf_counter() - t_wall,
+        "estimated_run_mib": per_run / 2**20,
+        "xla_chunk_mib_per_device": None if measured is None else measured / 2**20,
+        "memory_budget_mib": budget / 2**20,
+    }
+    return outs, info

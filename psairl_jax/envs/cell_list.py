@@ -17,7 +17,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from psairl_jax.envs.dense_search import _pair_disp
+from psairl_jax.envs.dense_search import pair_disp
 from psairl_jax.envs.swarm import TORUS, EnvParams, materialise
 
 GRID_SLOTS = 16  # candidates of each run looked at per pass of the cell-list search
@@ -47,7 +47,7 @@ class CellList(NamedTuple):
         return padded[self.ext_src]
 
 
-def _sort_by_cell(cell_id, n_cells: int):
+def sort_by_cell(cell_id, n_cells: int):
     """(order [N], sorted cell ids [N]): agents sorted by cell id.
 
     One single-key sort of packed (cell, index) int32 keys: several times faster on CPU than an
@@ -92,7 +92,7 @@ def build_cells(pos, params: EnvParams, boundary: str, cells: int, capacity: int
     g = cells
     side = params.world_size / g
     cxy = jnp.clip(jnp.floor(pos / side).astype(jnp.int32), 0, g - 1)  # [N, 2]
-    order, sorted_id = _sort_by_cell(cxy[:, 0] * g + cxy[:, 1], g * g)
+    order, sorted_id = sort_by_cell(cxy[:, 0] * g + cxy[:, 1], g * g)
     counts = jnp.zeros((g * g,), jnp.int32).at[sorted_id].add(1, indices_are_sorted=True)
     start = jnp.concatenate([jnp.zeros((1,), jnp.int32), jnp.cumsum(counts, dtype=jnp.int32)])
     cx, cy = sorted_id // g, sorted_id % g  # [N] cell of each sorted agent
@@ -187,7 +187,7 @@ def grid_sums(pos, values, params: EnvParams, boundary: str, cells: int, capacit
         src = jnp.clip(src, 0, top)  # [C, B, S]
         own = materialise(own_xy[rows])  # [C, B, 2]
         xi, yi = own[..., 0:1], own[..., 1:2]
-        _, _, d2 = _pair_disp(xi, yi, ext_x[src], ext_y[src], params.world_size, boundary)
+        _, _, d2 = pair_disp(xi, yi, ext_x[src], ext_y[src], params.world_size, boundary)
         near = (q < tot) & (d2 <= r2) & live[:, None, None]
         parts = [jnp.where(near, e[src], 0.0) for e in ext_v]
         sums = jax.lax.reduce(
@@ -222,7 +222,7 @@ def grid_nearest(pos, params: EnvParams, boundary: str, cells: int, capacity: in
         offset = t * GRID_SLOTS
         lo = cl.runs_lo + offset
         j = _windows(ext_idx, lo)
-        _, _, d2 = _pair_disp(xi, yi, _windows(ext_x, lo), _windows(ext_y, lo), params.world_size, boundary)
+        _, _, d2 = pair_disp(xi, yi, _windows(ext_x, lo), _windows(ext_y, lo), params.world_size, boundary)
         d2 = jnp.where((offset + slots < span) & (d2 <= r2) & (j != me), d2, jnp.inf).reshape(n, -1)
         all_d2 = jnp.concatenate([best_d2, d2], axis=-1)
         all_idx = jnp.concatenate([best_idx, j.reshape(n, -1)], axis=-1)

@@ -18,7 +18,7 @@ DENSE_BLOCK = 1024  # rows per block of the dense search for larger swarms
 RANK_MAX_CANDIDATES = 32  # up to this many candidates, K-nearest selection by ranks instead of top_k
 
 
-def _wrap_once(d, world_size, boundary: str):
+def wrap_once(d, world_size, boundary: str):
     """Minimum image of differences d in (-L, L) (positions inside the world): at most one shift."""
     if boundary != TORUS:
         return d
@@ -26,14 +26,14 @@ def _wrap_once(d, world_size, boundary: str):
     return jnp.where(d > half, d - world_size, jnp.where(d < -half, d + world_size, d))
 
 
-def _pair_disp(xi, yi, xj, yj, world_size, boundary: str):
+def pair_disp(xi, yi, xj, yj, world_size, boundary: str):
     """Displacement p_j - p_i (minimum image on the torus) and its squared length, broadcast."""
-    dx = _wrap_once(xj - xi, world_size, boundary)
-    dy = _wrap_once(yj - yi, world_size, boundary)
+    dx = wrap_once(xj - xi, world_size, boundary)
+    dy = wrap_once(yj - yi, world_size, boundary)
     return dx, dy, dx * dx + dy * dy
 
 
-def _over_row_blocks(fn, n: int, block: int = DENSE_BLOCK):
+def over_row_blocks(fn, n: int, block: int = DENSE_BLOCK):
     """Apply fn(rows [B] int32) -> pytree of [B, ...] to all N rows, in blocks when N > block."""
     if n <= block:
         return fn(jnp.arange(n, dtype=jnp.int32))
@@ -44,7 +44,7 @@ def _over_row_blocks(fn, n: int, block: int = DENSE_BLOCK):
 
 
 # --- K nearest: selection
-def _select_by_rank(d2, visible, k: int):
+def select_by_rank(d2, visible, k: int):
     """Indices [B, k] of the k smallest visible d2 [B, M] per row, nearest first (ties: lower index).
 
     For few candidates this beats top_k on CPU: each key packs the float bits of d2 (non-negative,
@@ -62,11 +62,11 @@ def _select_by_rank(d2, visible, k: int):
     return jnp.sum(jnp.where(hit, col, 0), axis=-1)
 
 
-def _select(d2, visible, k: int):
+def select_rows(d2, visible, k: int):
     """(slot [B, k] int32, ok [B, k] bool): the k nearest visible candidates of each row."""
     m = d2.shape[-1]
     if m <= RANK_MAX_CANDIDATES:
-        slot = _select_by_rank(d2, visible, k)
+        slot = select_by_rank(d2, visible, k)
     else:
         slot = jax.lax.top_k(-jnp.where(visible, d2, jnp.inf), k)[1]
     ok = jnp.arange(k) < jnp.sum(visible, axis=-1, keepdims=True)
@@ -74,7 +74,7 @@ def _select(d2, visible, k: int):
 
 
 # --- dense search
-def _dense_rows(pos, params: EnvParams, boundary: str, k: int):
+def dense_neighbour_rows(pos, params: EnvParams, boundary: str, k: int):
     """fn(rows [B] int32) -> idx [B, min(k, N)]: the dense search for the given agents. pos [N, 2]."""
     n = pos.shape[0]
     x, y = pos[:, 0], pos[:, 1]
@@ -82,9 +82,9 @@ def _dense_rows(pos, params: EnvParams, boundary: str, k: int):
     k_eff = min(k, n)
 
     def rows_fn(rows):
-        _, _, d2 = _pair_disp(x[rows][:, None], y[rows][:, None], x[None, :], y[None, :], params.world_size, boundary)
+        _, _, d2 = pair_disp(x[rows][:, None], y[rows][:, None], x[None, :], y[None, :], params.world_size, boundary)
         visible = (d2 <= r2) & (rows[:, None] != jnp.arange(n, dtype=jnp.int32)[None, :])
-        slot, ok = _select(d2, visible, k_eff)
+        slot, ok = select_rows(d2, visible, k_eff)
         return jnp.where(ok, slot, n)
 
     return rows_fn
@@ -92,7 +92,7 @@ def _dense_rows(pos, params: EnvParams, boundary: str, k: int):
 
 def dense_nearest(pos, params: EnvParams, boundary: str, k: int):
     """idx [N, k] of each agent's k nearest other visible agents (N on empty rows). pos [N, 2]."""
-    return _over_row_blocks(_dense_rows(pos, params, boundary, k), pos.shape[0])
+    return over_row_blocks(dense_neighbour_rows(pos, params, boundary, k), pos.shape[0])
 
 
 def dense_sums(pos, values, params: EnvParams, boundary: str):
@@ -102,8 +102,8 @@ def dense_sums(pos, values, params: EnvParams, boundary: str):
     r2 = params.radius * params.radius
 
     def rows_fn(rows):
-        _, _, d2 = _pair_disp(x[rows][:, None], y[rows][:, None], x[None, :], y[None, :], params.world_size, boundary)
+        _, _, d2 = pair_disp(x[rows][:, None], y[rows][:, None], x[None, :], y[None, :], params.world_size, boundary)
         near = d2 <= r2
         return jnp.stack([jnp.sum(jnp.where(near, v[None, :], 0.0), axis=-1) for v in values.T], -1)
 
-    return _over_row_blocks(rows_fn, n)
+    return over_row_blocks(rows_fn, n)

@@ -18,8 +18,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from psairl_jax.envs.cell_list import _sort_by_cell, unsort_rows
-from psairl_jax.envs.dense_search import _dense_rows, _over_row_blocks, _pair_disp
+from psairl_jax.envs.cell_list import sort_by_cell, unsort_rows
+from psairl_jax.envs.dense_search import dense_neighbour_rows, over_row_blocks, pair_disp
 from psairl_jax.envs.swarm import TORUS, EnvParams
 
 KNN_REACH = 2  # the K-nearest search first reads the (2 * 2 + 1)^2 cells around each agent's cell,
@@ -85,7 +85,7 @@ def build_knn_grid(pos, params: EnvParams, boundary: str, cells: int) -> KnnGrid
         origin = jnp.min(pos, axis=0)
         side = jnp.maximum(jnp.max(jnp.max(pos, axis=0) - origin) / g, jnp.finfo(pos.dtype).tiny)
     cxy = jnp.clip(jnp.floor((pos - origin) / side).astype(jnp.int32), 0, g - 1)
-    order, sorted_id = _sort_by_cell(cxy[:, 0] * g + cxy[:, 1], g * g)
+    order, sorted_id = sort_by_cell(cxy[:, 0] * g + cxy[:, 1], g * g)
     counts = jnp.zeros((g * g,), jnp.int32).at[sorted_id].add(1, indices_are_sorted=True)
     start = jnp.concatenate([jnp.zeros((1,), jnp.int32), jnp.cumsum(counts, dtype=jnp.int32)])
     cx, cy = sorted_id // g, sorted_id % g
@@ -106,7 +106,7 @@ def build_knn_grid(pos, params: EnvParams, boundary: str, cells: int) -> KnnGrid
     return KnnGrid(order, own, jnp.stack([cx, cy], -1), origin, side, start, col_base, ext)
 
 
-def _block_runs(gr: KnnGrid, cell, boundary: str, cells: int, reach: int):
+def block_runs(gr: KnnGrid, cell, boundary: str, cells: int, reach: int):
     """(lo, length) [B, 2 reach + 1]: where in gr.ext the cells y - reach .. y + reach of each of
     the columns x - reach .. x + reach around cell [B, 2] start, and how many agents they hold."""
     g = cells
@@ -126,7 +126,7 @@ def _block_runs(gr: KnnGrid, cell, boundary: str, cells: int, reach: int):
     return lo, jnp.where((cols >= 0) & (cols < g), length, 0)
 
 
-def _block_search(gr: KnnGrid, rows, params: EnvParams, boundary: str, cells: int, reach: int, k: int):
+def block_search(gr: KnnGrid, rows, params: EnvParams, boundary: str, cells: int, reach: int, k: int):
     """K nearest of the sorted agents `rows` [B] among the (2 reach + 1)^2 cells around their cell.
 
     Returns (j [B, k] agent indices, nearest first, N padding; sure [B] bool). The candidates of
@@ -142,7 +142,7 @@ def _block_search(gr: KnnGrid, rows, params: EnvParams, boundary: str, cells: in
     slots = knn_slots(reach, n, g, k)
     r2 = params.radius * params.radius
     own, cell = gr.own[rows], gr.cell[rows]  # [B, 2]
-    lo, length = _block_runs(gr, cell, boundary, g, reach)
+    lo, length = block_runs(gr, cell, boundary, g, reach)
     ends = jnp.cumsum(length, axis=-1)
     shift = lo - (ends - length)  # slot q of run r is ext[q + shift_r]
     q = jnp.arange(slots, dtype=jnp.int32)
@@ -151,7 +151,7 @@ def _block_search(gr: KnnGrid, rows, params: EnvParams, boundary: str, cells: in
         src = jnp.where(q >= ends[:, r - 1 : r], q + shift[:, r : r + 1], src)
     cand = gr.ext[jnp.clip(src, 0, gr.ext.shape[0] - 1)]  # [B, S, 3]
     j = jax.lax.bitcast_convert_type(cand[..., 2], jnp.int32) & ~_J_BITS
-    _, _, d2 = _pair_disp(own[:, 0:1], own[:, 1:2], cand[..., 0], cand[..., 1], params.world_size, boundary)
+    _, _, d2 = pair_disp(own[:, 0:1], own[:, 1:2], cand[..., 0], cand[..., 1], params.world_size, boundary)
     ok = (q < ends[:, -1:]) & (d2 <= r2) & (j != gr.order[rows][:, None])
     neg, slot = jax.lax.top_k(jnp.where(ok, -d2, -jnp.inf), k + 1)
     best_d2 = -neg  # [B, k + 1] ascending
@@ -175,7 +175,7 @@ def _block_search(gr: KnnGrid, rows, params: EnvParams, boundary: str, cells: in
 def knn_nearest(pos, params: EnvParams, boundary: str, cells: int, k: int):
     """(idx [N, k], overflow [] False): exactly `dense_nearest`, found from nearby cells outward.
 
-    1. Every agent reads the (2 KNN_REACH + 1)^2 cells around its own (`_block_search`), in
+    1. Every agent reads the (2 KNN_REACH + 1)^2 cells around its own (`block_search`), in
        blocks of KNN_BLOCK sorted agents; the grid (`knn_grid_side`) makes this certain for
        almost every agent of a uniform swarm.
     2. The agents left uncertain (sparse spots, the swarm's edge, crowded cells, exact distance
@@ -186,8 +186,8 @@ def knn_nearest(pos, params: EnvParams, boundary: str, cells: int, k: int):
     """
     n = pos.shape[0]
     gr = build_knn_grid(pos, params, boundary, cells)
-    first = lambda rows: _block_search(gr, rows, params, boundary, cells, KNN_REACH, k)
-    best, sure = _over_row_blocks(first, n, KNN_BLOCK)
+    first = lambda rows: block_search(gr, rows, params, boundary, cells, KNN_REACH, k)
+    best, sure = over_row_blocks(first, n, KNN_BLOCK)
 
     def again(best, todo, fn, chunk: int):
         """Redo the sorted rows where todo [N] with fn(rows [C]) -> (j [C, k], sure [C]), C at a time;
@@ -204,9 +204,9 @@ def knn_nearest(pos, params: EnvParams, boundary: str, cells: int, k: int):
         init = (jnp.int32(0), best, jnp.zeros((n,), bool))
         return jax.lax.while_loop(lambda c: c[0] * chunk < count, body, init)[1:]
 
-    far = lambda rows: _block_search(gr, rows, params, boundary, cells, KNN_FAR_REACH, k)
+    far = lambda rows: block_search(gr, rows, params, boundary, cells, KNN_FAR_REACH, k)
     best, left = again(best, ~sure, far, KNN_CHUNK)
-    dense_rows = _dense_rows(pos, params, boundary, k)
+    dense_rows = dense_neighbour_rows(pos, params, boundary, k)
     exact = lambda rows: (dense_rows(gr.order[rows]), jnp.ones(rows.shape, bool))
     best, _ = again(best, left, exact, KNN_DENSE_CHUNK)
     return unsort_rows(gr.order, best), jnp.zeros((), bool)

@@ -31,23 +31,23 @@ from psairl_jax.envs.cell_list import (  # noqa: F401  (re-exported: every name 
     GRID_CHUNKS,
     GRID_SLOTS,
     CellList,
-    _sort_by_cell,
     build_cells,
     grid_nearest,
     grid_sums,
+    sort_by_cell,
     unsort_rows,
 )
 from psairl_jax.envs.dense_search import (  # noqa: F401  (re-exported)
     DENSE_BLOCK,
     RANK_MAX_CANDIDATES,
-    _dense_rows,
-    _over_row_blocks,
-    _pair_disp,
-    _select,
-    _select_by_rank,
-    _wrap_once,
     dense_nearest,
+    dense_neighbour_rows,
     dense_sums,
+    over_row_blocks,
+    pair_disp,
+    select_by_rank,
+    select_rows,
+    wrap_once,
 )
 from psairl_jax.envs.knn_grid import (  # noqa: F401  (re-exported)
     KNN_BLOCK,
@@ -58,8 +58,8 @@ from psairl_jax.envs.knn_grid import (  # noqa: F401  (re-exported)
     KNN_REACH,
     KNN_SPREAD,
     KnnGrid,
-    _block_runs,
-    _block_search,
+    block_runs,
+    block_search,
     build_knn_grid,
     knn_grid_side,
     knn_nearest,
@@ -125,7 +125,7 @@ def nearest_neighbours(
             idx = jnp.pad(idx, ((0, 0), (0, k - idx.shape[1])), constant_values=n)
     valid = idx < n
     other = pos[jnp.minimum(idx, n - 1)]
-    dx, dy, d2 = _pair_disp(pos[:, None, 0], pos[:, None, 1], other[..., 0], other[..., 1], params.world_size, boundary)
+    dx, dy, d2 = pair_disp(pos[:, None, 0], pos[:, None, 1], other[..., 0], other[..., 1], params.world_size, boundary)
     disp = jnp.where(valid[..., None], jnp.stack([dx, dy], -1), 0.0)
     dist = jnp.where(valid, jnp.sqrt(d2), jnp.inf)
     return idx, disp, dist, valid, overflow

@@ -12,12 +12,12 @@ Modules: swarm (snapshot, animation, trajectories, reward map), charts (learning
 against x, histograms), base (checks, atomic saving, the drawing pieces they share).
 """
 
-from psairl_jax.plots.base import _break_jumps  # noqa: F401  (read here by the tests)
+from psairl_jax.plots.base import break_jumps  # noqa: F401  (read here by the tests)
 from psairl_jax.plots.charts import plot_histograms, plot_learning_curves, plot_score_vs
-from psairl_jax.plots.swarm import (  # noqa: F401  (MAX_FRAMES, _frame_indices: read here by the tests)
+from psairl_jax.plots.swarm import (  # noqa: F401  (MAX_FRAMES, frame_indices: read here by the tests)
     MAX_FRAMES,
-    _frame_indices,
     animate_swarm,
+    frame_indices,
     plot_reward_map,
     plot_swarm,
     plot_trajectories_side_by_side,

@@ -16,7 +16,7 @@ from psairl_jax.io import atomic_path
 _DPI = 110
 
 
-def _pyplot():
+def load_pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
@@ -28,7 +28,7 @@ def _pyplot():
 # --------------------------------------------------------------------------- argument checks
 
 
-def _array(name: str, x, shape: tuple) -> np.ndarray:
+def checked_array(name: str, x, shape: tuple) -> np.ndarray:
     """x as float array; ``shape`` holds ints (exact) or None (any), e.g. (None, 2)."""
     a = np.asarray(x, dtype=np.float64)
     if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape, strict=True)):
@@ -37,13 +37,13 @@ def _array(name: str, x, shape: tuple) -> np.ndarray:
     return a
 
 
-def _pair(where: str, value, what: str = "(x, y)") -> None:
+def check_pair(where: str, value, what: str = "(x, y)") -> None:
     """Raise unless value is a 2-tuple or 2-list, e.g. curves[name] = (x, y)."""
     if not isinstance(value, (tuple, list)) or len(value) != 2:
         raise ValueError(f"{where} must be a pair {what}.")
 
 
-def _bounds(bounds) -> tuple[float, float, float, float]:
+def world_bounds(bounds) -> tuple[float, float, float, float]:
     try:
         b = tuple(float(v) for v in bounds)
     except (TypeError, ValueError):
@@ -53,7 +53,7 @@ def _bounds(bounds) -> tuple[float, float, float, float]:
     return b  # type: ignore[return-value]
 
 
-def _focal(focal, n: int):
+def focal_mask(focal, n: int):
     if focal is None:
         return None
     if isinstance(focal, bool) or not isinstance(focal, (int, np.integer)):
@@ -63,7 +63,7 @@ def _focal(focal, n: int):
     return int(focal)
 
 
-def _need_path(path) -> str:
+def need_path(path) -> str:
     if path is None:
         raise ValueError("path must be given when no axes are passed in.")
     return os.fspath(path)
@@ -72,7 +72,7 @@ def _need_path(path) -> str:
 # --------------------------------------------------------------------------- saving
 
 
-def _replace_atomically(path: str, ext: str, write) -> str:
+def replace_atomically(path: str, ext: str, write) -> str:
     """Call write(tmp) on a fresh temporary file `.<name>.*.tmp.<ext>` beside path (the directory is
     made if missing), then sync it and move it over path: `io.atomic_path`, so a figure has the
     mode of any result file (0666 minus the umask) and the temporary file goes if anything fails.
@@ -83,17 +83,17 @@ def _replace_atomically(path: str, ext: str, write) -> str:
     return path
 
 
-def _save(fig, path, plt) -> str:
+def save_figure(fig, path, plt) -> str:
     """Write fig atomically to path (format from its extension, PNG when none); close it."""
-    path = _need_path(path)
+    path = need_path(path)
     ext = os.path.splitext(os.path.basename(os.path.abspath(path)))[1].lstrip(".").lower() or "png"
     try:
-        return _replace_atomically(path, ext, lambda tmp: fig.savefig(tmp, format=ext, dpi=_DPI, bbox_inches="tight"))
+        return replace_atomically(path, ext, lambda tmp: fig.savefig(tmp, format=ext, dpi=_DPI, bbox_inches="tight"))
     finally:
         plt.close(fig)
 
 
-def _finish(fig, ax, title):
+def finish_axes(fig, ax, title):
     if title:
         if ax is not None:
             ax.set_title(title)
@@ -104,11 +104,11 @@ def _finish(fig, ax, title):
 # --------------------------------------------------------------------------- the swarm's world
 
 
-def _extent(bounds) -> float:
+def world_extent(bounds) -> float:
     return max(bounds[1] - bounds[0], bounds[3] - bounds[2])
 
 
-def _world_axes(ax, b, *, ylabel: str | None = "y") -> None:
+def world_axes(ax, b, *, ylabel: str | None = "y") -> None:
     """Limits b (xmin, xmax, ymin, ymax), equal aspect, axis labels."""
     ax.set_xlim(b[0], b[1])
     ax.set_ylim(b[2], b[3])
@@ -118,7 +118,7 @@ def _world_axes(ax, b, *, ylabel: str | None = "y") -> None:
         ax.set_ylabel(ylabel)
 
 
-def _arrows(ax, xy, heading, length: float, **style):
+def draw_arrows(ax, xy, heading, length: float, **style):
     """Heading arrows of `length` data units from xy [..., 2] along heading [...] radians (quiver)."""
     return ax.quiver(
         xy[..., 0],
@@ -132,12 +132,12 @@ def _arrows(ax, xy, heading, length: float, **style):
     )
 
 
-def _star(ax, xy, size: float, **style):
+def draw_star(ax, xy, size: float, **style):
     """The focal agent at xy [2] as a yellow star with a black edge."""
     return ax.scatter(xy[0], xy[1], marker="*", s=size, color="yellow", edgecolors="black", linewidths=1.0, **style)
 
 
-def _break_jumps(xy: np.ndarray, bounds) -> np.ndarray:
+def break_jumps(xy: np.ndarray, bounds) -> np.ndarray:
     """Trajectories xy [T, ..., 2] as float, with NaN gaps where a step exceeds half the world
     (a wrap-around on the torus), so lines are not drawn across the whole plot."""
     xy = np.array(xy, dtype=np.float64)

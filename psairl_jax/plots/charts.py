@@ -11,7 +11,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from psairl_jax.plots.base import _array, _finish, _need_path, _pair, _pyplot, _save
+from psairl_jax.plots.base import check_pair, checked_array, finish_axes, load_pyplot, need_path, save_figure
 
 _REF_STYLES = [("black", "--"), ("dimgray", ":"), ("tab:brown", "-."), ("tab:olive", "--")]
 
@@ -23,8 +23,8 @@ def _save_chart(fig, ax, path, plt, *, xlabel, ylabel, title) -> str:
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
     ax.legend(fontsize="small")
-    _finish(fig, ax, title)
-    return _save(fig, path, plt)
+    finish_axes(fig, ax, title)
+    return save_figure(fig, path, plt)
 
 
 # --------------------------------------------------------------------------- learning curves
@@ -43,8 +43,8 @@ def plot_learning_curves(path, curves, *, xlabel, ylabel, hlines=None, title=Non
         raise ValueError("curves must be a non-empty dict {method: (x, y)}.")
     data = []
     for name, xy in curves.items():
-        _pair(f"curves[{name!r}]", xy)
-        x = _array(f"x of curve {name!r}", xy[0], (None,))
+        check_pair(f"curves[{name!r}]", xy)
+        x = checked_array(f"x of curve {name!r}", xy[0], (None,))
         y = np.asarray(xy[1], dtype=np.float64)
         if y.ndim not in (1, 2) or y.shape[-1] != x.shape[0]:
             raise ValueError(
@@ -57,8 +57,8 @@ def plot_learning_curves(path, curves, *, xlabel, ylabel, hlines=None, title=Non
         if v.ndim != 0:
             raise ValueError(f"hlines[{name!r}] must be a single number, got shape {v.shape}.")
         refs[str(name)] = float(v)
-    _need_path(path)
-    plt = _pyplot()
+    need_path(path)
+    plt = load_pyplot()
     import warnings
 
     panels = _diagnostic_panels(diagnostics)
@@ -111,9 +111,9 @@ def _diagnostic_panels(diagnostics) -> list:
             raise ValueError(f"diagnostics[{panel!r}] must be a dict {{series: (x, y)}}.")
         rows = []
         for label, xy in series.items():
-            _pair(f"diagnostics[{panel!r}][{label!r}]", xy)
-            x = _array(f"x of diagnostic {label!r}", xy[0], (None,))
-            y = _array(f"y of diagnostic {label!r}", xy[1], (x.shape[0],))
+            check_pair(f"diagnostics[{panel!r}][{label!r}]", xy)
+            x = checked_array(f"x of diagnostic {label!r}", xy[0], (None,))
+            y = checked_array(f"y of diagnostic {label!r}", xy[1], (x.shape[0],))
             rows.append((str(label), x, y))
         if rows:
             panels.append((str(panel), rows))
@@ -129,17 +129,17 @@ def plot_score_vs(path, x, series, *, xlabel, ylabel, title=None):
     x [X]; series: {method: (mean [X], std [X] or None)}; error bars and a light band show the
     spread over seeds. Returns the path.
     """
-    xs = _array("x", x, (None,))
+    xs = checked_array("x", x, (None,))
     if not isinstance(series, Mapping) or not series:
         raise ValueError("series must be a non-empty dict {method: (mean, std)}.")
     data = []
     for name, ms in series.items():
-        _pair(f"series[{name!r}]", ms, "(mean, std)")
-        mean = _array(f"mean of {name!r}", ms[0], (xs.size,))
-        std = None if ms[1] is None else _array(f"std of {name!r}", ms[1], (xs.size,))
+        check_pair(f"series[{name!r}]", ms, "(mean, std)")
+        mean = checked_array(f"mean of {name!r}", ms[0], (xs.size,))
+        std = None if ms[1] is None else checked_array(f"std of {name!r}", ms[1], (xs.size,))
         data.append((str(name), mean, std))
-    _need_path(path)
-    plt = _pyplot()
+    need_path(path)
+    plt = load_pyplot()
 
     fig, ax = plt.subplots(figsize=(6.0, 4.2))
     markers = "osD^vP*X"
@@ -175,13 +175,13 @@ def plot_histograms(path, data, *, title=None, bins=40):
             raise ValueError(f"data[{stat!r}] must be a non-empty dict {{method: sample}}.")
         samples = {}
         for method, x in per.items():
-            a = _array(f"data[{stat!r}][{method!r}]", x, (None,))
+            a = checked_array(f"data[{stat!r}][{method!r}]", x, (None,))
             samples[str(method)] = a[np.isfinite(a)]
             if str(method) not in methods:
                 methods.append(str(method))
         panels.append((str(stat), samples))
-    _need_path(path)
-    plt = _pyplot()
+    need_path(path)
+    plt = load_pyplot()
 
     colours = {m: f"C{i % 10}" for i, m in enumerate(methods)}
     k = len(panels)
@@ -208,5 +208,5 @@ def plot_histograms(path, data, *, title=None, bins=40):
         ax.legend(fontsize="x-small")
     for ax in list(axes.flat)[k:]:
         ax.set_visible(False)
-    _finish(fig, None, title)
-    return _save(fig, path, plt)
+    finish_axes(fig, None, title)
+    return save_figure(fig, path, plt)

@@ -12,19 +12,19 @@ from collections.abc import Mapping
 import numpy as np
 
 from psairl_jax.plots.base import (
-    _array,
-    _arrows,
-    _bounds,
-    _break_jumps,
-    _extent,
-    _finish,
-    _focal,
-    _need_path,
-    _pyplot,
-    _replace_atomically,
-    _save,
-    _star,
-    _world_axes,
+    break_jumps,
+    checked_array,
+    draw_arrows,
+    draw_star,
+    finish_axes,
+    focal_mask,
+    load_pyplot,
+    need_path,
+    replace_atomically,
+    save_figure,
+    world_axes,
+    world_bounds,
+    world_extent,
 )
 
 MAX_FRAMES = 150  # animate_swarm subsamples longer episodes to this many frames
@@ -51,26 +51,26 @@ def plot_swarm(
     mean heading (its legend gives the polarisation). With ``ax`` the swarm is drawn into it,
     nothing is saved (path may be None) and the ax is returned; otherwise the path is returned.
     """
-    p = _array("pos", pos, (None, 2))
+    p = checked_array("pos", pos, (None, 2))
     n = p.shape[0]
-    h = _array("heading", heading, (n,))
-    b = _bounds(bounds)
-    focal = _focal(focal, n)
-    plt = _pyplot()
+    h = checked_array("heading", heading, (n,))
+    b = world_bounds(bounds)
+    focal = focal_mask(focal, n)
+    plt = load_pyplot()
     from matplotlib.lines import Line2D
 
     own = ax is None
     if own:
-        _need_path(path)
+        need_path(path)
         fig, ax = plt.subplots(figsize=(5.2, 5.2))
-    arrow = 0.05 * _extent(b)
+    arrow = 0.05 * world_extent(b)
     ax.scatter(p[:, 0], p[:, 1], s=18, color="tab:blue", zorder=2)
-    _arrows(ax, p, h, arrow, color="tab:blue", width=0.004, zorder=2)
+    draw_arrows(ax, p, h, arrow, color="tab:blue", width=0.004, zorder=2)
     handles = []
     if focal is not None:
-        handles.append(_star(ax, p[focal], 420, zorder=4, label=f"focal agent {focal}"))
+        handles.append(draw_star(ax, p[focal], 420, zorder=4, label=f"focal agent {focal}"))
         # the star hides the agent's own arrow: redraw it longer and on top
-        _arrows(ax, p[focal], h[focal], 1.8 * arrow, color="black", width=0.006, zorder=5)
+        draw_arrows(ax, p[focal], h[focal], 1.8 * arrow, color="black", width=0.006, zorder=5)
     if mean_heading and n > 0:
         mx, my = np.cos(h).mean(), np.sin(h).mean()
         order = float(np.hypot(mx, my))
@@ -85,20 +85,20 @@ def plot_swarm(
             zorder=5,
         )
         handles.append(Line2D([], [], color="red", lw=2.5, label=f"mean heading (order {order:.2f})"))
-    _world_axes(ax, b)
+    world_axes(ax, b)
     if handles:
         ax.legend(handles=handles, loc="upper right", fontsize="small", framealpha=0.85)
     if title:
         ax.set_title(title)
     if not own:
         return ax
-    return _save(fig, path, plt)
+    return save_figure(fig, path, plt)
 
 
 # --------------------------------------------------------------------------- animation
 
 
-def _frame_indices(t: int, max_frames: int) -> np.ndarray:
+def frame_indices(t: int, max_frames: int) -> np.ndarray:
     """At most max_frames indices spread evenly over range(t), first and last included."""
     if t <= max_frames:
         return np.arange(t)
@@ -123,11 +123,11 @@ def animate_swarm(
     ``max_frames`` are subsampled evenly. ``trail`` > 0 draws each agent's last ``trail`` time
     steps as a faint line; ``focal`` stars one agent. Returns the path.
     """
-    p = _array("pos", pos, (None, None, 2))
+    p = checked_array("pos", pos, (None, None, 2))
     t, n = p.shape[:2]
-    h = _array("heading", heading, (t, n))
-    b = _bounds(bounds)
-    focal = _focal(focal, n)
+    h = checked_array("heading", heading, (t, n))
+    b = world_bounds(bounds)
+    focal = focal_mask(focal, n)
     if t < 1:
         raise ValueError("pos must hold at least one time step.")
     if not (isinstance(fps, (int, float, np.number)) and fps > 0):
@@ -136,21 +136,21 @@ def animate_swarm(
         raise ValueError(f"trail must be a non-negative integer, got {trail!r}.")
     if not (isinstance(max_frames, (int, np.integer)) and max_frames >= 1):
         raise ValueError(f"max_frames must be a positive integer, got {max_frames!r}.")
-    path = _need_path(path)
-    plt = _pyplot()
+    path = need_path(path)
+    plt = load_pyplot()
     from matplotlib.animation import FuncAnimation, PillowWriter
     from matplotlib.collections import LineCollection
 
-    frames = _frame_indices(t, int(max_frames))
+    frames = frame_indices(t, int(max_frames))
     # keep the apparent speed: frames skipped by subsampling speed the clip up, fps stays as given
     fig, ax = plt.subplots(figsize=(4.8, 4.8))
-    arrow = 0.05 * _extent(b)
-    _world_axes(ax, b)
+    arrow = 0.05 * world_extent(b)
+    world_axes(ax, b)
     trails = LineCollection([], colors="tab:blue", linewidths=0.8, alpha=0.35, zorder=1)
     ax.add_collection(trails)
     dots = ax.scatter(p[0, :, 0], p[0, :, 1], s=16, color="tab:blue", zorder=2)
-    arrows = _arrows(ax, p[0], h[0], arrow, color="tab:blue", width=0.005, zorder=2)
-    star = None if focal is None else _star(ax, p[0, focal], 360, zorder=1.5)  # under the arrows
+    arrows = draw_arrows(ax, p[0], h[0], arrow, color="tab:blue", width=0.005, zorder=2)
+    star = None if focal is None else draw_star(ax, p[0, focal], 360, zorder=1.5)  # under the arrows
     label = ax.set_title("")
 
     def draw(k):
@@ -161,14 +161,14 @@ def animate_swarm(
         if star is not None:
             star.set_offsets(xy[focal][None])
         if trail > 0:
-            seg = _break_jumps(p[max(0, k - trail) : k + 1], b)
+            seg = break_jumps(p[max(0, k - trail) : k + 1], b)
             trails.set_segments([seg[:, i] for i in range(n)])
         label.set_text(f"{title} (t = {k})" if title else f"t = {k}")
         return ()
 
     try:
         anim = FuncAnimation(fig, draw, frames=frames, blit=False, repeat=False)
-        return _replace_atomically(path, "gif", lambda tmp: anim.save(tmp, writer=PillowWriter(fps=fps), dpi=80))
+        return replace_atomically(path, "gif", lambda tmp: anim.save(tmp, writer=PillowWriter(fps=fps), dpi=80))
     finally:
         plt.close(fig)
 
@@ -182,29 +182,29 @@ def plot_trajectories_side_by_side(path, real, simulated, bounds, *, title=None)
     real [T, N, 2]; simulated: {method: [T', N', 2]} (lengths and agent counts may differ);
     bounds (xmin, xmax, ymin, ymax). Circles mark the start, dots the end. Returns the path.
     """
-    panels = [("real", _array("real", real, (None, None, 2)))]
+    panels = [("real", checked_array("real", real, (None, None, 2)))]
     if not isinstance(simulated, Mapping):
         raise ValueError("simulated must be a dict {method: positions [T, N, 2]}.")
     for name, xy in simulated.items():
-        panels.append((str(name), _array(f"simulated[{name!r}]", xy, (None, None, 2))))
+        panels.append((str(name), checked_array(f"simulated[{name!r}]", xy, (None, None, 2))))
     for name, xy in panels:
         if xy.shape[0] < 1 or xy.shape[1] < 1:
             raise ValueError(f"{name} trajectories must hold at least one step and one agent, got {xy.shape}.")
-    b = _bounds(bounds)
-    _need_path(path)
-    plt = _pyplot()
+    b = world_bounds(bounds)
+    need_path(path)
+    plt = load_pyplot()
 
     k = len(panels)
     fig, axes = plt.subplots(1, k, figsize=(4.2 * k, 4.4), squeeze=False)
     cmap = plt.get_cmap("tab20")
     for ax, (name, xy) in zip(axes[0], panels, strict=True):
-        lines = _break_jumps(xy, b)
+        lines = break_jumps(xy, b)
         colours = [cmap(i % 20) for i in range(xy.shape[1])]
         for i, colour in enumerate(colours):
             ax.plot(lines[:, i, 0], lines[:, i, 1], color=colour, lw=0.9, alpha=0.8)
         ax.scatter(xy[0, :, 0], xy[0, :, 1], s=22, facecolors="none", edgecolors=colours, zorder=3)
         ax.scatter(xy[-1, :, 0], xy[-1, :, 1], s=14, c=colours, zorder=3)
-        _world_axes(ax, b, ylabel=None)
+        world_axes(ax, b, ylabel=None)
         ax.set_title(f"{name} (T={xy.shape[0]}, N={xy.shape[1]})")
     axes[0, 0].set_ylabel("y")
     from matplotlib.lines import Line2D
@@ -218,15 +218,15 @@ def plot_trajectories_side_by_side(path, real, simulated, bounds, *, title=None)
         fontsize="x-small",
         framealpha=0.8,
     )
-    _finish(fig, None, title)
-    return _save(fig, path, plt)
+    finish_axes(fig, None, title)
+    return save_figure(fig, path, plt)
 
 
 # --------------------------------------------------------------------------- reward map
 
 
 def _grid(name: str, g) -> np.ndarray:
-    a = _array(name, g, (None,))
+    a = checked_array(name, g, (None,))
     if a.size < 2 or not np.all(np.isfinite(a)):
         raise ValueError(f"{name} must hold at least two finite values.")
     d = np.diff(a)
@@ -257,15 +257,15 @@ def plot_reward_map(
     """
     v = _grid("v_grid", v_grid)
     w = _grid("w_grid", w_grid)
-    z = _array("values", values, (w.size, v.size))
+    z = checked_array("values", values, (w.size, v.size))
     if not np.any(np.isfinite(z)):
         raise ValueError("values has no finite entry to plot.")
-    p = _array("pos", pos, (None, 2))
-    _array("heading", heading, (p.shape[0],))
-    _bounds(bounds)
-    _focal(focal, p.shape[0])
-    _need_path(path)
-    plt = _pyplot()
+    p = checked_array("pos", pos, (None, 2))
+    checked_array("heading", heading, (p.shape[0],))
+    world_bounds(bounds)
+    focal_mask(focal, p.shape[0])
+    need_path(path)
+    plt = load_pyplot()
 
     fig, (ax_r, ax_s) = plt.subplots(1, 2, figsize=(11.5, 5.0), gridspec_kw={"width_ratios": [1.15, 1.0]})
     mesh = ax_r.pcolormesh(v, w, np.ma.masked_invalid(z), cmap="coolwarm", shading="nearest")
@@ -292,5 +292,5 @@ def plot_reward_map(
     plot_swarm(
         None, p, heading, bounds, focal=focal, mean_heading=True, ax=ax_s, title="(b) swarm, focal agent starred"
     )
-    _finish(fig, None, title)
-    return _save(fig, path, plt)
+    finish_axes(fig, None, title)
+    return save_figure(fig, path, plt)

@@ -51,6 +51,7 @@ training and evaluation), plan (flags, validation, references and expert), repor
 leaderboard, output files), command (`main`); this package re-exports their public names.
 """
 
+from psairl_jax.engine.vmapped import chunking, default_memory_budget, estimate_run_bytes
 from psairl_jax.errors import EXIT_BAD_INPUT
 from psairl_jax.sweep.command import main, run_plan
 from psairl_jax.sweep.grid import (
@@ -73,16 +74,7 @@ from psairl_jax.sweep.grid import (
     train_config,
 )
 from psairl_jax.sweep.plan import EVAL_MODES, SCENARIOS, Plan, build_parser, plan_from_args, references_and_expert
-from psairl_jax.sweep.program import (  # noqa: F401  (_chunking: read here by the tests)
-    Pieces,
-    _chunking,
-    default_memory_budget,
-    estimate_run_bytes,
-    make_program,
-    run_group,
-    run_keys,
-    summarise_metrics,
-)
+from psairl_jax.sweep.program import Pieces, make_program, run_keys, summarise_metrics, train_group
 from psairl_jax.sweep.report import best_config_json, leaderboard_markdown, leaderboard_rows, result_row, write_outputs
 
 __all__ = [
@@ -102,6 +94,7 @@ __all__ = [
     "SweepError",
     "best_config_json",
     "build_parser",
+    "chunking",
     "default_memory_budget",
     "describe",
     "estimate_run_bytes",
@@ -116,12 +109,12 @@ __all__ = [
     "references_and_expert",
     "result_row",
     "run_budget",
-    "run_group",
     "run_keys",
     "run_plan",
     "stack_hparams",
     "static_key",
     "summarise_metrics",
     "train_config",
+    "train_group",
     "write_outputs",
 ]

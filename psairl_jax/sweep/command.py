@@ -15,9 +15,9 @@ import numpy as np
 
 from psairl_jax.errors import EXIT_BAD_INPUT, interrupted, one_line, sigterm_as_interrupt
 from psairl_jax.io import dumps
-from psairl_jax.sweep.grid import STATIC_FIELDS, SweepError, _fmt_value, describe, run_budget, stack_hparams
+from psairl_jax.sweep.grid import STATIC_FIELDS, SweepError, describe, fmt_value, run_budget, stack_hparams
 from psairl_jax.sweep.plan import Plan, build_parser, plan_from_args, references_and_expert
-from psairl_jax.sweep.program import run_group, run_keys
+from psairl_jax.sweep.program import run_keys, train_group
 from psairl_jax.sweep.report import result_row, write_outputs
 
 
@@ -51,7 +51,7 @@ def run_plan(plan: Plan, log) -> dict:
                 f"{r['expert']['mean']:.3f} ({r['expert_source']})"
             )
         ref, expert = refs[swarm]
-        statics = {k: _fmt_value(plan.configs[idx[0]][k]) for k in STATIC_FIELDS if k in plan.configs[idx[0]]}
+        statics = {k: fmt_value(plan.configs[idx[0]][k]) for k in STATIC_FIELDS if k in plan.configs[idx[0]]}
         log(
             f"[sweep] group {gi + 1}/{len(plan.groups)} {statics or ''}: {len(idx)} configurations x "
             f"{len(plan.seeds)} seeds, {gcfg.n_iterations} iterations of {gcfg.agent_steps_per_iteration} agent-steps"
@@ -59,7 +59,7 @@ def run_plan(plan: Plan, log) -> dict:
         cfgs = [plan.cfgs[i] for i in idx for _ in plan.seeds]
         hp = stack_hparams(cfgs)
         keys = np.concatenate([keys_one] * len(idx))
-        res, info = run_group(
+        res, info = train_group(
             Trainer(gcfg),
             hp,
             keys,

@@ -168,10 +168,10 @@ def describe(config: dict) -> str:
     """Short text for a configuration: 'lr=0.0003 disc_lr=0.0001 hidden=64x64'."""
     if not config:
         return "(defaults)"
-    return " ".join(f"{k}={_fmt_value(v)}" for k, v in config.items())
+    return " ".join(f"{k}={fmt_value(v)}" for k, v in config.items())
 
 
-def _fmt_value(v) -> str:
+def fmt_value(v) -> str:
     if isinstance(v, tuple):
         return "x".join(str(w) for w in v) if v else "linear"
     if isinstance(v, float):

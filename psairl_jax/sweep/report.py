@@ -44,7 +44,7 @@ def _num(x):
 def result_row(plan: Plan, config_id: int, seed: int, out: dict, ref: dict, steps: np.ndarray) -> dict:
     """The results.jsonl line of one run.
 
-    out: run_group's outputs for this run (score_<mode> [], finite [], policy_norm [], curve [I]);
+    out: train_group's outputs for this run (score_<mode> [], finite [], policy_norm [], curve [I]);
     ref: the swarm's references (scores normalised: random 0, expert 1); steps [I]: the agent-steps
     of the curve points. Non-finite numbers become None.
     """

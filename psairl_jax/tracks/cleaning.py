@@ -7,7 +7,7 @@ import numbers
 
 import numpy as np
 
-from psairl_jax.tracks.core import BODY_LENGTH, PX, CleanTracks, Tracks, TracksError, _runs
+from psairl_jax.tracks.core import BODY_LENGTH, PX, CleanTracks, Tracks, TracksError, mask_runs
 from psairl_jax.tracks.identity import gap_breaks, split_columns, subsample_breaks, track_stretches
 
 
@@ -25,7 +25,7 @@ def interpolate_gaps(positions: np.ndarray, max_gap: int, breaks: np.ndarray | N
         missing = np.isnan(pos[:, n, 0])
         gaps = [
             np.arange(s, e)
-            for s, e in _runs(missing)
+            for s, e in mask_runs(missing)
             if s > 0 and e < len(t) and e - s <= max_gap and not cut[s : e + 1, n].any()
         ]
         if gaps:

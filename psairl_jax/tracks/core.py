@@ -20,14 +20,14 @@ UNITS = (PX, BODY_LENGTH)
 NPY_MAGIC = b"\x93NUMPY"
 CSV_COLUMNS = ("frame", "id", "x", "y")
 CSV_TRACK_COLUMNS = ("track", "track_id", "tracklet")  # optional: a new track of an id where it changes
-_MISSING_CELLS = frozenset({"", "nan", "na", "n/a", "none", "null"})
+MISSING_CELLS = frozenset({"", "nan", "na", "n/a", "none", "null"})
 
 
 class TracksError(ValueError):
     """A tracking file (or its contents) cannot be used; the message is one sentence naming it."""
 
 
-def _fail(source, problem: str) -> TracksError:
+def loading_error(source, problem: str) -> TracksError:
     return TracksError(f"Cannot load tracks from {source}: {problem}.")
 
 
@@ -66,22 +66,24 @@ class Tracks:
         pos = _as_positions(self.positions, src)
         set_ = lambda name, value: object.__setattr__(self, name, value)
         set_("positions", pos)
-        set_("fps", _positive(self.fps, "the frame rate (fps)", src))
+        set_("fps", positive_number(self.fps, "the frame rate (fps)", src))
         if self.body_length is not None:
-            set_("body_length", _positive(self.body_length, "the body length", src))
+            set_("body_length", positive_number(self.body_length, "the body length", src))
         set_("setup_points", _as_setup_points(self.setup_points, src))
         if self.units not in UNITS:
-            raise _fail(src, f"units must be one of {UNITS}, got {self.units!r}")
+            raise loading_error(src, f"units must be one of {UNITS}, got {self.units!r}")
         n = pos.shape[1]
         ids = tuple(str(i) for i in range(n)) if not self.ids else tuple(str(i) for i in self.ids)
         if len(ids) != n or len(set(ids)) != n:
-            raise _fail(src, f"expected {n} distinct ids, got {len(ids)} ({len(set(ids))} distinct)")
+            raise loading_error(src, f"expected {n} distinct ids, got {len(ids)} ({len(set(ids))} distinct)")
         set_("ids", ids)
         set_("start_frame", int(self.start_frame))
         if self.breaks is not None:
             b = np.asarray(self.breaks)
             if b.shape != pos.shape[:2] or b.dtype != bool:
-                raise _fail(src, f"track breaks must be a [T, N] = {pos.shape[:2]} bool array, got {b.dtype} {b.shape}")
+                raise loading_error(
+                    src, f"track breaks must be a [T, N] = {pos.shape[:2]} bool array, got {b.dtype} {b.shape}"
+                )
             set_("breaks", b.copy())
 
     @property
@@ -138,7 +140,7 @@ class CleanTracks:
 
         A segment of L frames gives L - 1 (state, action) pairs through tracks_to_kinematics.
         """
-        return [(s, e) for s, e in _runs(np.asarray(self.valid, bool)) if e - s >= min_length]
+        return [(s, e) for s, e in mask_runs(np.asarray(self.valid, bool)) if e - s >= min_length]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -146,46 +148,46 @@ class CleanTracks:
 # --------------------------------------------------------------------------------------------------
 
 
-def _positive(value, what: str, source) -> float:
+def positive_number(value, what: str, source) -> float:
     if isinstance(value, np.ndarray) and value.shape == ():
         value = value[()]
     if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
-        raise _fail(source, f"{what} must be a number, got {type(value).__name__}")
+        raise loading_error(source, f"{what} must be a number, got {type(value).__name__}")
     value = float(value)
     if not (math.isfinite(value) and value > 0.0):
-        raise _fail(source, f"{what} must be finite and positive, got {value!r}")
+        raise loading_error(source, f"{what} must be finite and positive, got {value!r}")
     return value
 
 
-def _numeric(array, what: str, source) -> np.ndarray:
+def numeric_cells(array, what: str, source) -> np.ndarray:
     """Convert to a float64 copy, refusing non-numeric contents (strings, objects, booleans...)."""
     try:
         a = np.asarray(array)
         if a.dtype == object:
             a = a.astype(np.float64)
     except Exception as e:  # ragged lists, objects that are not numbers
-        raise _fail(source, f"{what} is not a numeric array ({type(e).__name__})") from None
+        raise loading_error(source, f"{what} is not a numeric array ({type(e).__name__})") from None
     if a.dtype.kind not in "iuf":
-        raise _fail(source, f"{what} must hold numbers, got dtype {a.dtype}")
+        raise loading_error(source, f"{what} must hold numbers, got dtype {a.dtype}")
     if a.size > MAX_VALUES:
-        raise _fail(source, f"{what} has {a.size} values, more than the limit of {MAX_VALUES}")
+        raise loading_error(source, f"{what} has {a.size} values, more than the limit of {MAX_VALUES}")
     return np.array(a, dtype=np.float64)
 
 
 def _as_positions(array, source) -> np.ndarray:
-    pos = _numeric(array, "the trajectories", source)
+    pos = numeric_cells(array, "the trajectories", source)
     if pos.ndim != 3 or pos.shape[2] != 2:
-        raise _fail(source, f"trajectories must have shape [T, N, 2], got {tuple(pos.shape)}")
+        raise loading_error(source, f"trajectories must have shape [T, N, 2], got {tuple(pos.shape)}")
     t, n, _ = pos.shape
     if t < 3:
-        raise _fail(source, f"trajectories need at least 3 frames, got {t}")
+        raise loading_error(source, f"trajectories need at least 3 frames, got {t}")
     if n < 2:
-        raise _fail(source, f"trajectories need at least 2 individuals, got {n}")
+        raise loading_error(source, f"trajectories need at least 2 individuals, got {n}")
     if np.isinf(pos).any():
-        raise _fail(source, "trajectories contain infinite coordinates")
+        raise loading_error(source, "trajectories contain infinite coordinates")
     missing = np.isnan(pos).any(axis=-1)
     if missing.all():
-        raise _fail(source, "every coordinate in the trajectories is missing (NaN)")
+        raise loading_error(source, "every coordinate in the trajectories is missing (NaN)")
     pos[missing] = np.nan
     return pos
 
@@ -194,19 +196,21 @@ def _as_setup_points(points, source) -> dict[str, np.ndarray] | None:
     if points is None:
         return None
     if not isinstance(points, dict):
-        raise _fail(source, f"setup_points must be a dict of name -> [P, 2] points, got {type(points).__name__}")
+        raise loading_error(
+            source, f"setup_points must be a dict of name -> [P, 2] points, got {type(points).__name__}"
+        )
     out = {}
     for name, value in points.items():
-        a = _numeric(value, f"setup point {str(name)!r}", source)
+        a = numeric_cells(value, f"setup point {str(name)!r}", source)
         if a.shape == (2,):
             a = a[None]
         if a.ndim != 2 or a.shape[1] != 2 or a.shape[0] == 0 or not np.isfinite(a).all():
-            raise _fail(source, f"setup point {str(name)!r} must be finite [P, 2] points, got shape {a.shape}")
+            raise loading_error(source, f"setup point {str(name)!r} must be finite [P, 2] points, got shape {a.shape}")
         out[str(name)] = a
     return out or None
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+def mask_runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """Half-open (start, stop) ranges of True runs in a 1-D bool mask."""
     d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
     return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))

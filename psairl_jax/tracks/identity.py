@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from psairl_jax.tracks.core import _runs
+from psairl_jax.tracks.core import mask_runs
 
 
 def gap_breaks(present) -> np.ndarray:
@@ -33,7 +33,7 @@ def dropped_breaks(present, dropped) -> np.ndarray:
     p, d = np.asarray(present, bool), np.asarray(dropped, bool)
     out = np.zeros_like(p)
     for n in range(p.shape[1]):
-        for s, e in _runs(~p[:, n]):
+        for s, e in mask_runs(~p[:, n]):
             if e < p.shape[0] and d[s:e, n].any():
                 out[e, n] = True
     return out

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from psairl_jax.tracks.core import _runs
+from psairl_jax.tracks.core import mask_runs
 
 
 def wrap_angle(a):
@@ -134,7 +134,7 @@ def part_kinematics(positions, dt: float, skip_first: int = 2, breaks=None) -> P
     if cut.shape != (t, n):
         raise ValueError(f"breaks must have shape [T, N] = {(t, n)}, got {cut.shape}.")
     for i in range(n):
-        runs = _runs(known[:, i])
+        runs = mask_runs(known[:, i])
         for b in np.flatnonzero(cut[:, i]):  # a break inside a run splits it
             runs = [r for s, e in runs for r in (((s, b), (b, e)) if s < b < e else ((s, e),))]
         for s, e in runs:

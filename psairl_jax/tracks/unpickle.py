@@ -174,7 +174,7 @@ def _allowed_globals() -> dict[tuple[str, str], object]:
 _ALLOWED = _allowed_globals()
 
 
-class _RefusedGlobal(pickle.UnpicklingError):
+class RefusedGlobal(pickle.UnpicklingError):
     pass
 
 
@@ -191,7 +191,7 @@ class RestrictedUnpickler(pickle.Unpickler):
     def find_class(self, module, name):
         obj = _ALLOWED.get((module, name))
         if obj is None:
-            raise _RefusedGlobal(f"{module}.{name}")
+            raise RefusedGlobal(f"{module}.{name}")
         return obj
 
     def persistent_load(self, pid):
