@@ -15,8 +15,9 @@ methods (each statistic's Wasserstein-1 distance to the held-out data over rando
 and its noise-free turning side (model_turns) on the job's pairs: the noise floor of every metric.
 A cell whose results.json and reference.json exist is skipped, so a killed run continues where it
 stopped (the job itself resumes PS-AIRL from its checkpoints). Then DIR/scaling.json (one row per
-cell and method), DIR/scaling.md and DIR/scaling.png (mean normalised distance and turning-side
-accuracy at 1 s against the recording length, one line per method, one column per model and group size).
+cell and method, and the learned reward's zone radii against the model's true ones), DIR/scaling.md
+and DIR/scaling.png (mean normalised distance and turning-side accuracy at 1 s against the recording
+length, one line per method, one column per model and group size).
 """
 
 from __future__ import annotations
@@ -193,6 +194,66 @@ def collect(out: str) -> list[dict]:
     return rows
 
 
+def true_radii(model: str) -> dict:
+    """The generating model's zone radii (body lengths): repulsion, attraction and, if it aligns, alignment."""
+    from psairl_jax.tracks.synthetic import MODELS
+
+    m = MODELS[model]
+    out = {"repulsion": m.repulsion, "attraction": m.attraction}
+    return {**out, "alignment": m.alignment} if m.alignment > 0 else out
+
+
+def collect_zones(out: str) -> list[dict]:
+    """Per finished cell with a learned reward: its zone radii against the generating model's
+    (tracks.zones.compare_radii on results.json's reward_zones)."""
+    from psairl_jax.tracks.zones import compare_radii
+
+    rows = []
+    for name in sorted(os.listdir(out)) if os.path.isdir(out) else []:
+        try:
+            with open(os.path.join(out, name, "results.json"), encoding="utf-8") as f:
+                zones = json.load(f).get("reward_zones")
+        except (OSError, ValueError):
+            continue
+        if zones:
+            model, n, fr = name.rsplit("_", 2)
+            rows.append(
+                {
+                    "cell": name,
+                    "model": model,
+                    "animals": int(n[1:]),
+                    "frames": int(fr[1:]),
+                    "radii": compare_radii(zones, true_radii(model)),
+                }
+            )
+    return rows
+
+
+def zones_markdown(rows: list[dict]) -> str:
+    """The learned reward's zone radii against the true ones (body lengths; relative error)."""
+    if not rows:
+        return ""
+    out = [
+        "**The learned reward's zones** (PS-AIRL, first seed; radius where its preference changes sign, "
+        "body lengths, against the generating model's; relative error in brackets)",
+        "",
+        "| model | animals | frames | repulsion | attraction | alignment |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        cells = []
+        for k in ("repulsion", "attraction", "alignment"):
+            c = r["radii"].get(k)
+            if c is None:
+                cells.append("(no such zone)")
+            elif c["learned"] is None:
+                cells.append(f"none found (true {c['true']:g})")
+            else:
+                cells.append(f"{c['learned']:.3g} (true {c['true']:g}; {c['relative_error']:.0%})")
+        out.append(f"| {r['model']} | {r['animals']} | {r['frames']:,} | " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n"
+
+
 def _pm(m, s) -> str:
     return "n/a" if m is None else f"{m:.3f}" + ("" if s is None else f" ± {s:.3f}")
 
@@ -222,12 +283,14 @@ def markdown(rows: list[dict]) -> str:
                 + " | ".join(cells)
                 + " |"
             )
-        maj = {h: sorted({round(r["majority"][h], 3) for r in part if h in r["majority"]}) for h in hs}
-        out += [
-            "",
-            "Majority side: " + "; ".join(f"{h} s {', '.join(f'{x:.3f}' for x in v)}" for h, v in maj.items()),
-            "",
-        ]
+            if r["method"] == "reference":  # the last row of a length: the majority side beside it
+                maj = [r["majority"].get(h) for h in hs]
+                out.append(
+                    f"| {r['frames']:,} | majority side | | "
+                    + " | ".join("n/a" if v is None else f"{v:.3f}" for v in maj)
+                    + " |"
+                )
+        out.append("")
     return "\n".join(out)
 
 
@@ -278,9 +341,9 @@ def plot(rows: list[dict], path: str) -> None:
 def report(out: str) -> list[dict]:
     from psairl_jax.io import atomic_write, write_json
 
-    rows = collect(out)
-    write_json(os.path.join(out, "scaling.json"), {"rows": rows})
-    atomic_write(os.path.join(out, "scaling.md"), markdown(rows) + "\n")
+    rows, zones = collect(out), collect_zones(out)
+    write_json(os.path.join(out, "scaling.json"), {"rows": rows, "reward_zones": zones})
+    atomic_write(os.path.join(out, "scaling.md"), markdown(rows) + "\n" + zones_markdown(zones))
     if rows:
         plot(rows, os.path.join(out, "scaling.png"))
     return rows

@@ -30,8 +30,12 @@ def test_a_quick_cell_scores_every_method_and_the_generating_rule_then_is_skippe
     rows = json.load(open(os.path.join(out, "scaling.json"), encoding="utf-8"))["rows"]
     by = {r["method"]: r for r in rows}
     assert set(by) == {"bc", "vicsek", "random", "reference"} and by["random"]["distance"] == 1.0
-    # the rule that generated the school is closer to its held-out frames than random actions
-    assert by["reference"]["distance"] < 0.8
+    # the rule that generated the school moves like its held-out frames, unlike random actions: its speed
+    # and turning-rate distances are well below random's (the group statistics of 3 tiny rollouts are noise)
+    ref = json.load(open(os.path.join(cell, "reference.json"), encoding="utf-8"))
+    assert ref["model"] == "fov" and len(ref["per_seed"]) == 1
+    norm = ref["per_seed"][0]["normalised_distances"]
+    assert norm["speed"] < 0.6 and norm["turning_rate"] < 0.6
     side = by["reference"]["turning_side"]["1"]
     assert set(by["reference"]["turning_side"]) == {"0.5", "1"} and 0.0 <= side["accuracy"] <= 1.0
     md = open(os.path.join(out, "scaling.md"), encoding="utf-8").read()
@@ -71,3 +75,22 @@ def test_the_tracks_tables_print_the_field_scores_when_the_results_have_them():
         "- turning side at 1 s: majority side 0.550; PS-AIRL 0.610 ± 0.020 (gain +0.060, AUC 0.640)."
     ]
     assert tables.field_lines({}) == []
+
+
+def test_the_learned_zones_are_compared_with_the_generating_models_radii(scaling, tmp_path):
+    cell = tmp_path / "zonal_n30_f600"
+    cell.mkdir()
+    zones = {"radii": {"repulsion": 1.2, "attraction": None, "alignment": 3.0}}
+    (cell / "results.json").write_text(json.dumps({"reward_zones": zones}))
+    (tmp_path / "fov_n30_f600").mkdir()
+    (tmp_path / "fov_n30_f600" / "results.json").write_text(json.dumps({"reward_zones": zones}))
+    rows = scaling.collect_zones(str(tmp_path))
+    z = {r["model"]: r["radii"] for r in rows}
+    assert z["zonal"]["repulsion"] == {"true": 1.0, "learned": 1.2, "relative_error": pytest.approx(0.2)}
+    assert (
+        z["zonal"]["alignment"]["relative_error"] == pytest.approx(0.25) and z["zonal"]["attraction"]["learned"] is None
+    )
+    assert "alignment" not in z["fov"] and z["fov"]["repulsion"]["true"] == 1.5  # the fov model does not align
+    md = scaling.zones_markdown(rows)
+    assert "| zonal | 30 | 600 | 1.2 (true 1; 20%) | none found (true 10) | 3 (true 4; 25%) |" in md
+    assert "(no such zone)" in md

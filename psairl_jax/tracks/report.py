@@ -293,10 +293,10 @@ def zone_lines(zones: dict | None, units: str) -> list[str]:
     say = lambda v: "none found" if v is None else f"{v:.3g}"  # noqa: E731
     return [
         "",
-        f"Learned reward against one neighbour (`reward_zones.png`, {units}): it prefers a farther neighbour "
-        f"below and a closer one above {say(r['repulsion'])} (repulsion radius), stops preferring a closer "
-        f"one at {say(r['attraction'])} (attraction radius), and prefers a neighbour swimming the same way "
-        f"up to {say(r['alignment'])} (alignment radius); every sign change of the profiles: "
+        f"Learned reward against one neighbour (`reward_zones.png`, {units}): repulsion radius (a farther "
+        f"neighbour preferred below it, a closer one above) {say(r['repulsion'])}; attraction radius (a closer "
+        f"neighbour no longer preferred beyond it) {say(r['attraction'])}; alignment radius (swimming the same "
+        f"way preferred within it) {say(r['alignment'])}. Every sign change of the profiles: "
         + "; ".join(f"{k} {', '.join(f'{x:.3g}' for x in v) or 'none'}" for k, v in zones["sign_changes"].items())
         + ".",
     ]
