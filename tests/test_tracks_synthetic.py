@@ -103,3 +103,22 @@ def test_the_command_writes_a_school_and_refuses_bad_flags(tmp_path, capsys):
     assert rec["trajectories"].shape == (40, 5, 2) and rec["frames_per_second"] == 20.0
     assert main(["--model", "boids", "--out", str(tmp_path / "x.npy")]) == 2
     assert "--model" in capsys.readouterr().err and not (tmp_path / "x.npy").exists()
+
+
+def test_model_turns_equals_stepping_the_whole_frame_with_only_the_focal_simulated():
+    rng = np.random.default_rng(5)
+    replay = np.zeros((4, 5, 5))
+    replay[..., :2] = rng.uniform(-3, 3, (4, 5, 2))
+    replay[..., 2], replay[..., 3] = rng.uniform(-np.pi, np.pi, (4, 5)), 1.5
+    dt = 1.0 / FOV.fps
+    turns = model_turns(FOV, replay, [1], horizon=2, dt=dt)
+    for i in range(5):
+        me, total = replay[1, i, :4].copy(), 0.0
+        for s in range(2):
+            frame = replay[1 + s].copy()
+            frame[i, :4] = me
+            p, h, v, _ = model_step(FOV, frame[:, :2], frame[:, 2], frame[:, 3], dt, None)
+            total += np.angle(np.exp(1j * (h[i] - me[2])))
+            me = np.array([p[i, 0], p[i, 1], h[i], v[i]])
+        assert turns[0, i] == pytest.approx(total, abs=1e-12)
+    assert np.abs(turns).max() > 0.01  # the neighbours within 3 body lengths make them turn

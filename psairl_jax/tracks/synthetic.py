@@ -114,12 +114,15 @@ def _keep_inside(model: SchoolModel, pos):
     return np.clip(pos, -half, half)
 
 
-def model_step(model: SchoolModel, pos, heading, speed, dt: float, rng: np.random.Generator | None):
+def model_step(model: SchoolModel, pos, heading, speed, dt: float, rng: np.random.Generator | None, neighbours=None):
     """One step of the rule: pos [..., N, 2], heading, speed [..., N] -> (pos, heading, speed, omega).
 
-    rng None: no noise (the rule's own choice). Each step turns first, then moves (as the arena)."""
+    rng None: no noise (the rule's own choice). Each step turns first, then moves (as the arena).
+    neighbours: (positions [..., N, 2], headings [..., N]) the animals react to in place of one
+    another (animal i ignores neighbour i: itself), e.g. replayed ones; None: each other."""
     n = pos.shape[-2]
-    d = pos[..., None, :, :] - pos[..., :, None, :]  # [..., N, N, 2]: j - i
+    pos_j, heading_j = (pos, heading) if neighbours is None else neighbours
+    d = pos_j[..., None, :, :] - pos[..., :, None, :]  # [..., N, N, 2]: j - i
     dist = np.linalg.norm(d, axis=-1)
     dist = np.where(np.eye(n, dtype=bool), np.inf, dist)
     unit = np.stack([np.cos(heading), np.sin(heading)], -1)
@@ -129,7 +132,8 @@ def model_step(model: SchoolModel, pos, heading, speed, dt: float, rng: np.rando
         dist = np.where(cos_b >= np.cos(model.fov / 2), dist, np.inf)
     desired = unit - model.w_repulsion * _zone_mean(dist, 0.0, model.repulsion, towards)
     if model.alignment > 0:
-        aligned = np.broadcast_to(unit[..., None, :, :], towards.shape)
+        unit_j = np.stack([np.cos(heading_j), np.sin(heading_j)], -1)
+        aligned = np.broadcast_to(unit_j[..., None, :, :], towards.shape)
         desired = desired + model.w_alignment * _zone_mean(dist, 0.0, model.alignment, aligned)
     desired = desired + model.w_attraction * _zone_mean(dist, model.repulsion, model.attraction, towards)
     desired = desired + _wall_push(model, pos)
@@ -221,19 +225,15 @@ def model_turns(model, replay, frames, horizon: int, dt: float) -> np.ndarray:
     rep = np.asarray(replay, np.float64)
     n = rep.shape[1]
     k = substeps_for(m, dt)
-    eye = np.eye(n, dtype=bool)
     out = np.zeros((len(frames), n))
     for f, t in enumerate(np.asarray(frames, int)):
-        me = rep[t, :, :4].copy()  # [N, 4]: row i is focal i's own simulated (x, y, phi, v)
+        pos, heading, speed = rep[t, :, :2].copy(), rep[t, :, 2].copy(), rep[t, :, 3].copy()  # the focals' own
         for s in range(horizon):
-            others = rep[t + s]
-            for _ in range(k):  # the batch axis is the focal animal: row i holds focal i among the replayed
-                pos = np.where(eye[..., None], me[:, None, :2], others[None, :, :2])
-                heading = np.where(eye, me[:, None, 2], others[None, :, 2])
-                speed = np.where(eye, me[:, None, 3], others[None, :, 3])
-                pos, heading, speed, _ = model_step(m, pos, heading, speed, 1.0 / m.fps, None)
-                out[f] += np.angle(np.exp(1j * (heading[eye] - me[:, 2])))
-                me = np.concatenate([pos[eye], heading[eye][:, None], speed[eye][:, None]], -1)
+            others = (rep[t + s, :, :2], rep[t + s, :, 2])  # focal i among the others replayed at t + s
+            for _ in range(k):
+                before = heading
+                pos, heading, speed, _ = model_step(m, pos, heading, speed, 1.0 / m.fps, None, others)
+                out[f] += np.angle(np.exp(1j * (heading - before)))
     return out
 
 
