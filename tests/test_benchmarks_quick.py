@@ -1,5 +1,5 @@
 """Every benchmark script runs (issue 28 item 5): each `--quick` once, in a subprocess writing its JSON
-into a temporary folder, and the JSON has the fields the README tables read (benchmarks/report.py's
+into a temporary folder, and the JSON has the fields the README tables read (tools/render_docs.py's
 renderers and the scripts' own table functions, called here on the output where the README uses them).
 
 Marked slow: each script compiles its training or environment programs (a smoke run is seconds of
@@ -9,6 +9,8 @@ only the files' shape. The peers (pyvicsek, esquilax) are optional: a missing on
 """
 
 import ast
+import functools
+import importlib.util
 import json
 import os
 import subprocess
@@ -32,7 +34,7 @@ QUICK = {
     "time_to_score.py": [],
     "train_throughput.py": [],
 }
-NOT_SCRIPTS = {"report.py"}  # the README renderer (moving out of benchmarks/), not a benchmark
+NOT_SCRIPTS: set = set()  # files with a __main__ block that are not benchmarks (none today)
 
 
 def _refuse(token):
@@ -53,6 +55,15 @@ def run_quick(script: str, tmp_path: Path):
     )
     assert proc.returncode == 0, f"{script} --quick exited {proc.returncode}: {proc.stderr[-2000:]}"
     return json.loads(out.read_text(), parse_constant=_refuse)  # strict: no NaN / Infinity
+
+
+@functools.cache
+def renderer():
+    """tools/render_docs.py, which renders the README tables from the result files."""
+    spec = importlib.util.spec_from_file_location("render_docs", ROOT / "tools" / "render_docs.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def has(rec: dict, *fields):
@@ -83,6 +94,9 @@ def check_train_throughput(recs, tmp_path):
     (v,) = kinds["vmap_seeds"]
     has(v, "seeds", "ratio", "cpu_ratio", "agent_steps_per_s")
     assert v["seeds"] == 2 and v["ratio"] > 0
+    text, command, _ = renderer().train_throughput({"records": recs})
+    assert "| PS-AIRL | 20 | 1 × 16 |" in text and "| PS-PPO | 20 | 1 × 16 |" in text
+    assert command == "`python benchmarks/train_throughput.py --quick --json PATH`"
 
 
 def check_time_to_score(recs, tmp_path):
@@ -92,6 +106,9 @@ def check_time_to_score(recs, tmp_path):
     # 2 chunks of 5 iterations of 1 env x 16 steps x 10 agents = 160 agent-steps
     assert [c["agent_steps"] for c in r["curve"]] == [800, 1600]
     assert r["final_normalised"] == r["curve"][-1]["normalised"] and r["demos"] == 5
+    text, command, _ = renderer().time_to_score({"records": recs})
+    assert text.startswith("| settings |") and "| shipped defaults |" in text
+    assert command == "`python benchmarks/time_to_score.py --demos 5 --quick --json PATH`"
 
 
 def check_scaling(d, tmp_path):
@@ -107,7 +124,8 @@ def check_scaling(d, tmp_path):
     skipped = {r["impl"] for r in d["records"] if r.get("skipped")}
     assert skipped == set(scaling.missing_peers())
     assert not any(r.get("failed") for r in d["records"])
-    assert "1 thread: agent-steps/s" in scaling.markdown(d["records"], d["meta"])  # the README's table
+    text, command, _ = renderer().scaling_tables({"scaling": d})
+    assert "1 thread: agent-steps/s" in text and command.startswith("`python benchmarks/scaling.py --quick")
 
 
 def check_thread_policy(d, tmp_path):
@@ -118,7 +136,8 @@ def check_thread_policy(d, tmp_path):
     assert modes == set(thread_policy.MODES)  # every mode ran
     best = {(b["mode"], b["config"]): b["agent_steps_per_s"] for b in d["best"]}
     assert set(best) == {(m, c) for m in thread_policy.MODES for c in thread_policy.QUICK_CONFIGS}
-    assert "Vicsek N = 10, 1 env" in thread_policy.table(best)
+    text, command, _ = renderer().thread_policy_table({"thread_policy": d})
+    assert "Vicsek N = 10, 1 env" in text and command.startswith("`python benchmarks/thread_policy.py --quick")
 
 
 def check_sweep_speedup(r, tmp_path):
@@ -127,6 +146,9 @@ def check_sweep_speedup(r, tmp_path):
     has(r, "max_score_difference", "vmapped_s", "vmapped_speedup", "vmapped_max_score_difference")
     has(r, "seed_std_of_scores", "device", "cpu_count")
     assert r["agent_steps_per_config"] == r["iterations"] * r["n_envs"] * r["n_steps"] * r["agents"]
+    text, command, _ = renderer().sweep_speedup({"runs": [("f", r)]})
+    assert "| 1 envs × 16 steps | 2 |" in text
+    assert command == "`python benchmarks/sweep_speedup.py --quick --n-envs 1 --n-steps 16`"
 
 
 def check_env_scaling(recs, tmp_path):
