@@ -11,7 +11,7 @@ import pytest
 
 from psairl_jax import sweep
 from psairl_jax.config import default_airl_config
-from psairl_jax.sweep.program import BatchedStart
+from psairl_jax.engine.vmapped import BatchedStart
 from psairl_jax.train import Expert, Trainer
 
 
