@@ -15,8 +15,7 @@ Axes: B runs, M episodes, T time, N agents, D observation features, J episodes p
 
 from __future__ import annotations
 
-import dataclasses
-import functools
+import dataclasses  # noqa: F401  (reward_transfer.py reads common.dataclasses)
 import json
 import os
 import sys
@@ -256,55 +255,15 @@ def load_models(path: str, trainer: Trainer, n_runs: int) -> Models | None:
 
 
 # --------------------------------------------------------------------------- PPO on a learned reward
-def learned_reward_trainer(config, airl_trainer: Trainer) -> Trainer:
-    """PS-PPO (config.algo "ppo") on a frozen learned reward of `airl_trainer`'s discriminator.
-
-    The reward's parameters ride in `RunnerState.disc_params` (see `Trainer`'s `reward_fn`) as
-    {"disc": discriminator params, "scale": [], "shaping": []}:
-        r = scale * (g(o, a) + shaping * (gamma h(o') - h(o)))
-    so shaping 0 trains on g alone and 1 on f, and runs with different learned rewards (seeds, g or
-    f) share one vmapped program. The environment stays the original scenario, for scoring.
-    """
-    # a partial of a module-level function, not a lambda: the trainer pickles, so worker processes get it
-    return Trainer(config, reward_fn=functools.partial(learned_reward, airl_trainer))
-
-
-# PS-PPO settings on a learned Vicsek reward (measured, N = 10, 3 PS-AIRL seeds, PPO on g from scratch;
-# /tmp scripts of 2026-12-15, summarised in experiments/README.md): the rendezvous expert's lr 3e-4
-# left PPO at 0.64 on g (0.68 on the true order parameter) after 1.6 M agent-steps; lr 3e-3 decaying to
-# 0 reached 0.92 on the true reward but let PPO exploit g (0.24); lr 1e-3 decaying to 0 gave 0.85 at
-# 1.6 M and 0.92-0.98 at 3.2 M.
-VICSEK_RETRAIN = {"lr": 1e-3, "anneal_lr": True}
-VICSEK_RETRAIN_BUDGET = 3_200_000
-
-
-def retrain_config(scenario: str, n: int, budget: int | None, world_size: float | None = None):
-    """PS-PPO settings for training on a learned reward: the rendezvous expert's
-    (pipeline.default_expert_config) with the scenario swapped; for Vicsek, VICSEK_RETRAIN (lr 1e-3
-    decaying linearly to 0) and a default budget of VICSEK_RETRAIN_BUDGET agent-steps. The
-    expert's rendezvous-only reward split is dropped (the learned reward is per agent anyway);
-    `world_size` overrides the scenario's world."""
-    from psairl_jax.config import apply_overrides, with_budget
-    from psairl_jax.pipeline import default_expert_config
-
-    cfg = default_expert_config(n, budget=budget)
-    env = (("world_size", float(world_size)),) if world_size is not None else ()
-    cfg = dataclasses.replace(cfg, scenario=scenario, env_overrides=env)
-    if scenario == "vicsek":
-        cfg = with_budget(apply_overrides(cfg, VICSEK_RETRAIN), budget or VICSEK_RETRAIN_BUDGET)
-    return cfg
-
-
-def reward_params(disc_params, scale, shaping) -> dict:
-    return {"disc": disc_params, "scale": jnp.asarray(scale, jnp.float32), "shaping": jnp.asarray(shaping, jnp.float32)}
-
-
-def learned_reward(airl_trainer: Trainer, rp: dict, obs, u, next_obs):
-    """scale * (g(o, a) + shaping * (gamma h(o') - h(o))) for obs [B, D], u [B, 2], next_obs [B, D] -> [B]."""
-    gamma = airl_trainer.config.hparams.gamma
-    g = airl_trainer.reward_g(rp["disc"], obs, u)
-    f = airl_trainer.disc_apply(rp["disc"], obs, u, next_obs, gamma)
-    return rp["scale"] * (g + rp["shaping"] * (f - g))
+# the library's (`python -m psairl_jax.run --reward-from` trains the same way), re-exported for the scripts
+from psairl_jax.reward_from import (  # noqa: E402, F401
+    VICSEK_RETRAIN,
+    VICSEK_RETRAIN_BUDGET,
+    learned_reward,
+    learned_reward_trainer,
+    retrain_config,
+    reward_params,
+)
 
 
 # --------------------------------------------------------------------------- experts, demonstrations, PS-AIRL models
