@@ -66,3 +66,34 @@ def test_no_two_modules_of_the_package_import_each_other_even_through_others():
     graph = import_graph()
     assert "psairl_jax.engine.program" in graph and "psairl_jax.networks" in graph["psairl_jax.engine.program"]
     assert find_cycle(graph) is None, " -> ".join(find_cycle(graph))
+
+
+# the rooms above the engine: the jobs, the commands and what only they use
+ABOVE_THE_ENGINE = ("pipeline", "run", "sweep", "tracks_pipeline", "config", "defaults", "cli", "plots", "reward_from")
+
+
+def test_the_engine_imports_no_room_above_it_and_every_job_trains_through_its_one_dispatcher():
+    graph = import_graph()
+    engine = {m: deps for m, deps in graph.items() if m.startswith("psairl_jax.engine")}
+    assert "psairl_jax.engine.runs" in engine
+    for module, deps in engine.items():
+        upward = sorted(d for d in deps if d.split(".")[1] in ABOVE_THE_ENGINE)
+        assert not upward, f"{module} imports {upward}"
+    # run (through pipeline), the tracks job and the sweep train by engine.runs (fit or train_runs)
+    for job in ("psairl_jax.pipeline", "psairl_jax.tracks_pipeline", "psairl_jax.sweep.program"):
+        assert "psairl_jax.engine.runs" in graph[job], job
+    common = (PACKAGE.parent / "experiments" / "common.py").read_text()
+    assert "from psairl_jax.engine.runs import" in common  # the experiments' train_many
+
+
+def test_no_module_imports_a_private_name_of_another():
+    private = []
+    for path in PACKAGE.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("psairl_jax"):
+                private += [
+                    f"{_module_name(path)}: {node.module}.{a.name}"
+                    for a in node.names
+                    if a.name.startswith("_") and not a.name.startswith("__")
+                ]
+    assert not private, private
