@@ -29,7 +29,7 @@ import numpy as np  # noqa: E402
 
 from psairl_jax.evaluate import expert_act, random_act  # noqa: E402
 from psairl_jax.loop import fit  # noqa: E402
-from psairl_jax.pipeline import collect_demos, default_airl_config  # noqa: E402
+from psairl_jax.pipeline import collect_demos, default_airl_config, with_budget  # noqa: E402
 from psairl_jax.rollout import run_episodes  # noqa: E402
 from psairl_jax.train import Trainer, expert_from_demos  # noqa: E402
 
@@ -97,8 +97,8 @@ def run(st: dict, log) -> dict:
     cfg = dataclasses.replace(
         cfg, n_envs=1, n_steps=st["n_steps"], disc_batch=st["disc_batch"], env_overrides=(("world_size", world),)
     )
-    iters = max(1, math.ceil(st["budget"] / cfg.agent_steps_per_iteration))
-    cfg = dataclasses.replace(cfg, n_iterations=iters)
+    cfg = with_budget(cfg, st["budget"])
+    iters = cfg.n_iterations
     trainer = Trainer(cfg)
     env, ep = trainer.env, trainer.env_params
     log(
