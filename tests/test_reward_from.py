@@ -57,7 +57,12 @@ def test_reward_from_trains_on_the_learned_g_at_another_size_and_density_and_wri
     assert c["learned_gap"] == pytest.approx(
         (c["g_spread"]["policy_mean"] - c["g_reference_mean"]) / c["g_spread"]["demos_std"]
     )
-    assert isinstance(c["exploited"], bool)
+    assert c["warning"] == (c["exploited"] or c["not_climbed"])
+    # the source run itself carries the check after PS-AIRL, against its demonstrations
+    src = json.loads((vicsek_run.out / "results.json").read_text())["exploitation"]
+    assert src["reference"] == "demonstrations"
+    assert src["learned_gap"] == pytest.approx(src["g_spread"]["shift"])
+    assert -1.0 <= src["pearson_g_true"] <= 1.0
     assert (out / "learning_curve.png").stat().st_size > 0
     summary = (out / "summary.md").read_text()
     assert "PS-PPO on learned g" in summary and "Exploitation check" in summary
