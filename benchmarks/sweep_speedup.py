@@ -15,7 +15,7 @@ the sequential score of each configuration (same key), `vmapped_max_score_differ
 and the sequential one.
 
     python benchmarks/sweep_speedup.py --json benchmarks/results/sweep_speedup.json
-    python benchmarks/sweep_speedup.py --quick
+    python benchmarks/sweep_speedup.py --quick   # a smoke run in seconds, same figures (not a measurement)
 """
 
 from __future__ import annotations
@@ -42,7 +42,9 @@ from psairl_jax.pipeline import collect_demos
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--quick", action="store_true", help="2 iterations, 1 repeat")
+    p.add_argument(
+        "--quick", action="store_true", help="a smoke run: 2 configurations, 2 iterations of 1 env x 16 steps, 1 repeat"
+    )
     p.add_argument("--json", default=None, help="write the figures to this JSON file")
     p.add_argument("--agents", type=int, default=10)
     p.add_argument("--iterations", type=int, default=4)
@@ -53,12 +55,14 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     started = time.perf_counter()
     if a.quick:
-        a.iterations, a.repeats = 2, 1
+        a.iterations, a.repeats, a.n_envs, a.n_steps, a.eval_episodes = 2, 1, 1, 16, 1
 
-    grid = sweep.parse_grid(["ppo.lr=1e-4,3e-4,1e-3,3e-3", "airl.disc_lr=3e-5,1e-4,3e-4,1e-3"])
-    configs = sweep.expand(grid)
+    grid = ["ppo.lr=1e-4,3e-4,1e-3,3e-3", "airl.disc_lr=3e-5,1e-4,3e-4,1e-3"]
+    configs = sweep.expand(sweep.parse_grid(["ppo.lr=3e-4,1e-3", "airl.disc_lr=1e-4"] if a.quick else grid))
     base = sweep.train_config("vicsek", "airl", a.agents, 10, None, {})
     base = dataclasses.replace(base, n_iterations=a.iterations, n_envs=a.n_envs, n_steps=a.n_steps)
+    if a.quick:  # the shipped 2,000 BC steps in every run's init would be most of a smoke run
+        base = dataclasses.replace(base, bc_warm_start=20)
     cfgs = [dataclasses.replace(base, hparams=dataclasses.replace(base.hparams, **c)) for c in configs]
     trainer = Trainer(base)
     env, ep = trainer.env, trainer.env_params
