@@ -259,7 +259,8 @@ def train_runs(
     if strategy == "workers":
         n_workers = pool.size if pool is not None else max(2, plan_workers(cfg, len(runs), workers))
     t0 = time.perf_counter()
-    fp = fingerprint(payload)
+    # a single run (fit) compiles its own programs: no pickling of its (possibly large) expert
+    fp = None if single else fingerprint(payload)
     if fp is None and n_workers >= 2 and pool is None:
         log(f"[{desc}] the trainer does not pickle (a lambda in it?): the runs stay in this process")
         n_workers, strategy = 0, "sequential"
@@ -279,9 +280,12 @@ def train_runs(
 
         if len(runs) > 1:
             log(f"[{desc}] {len(runs)} runs in this process, one after another")
-        if fp is None or fp != _LOCAL["fingerprint"]:
-            _LOCAL.update(fingerprint=fp, cache={})
-        cache = _LOCAL["cache"]
+        if single:
+            cache = {}
+        else:
+            if fp is None or fp != _LOCAL["fingerprint"]:
+                _LOCAL.update(fingerprint=fp, cache={})
+            cache = _LOCAL["cache"]
         payload["expert"] = expert
         if single:
             payload["single"] = single
