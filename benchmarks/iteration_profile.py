@@ -33,7 +33,8 @@ FLOPs and bytes are XLA's own count (`compiled.cost_analysis()`). XLA counts a l
 each phase with a loop is counted on the same function at one trip (T = 1, one discriminator step,
 one epoch of one minibatch of the same size), times its trips. Each phase's FLOP/s is given as a
 fraction of the dense float32 matmul rate (`train_throughput.matmul_flops_per_s`) measured in the
-same process, with the same threads, before and after its configuration (the higher kept). FLOPs
+same process, with the same threads, after each phase (the highest kept: on a shared machine a
+reference measured once can catch a bad moment and put a phase above 100 %). FLOPs
 over bytes accessed says whether a phase could reach that rate at all (a low ratio: memory bound).
 
 BC is left out (`bc_warm_start` = 0: it runs once, in `init`), and the discriminator's expert rows
@@ -158,7 +159,7 @@ def profile(scenario: str, n: int, threads: int, quick: bool) -> dict:
 
     reps = QUICK_REPS if quick else REPS
     mm = lambda: matmul_flops_per_s(QUICK_MATMUL_SIZE if quick else MATMUL_SIZE, reps=3)  # noqa: E731
-    peak = mm()
+    peak = [mm()]  # the best matmul rate seen: measured again after every phase (same load as the phase)
     cfg = profile_config(scenario, n, quick)
     trainer = Trainer(cfg)
     env, ep, hp = trainer.env, trainer.env_params, cfg.hparams
@@ -173,6 +174,7 @@ def profile(scenario: str, n: int, threads: int, quick: bool) -> dict:
 
     def add(name, compile_s, run_s, flops, nbytes):
         phases[name] = dict(s=run_s, compile_s=compile_s, flops=flops, bytes_accessed=nbytes)
+        peak[0] = max(peak[0], mm())
 
     # the rollout whole, then its pieces on its own actions, states and observations
     c_s, run_s, (r1, traj, final_values) = timed(trainer._collect, (r0, keys[1]), reps)
@@ -282,7 +284,7 @@ def profile(scenario: str, n: int, threads: int, quick: bool) -> dict:
     phases["host"] = dict(s=max(0.0, host_chunk) / chunk, compile_s=0.0, flops=0.0, bytes_accessed=None)
     iteration_s = chunk_s / chunk
 
-    peak = max(peak, mm())
+    peak = max(peak[0], mm())
     rollout = phases.pop("rollout")
     other = rollout["s"] - sum(phases[k]["s"] for k in ("env_step", "observation", "policy_value"))
     parts = [phases[k]["flops"] for k in ("env_step", "observation", "policy_value")]
