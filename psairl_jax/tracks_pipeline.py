@@ -74,7 +74,7 @@ from psairl_jax.tracks.options import TracksOptions
 from psairl_jax.tracks.report import METHOD_LABELS, STAT_LABELS, build_results, summary_markdown
 from psairl_jax.tracks.report import write_plots as _plots
 from psairl_jax.tracks.stats import masked_statistics
-from psairl_jax.tracks.turning import FIELD_HORIZONS, make_turn_scorer
+from psairl_jax.tracks.turning import make_turn_scorer
 from psairl_jax.tracks.zones import learned_reward_zones
 
 __all__ = ["METHOD_LABELS", "METRIC", "STAT_LABELS", "TracksOptions", "run_tracks", "summary_markdown"]
@@ -244,7 +244,7 @@ class _Job:
     train_stats: dict
     turn_pairs: object
     policy_rollout: object  # (policy params, normaliser state, key, starts) -> positions
-    turning: object  # tracks.turning.TurnScorer at --turn-horizon and FIELD_HORIZONS
+    turning: object  # tracks.turning.TurnScorer at --turn-horizon and options.field_horizons
     log_std: object  # policy params -> the policy's log std [2] (a state-independent Gaussian)
 
 
@@ -264,7 +264,7 @@ def _shared(data_path, out, job, options: TracksOptions) -> _Job:
     dt = data.clean.dt
     replay = park_absent(data.test.frames, data.test.present, test_params)
     pol = Trainer(cfg, env, params)
-    horizons = sorted({options.turn_horizon, *FIELD_HORIZONS})
+    horizons = sorted({options.turn_horizon, *options.field_horizons})
     turning = make_turn_scorer(
         env, test_params, data.test, replay, dt, horizons, options.turn_pairs, lambda p, n: pol.act_fn(p, n, True)
     )

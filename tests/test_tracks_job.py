@@ -141,6 +141,7 @@ def test_sixty_animals_with_missing_detections_run_end_to_end_over_two_seeds(tmp
         vicsek_align_rates=(1.0,),
         vicsek_wall_factors=(0.0, 1.0),
         vicsek_fit_episodes=2,
+        field_horizons=(),  # the field's horizons (0.5 s, 1 s) are checked by test_tracks_pipeline's tiny run
     )
     full = options.tracks_options
     monkeypatch.setattr(options, "tracks_options", lambda args: dataclasses.replace(full(args), **small_grid))

@@ -59,6 +59,8 @@ class TracksOptions:
     min_id_probability: float = 0.0  # idtracker.ai id_probabilities threshold (tracks.identity); 0 = off
     mirror: bool = False  # demonstrations plus their left-right reflections (tracks.mirror)
     turn_pairs: int = 4000  # at most about this many (held-out frame, focal animal) pairs are scored
+    # the turning side is also scored at these horizons (seconds; Heras et al. 2019 use 1 s), tracks.turning
+    field_horizons: tuple = (0.5, 1.0)
     speed_percentile: float = 99.0
     omega_percentile: float = 99.0
     # Vicsek grid: radii as multiples of the median nearest-neighbour distance (inf: everyone) x noises
@@ -71,6 +73,8 @@ class TracksOptions:
     def __post_init__(self):
         for flag, (name, kind, low, high, closed, _) in FLAGS.items():
             check_value(f"{name} ({flag})", getattr(self, name), kind, low, high, closed)
+        for h in self.field_horizons:
+            check_value("field_horizons", h, float, 0.0, 60.0, False)
         for flag, (name, _) in SWITCHES.items():
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} ({flag}) must be true or false, got {getattr(self, name)!r}")
@@ -78,7 +82,7 @@ class TracksOptions:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["vicsek_radius_factors"] = [None if math.isinf(r) else r for r in self.vicsek_radius_factors]
-        for k in ("vicsek_noises", "vicsek_align_rates", "vicsek_wall_factors"):
+        for k in ("vicsek_noises", "vicsek_align_rates", "vicsek_wall_factors", "field_horizons"):
             d[k] = list(d[k])
         return d
 

@@ -147,9 +147,6 @@ def side_scores(turns, pairs: TurnPairs, left_prob=None) -> dict:
     }
 
 
-FIELD_HORIZONS = (0.5, 1.0)  # seconds: Heras et al. 2019 score the side 1 s ahead; 0.5 s is the job's default
-
-
 @dataclasses.dataclass(frozen=True)
 class TurnScorer:
     """The turning side at several horizons of one held-out part: pairs {horizon_s: TurnPairs}, and
