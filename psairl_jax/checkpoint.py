@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from psairl_jax.errors import fault_errno
+from psairl_jax.faults import fault_errno
 from psairl_jax.io import finite
 
 STATE, CONFIG, EXTRA = "state", "config", "extra"

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import contextlib
 import datetime
-import errno
 import gc
 import logging
 import os
@@ -22,6 +21,8 @@ import sys
 import tempfile
 import threading
 import traceback
+
+from psairl_jax.faults import CAUSES, REMEDIES, fault_errno  # noqa: F401  (CAUSES: importable from here too)
 
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
@@ -92,53 +93,6 @@ def interrupted(e: KeyboardInterrupt, after: str | None = "continue with --resum
     what = "terminated (SIGTERM)" if isinstance(e, Terminated) else "interrupted"
     print(what + (f"; {after}" if after else ""), file=sys.stderr)
     return EXIT_TERMINATED if isinstance(e, Terminated) else EXIT_INTERRUPTED
-
-
-# errno -> the cause as people name it
-CAUSES = {
-    errno.ENOSPC: "the disk is full",
-    errno.EDQUOT: "the disk quota is exhausted",
-    errno.EACCES: "permission denied",
-    errno.EPERM: "permission denied",
-    errno.EROFS: "the file system is read-only",
-    errno.EFBIG: "a file reached the file-size limit",
-}
-REMEDIES = {
-    errno.ENOSPC: "once space is freed",
-    errno.EDQUOT: "once space is freed",
-    errno.EACCES: "once the permissions are fixed",
-    errno.EPERM: "once the permissions are fixed",
-    errno.EROFS: "once the file system is writable",
-    errno.EFBIG: "once the limit is raised",
-}
-
-
-def fault_errno(e: BaseException) -> int | None:
-    """The errno of a file-system fault behind `e` (ENOSPC, EDQUOT, EACCES, EPERM, EROFS), or None.
-
-    Follows the exception's causes and contexts: orbax wraps the OSError of a failed write, and
-    tensorstore reports one as ValueError("RESOURCE_EXHAUSTED: ... No space left on device
-    [os_error_code='28']").
-    """
-    import re
-
-    seen = set()
-    while e is not None and id(e) not in seen:
-        seen.add(id(e))
-        if isinstance(e, OSError) and e.errno in CAUSES:
-            return e.errno
-        text = str(e)
-        code = re.search(r"os_error_code='(\d+)'", text)
-        if code and int(code.group(1)) in CAUSES:
-            return int(code.group(1))
-        if "RESOURCE_EXHAUSTED" in text or "No space left on device" in text:
-            return errno.ENOSPC
-        if "Read-only file system" in text:
-            return errno.EROFS
-        if "Permission denied" in text or "PERMISSION_DENIED" in text:
-            return errno.EACCES
-        e = e.__cause__ or e.__context__
-    return None
 
 
 def failure_message(e: BaseException, log_path: str | None) -> str:

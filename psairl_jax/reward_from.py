@@ -387,11 +387,13 @@ UNUSED_FLAGS = (
 )
 
 
-def job_from_args(args):
-    """`run.job_from_args` for --reward-from: (JobConfig, out dir), every flag checked, nothing written."""
+def job_from_args(args, job_fields: dict):
+    """`run.job_from_args` for --reward-from: (JobConfig, out dir), every flag checked, nothing written.
+
+    `job_fields` is the command's checker per job field (`run.JOB_FIELDS`), passed in so that this
+    module does not import the command above it."""
     from psairl_jax.cli import real_value
     from psairl_jax.config import JobConfig
-    from psairl_jax.run import JOB_FIELDS
     from psairl_jax.tracks.options import given_tracks_flags
 
     if args.scenario == "tracks":
@@ -409,13 +411,13 @@ def job_from_args(args):
             f"{', '.join(given)} {'is' if len(given) == 1 else 'are'} not read by --reward-from, "
             "which trains PS-PPO on a learned reward"
         )
-    neighbours = None if args.neighbours is None else JOB_FIELDS["neighbours"]("--neighbours", args.neighbours)
+    neighbours = None if args.neighbours is None else job_fields["neighbours"]("--neighbours", args.neighbours)
     cfg, _ = read_source_config(args.reward_from, args.scenario, neighbours)
     base = {"scenario": args.scenario, "neighbours": cfg.n_neighbours, "agents": cfg.n_agents}
     for field in ("agents", "seed", "budget", "eval_seeds", "eval_episodes", "checkpoint_every"):
         v = getattr(args, field)
         if v is not None:
-            base[field] = JOB_FIELDS[field]("--" + field.replace("_", "-"), v)
+            base[field] = job_fields[field]("--" + field.replace("_", "-"), v)
     density = 1.0 if args.density is None else real_value("--density", args.density)
     if not (math.isfinite(density) and density > 0):
         raise UsageError(f"--density must be a positive factor of the training density, got {args.density}")
@@ -428,11 +430,9 @@ def job_from_args(args):
     return job, out
 
 
-def check_args(job, args, out: str) -> None:
+def check_args(job, args, out: str, max_iterations: int) -> None:
     """`run.check_job` for --reward-from: the source's model, checkpoint and demonstrations are read,
     the PS-PPO config built, and a --resume compared with the run's settings."""
-    from psairl_jax.run import MAX_ITERATIONS
-
     source = load_source(args.reward_from, job.scenario, job.neighbours)
     density = 1.0 if args.density is None else float(args.density)
     from psairl_jax.train import Trainer
@@ -446,8 +446,8 @@ def check_args(job, args, out: str) -> None:
         Trainer(cfg)  # the environment at this N and world
     except (TypeError, ValueError) as e:
         raise UsageError(f"invalid training settings for --reward-from: {e}") from None
-    if cfg.n_iterations > MAX_ITERATIONS:
-        raise UsageError(f"the budget asks for {cfg.n_iterations} iterations, more than {MAX_ITERATIONS}")
+    if cfg.n_iterations > max_iterations:
+        raise UsageError(f"the budget asks for {cfg.n_iterations} iterations, more than {max_iterations}")
     path = os.path.join(out, "config.json")
     if args.resume and os.path.isfile(path):
         try:

@@ -261,7 +261,7 @@ def job_from_args(args) -> tuple:
     if args.reward_from is not None:
         from psairl_jax.reward_from import job_from_args as reward_from_job
 
-        return reward_from_job(args)
+        return reward_from_job(args, JOB_FIELDS)
     if args.density is not None:
         raise UsageError("--density applies only to --reward-from (k times the training run's density)")
     if args.scenario not in SCENARIOS:
@@ -342,7 +342,7 @@ def check_job(job, args, out: str) -> None:
     if args.reward_from is not None:
         from psairl_jax.reward_from import check_args
 
-        return check_args(job, args, out)
+        return check_args(job, args, out, MAX_ITERATIONS)
     try:
         cfg = airl_config(job)
         cfg.validate()
