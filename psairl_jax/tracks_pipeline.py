@@ -73,7 +73,7 @@ from psairl_jax.tracks.data import (  # noqa: F401  (re-exported: the job's data
 from psairl_jax.tracks.options import TracksOptions
 from psairl_jax.tracks.report import METHOD_LABELS, STAT_LABELS, build_results, summary_markdown
 from psairl_jax.tracks.report import write_plots as _plots
-from psairl_jax.tracks.stats import masked_statistics
+from psairl_jax.tracks.stats import pooled_statistics
 from psairl_jax.tracks.turning import make_turn_scorer
 from psairl_jax.tracks.zones import learned_reward_zones
 
@@ -147,19 +147,8 @@ def random_starts(key, params: ArenaParams, n: int) -> jax.Array:
 
 
 def statistics(trajectories, dt: float) -> dict[str, np.ndarray]:
-    """Pooled swarm statistics of a list of trajectories [T, N, 2] (T >= 2; NaN where an individual is
-    absent), non-finite values dropped (tracks.stats.masked_statistics)."""
-    pooled: dict[str, list] = {k: [] for k in swarm_stats.STATISTICS}
-    for pos in trajectories:
-        if pos.shape[0] < 2:
-            continue
-        for k, v in masked_statistics(pos, dt).items():
-            pooled[k].append(np.asarray(v, np.float64))
-    out = {}
-    for k, parts in pooled.items():
-        a = np.concatenate(parts) if parts else np.zeros(0)
-        out[k] = a[np.isfinite(a)]
-    return out
+    """Pooled swarm statistics of a list of trajectories [T, N, 2] (tracks.stats.pooled_statistics)."""
+    return pooled_statistics(trajectories, dt)
 
 
 def _compare(real: dict, sims: dict) -> tuple[dict, dict, dict, list]:
