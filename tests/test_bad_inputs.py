@@ -408,7 +408,10 @@ def test_background_library_noise_goes_to_the_log_not_the_terminal(capsys):
 
     from psairl_jax.errors import library_noise_to
 
-    notes, hook = [], threading.excepthook
+    asyncio_log = logging.getLogger("asyncio")
+    # an earlier in-process failure in this worker may have silenced the logger for good (as a failed
+    # command does): what a block that succeeds must restore is the state it found
+    notes, hook, before = [], threading.excepthook, (asyncio_log.propagate, asyncio_log.handlers[:])
     with library_noise_to(notes):
         logging.getLogger("asyncio").error("Task exception was never retrieved")
         logging.getLogger("absl").error("Save Finalize thread (save_finalize) failed.")
@@ -417,7 +420,7 @@ def test_background_library_noise_goes_to_the_log_not_the_terminal(capsys):
         t.join()
     assert capsys.readouterr().err == ""
     assert len(notes) == 3 and "Event loop is closed" in notes[2] and notes[0].startswith("asyncio ERROR: Task")
-    assert logging.getLogger("asyncio").propagate and threading.excepthook is hook  # restored
+    assert (asyncio_log.propagate, asyncio_log.handlers) == before and threading.excepthook is hook  # restored
 
 
 def test_errors_and_run_do_not_import_each_other():

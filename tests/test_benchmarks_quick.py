@@ -45,6 +45,7 @@ def run_quick(script: str, tmp_path: Path):
     out = tmp_path / "out.json"
     args = [a.replace("{tmp}", str(tmp_path)) for a in QUICK[script]]
     env = dict(os.environ, JAX_DISABLE_MOST_OPTIMIZATIONS="1", MPLBACKEND="Agg")
+    env.pop("XLA_FLAGS", None)  # a test before this one in the worker may have set it; the scripts record it
     proc = subprocess.run(
         [sys.executable, str(BENCH / script), "--quick", "--json", str(out), *args],
         cwd=ROOT,
