@@ -8,36 +8,107 @@ from types import SimpleNamespace
 
 import pytest
 
-# Measured CPU seconds of the heaviest files (2 cores, under load, 2026-12-15); the rest take under 20 s each.
-# Heaviest first: with `pytest -n 2 --dist loadfile` each file goes whole to the next free worker, and xdist's
+# Measured seconds of the heaviest files (junit, `pytest -n 2 --dist loadfile`, 2 cores, 2026-12-22); the rest take
+# under 30 s each. Heaviest first: with `--dist loadfile` each file goes whole to the next free worker, and xdist's
 # default order (most tests first) would start these few-test files last, leaving one worker alone at the end.
 HEAVY_FILES = {
-    "test_experiments.py": 410,
-    "test_resume_stages.py": 280,
-    "test_robust_airl.py": 230,
-    "test_train.py": 130,
-    "test_sweep.py": 108,
-    "test_reliability.py": 80,
-    "test_cli.py": 70,
-    "test_tracks_job.py": 65,
-    "test_tracks_pipeline.py": 64,
-    "test_loop.py": 50,
-    "test_envs.py": 40,
-    "test_composition.py": 35,
-    "test_knn.py": 30,
-    "test_reward_options.py": 25,
-    "test_batch.py": 100,
-    "test_distributed.py": 30,
-    "test_policy_step.py": 45,
-    "test_vmap_loop.py": 46,
+    "test_benchmarks_quick.py": 536,
+    "test_experiments.py": 482,
+    "test_resume_stages.py": 412,
+    "test_robust_airl.py": 350,
+    "test_reliability.py": 291,
+    "test_train.py": 176,
+    "test_sweep.py": 139,
+    "test_signals.py": 138,
+    "test_tracks_pipeline.py": 91,
+    "test_policy_step.py": 90,
+    "test_tracks_job.py": 86,
+    "test_envs.py": 74,
+    "test_batch.py": 69,
+    "test_knn.py": 63,
+    "test_reward_from.py": 60,
+    "test_pinned_cell.py": 55,
+    "test_concurrency.py": 54,
+    "test_vmap_loop.py": 51,
+    "test_cli.py": 43,
+    "test_loop.py": 40,
+}
+
+# The `slow` tier: every test that took 30 s or more in that run (train real policies, start several
+# processes or compile whole benchmarks), by file and function (all its parameters). The README's test
+# command leaves them out (`-m "not slow"`, within 12 minutes on 2 cores); `.ci/run` runs them after it
+# (`-m slow`), so every bug they catch is still caught before anything lands. Two tests of 30 s or more stay
+# in the fast tier on purpose: the cell pinned bit for bit, and the smallest PS-AIRL learning test.
+SLOW = {
+    "test_batch.py": {"test_a_run_alone_and_inside_a_batch_of_worker_processes_gets_the_same_result"},
+    "test_benchmarks_quick.py": {"test_quick_run_writes_the_fields_the_tables_read"},
+    "test_concurrency.py": {
+        "test_runs_started_at_once_in_one_folder_train_the_expert_once_and_match_runs_made_one_after_another"
+    },
+    "test_experiments.py": {
+        "test_a_large_swarm_uses_the_grid_search_and_reports_its_wall_time",
+        "test_grid_run_metrics_retrains_one_grid_run_and_writes_its_diagnostics",
+        "test_reward_recovery_retrains_on_the_learned_reward_and_scores_agreement",
+        "test_reward_transfer_writes_one_row_per_size_and_density_and_renders_them_all",
+        "test_the_learned_reward_trainer_trains_on_the_learned_reward_not_the_true_one",
+        "test_the_paper_grid_writes_cells_tables_and_figures_and_resumes",
+        "test_transfer_scores_the_learned_policy_at_other_swarm_sizes",
+    },
+    "test_policy_step.py": {
+        "test_a_half_step_moves_the_policy_half_as_far_and_leaves_the_value_update_alone",
+        "test_adam_through_freeze_lets_the_moments_follow_the_frozen_policys_gradients",
+    },
+    "test_reliability.py": {
+        "test_a_killed_run_resumes_from_its_last_checkpoint_to_the_same_final_parameters",
+        "test_a_write_failing_inside_orbax_is_one_line_naming_the_cause_and_resume_gives_the_same_results",
+        "test_two_identical_runs_give_bitwise_identical_parameters_and_results",
+    },
+    "test_resume_stages.py": {
+        "test_a_failure_mid_run_exits_1_with_a_log_and_resumes_to_the_same_results",
+        "test_a_run_ended_abruptly_in_any_stage_resumes_to_the_same_results",
+        "test_a_run_ended_during_expert_training_resumes_to_the_same_results",
+    },
+    "test_reward_from.py": {
+        "test_reward_from_trains_on_the_learned_g_at_another_size_and_density_and_writes_the_usual_files"
+    },
+    "test_robust_airl.py": {
+        "test_bc_warm_start_starts_ps_airl_at_the_score_of_behavioural_cloning",
+        "test_ppo_is_trained_on_f_minus_log_pi_of_the_transitions_it_collected",
+        "test_short_ps_airl_on_vicsek_n20_recovers_through_its_reward_on_three_seeds",
+    },
+    "test_signals.py": {
+        "test_sigterm_from_outside_during_ps_airl_keeps_the_last_checkpoint_and_resume_gives_the_same_results",
+        "test_sigterm_in_a_stage_prints_one_line_exits_143_and_resume_gives_the_same_results",
+    },
+    "test_sweep.py": {
+        "test_the_command_shards_over_two_devices_and_matches_the_unsharded_sweep",
+        "test_the_memory_guard_splits_the_batch_into_chunks",
+    },
+    "test_tracks_job.py": {"test_sixty_animals_with_missing_detections_run_end_to_end_over_two_seeds"},
+    "test_tracks_pipeline.py": {"test_a_tiny_end_to_end_run_writes_the_comparison"},
+    "test_tracks_scaling.py": {"test_a_quick_cell_scores_every_method_and_the_generating_rule_then_is_skipped"},
+    "test_train.py": {
+        "test_short_rendezvous_ps_ppo_training_beats_the_random_policy_by_a_clear_margin",
+        "test_vmap_over_two_keys_equals_two_single_runs",
+    },
+    "test_vmap_loop.py": {"test_the_sweep_and_train_many_give_bit_identical_metrics_for_the_same_keys"},
 }
 
 
+@pytest.hookimpl(tryfirst=True)  # before `-m` deselects by marker
 def pytest_collection_modifyitems(config, items):
-    """The heaviest files first (HEAVY_FILES), each file's tests in their own order, the others after them."""
-    cost = {}
+    """Mark the SLOW tests; the heaviest files first (HEAVY_FILES), each file's tests in their own order."""
+    cost, seen = {}, set()
     for item in items:
         cost.setdefault(item.path, HEAVY_FILES.get(item.path.name, 0))
+        name = getattr(item, "originalname", item.name)
+        if name in SLOW.get(item.path.name, ()):
+            item.add_marker(pytest.mark.slow)
+            seen.add((item.path.name, name))
+    collected = {item.path.name for item in items}
+    stale = [f"{f}::{n}" for f, names in SLOW.items() if f in collected for n in names if (f, n) not in seen]
+    if stale and not config.getoption("keyword") and not any("::" in a for a in config.args):
+        raise pytest.UsageError("tests/conftest.py SLOW names tests that do not exist: " + ", ".join(stale))
     items.sort(key=lambda item: -cost[item.path])  # stable: files stay contiguous and in order
 
 
