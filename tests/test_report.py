@@ -60,7 +60,7 @@ def test_check_exits_1_and_names_the_stale_table_and_the_write_mode_repairs_it(t
         shutil.copyfile(ROOT / doc, tmp_path / doc)
     bench = tmp_path / "benchmarks" / "README.md"
     good = bench.read_text(encoding="utf-8")
-    stale = good.replace("| PS-AIRL | 20 | 16 × 128 | 111.9 k |", "| PS-AIRL | 20 | 16 × 128 | 150.0 k |")
+    stale = good.replace("| PS-AIRL | 20 | 16 × 128 | 88.5 k |", "| PS-AIRL | 20 | 16 × 128 | 150.0 k |")
     assert stale != good
     bench.write_text(stale, encoding="utf-8")
     monkeypatch.setattr(report, "ROOT", str(tmp_path))
@@ -70,7 +70,7 @@ def test_check_exits_1_and_names_the_stale_table_and_the_write_mode_repairs_it(t
         "benchmarks/README.md: table 'train_throughput' differs from what its result files give "
         "(python tools/render_docs.py rewrites it):"
     ]
-    assert "+| PS-AIRL | 20 | 16 × 128 | 111.9 k |" in err
+    assert "+| PS-AIRL | 20 | 16 × 128 | 88.5 k |" in err
     assert bench.read_text(encoding="utf-8") == stale  # --check writes nothing
     assert report.main([]) == 0 and bench.read_text(encoding="utf-8") == good
     assert report.main(["--check"]) == 0
