@@ -21,6 +21,7 @@ import sys
 import tempfile
 import threading
 import traceback
+import warnings
 
 from psairl_jax.faults import CAUSES, REMEDIES, fault_errno  # noqa: F401  (CAUSES: importable from here too)
 
@@ -168,6 +169,11 @@ def library_noise_to(notes: list[str]):
         yield
     except BaseException:
         failed = True
+        # Abandoned coroutines of the failed save warn "coroutine ... was never awaited" when they
+        # are collected (seen in CI, two lines after the message): into the log with the rest.
+        warnings.showwarning = lambda message, category, filename, lineno, file=None, line=None: notes.append(
+            f"{category.__name__}: {message}"
+        )
         gc.collect()
         raise
     finally:
@@ -180,6 +186,7 @@ def library_noise_to(notes: list[str]):
             sys.excepthook = hooks[0]
             threading.excepthook = lambda args: None
             sys.unraisablehook = lambda unraisable: None
+            warnings.showwarning = lambda *args, **kwargs: None
         else:
             for lg, (propagate, handlers) in zip(loggers, saved, strict=True):
                 lg.handlers, lg.propagate = handlers, propagate

@@ -391,6 +391,47 @@ def test_the_failure_line_names_the_file_system_fault_behind_an_error(error, cau
         assert line.startswith(f"error: the run failed: {cause} (Could not write checkpoint step 2 in /r/ckpt);")
 
 
+def test_coroutines_a_failed_save_abandons_warn_into_the_log_not_the_terminal(capfd):
+    """CI saw "coroutine ... was never awaited" printed after the one-line message: orbax's
+    abandoned writes warn when they are collected, during the failure or at exit."""
+    import gc
+    import warnings
+
+    from psairl_jax.errors import library_noise_to
+
+    async def write_fragment():
+        return None
+
+    def abandoned():
+        """A coroutine that only the garbage collector frees (held in a cycle, as orbax's are)."""
+        cycle = [write_fragment()]
+        cycle.append(cycle)
+
+    def to_terminal(message, category, filename, lineno, file=None, line=None):
+        sys.stderr.write(f"{category.__name__}: {message}\n")
+
+    shown, notes = warnings.showwarning, []
+    gc.collect()
+    gc.disable()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("always")
+            warnings.showwarning = to_terminal  # what Python does outside pytest
+            abandoned()
+            gc.collect()
+            assert "never awaited" in capfd.readouterr().err  # the hazard is real without the guard
+            with pytest.raises(OSError), library_noise_to(notes):
+                abandoned()  # created by the save, never awaited
+                raise OSError(27, "File too large")
+            abandoned()  # collected later, as at exit
+            gc.collect()
+    finally:
+        gc.enable()
+        warnings.showwarning = shown
+    assert capfd.readouterr().err == ""
+    assert len(notes) == 1 and notes[0].startswith("RuntimeWarning: coroutine") and "never awaited" in notes[0]
+
+
 def test_after_a_failure_the_libraries_background_reports_stay_off_the_terminal(caplog):
     """What orbax's abandoned futures log when they are collected at exit must not reach the terminal."""
     import logging
