@@ -79,13 +79,11 @@ CHILD_TIMEOUT = 1800
 def profile_config(scenario: str, n: int, quick: bool):
     """The shipped PS-AIRL config at N without its BC warm start; --quick: 1 env x 8 steps, a
     256-sample discriminator batch."""
-    import dataclasses
-
     from psairl_jax.config import default_airl_config
 
-    cfg = dataclasses.replace(default_airl_config(scenario, n), bc_warm_start=0)
+    cfg = default_airl_config(scenario, n).with_fields(bc_warm_start=0)
     if quick:
-        cfg = dataclasses.replace(cfg, n_envs=1, n_steps=8, disc_batch=256)
+        cfg = cfg.with_fields(n_envs=1, n_steps=8, disc_batch=256)
     return cfg
 
 
@@ -169,7 +167,7 @@ def profile(scenario: str, n: int, threads: int, quick: bool) -> dict:
     keys = jax.random.split(jax.random.key(1), 6)
     r0 = jax.jit(trainer.init)(keys[0], hp, expert)
     # a trainer at one trip of a loop (one minibatch: its batch may not split into the shipped four)
-    one_step = lambda c: Trainer(dataclasses.replace(cfg, **{"n_minibatches": 1, **c}))  # noqa: E731
+    one_step = lambda c: Trainer(cfg.with_fields(**{"n_minibatches": 1, **c}))  # noqa: E731
     phases: dict[str, dict] = {}
 
     def add(name, compile_s, run_s, flops, nbytes):
@@ -214,11 +212,11 @@ def profile(scenario: str, n: int, threads: int, quick: bool) -> dict:
     policy_flat = (traj.obs.reshape(-1, d), u_c, traj.next_obs.reshape(-1, d), traj.log_prob.reshape(-1))
     disc_args = (r1, hp, expert, policy_flat, keys[3])
     c_s, run_s, (dp, _, _) = timed(trainer._disc_update, disc_args, reps)
-    add("discriminator", c_s, run_s, *counted(one_step({"disc_steps": 1})._disc_update, disc_args, cfg.disc_steps))
+    add("discriminator", c_s, run_s, *counted(one_step({"disc_steps": 1})._disc_update, disc_args, cfg.airl.disc_steps))
 
     def relabel(dp, obs, u, next_obs, logp):
         reward = airl.airl_reward(trainer.disc_apply(dp, obs, u, next_obs, hp.gamma), logp)
-        if cfg.normalize_reward:
+        if cfg.airl.normalize_reward:
             reward = reward / (jnp.std(reward) + 1e-8)
         return reward.reshape(t, -1) * hp.reward_scale
 
@@ -246,7 +244,7 @@ def profile(scenario: str, n: int, threads: int, quick: bool) -> dict:
         traj.value.reshape(-1),
     )
     c_s, run_s, _ = timed(trainer._ppo_update, (r1, hp, batch, keys[4], 1.0), reps)
-    mb, steps = b // cfg.n_minibatches, cfg.n_epochs * cfg.n_minibatches
+    mb, steps = b // cfg.ppo.n_minibatches, cfg.ppo.n_epochs * cfg.ppo.n_minibatches
     one_mb = None
     if mb % n == 0:  # one epoch of one minibatch of the same rows: E = 1, T = mb / N
         one_mb = one_step({"n_envs": 1, "n_steps": mb // n, "n_epochs": 1, "n_minibatches": 1})
@@ -310,11 +308,11 @@ def profile(scenario: str, n: int, threads: int, quick: bool) -> dict:
         n_envs=e,
         n_steps=t,
         batch=b,
-        n_epochs=cfg.n_epochs,
-        n_minibatches=cfg.n_minibatches,
-        disc_steps=cfg.disc_steps,
-        disc_batch=cfg.disc_batch,
-        hidden=list(cfg.hidden),
+        n_epochs=cfg.ppo.n_epochs,
+        n_minibatches=cfg.ppo.n_minibatches,
+        disc_steps=cfg.airl.disc_steps,
+        disc_batch=cfg.airl.disc_batch,
+        hidden=list(cfg.ppo.hidden),
         chunk=chunk,
         demo_rows=int(expert.rows()),
         neighbour_method=env.neighbour_method,

@@ -62,7 +62,7 @@ def main(argv=None) -> int:
     base = sweep.train_config("vicsek", "airl", a.agents, 10, None, {})
     base = dataclasses.replace(base, n_iterations=a.iterations, n_envs=a.n_envs, n_steps=a.n_steps)
     if a.quick:  # the shipped 2,000 BC steps in every run's init would be most of a smoke run
-        base = dataclasses.replace(base, bc_warm_start=20)
+        base = base.with_fields(bc_warm_start=20)
     cfgs = [dataclasses.replace(base, hparams=dataclasses.replace(base.hparams, **c)) for c in configs]
     trainer = Trainer(base)
     env, ep = trainer.env, trainer.env_params

@@ -54,8 +54,6 @@ def main(argv=None) -> int:
     except UsageError as e:
         p.error(str(e))
 
-    import dataclasses
-
     from psairl_jax.config import apply_overrides, default_airl_config, with_budget
     from psairl_jax.evaluate import evaluate, expert_act, normalised, random_act
     from psairl_jax.pipeline import collect_demos
@@ -67,7 +65,7 @@ def main(argv=None) -> int:
     budget = cfg.n_iterations * cfg.agent_steps_per_iteration  # the default budget (its lr schedule too)
     cfg = apply_overrides(cfg, overrides)
     if args.quick:
-        cfg = dataclasses.replace(cfg, n_envs=1, n_steps=16, bc_warm_start=20)
+        cfg = cfg.with_fields(n_envs=1, n_steps=16, bc_warm_start=20)
         budget = 2 * chunk * cfg.agent_steps_per_iteration
     cfg = with_budget(cfg, budget)
     trainer = Trainer(cfg)

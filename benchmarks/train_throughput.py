@@ -131,9 +131,9 @@ def make_config(
         if n > density:
             cfg = dataclasses.replace(cfg, env_overrides=(("world_size", math.sqrt(n / density)),))
     if bc_steps is not None and algo != "ppo":
-        cfg = dataclasses.replace(cfg, bc_warm_start=bc_steps)
+        cfg = cfg.with_fields(bc_warm_start=bc_steps)
     minibatches = 4 if minibatch_rows is None else split(n * e * t, minibatch_rows)
-    return dataclasses.replace(cfg, n_envs=e, n_steps=t, n_epochs=4, n_minibatches=minibatches, hidden=(64, 64))
+    return cfg.with_fields(n_envs=e, n_steps=t, n_epochs=4, n_minibatches=minibatches, hidden=(64, 64))
 
 
 def demo_shape(n: int, max_steps: int, rows: int | None = None) -> tuple[int, int]:
@@ -222,11 +222,11 @@ def bench_config(
         n_envs=e,
         n_steps=t,
         batch=cfg.batch_size,
-        n_epochs=cfg.n_epochs,
-        n_minibatches=cfg.n_minibatches,
-        hidden=list(cfg.hidden),
-        disc_steps=cfg.disc_steps if trainer.airl else None,
-        disc_batch=cfg.disc_batch if trainer.airl else None,
+        n_epochs=cfg.ppo.n_epochs,
+        n_minibatches=cfg.ppo.n_minibatches,
+        hidden=list(cfg.ppo.hidden),
+        disc_steps=cfg.airl.disc_steps if trainer.airl else None,
+        disc_batch=cfg.airl.disc_batch if trainer.airl else None,
         neighbour_method=trainer.env.neighbour_method,
         iterations_per_call=chunk,
         world_size=float(trainer.env_params.world_size),
@@ -241,7 +241,7 @@ def bench_config(
     )
 
     # FLOPs of one PPO minibatch step (XLA's count), times epochs x minibatches
-    mb, d = cfg.batch_size // cfg.n_minibatches, trainer.env.obs_size
+    mb, d = cfg.batch_size // cfg.ppo.n_minibatches, trainer.env.obs_size
     opt = trainer.optimizer(hp)
     r = state["r"]
 
@@ -257,7 +257,7 @@ def bench_config(
     z = jnp.zeros
     mb_data = ppo.PPOBatch(z((mb, d)), z((mb, 2)), z((mb,)), z((mb,)), z((mb,)), z((mb,)))
     step_flops = flops_of(jax.jit(minibatch_step).lower(r.params, r.opt_state, mb_data).compile())
-    rec["update_flops"] = step_flops * cfg.n_epochs * cfg.n_minibatches
+    rec["update_flops"] = step_flops * cfg.ppo.n_epochs * cfg.ppo.n_minibatches
 
     k = jax.random.key(3)
     collect = jax.jit(trainer._collect)

@@ -16,7 +16,6 @@ to DIR/large_swarm.json and DIR/large_swarm.md.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import sys
@@ -94,8 +93,8 @@ def run(st: dict, log) -> dict:
     n = st["agents"]
     world = math.sqrt(n / 10.0)
     cfg = default_airl_config("vicsek", n)
-    cfg = dataclasses.replace(
-        cfg, n_envs=1, n_steps=st["n_steps"], disc_batch=st["disc_batch"], env_overrides=(("world_size", world),)
+    cfg = cfg.with_fields(
+        n_envs=1, n_steps=st["n_steps"], disc_batch=st["disc_batch"], env_overrides=(("world_size", world),)
     )
     cfg = with_budget(cfg, st["budget"])
     iters = cfg.n_iterations

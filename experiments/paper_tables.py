@@ -318,7 +318,7 @@ def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: di
     # 4. behavioural cloning: every (M, seed) in one program
     bc_ms = [m for m, algos in todo.items() if "bc" in algos]
     if bc_ms:
-        bc_trainer = Trainer(dataclasses.replace(cfg, normalize_obs=False))
+        bc_trainer = Trainer(cfg.with_fields(normalize_obs=False))
         runs = [(m, s) for m in bc_ms for s in range(st.seeds)]
         keys = jax.numpy.stack([jax.random.fold_in(jax.random.key(s), 2) for _, s in runs])
         n_valid = np.array([common.rows_of(m, demos.n_steps, n) for m, _ in runs], np.int32)
@@ -327,7 +327,7 @@ def run_group(st: Settings, store: CellStore, scenario: str, n: int, timings: di
             demos,
             ep,
             n_valid,
-            cfg.hidden,
+            cfg.ppo.hidden,
             steps=st.bc_steps,
             likelihood=cfg.action_likelihood,
             log=log,

@@ -132,7 +132,7 @@ def train_at_n0(st: dict, log):
         demos,
         ep,
         np.full(seeds, rows),
-        cfg.hidden,
+        cfg.ppo.hidden,
         steps=st["bc_steps"],
         likelihood=cfg.action_likelihood,
         log=log,
@@ -159,7 +159,7 @@ def run_row(st: dict, n: int, k: int, trainer: Trainer, models, bc_params, g_std
     expert, rand = common.summarise(score(expert_act(env, ep))), common.summarise(score(random_act(env, ep)))
     lo, hi = rand["mean"], expert["mean"]
     airl = summary(common.score_runners(at_n, models, k_eval, st["eval_episodes"]), lo, hi)
-    bc_trainer = Trainer(common.dataclasses.replace(at_n.config, normalize_obs=False))
+    bc_trainer = Trainer(at_n.config.with_fields(normalize_obs=False))
     bc = summary(
         common.score_many(
             env, ep, lambda p: bc_trainer.act_fn({"policy": p}, None), bc_params, k_eval, st["eval_episodes"]

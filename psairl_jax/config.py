@@ -20,7 +20,7 @@ from psairl_jax.defaults import (  # noqa: F401  (re-exported: the job's default
     envs_for,
     small_swarm_warmup,
 )
-from psairl_jax.engine.config import HParams, TrainConfig, with_budget
+from psairl_jax.engine.config import FLAT_FIELDS, HParams, TrainConfig, with_budget
 
 
 class JobKeys(NamedTuple):
@@ -82,18 +82,17 @@ class JobConfig:
 
 
 def apply_overrides(cfg: TrainConfig, overrides: dict) -> TrainConfig:
-    """Set TrainConfig or HParams fields by name (sweeps and --config files use this)."""
+    """Set TrainConfig fields (flat names, routed to their part by `TrainConfig.with_fields`) or
+    HParams fields by name (sweeps and --config files use this); scenario, n_agents and algo are
+    the job's, not overrides. A PS-AIRL field on a PS-PPO config is a ValueError."""
     hp_fields = {f.name for f in dataclasses.fields(HParams)}
-    cfg_fields = {f.name for f in dataclasses.fields(TrainConfig)} - {"hparams", "scenario", "n_agents", "algo"}
+    settable = set(FLAT_FIELDS) - {"scenario", "n_agents", "algo"}
     hp = {k: float(v) for k, v in overrides.items() if k in hp_fields}
     rest = {k: v for k, v in overrides.items() if k not in hp_fields}
-    unknown = sorted(set(rest) - cfg_fields)
+    unknown = sorted(set(rest) - settable)
     if unknown:
         raise ValueError(f"unknown training setting(s) {', '.join(unknown)}")
-    for k in ("hidden", "g_hidden", "h_hidden"):
-        if k in rest:
-            rest[k] = tuple(int(x) for x in rest[k])
-    return dataclasses.replace(cfg, hparams=dataclasses.replace(cfg.hparams, **hp), **rest)
+    return cfg.with_fields(hparams=dataclasses.replace(cfg.hparams, **hp), **rest)
 
 
 def airl_config(job: JobConfig) -> TrainConfig:

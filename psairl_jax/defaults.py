@@ -8,7 +8,7 @@ experiments read it.
 
 from __future__ import annotations
 
-from psairl_jax.engine.config import HParams, TrainConfig, with_budget
+from psairl_jax.engine.config import AIRLConfig, HParams, PPOConfig, TrainConfig, with_budget
 
 # --------------------------------------------------------------------------- budgets (agent-steps)
 EXPERT_BUDGET = 2_400_000  # rendezvous PS-PPO expert: trains in a few minutes on 2 CPU cores
@@ -35,13 +35,10 @@ def default_expert_config(agents: int, neighbours: int = 10, budget: int | None 
         scenario="rendezvous",
         n_agents=agents,
         n_neighbours=neighbours,
-        algo="ppo",
         env_overrides=(("reward_split", "agent"),),  # per-agent credit (measured at N = 20, above)
         n_envs=envs_for(agents),
         n_steps=100,
-        n_epochs=4,
-        n_minibatches=4,
-        init_log_std=-1.0,
+        ppo=PPOConfig(n_epochs=4, n_minibatches=4, init_log_std=-1.0),
         hparams=HParams(lr=3e-4, ent_coef=0.0),
     )
     return with_budget(cfg, budget or EXPERT_BUDGET)
@@ -65,22 +62,25 @@ def default_airl_config(scenario: str, agents: int, neighbours: int = 10, budget
         scenario=scenario,
         n_agents=agents,
         n_neighbours=neighbours,
-        algo="airl",
         n_envs=envs_for(agents),
         n_steps=100,
-        n_epochs=4,
-        n_minibatches=4,
-        disc_steps=8,  # 8 discriminator steps per iteration (commit 1bc0b56, benchmarks/train_throughput)
-        disc_batch=2048,
-        # a 2 x 64 MLP g, not the paper's linear g: linear g stayed at the random score on Vicsek N = 10
-        g_hidden=(64, 64),
-        init_log_std=-1.0,
         # Vicsek N = 20 seeds 1, 2: the censored likelihood with the warm start and freeze 0.995 / 1.00
         action_likelihood="censored",
-        bc_warm_start=2000,  # same runs: without warm start and freeze 0.34 / 0.75 (ablations/censored_only)
-        policy_freeze=10,  # same runs (ablations/, docs/method.md "BC warm start and a policy freeze")
-        anneal_lr=True,  # lr 3e-3 decaying linearly to 0 (commit 1bc0b56; lr 1e-3: 0.87 / 0.94 at N = 10)
-        policy_warmup=small_swarm_warmup(scenario, agents),
+        ppo=PPOConfig(
+            n_epochs=4,
+            n_minibatches=4,
+            init_log_std=-1.0,
+            anneal_lr=True,  # lr 3e-3 decaying linearly to 0 (commit 1bc0b56; lr 1e-3: 0.87 / 0.94 at N = 10)
+        ),
+        airl=AIRLConfig(
+            disc_steps=8,  # 8 discriminator steps per iteration (commit 1bc0b56, benchmarks/train_throughput)
+            disc_batch=2048,
+            # a 2 x 64 MLP g, not the paper's linear g: linear g stayed at the random score on Vicsek N = 10
+            g_hidden=(64, 64),
+            bc_warm_start=2000,  # same runs: without warm start and freeze 0.34 / 0.75 (ablations/censored_only)
+            policy_freeze=10,  # same runs (ablations/, docs/method.md "BC warm start and a policy freeze")
+            policy_warmup=small_swarm_warmup(scenario, agents),
+        ),
         hparams=HParams(lr=3e-3, disc_lr=1e-3, ent_coef=0.0),
     )
     return with_budget(cfg, budget or AIRL_BUDGET.get(scenario, AIRL_BUDGET["rendezvous"]))
@@ -132,13 +132,11 @@ def grid_airl_config(scenario: str, n: int, budget: int | None = None, profile: 
     GRID_BATCH agent-steps per iteration (n_envs = max(1, round(GRID_BATCH / (100 N)))) and
     discriminator batches of GRID_DISC_BATCH, default budget GRID_BUDGET agent-steps.
     """
-    import dataclasses
-
     if profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
     if profile == "pipeline":
         return default_airl_config(scenario, n, budget=budget)
     cfg = default_airl_config(scenario, n)
     n_envs = max(1, round(GRID_BATCH / (cfg.n_steps * n)))
-    cfg = dataclasses.replace(cfg, n_envs=n_envs, disc_batch=GRID_DISC_BATCH)
+    cfg = cfg.with_fields(n_envs=n_envs, disc_batch=GRID_DISC_BATCH)
     return with_budget(cfg, budget or GRID_BUDGET)

@@ -7,7 +7,6 @@ killed job loses at most the chunk in progress.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
@@ -298,9 +297,9 @@ def run_job(
         t = time.perf_counter()
         log("[bc] behavioural cloning")
         bc_params, _ = train_bc_policy(
-            demos, env_params, k_bc, os.path.join(out, "bc"), cfg.hidden, resume, cfg.action_likelihood
+            demos, env_params, k_bc, os.path.join(out, "bc"), cfg.ppo.hidden, resume, cfg.action_likelihood
         )
-        bc_trainer = Trainer(dataclasses.replace(cfg, normalize_obs=False))
+        bc_trainer = Trainer(cfg.with_fields(normalize_obs=False))
         results["bc"] = ev(bc_trainer.act_fn({"policy": bc_params}, None, job.eval_deterministic))
         timings["bc"] = time.perf_counter() - t
 

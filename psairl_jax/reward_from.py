@@ -140,8 +140,8 @@ def read_source_config(path: str, scenario: str, neighbours: int | None):
         cfg.validate()
     except (TypeError, ValueError, KeyError) as e:
         _refuse(path, f"holds an unreadable PS-AIRL config ({' '.join(str(e).split())})")
-    if cfg.algo != "airl":
-        _refuse(path, f"holds a {cfg.algo} run, not a PS-AIRL model")
+    if cfg.airl is None:
+        _refuse(path, "holds a PS-PPO run, not a PS-AIRL model")
     if cfg.scenario != scenario:
         _refuse(path, f"holds a reward learned in scenario {cfg.scenario}, not in --scenario {scenario}")
     if neighbours is not None and neighbours != cfg.n_neighbours:

@@ -174,10 +174,10 @@ def _raise(message: str):
 def _training_overrides(where: str, overrides: dict) -> dict:
     """Check the types of PS-AIRL training overrides (TrainConfig / HParams fields); ranges come later."""
     from psairl_jax.envs import PARAM_FIELDS, STATIC_FIELDS
-    from psairl_jax.train import HPARAM_FIELDS, TrainConfig
+    from psairl_jax.train import FLAT_FIELDS, HPARAM_FIELDS
 
-    fixed = {"hparams", "scenario", "n_agents", "n_neighbours", "algo"}
-    settable = [f.name for f in dataclasses.fields(TrainConfig) if f.name not in fixed] + list(HPARAM_FIELDS)
+    fixed = {"scenario", "n_agents", "n_neighbours", "algo"}
+    settable = [k for k in FLAT_FIELDS if k not in fixed] + list(HPARAM_FIELDS)
     unknown = sorted(set(overrides) - set(settable))
     if unknown:
         raise UsageError(

@@ -320,10 +320,10 @@ def _seed_run(s: _Job, seed: int, *, resume: bool, progress: bool, log) -> tuple
         t = time.perf_counter()
         log(f"[bc seed {seed}] behavioural cloning")
         bc_params, extra["bc_fit"] = clone_demos(
-            k_bc, s.demos, s.params, hidden=s.cfg.hidden, settings=BC_TRACKS, by_episode=False, clip_actions=True
+            k_bc, s.demos, s.params, hidden=s.cfg.ppo.hidden, settings=BC_TRACKS, by_episode=False, clip_actions=True
         )
         # BC learns on raw observations: the untouched normaliser state (mean 0, std 1) is the identity
-        policies["bc"] = ({"policy": bc_params}, normalizer.init(env.obs_size) if s.cfg.normalize_obs else None)
+        policies["bc"] = ({"policy": bc_params}, normalizer.init(env.obs_size) if s.cfg.ppo.normalize_obs else None)
         timings["bc"] = time.perf_counter() - t
 
     t = time.perf_counter()

@@ -4,8 +4,6 @@ the rule that picks worker processes; errors in a worker reach the caller."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import numpy as np
 import pytest
@@ -18,8 +16,7 @@ from psairl_jax.engine.program import Expert, TrainConfig, Trainer
 
 def _config(**kw):
     cfg = default_airl_config("vicsek", 4, 3, budget=80)
-    return dataclasses.replace(
-        cfg,
+    return cfg.with_fields(
         n_envs=1,
         n_steps=20,
         n_epochs=1,
@@ -40,7 +37,7 @@ def _config(**kw):
 TRAINER = Trainer(_config())
 # PS-PPO on a 3-agent rendezvous with 12-step episodes: the smallest program, for the worker processes
 PPO = Trainer(
-    TrainConfig(
+    TrainConfig.from_flat(
         scenario="rendezvous",
         n_agents=3,
         n_neighbours=2,
@@ -135,7 +132,7 @@ def test_a_run_of_a_batch_in_process_equals_the_run_alone():
 def test_the_rule_uses_one_process_per_core_only_where_the_batch_repays_their_start(monkeypatch):
     monkeypatch.delenv(batch.WORKERS_ENV, raising=False)
     monkeypatch.setattr(workers, "usable_cores", lambda: [0, 1])
-    long_cfg = dataclasses.replace(_config(), n_iterations=100)  # 100 x 20 x 4 = 8,000 agent-steps per run
+    long_cfg = _config().with_fields(n_iterations=100)  # 100 x 20 x 4 = 8,000 agent-steps per run
     # 16 runs at 25 k agent-steps/s: 5.12 s on one core; 2.56 s + 7 s start on two: not worth it
     assert batch.estimate_seconds(long_cfg, 16) == pytest.approx(16 * 8_000 / 25_000)
     assert batch.plan_workers(long_cfg, 16, platform="cpu") == 0

@@ -1,7 +1,5 @@
 """Trainer by composition: the environment and a frozen reward are arguments, not subclasses."""
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import pytest
@@ -9,7 +7,7 @@ import pytest
 from psairl_jax.envs import make
 from psairl_jax.train import TrainConfig, Trainer
 
-CFG = TrainConfig(
+CFG = TrainConfig.from_flat(
     scenario="vicsek",
     n_agents=3,
     n_neighbours=2,
@@ -47,7 +45,7 @@ def test_a_frozen_reward_replaces_the_environment_reward_and_sees_the_clipped_ac
         seen["max_abs_u"] = jnp.max(jnp.abs(u))
         return rp * jnp.ones(obs.shape[0]) + 0.0 * next_obs[:, 0]
 
-    trainer = Trainer(dataclasses.replace(CFG, init_log_std=1.5), reward_fn=reward_fn)  # wide samples leave the box
+    trainer = Trainer(CFG.with_fields(init_log_std=1.5), reward_fn=reward_fn)  # wide samples leave the box
     base = trainer.init(jax.random.key(0))
     _, m = trainer.iteration(base.replace(disc_params=jnp.asarray(0.25)), CFG.hparams)
     assert float(m["true_reward"]) == pytest.approx(0.25)  # the mean reward PPO was given
@@ -59,4 +57,4 @@ def test_a_frozen_reward_replaces_the_environment_reward_and_sees_the_clipped_ac
 
 def test_a_frozen_reward_is_for_ps_ppo_only():
     with pytest.raises(ValueError, match="PS-PPO"):
-        Trainer(dataclasses.replace(CFG, algo="airl"), reward_fn=lambda *a: 0.0)
+        Trainer(CFG.with_fields(algo="airl"), reward_fn=lambda *a: 0.0)

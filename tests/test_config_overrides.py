@@ -10,7 +10,7 @@ def test_overrides_keep_the_budget_in_agent_steps_unless_they_set_the_iterations
     assert (cfg.n_envs, cfg.n_steps, cfg.n_iterations) == (8, 100, 200)  # the shipped 1.6 M agent-steps
     assert with_overrides(cfg, {}) is cfg
     half = with_overrides(cfg, {"n_envs": 4, "policy_warmup": 20})
-    assert (half.n_envs, half.policy_warmup, half.n_iterations) == (4, 20, 400)  # 1.6 M / 4,000
+    assert (half.n_envs, half.airl.policy_warmup, half.n_iterations) == (4, 20, 400)  # 1.6 M / 4,000
     fixed = with_overrides(cfg, {"n_envs": 4, "n_iterations": 7})
     assert fixed.n_iterations == 7
     assert with_overrides(cfg, {"lr": 1e-4}).hparams.lr == pytest.approx(1e-4)
@@ -30,5 +30,5 @@ def test_overrides_keep_the_budget_in_agent_steps_unless_they_set_the_iterations
 )
 def test_small_vicsek_swarms_ramp_the_policy_in_and_the_paper_variant_does_not(scenario, agents, warmup):
     cfg = default_airl_config(scenario, agents)
-    assert cfg.policy_warmup == warmup
-    assert with_overrides(cfg, PAPER_VARIANT).policy_warmup == 0  # the paper trains at full step from update 1
+    assert cfg.airl.policy_warmup == warmup
+    assert with_overrides(cfg, PAPER_VARIANT).airl.policy_warmup == 0  # the paper trains at full step from update 1

@@ -75,15 +75,14 @@ def test_bad_flags_exit_with_status_2_and_write_nothing(tmp_path, capsys):
 
 
 def test_the_prefix_trainer_never_samples_expert_rows_beyond_its_count():
-    import dataclasses
 
     import common
     import jax
     import jax.numpy as jnp
 
     cfg = common.airl_config("vicsek", 3, budget=48, profile="pipeline")
-    cfg = dataclasses.replace(
-        cfg, n_envs=2, n_steps=8, n_iterations=2, disc_steps=2, disc_batch=64, hidden=(8,), g_hidden=(8,), h_hidden=(8,)
+    cfg = cfg.with_fields(
+        n_envs=2, n_steps=8, n_iterations=2, disc_steps=2, disc_batch=64, hidden=(8,), g_hidden=(8,), h_hidden=(8,)
     )
     trainer = Trainer(cfg)
     d = trainer.env.obs_size
@@ -175,14 +174,13 @@ def test_a_large_swarm_uses_the_grid_search_and_reports_its_wall_time(tmp_path):
 def test_the_learned_reward_trainer_trains_on_the_learned_reward_not_the_true_one():
     # the iteration's `true_reward` metric is the mean reward PPO was given: 0 when the learned
     # reward is scaled by 0, linear in the scale, and never the environment's own (negative) reward
-    import dataclasses
 
     import common
     import jax
 
     from psairl_jax.train import TrainConfig
 
-    cfg = TrainConfig(
+    cfg = TrainConfig.from_flat(
         scenario="rendezvous",
         n_agents=3,
         n_neighbours=2,
@@ -193,7 +191,7 @@ def test_the_learned_reward_trainer_trains_on_the_learned_reward_not_the_true_on
         n_minibatches=1,
         hidden=(8,),
     )
-    airl = Trainer(dataclasses.replace(cfg, algo="airl", g_hidden=(8,), h_hidden=(8,)))
+    airl = Trainer(cfg.with_fields(algo="airl", g_hidden=(8,), h_hidden=(8,)))
     disc = airl.init(jax.random.key(1)).disc_params
     trainer = common.learned_reward_trainer(cfg, airl)
     base = trainer.init(jax.random.key(0))
@@ -250,16 +248,15 @@ def test_grid_run_metrics_retrains_one_grid_run_and_writes_its_diagnostics(tmp_p
 
 
 def test_an_option_added_later_keeps_the_digest_of_finished_cells_at_its_old_behaviour():
-    import dataclasses
 
     common = script("common")
     cfg = common.airl_config("vicsek", 10, None, "pipeline")
     # the key the shipped N = 10 cells of experiments/results/paper_tables were stored under, before
     # `adam_through_freeze` existed: at False the field is the old behaviour and leaves the digest alone
     assert common.config_digest(cfg) == "b54eb1a1"
-    on = common.config_digest(dataclasses.replace(cfg, adam_through_freeze=True))
+    on = common.config_digest(cfg.with_fields(adam_through_freeze=True))
     assert on != "b54eb1a1"
-    assert common.config_digest(dataclasses.replace(cfg, policy_warmup=20)) not in ("b54eb1a1", on)
+    assert common.config_digest(cfg.with_fields(policy_warmup=20)) not in ("b54eb1a1", on)
 
 
 def test_a_group_run_that_replaces_only_some_cells_keeps_the_earlier_runs_timing():

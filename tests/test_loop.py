@@ -17,7 +17,7 @@ from psairl_jax.engine.program import HParams, TrainConfig, Trainer
 from psairl_jax.engine.runs import fit
 
 # Episodes of 12 steps inside rollouts of 8: six iterations cross four episode boundaries.
-CFG = TrainConfig(
+CFG = TrainConfig.from_flat(
     scenario="rendezvous",
     n_agents=3,
     n_neighbours=2,
@@ -134,7 +134,9 @@ def test_checkpoint_round_trip_restores_the_whole_runner_state_bitwise(finished)
     assert config == {"train": CFG.to_dict()}
     assert extra["history"] == finished["history"]
     assert_trees_equal(state, finished["runner"])
-    assert int(state.norm.count) > 0 and int(state.opt_state[1][0].count) == 6 * CFG.n_epochs * CFG.n_minibatches
+    assert (
+        int(state.norm.count) > 0 and int(state.opt_state[1][0].count) == 6 * CFG.ppo.n_epochs * CFG.ppo.n_minibatches
+    )
 
 
 def test_a_resumed_run_continues_from_the_saved_step_and_ends_bitwise_equal(finished, tmp_path):

@@ -8,7 +8,6 @@ key split, chunking, BC step or warm start moves these sums by 1e-3 or more)."""
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import sys
 
@@ -32,8 +31,7 @@ def _abs_sum(tree) -> float:
 @pytest.fixture(scope="module")
 def cell():
     cfg = common.airl_config("vicsek", 4, budget=6000, profile="grid")
-    cfg = dataclasses.replace(
-        cfg,
+    cfg = cfg.with_fields(
         n_neighbours=3,
         hidden=(16,),
         g_hidden=(16,),

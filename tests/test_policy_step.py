@@ -11,7 +11,7 @@ from psairl_jax.engine.program import TrainConfig, Trainer, expert_from_demos
 from psairl_jax.evaluate import expert_act
 from psairl_jax.pipeline import collect_demos
 
-TINY = TrainConfig(
+TINY = TrainConfig.from_flat(
     scenario="vicsek",
     n_agents=3,
     n_neighbours=2,
@@ -42,19 +42,19 @@ def _leaves(tree):
 
 
 def test_policy_step_is_zero_while_frozen_then_ramps_linearly_over_the_warm_up():
-    t = Trainer(dataclasses.replace(TINY, policy_freeze=2, policy_warmup=4))
+    t = Trainer(TINY.with_fields(policy_freeze=2, policy_warmup=4))
     # iteration i (0-based) after a 2-iteration freeze: (i - 2 + 1) / 4, clipped to [0, 1]
     want = [0.0, 0.0, 0.25, 0.5, 0.75, 1.0, 1.0, 1.0]
     got = [float(t._policy_step(np.int32(i))) for i in range(8)]
     np.testing.assert_allclose(got, want)
-    no_ramp = Trainer(dataclasses.replace(TINY, policy_freeze=2))
+    no_ramp = Trainer(TINY.with_fields(policy_freeze=2))
     assert [float(no_ramp._policy_step(np.int32(i))) for i in range(4)] == [0.0, 0.0, 1.0, 1.0]
-    ppo = Trainer(dataclasses.replace(TINY, algo="ppo", policy_freeze=2, policy_warmup=4))
+    ppo = Trainer(TINY.with_fields(algo="ppo"))  # PS-PPO has no freeze or warm-up to set
     assert float(ppo._policy_step(np.int32(0))) == 1.0
 
 
 def test_a_half_step_moves_the_policy_half_as_far_and_leaves_the_value_update_alone(expert):
-    cfg = dataclasses.replace(TINY, n_epochs=1, n_minibatches=1)
+    cfg = TINY.with_fields(n_epochs=1, n_minibatches=1)
     t = Trainer(cfg)
     r0 = jax.jit(t.init)(jax.random.key(1), cfg.hparams, expert)
     orig = t._policy_step
@@ -105,9 +105,9 @@ def test_target_kl_stops_the_policy_after_the_first_minibatch_past_it_and_the_va
 
 def test_negative_policy_warmup_and_target_kl_are_refused():
     with pytest.raises(ValueError, match="policy_warmup"):
-        dataclasses.replace(TINY, policy_warmup=-1).validate()
+        TINY.with_fields(policy_warmup=-1).validate()
     with pytest.raises(ValueError, match="target_kl"):
-        dataclasses.replace(TINY, hparams=dataclasses.replace(TINY.hparams, target_kl=-0.1)).validate()
+        TINY.with_fields(hparams=dataclasses.replace(TINY.hparams, target_kl=-0.1)).validate()
 
 
 @pytest.mark.parametrize(
@@ -149,7 +149,7 @@ def test_adam_through_freeze_lets_the_moments_follow_the_frozen_policys_gradient
     step count runs on, with adam_through_freeze they hold its gradients when the freeze ends."""
     got = {}
     for through in (False, True):
-        cfg = dataclasses.replace(TINY, n_iterations=2, policy_freeze=2, adam_through_freeze=through)
+        cfg = TINY.with_fields(n_iterations=2, policy_freeze=2, adam_through_freeze=through)
         t = Trainer(cfg)
         r0 = jax.jit(t.init)(jax.random.key(3), cfg.hparams, expert)
         r2 = jax.jit(lambda r, t=t, cfg=cfg: t.run(r, cfg.hparams, expert, 2))(r0)[0]
@@ -162,4 +162,4 @@ def test_adam_through_freeze_lets_the_moments_follow_the_frozen_policys_gradient
 
 def test_adam_through_freeze_must_be_a_bool():
     with pytest.raises(ValueError, match="adam_through_freeze must be true or false"):
-        dataclasses.replace(TINY, adam_through_freeze=1).validate()
+        TINY.with_fields(adam_through_freeze=1).validate()

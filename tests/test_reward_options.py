@@ -1,7 +1,5 @@
 """Options of the learned reward: a state-only g(o) (AIRL's disentangled reward)."""
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import pytest
@@ -24,7 +22,7 @@ def test_a_state_only_g_ignores_the_action_and_f_still_depends_on_the_next_obser
 
 
 def test_the_trainer_builds_a_state_only_discriminator_from_its_config():
-    cfg = TrainConfig(
+    cfg = TrainConfig.from_flat(
         scenario="vicsek",
         n_agents=3,
         n_neighbours=2,
@@ -38,20 +36,20 @@ def test_the_trainer_builds_a_state_only_discriminator_from_its_config():
         g_hidden=(8,),
         h_hidden=(8,),
     )
-    on = Trainer(dataclasses.replace(cfg, g_state_only=True))
+    on = Trainer(cfg.with_fields(g_state_only=True))
     dp = on.init(jax.random.key(0)).disc_params
     o = jnp.ones((2, on.env.obs_size))
     assert float(jnp.max(jnp.abs(on.reward_g(dp, o, jnp.zeros((2, 2))) - on.reward_g(dp, o, jnp.ones((2, 2)))))) == 0.0
     off = Trainer(cfg)
     dp = off.init(jax.random.key(0)).disc_params
     assert float(jnp.max(jnp.abs(off.reward_g(dp, o, jnp.zeros((2, 2))) - off.reward_g(dp, o, jnp.ones((2, 2)))))) > 0
-    assert TrainConfig.from_dict(on.config.to_dict()).g_state_only is True
+    assert TrainConfig.from_dict(on.config.to_dict()).airl.g_state_only is True
 
 
 @pytest.mark.parametrize("bad", ["yes", 1])
 def test_g_state_only_must_be_a_bool(bad):
     with pytest.raises(ValueError, match="g_state_only must be true or false"):
-        TrainConfig(g_state_only=bad).validate()
+        TrainConfig.from_flat(algo="airl", g_state_only=bad).validate()
 
 
 def test_the_mixture_density_of_policy_and_uniform_negatives_is_hand_computed():
@@ -70,7 +68,7 @@ def test_the_mixture_density_of_policy_and_uniform_negatives_is_hand_computed():
 
 
 def test_uniform_negatives_are_counterfactual_steps_from_the_rollouts_states():
-    cfg = TrainConfig(
+    cfg = TrainConfig.from_flat(
         scenario="vicsek",
         n_agents=3,
         n_neighbours=2,
@@ -101,4 +99,4 @@ def test_uniform_negatives_are_counterfactual_steps_from_the_rollouts_states():
     assert jnp.allclose(obs, traj.next_obs_uniform[0], atol=1e-5)
     assert not jnp.allclose(traj.next_obs_uniform[0], traj.next_obs[0], atol=1e-3)
     # without the option nothing extra is stored
-    assert Trainer(dataclasses.replace(cfg, disc_uniform_frac=0.0))._collect(r, jax.random.key(1))[1].u_uniform is None
+    assert Trainer(cfg.with_fields(disc_uniform_frac=0.0))._collect(r, jax.random.key(1))[1].u_uniform is None

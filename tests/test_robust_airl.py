@@ -16,7 +16,7 @@ from psairl_jax.evaluate import evaluate, expert_act, normalised, random_act
 from psairl_jax.pipeline import collect_demos
 from psairl_jax.train import TrainConfig, Trainer, expert_from_demos
 
-TINY_AIRL = TrainConfig(
+TINY_AIRL = TrainConfig.from_flat(
     scenario="vicsek",
     n_agents=3,
     n_neighbours=2,
@@ -107,7 +107,7 @@ def test_bc_with_the_censored_likelihood_has_a_bounded_loss_on_an_expert_at_the_
 
 def test_unknown_action_likelihood_is_rejected_by_name():
     with pytest.raises(ValueError, match="action_likelihood must be one of gaussian, censored"):
-        Trainer(dataclasses.replace(TINY_AIRL, action_likelihood="squashed"))
+        Trainer(TINY_AIRL.with_fields(action_likelihood="squashed"))
 
 
 # --- the iteration -------------------------------------------------------------------------------
@@ -144,7 +144,7 @@ def _captured_iteration(cfg: TrainConfig, seed: int = 0):
 # each likelihood branch and each normalisation branch once (train.py: the two are separate branches)
 @pytest.mark.parametrize(("likelihood", "normalize_reward"), [("censored", False), ("gaussian", True)])
 def test_ppo_is_trained_on_f_minus_log_pi_of_the_transitions_it_collected(normalize_reward, likelihood):
-    cfg = dataclasses.replace(TINY_AIRL, normalize_reward=normalize_reward, action_likelihood=likelihood)
+    cfg = TINY_AIRL.with_fields(normalize_reward=normalize_reward, action_likelihood=likelihood)
     trainer, r0, r1, seen, metrics = _captured_iteration(cfg)
     traj, d = seen["traj"], trainer.env.obs_size
     u_c = np.clip(np.asarray(traj.u), -1.0, 1.0).reshape(-1, 2)
@@ -184,7 +184,7 @@ def test_under_the_censored_likelihood_ppo_the_discriminator_and_the_rollout_sco
 
 
 def test_policy_freeze_trains_only_the_value_and_the_discriminator_for_its_iterations():
-    cfg = dataclasses.replace(TINY_AIRL, policy_freeze=1)
+    cfg = TINY_AIRL.with_fields(policy_freeze=1)
     trainer = Trainer(cfg)
     _, expert = _expert(trainer)
     it = jax.jit(trainer.iteration)
@@ -208,7 +208,7 @@ def test_bc_warm_start_starts_ps_airl_at_the_score_of_behavioural_cloning():
     # must score as BC does. With the shipped observation normalisation it starts lower: the
     # expert's own speed is constant, its std sits on the normaliser's floor (0.05), and the
     # policy's own speed below v_max reaches the network 20 times magnified.
-    cfg = TrainConfig(
+    cfg = TrainConfig.from_flat(
         scenario="vicsek",
         n_agents=5,
         algo="airl",
@@ -243,7 +243,7 @@ def test_bc_warm_start_starts_ps_airl_at_the_score_of_behavioural_cloning():
     runner = start(trainer)
     warm = normalised(score(trainer.act_fn(runner.params, runner.norm)), lo, hi)
     bc = normalised(score(trainer.act_fn({"policy": bc_params}, None)), lo, hi)
-    normed = Trainer(dataclasses.replace(cfg, normalize_obs=True))
+    normed = Trainer(cfg.with_fields(normalize_obs=True))
     runner_n = start(normed)
     warm_normalised = normalised(score(normed.act_fn(runner_n.params, runner_n.norm)), lo, hi)
     untrained = trainer.init(jax.random.key(0), cfg.hparams, None)
@@ -260,7 +260,7 @@ def test_short_ps_airl_on_vicsek_n20_recovers_through_its_reward_on_three_seeds(
     # The shipped remedies at N = 20 on 3 training seeds, 100 iterations. After the freeze the
     # policy's order first drops (entropy rises while the discriminator is at chance); what brings
     # it back is the AIRL reward, so the test asks for that recovery and a clear margin over random.
-    cfg = TrainConfig(
+    cfg = TrainConfig.from_flat(
         scenario="vicsek",
         n_agents=20,
         algo="airl",
@@ -278,7 +278,7 @@ def test_short_ps_airl_on_vicsek_n20_recovers_through_its_reward_on_three_seeds(
         policy_freeze=10,
         anneal_lr=True,
     )
-    cfg = dataclasses.replace(cfg, hparams=dataclasses.replace(cfg.hparams, lr=3e-3, disc_lr=1e-3))
+    cfg = cfg.with_fields(hparams=dataclasses.replace(cfg.hparams, lr=3e-3, disc_lr=1e-3))
     trainer = Trainer(cfg)
     env, params = trainer.env, trainer.env_params
     _, expert = _expert(trainer, episodes=20, key=21)
@@ -292,5 +292,5 @@ def test_short_ps_airl_on_vicsek_n20_recovers_through_its_reward_on_three_seeds(
     for i in range(3):
         end = jax.tree.map(lambda x, i=i: x[i], runners)
         s1 = normalised(score(trainer.act_fn(end.params, end.norm)), lo, hi)
-        dip = order[i, cfg.policy_freeze :].min()
+        dip = order[i, cfg.airl.policy_freeze :].min()
         assert s1 > 0.6 and order[i, -10:].mean() > dip + 0.1, (i, s1, dip, order[i, -10:].mean())

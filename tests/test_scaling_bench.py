@@ -35,13 +35,13 @@ def test_demonstrations_are_bounded_to_about_the_requested_rows(n, rows, expecte
 def test_minibatches_of_about_the_requested_rows_and_the_training_density():
     # N = 10,000, E = 1, T = 8: 80,000 rows / 10,240 = 7.8 -> 8 minibatches of 10,000 rows
     cfg = tt.make_config("ps-airl", 10_000, 1, 8, density=10.0, minibatch_rows=10_240)
-    assert cfg.n_minibatches == 8 and cfg.batch_size // cfg.n_minibatches == 10_000
+    assert cfg.ppo.n_minibatches == 8 and cfg.batch_size // cfg.ppo.n_minibatches == 10_000
     assert dict(cfg.env_overrides)["world_size"] == pytest.approx(math.sqrt(1000.0))  # 10 agents per unit area
     # a small batch keeps the 4 minibatches of the default (8 x 128 = 1,024 rows: 0.1 -> at least 4)
-    assert tt.make_config("ppo", 8, 1, 128, minibatch_rows=10_240).n_minibatches == 4
+    assert tt.make_config("ppo", 8, 1, 128, minibatch_rows=10_240).ppo.n_minibatches == 4
     # train_throughput's own default: 4 minibatches, 20 agents per unit area
     cfg = tt.make_config("ps-airl", 1000, 1, 64)
-    assert cfg.n_minibatches == 4 and dict(cfg.env_overrides)["world_size"] == pytest.approx(math.sqrt(50.0))
+    assert cfg.ppo.n_minibatches == 4 and dict(cfg.env_overrides)["world_size"] == pytest.approx(math.sqrt(50.0))
 
 
 @pytest.mark.parametrize(

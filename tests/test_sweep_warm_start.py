@@ -3,8 +3,6 @@ so a swept `bc_warm_start` changes the runs and a sweep's runner is `Trainer.ini
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import numpy as np
 import pytest
@@ -17,8 +15,7 @@ from psairl_jax.train import Expert, Trainer
 
 def _config(bc_warm_start: int):
     cfg = default_airl_config("vicsek", 4, 3, budget=80)
-    return dataclasses.replace(
-        cfg,
+    return cfg.with_fields(
         n_envs=1,
         n_steps=20,
         n_epochs=1,

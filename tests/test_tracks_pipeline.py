@@ -183,7 +183,11 @@ def test_the_tracks_job_trains_ps_airl_with_its_own_defaults_and_the_config_wins
     base = default_airl_config("arena", 8, 10, 1)
     cfg = airl_config_for(JobConfig(scenario="tracks"), 8, 10)
     assert TRACKS_AIRL_DEFAULTS == {"lr": 1e-3, "bc_warm_start": 500}
-    assert (float(cfg.hparams.lr), cfg.bc_warm_start) == (1e-3, 500) != (float(base.hparams.lr), base.bc_warm_start)
+    assert (
+        (float(cfg.hparams.lr), cfg.airl.bc_warm_start)
+        == (1e-3, 500)
+        != (float(base.hparams.lr), base.airl.bc_warm_start)
+    )
     assert cfg.n_iterations == 160 and cfg.hparams.disc_lr == base.hparams.disc_lr  # the rest as the pipeline's
     mine = airl_config_for(JobConfig(scenario="tracks", airl_overrides=(("lr", 3e-3), ("bc_warm_start", 2000))), 8, 10)
-    assert (float(mine.hparams.lr), mine.bc_warm_start) == (3e-3, 2000)  # --config overrides win
+    assert (float(mine.hparams.lr), mine.airl.bc_warm_start) == (3e-3, 2000)  # --config overrides win

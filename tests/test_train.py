@@ -27,7 +27,7 @@ from psairl_jax.rollout import to_env_action
 
 # A tiny configuration whose episodes (12 steps) end inside the second rollout of 8 steps, so
 # every shortcut around truncation is exercised.
-TINY = TrainConfig(
+TINY = TrainConfig.from_flat(
     scenario="rendezvous",
     n_agents=3,
     n_neighbours=2,
@@ -38,7 +38,7 @@ TINY = TrainConfig(
     n_epochs=2,
     n_minibatches=2,
 )
-TINY_AIRL = dataclasses.replace(TINY, scenario="vicsek", algo="airl", disc_steps=2, disc_batch=16, g_hidden=(8,))
+TINY_AIRL = TINY.with_fields(scenario="vicsek", algo="airl", disc_steps=2, disc_batch=16, g_hidden=(8,))
 TINY_TRAINER = Trainer(TINY)
 INIT = jax.jit(TINY_TRAINER.init)  # shared by the tests below, so each program compiles once
 ITERATION = jax.jit(TINY_TRAINER.iteration)
@@ -235,9 +235,9 @@ def test_annealed_learning_rate_decays_linearly_to_zero_over_the_updates():
 
 
 def test_trainer_anneals_over_its_whole_run():
-    cfg = dataclasses.replace(TINY, anneal_lr=True, hparams=HParams(lr=0.5))
+    cfg = TINY.with_fields(anneal_lr=True, hparams=HParams(lr=0.5))
     opt = Trainer(cfg).optimizer(cfg.hparams)
-    total = cfg.n_iterations * cfg.n_epochs * cfg.n_minibatches  # 12 updates
+    total = cfg.n_iterations * cfg.ppo.n_epochs * cfg.ppo.n_minibatches  # 12 updates
     x = jnp.zeros(())
     state = opt.init(x)
     for _ in range(total):
@@ -247,7 +247,7 @@ def test_trainer_anneals_over_its_whole_run():
 
 
 def test_config_round_trips_through_its_dict_form():
-    cfg = dataclasses.replace(TINY_AIRL, hidden=(16, 8), anneal_lr=True, hparams=HParams(lr=1e-3, gamma=0.9))
+    cfg = TINY_AIRL.with_fields(hidden=(16, 8), anneal_lr=True, hparams=HParams(lr=1e-3, gamma=0.9))
     back = TrainConfig.from_dict(cfg.to_dict())
     assert back == cfg
 
@@ -265,7 +265,7 @@ def test_config_round_trips_through_its_dict_form():
 )
 def test_bad_settings_are_rejected_with_one_sentence(change, message):
     with pytest.raises(ValueError, match=message):
-        Trainer(dataclasses.replace(TINY, **change))
+        Trainer(TINY.with_fields(**change))
 
 
 def test_hyperparameter_checks_skip_nothing_and_accept_batched_values():
@@ -287,7 +287,7 @@ def test_airl_without_expert_data_is_refused():
 def test_short_rendezvous_ps_ppo_training_beats_the_random_policy_by_a_clear_margin():
     # each agent trains on its share of eq. 11, as the shipped expert does: with the team reward
     # this budget left training seeds 0 and 3 near random on an AMD EPYC (-218, -173)
-    cfg = TrainConfig(
+    cfg = TrainConfig.from_flat(
         scenario="rendezvous",
         n_agents=5,
         n_envs=8,
@@ -309,7 +309,7 @@ def test_short_rendezvous_ps_ppo_training_beats_the_random_policy_by_a_clear_mar
 
 
 def test_tiny_ps_airl_on_vicsek_beats_the_random_policy_by_a_clear_margin():
-    cfg = TrainConfig(
+    cfg = TrainConfig.from_flat(
         scenario="vicsek",
         n_agents=5,
         algo="airl",

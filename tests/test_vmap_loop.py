@@ -5,7 +5,6 @@ diverging run raises naming that run and the iteration, as `train_run` does."""
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import sys
 
@@ -26,8 +25,7 @@ import common  # noqa: E402
 
 def _config():
     cfg = default_airl_config("vicsek", 4, 3)
-    return dataclasses.replace(
-        cfg,
+    return cfg.with_fields(
         n_envs=1,
         n_steps=20,
         n_epochs=1,

@@ -109,7 +109,7 @@ def main(argv=None) -> int:
             "demos": a.demos,
             "seed": a.seed,
             "overrides": a.overrides,
-            "policy_freeze": cfg.policy_freeze,
+            "policy_freeze": cfg.airl.policy_freeze,
             "score": score,
             "normalised": normalised,
             "references": refs,

@@ -75,7 +75,7 @@ def main(argv=None) -> int:
             "overrides": args.overrides,
             "warm": round(warm, 4),
             "final": round(final, 4),
-            "min_order_after_freeze": float(order[cfg.policy_freeze :].min()),
+            "min_order_after_freeze": float(order[cfg.airl.policy_freeze :].min()),
             "order_last10": float(order[-10:].mean()),
             "wall_s": round(time.perf_counter() - t0, 1),
         }

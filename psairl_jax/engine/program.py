@@ -18,7 +18,17 @@ import optax
 from flax import struct
 
 from psairl_jax import airl, bc, networks, normalizer, ppo
-from psairl_jax.engine.config import HPARAM_FIELDS, TRAIN_ALGOS, HParams, TrainConfig, check_hparams
+from psairl_jax.engine.config import (
+    AIRL_FIELDS,
+    FLAT_FIELDS,
+    HPARAM_FIELDS,
+    TRAIN_ALGOS,
+    AIRLConfig,
+    HParams,
+    PPOConfig,
+    TrainConfig,
+    check_hparams,
+)
 from psairl_jax.engine.optim import adam_optimizer, all_finite, fast_permutation, policy_step
 from psairl_jax.envs import make
 from psairl_jax.rollout import from_env_action, to_env_action
@@ -26,8 +36,12 @@ from psairl_jax.rollout import from_env_action, to_env_action
 __all__ = [
     "TRAIN_ALGOS",
     "HPARAM_FIELDS",
+    "AIRL_FIELDS",
+    "FLAT_FIELDS",
     "HParams",
     "TrainConfig",
+    "PPOConfig",
+    "AIRLConfig",
     "check_hparams",
     "Expert",
     "Trainer",
@@ -121,7 +135,7 @@ class Trainer:
         config.validate()
         if (env is None) != (env_params is None):
             raise ValueError("pass both env and env_params, or neither")
-        if reward_fn is not None and config.algo != "ppo":
+        if reward_fn is not None and config.airl is not None:
             raise ValueError("a frozen reward_fn replaces the environment's reward in PS-PPO (algo='ppo') only")
         if env is None:
             env, env_params = make(
@@ -138,14 +152,17 @@ class Trainer:
         self.config = config
         self.env, self.env_params = env, env_params
         self.reward_fn = reward_fn
-        self.policy = networks.PolicyNet(config.hidden, 2, config.init_log_std)
-        self.value = networks.ValueNet(config.hidden)
-        self.disc = networks.Discriminator(config.g_hidden, config.h_hidden, config.g_state_only)
+        self.policy = networks.PolicyNet(config.ppo.hidden, 2, config.ppo.init_log_std)
+        self.value = networks.ValueNet(config.ppo.hidden)
+        # PS-PPO carries discriminator parameters too (a frozen reward_fn's ride there), of the
+        # default architecture when it has no AIRL part
+        disc = config.airl or AIRLConfig()
+        self.disc = networks.Discriminator(disc.g_hidden, disc.h_hidden, disc.g_state_only)
 
     # --- pieces -------------------------------------------------------------------------------
     @property
     def airl(self) -> bool:
-        return self.config.algo == "airl"
+        return self.config.airl is not None
 
     def policy_apply(self, params, obs):
         return self.policy.apply(params, obs)
@@ -177,9 +194,9 @@ class Trainer:
         obs, env_state = jax.vmap(env.reset, (0, None))(jax.random.split(k_env, cfg.n_envs), self.env_params)
         e = cfg.n_envs
         norm = normalizer.init(env.obs_size)
-        if self.airl and cfg.bc_warm_start > 0 and expert is not None:
+        if self.airl and cfg.airl.bc_warm_start > 0 and expert is not None:
             k_bc = jax.random.fold_in(k_pol, 1)
-            if cfg.normalize_obs:  # statistics of the run's own expert rows only
+            if cfg.ppo.normalize_obs:  # statistics of the run's own expert rows only
                 valid = jnp.arange(expert.obs.shape[0]) < expert.rows()
                 norm = normalizer.update(norm, expert.obs, valid)
             params = {**params, "policy": self.behaviour_clone(params["policy"], norm, expert, k_bc)}
@@ -210,9 +227,9 @@ class Trainer:
             expert.obs,
             expert.actions,
             key,
-            steps=cfg.bc_warm_start,
-            batch=cfg.bc_batch,
-            lr=cfg.bc_lr,
+            steps=cfg.airl.bc_warm_start,
+            batch=cfg.airl.bc_batch,
+            lr=cfg.airl.bc_lr,
             likelihood=cfg.action_likelihood,
             n_rows=expert.rows(),
         )
@@ -221,11 +238,11 @@ class Trainer:
     def optimizer(self, hp: HParams):
         """The policy/value optimiser (linear lr decay to 0 over the run when `anneal_lr`)."""
         cfg = self.config
-        total = cfg.n_iterations * cfg.n_epochs * cfg.n_minibatches if cfg.anneal_lr else None
+        total = cfg.n_iterations * cfg.ppo.n_epochs * cfg.ppo.n_minibatches if cfg.ppo.anneal_lr else None
         return adam_optimizer(hp.lr, hp.max_grad_norm, total)
 
     def normalize(self, norm, obs):
-        return normalizer.normalize(norm, obs, self.config.normalize_obs)
+        return normalizer.normalize(norm, obs, self.config.ppo.normalize_obs)
 
     def _step_envs(self, keys, env_state, action):
         """`jax.vmap(env.step)` over the E envs, with the reset (state and observation) under
@@ -263,7 +280,7 @@ class Trainer:
         def body(carry, k):
             env_state, obs, ep_ret, last_ret, episodes = carry
             k_act, k_env = jax.random.split(k)
-            uniform = self.airl and cfg.disc_uniform_frac > 0
+            uniform = self.airl and cfg.airl.disc_uniform_frac > 0
             counterfactual = self._uniform_step(jax.random.fold_in(k, 7), env_state) if uniform else {}
             flat = self.normalize(r.norm, obs).reshape(e * n, d)
             mean, log_std = self.policy_apply(r.params["policy"], flat)
@@ -342,16 +359,16 @@ class Trainer:
             mean, log_std = self.policy_apply(r.params["policy"], self.normalize(r.norm, obs))
             return jax.lax.stop_gradient(self.log_prob(mean, log_std, u))
 
-        alpha = cfg.disc_uniform_frac
-        n_uniform = round(alpha * cfg.disc_batch) if uniform_flat is not None else 0
+        alpha = cfg.airl.disc_uniform_frac
+        n_uniform = round(alpha * cfg.airl.disc_batch) if uniform_flat is not None else 0
         censored = cfg.action_likelihood == "censored"
         mixed = lambda lp, u: airl.mixture_log_pi(lp, u, alpha, censored) if n_uniform else lp  # noqa: E731
 
         def step(carry, k):
             dp, ds = carry
             k_p, k_e, k_u = jax.random.split(k, 3)
-            ip = jax.random.randint(k_p, (cfg.disc_batch - n_uniform,), 0, n_policy)
-            ie = jax.random.randint(k_e, (cfg.disc_batch,), 0, n_expert)
+            ip = jax.random.randint(k_p, (cfg.airl.disc_batch - n_uniform,), 0, n_policy)
+            ie = jax.random.randint(k_e, (cfg.airl.disc_batch,), 0, n_expert)
             po, pu, pno = (x[ip] for x in policy_flat[:3])
             plp = policy_flat[3][ip] if len(policy_flat) > 3 else log_pi(po, pu)
             if n_uniform:  # negatives: policy rows then uniform-action rows, all scored by the mixture
@@ -368,7 +385,9 @@ class Trainer:
             upd, ds = opt.update(g, ds, dp)
             return (optax.apply_updates(dp, upd), ds), m
 
-        (dp, ds), metrics = jax.lax.scan(step, (r.disc_params, r.disc_opt_state), jax.random.split(key, cfg.disc_steps))
+        (dp, ds), metrics = jax.lax.scan(
+            step, (r.disc_params, r.disc_opt_state), jax.random.split(key, cfg.airl.disc_steps)
+        )
         return dp, ds, jax.tree.map(lambda x: x[-1], metrics)
 
     def _ppo_update(self, r: RunnerState, hp: HParams, batch: ppo.PPOBatch, key, policy_step=1.0):
@@ -381,7 +400,7 @@ class Trainer:
         cfg = self.config
         opt = self.optimizer(hp)
         b = cfg.batch_size
-        mb = b // cfg.n_minibatches
+        mb = b // cfg.ppo.n_minibatches
 
         def minibatch(carry, idx):
             params, opt_state, stopped = carry
@@ -401,7 +420,7 @@ class Trainer:
             stopped = stopped | ((hp.target_kl > 0) & (m["approx_kl"] > 1.5 * hp.target_kl))
             keep = jnp.where(stopped, 0.0, policy_step)
             # the moments see the gradient unless the policy is KL-stopped (or, by default, frozen)
-            seen = ~stopped if cfg.adam_through_freeze else keep > 0
+            seen = ~stopped if self.airl and cfg.airl.adam_through_freeze else keep > 0
             g = {**g, "policy": jax.tree.map(lambda x: x * seen, g["policy"])}
             upd, opt_state = opt.update(g, opt_state, params)  # Adam's momentum would move it: mask upd
             upd = {**upd, "policy": jax.tree.map(lambda x: x * keep, upd["policy"])}
@@ -409,10 +428,10 @@ class Trainer:
             return (optax.apply_updates(params, upd), opt_state, stopped), m
 
         def epoch(carry, k):
-            return jax.lax.scan(minibatch, carry, fast_permutation(k, b).reshape(cfg.n_minibatches, mb))
+            return jax.lax.scan(minibatch, carry, fast_permutation(k, b).reshape(cfg.ppo.n_minibatches, mb))
 
         (params, opt_state, _), metrics = jax.lax.scan(
-            epoch, (r.params, r.opt_state, jnp.zeros((), bool)), jax.random.split(key, cfg.n_epochs)
+            epoch, (r.params, r.opt_state, jnp.zeros((), bool)), jax.random.split(key, cfg.ppo.n_epochs)
         )
         return params, opt_state, jax.tree.map(jnp.mean, metrics)
 
@@ -447,7 +466,7 @@ class Trainer:
             metrics["airl_reward"] = jnp.mean(reward)
             metrics["learned_f"] = jnp.mean(f)
             metrics["policy_log_pi"] = jnp.mean(logp_c)
-            if cfg.normalize_reward:
+            if cfg.airl.normalize_reward:
                 reward = reward / (jnp.std(reward) + 1e-8)
             reward = reward.reshape(t, e * n)
         else:
@@ -464,7 +483,7 @@ class Trainer:
             traj.value.reshape(-1),
         )
         params, opt_state, pm = self._ppo_update(r, hp, batch, k_ppo, self._policy_step(r.iteration))
-        norm = normalizer.update(r.norm, traj.obs) if cfg.normalize_obs else r.norm
+        norm = normalizer.update(r.norm, traj.obs) if cfg.ppo.normalize_obs else r.norm
         r = r.replace(params=params, opt_state=opt_state, norm=norm, key=key, iteration=r.iteration + 1)
 
         metrics.update(pm, mean_return=jnp.mean(r.last_return), episodes=r.episodes, true_reward=jnp.mean(traj.reward))
@@ -480,7 +499,7 @@ class Trainer:
     def _policy_step(self, iteration) -> jax.Array:
         """The scale of the policy's updates this iteration (optim.policy_step; PS-PPO: always 1)."""
         cfg = self.config
-        return policy_step(iteration, cfg.policy_freeze, cfg.policy_warmup) if self.airl else jnp.ones(())
+        return policy_step(iteration, cfg.airl.policy_freeze, cfg.airl.policy_warmup) if self.airl else jnp.ones(())
 
     def _advantages(self, reward, traj: Transition, next_values, hp: HParams):
         """Truncation-aware GAE per agent stream. reward [T, E*N] (what PPO is trained on),

@@ -245,7 +245,7 @@ def estimate_run_bytes(cfg: TrainConfig, obs_size: int, eval_episodes: int) -> i
     discriminator (about six observation-sized arrays per transition), plus evaluation."""
     transitions = cfg.n_steps * cfg.n_envs * cfg.n_agents
     floats = transitions * (6 * obs_size + 24)
-    floats += cfg.disc_batch * 4 * (2 * obs_size + 8)
+    floats += (cfg.airl.disc_batch if cfg.airl is not None else 0) * 4 * (2 * obs_size + 8)  # PS-PPO: no disc
     floats += eval_episodes * cfg.n_agents * (4 * obs_size + cfg.n_agents * 4)
     return int(1.5 * 4 * floats) + (8 << 20)
 

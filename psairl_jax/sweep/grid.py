@@ -188,7 +188,7 @@ def train_config(scenario: str, algo: str, agents: int, neighbours: int, budget:
     neighbours = config.get("neighbours", neighbours)
     base = default_airl_config(scenario, agents, neighbours, budget)
     over = {k: v for k, v in config.items() if k not in ("agents", "neighbours")}
-    cfg = dataclasses.replace(apply_overrides(base, over), algo=algo)
+    cfg = apply_overrides(base.with_fields(algo=algo), over)  # PS-PPO: base without its AIRL part
     return with_budget(cfg, run_budget(base) if budget is None else budget)
 
 
