@@ -1,9 +1,11 @@
-"""The thin host loop around the jitted training program: chunks, progress, logs, checkpoints.
+"""One run around the engine's one host loop (`host.host_loop`): initialisation, resume, the
+history rows, the JSON-lines log and the checkpoints.
 
-The program is compiled once for a fixed chunk length; between chunks the host shows progress,
-appends metrics, checks the divergence flag computed inside the jitted step, and checkpoints the
-whole runner state (so a resumed run continues bit for bit). Chunk boundaries depend only on the
-config, so an interrupted and resumed run follows the same sequence as an uninterrupted one.
+The program is compiled once for a fixed chunk length; between chunks the host loop checks the
+divergence flag computed inside the jitted step, and `train_run`'s callbacks append the history,
+log it and checkpoint the whole runner state (so a resumed run continues bit for bit). Chunk
+boundaries depend only on the config, so an interrupted and resumed run follows the same sequence
+as an uninterrupted one.
 """
 
 from __future__ import annotations
@@ -16,6 +18,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from psairl_jax.checkpoint import Checkpointer
+from psairl_jax.engine.host import (  # the divergence names stay importable from here, as before the one loop
+    Chunk,
+    DivergenceError,
+    chunk_length,
+    divergence_message,
+    first_bad,
+    host_loop,
+    run_guard,
+)
 from psairl_jax.engine.program import HParams, RunnerState, TrainConfig, Trainer
 from psairl_jax.io import jsonl, write_jsonl
 
@@ -26,6 +37,7 @@ __all__ = [
     "chunk_length",
     "divergence_message",
     "first_bad",
+    "history_rows",
     "load_policy",
     "train_run",
 ]
@@ -46,37 +58,8 @@ HISTORY_KEYS = (
 )
 
 
-class DivergenceError(RuntimeError):
-    """A non-finite loss, parameter or reward; the message names it and the iteration."""
-
-
 class ResumeError(ValueError):
     """A checkpoint that cannot be resumed with the requested configuration."""
-
-
-def chunk_length(n_iterations: int, target_chunks: int = 20) -> int:
-    """Largest divisor of n_iterations not above n_iterations / target_chunks (at least 1)."""
-    cap = max(1, n_iterations // target_chunks)
-    return max(d for d in range(1, cap + 1) if n_iterations % d == 0)
-
-
-def first_bad(metrics: dict) -> tuple[int, str] | None:
-    """(index in the chunk, quantity) of the earliest non-finite iteration, or None if all are finite.
-
-    A non-finite metric (a loss, a reward mean) is named; where only the in-step `finite` flag is
-    False, the non-finite values are in the parameters or the rewards themselves.
-    """
-    found = []
-    for k, v in metrics.items():
-        v = np.asarray(v)
-        if k != "finite" and np.issubdtype(v.dtype, np.floating):
-            nonfinite = np.flatnonzero(~np.isfinite(v))
-            if nonfinite.size:
-                found.append((int(nonfinite[0]), k))
-    bad = np.flatnonzero(~np.asarray(metrics["finite"], bool))
-    if bad.size:
-        found.append((int(bad[0]), "parameters or rewards"))
-    return min(found, key=lambda f: f[0]) if found else None  # ties: the named metric first
 
 
 def _strong_types(tree):
@@ -99,33 +82,6 @@ def _compiled(programs: dict, name: str, fn, *args):
     return programs[sig]
 
 
-def divergence_message(metrics, first_iteration: int, n_iter: int, label: str = "") -> tuple[int, str] | None:
-    """(iteration, message) of a chunk's first non-finite iteration (`first_bad`; metrics {name:
-    [chunk]} of one run, trained from first_iteration), or None when the chunk is finite."""
-    bad = first_bad(metrics)
-    if bad is None:
-        return None
-    i, what = bad
-    it = first_iteration + i + 1
-    return it, f"training diverged{label}: non-finite {what} at iteration {it} of {n_iter}"
-
-
-def _raise_divergence(metrics, first_iteration: int, n_iter: int, ckpt, ckpt_dir, label: str) -> None:
-    bad = divergence_message(metrics, first_iteration, n_iter, label)
-    if bad is None:
-        return
-    where = ""
-    if ckpt is not None:
-        last = ckpt.latest_step()
-        ckpt.close()
-        where = (
-            f"; the last good checkpoint (iteration {last}) is kept in {ckpt_dir}"
-            if last is not None
-            else "; no checkpoint had been written yet"
-        )
-    raise DivergenceError(bad[1] + where)
-
-
 def train_run(
     trainer: Trainer,
     key,
@@ -144,9 +100,11 @@ def train_run(
     label: str = "",
     guard: bool = True,
 ) -> tuple[RunnerState, dict, list[dict], dict]:
-    """The host loop of one run, for `run` (through `fit`) and for every run of a batch
-    (`psairl_jax.engine.runs`): initialise, train `config.n_iterations` in chunks of `chunk` iterations
-    (one compiled program), check for divergence after each chunk, log and checkpoint.
+    """One run, for `run` (through `fit`) and for every run of a batch trained run by run
+    (`psairl_jax.engine.runs`): initialise (or resume), then train to `config.n_iterations` by the
+    one host loop (`host.host_loop`) in chunks of `chunk` iterations (one compiled program), its
+    guard checking each chunk for divergence and this run's callbacks, in this order, appending the
+    history rows, logging them, checkpointing and calling on_chunk.
 
     disc_params, when given, replace the initial discriminator parameters (a frozen learned reward);
     programs: a dict of compiled programs to reuse (runs of one config compile once). on_start(
@@ -179,6 +137,10 @@ def train_run(
             raise ResumeError(f"the checkpoint in {ckpt_dir} was made with a different training configuration")
         runner, _, extra = ckpt.restore(runner)
         history = list(extra.get("history", []))
+        at = int(runner.iteration)
+        if at < n_iter and at % chunk:  # the loop's chunks start at 0: another chunk length would miss n_iter
+            ckpt.close()
+            raise ResumeError(f"the checkpoint in {ckpt_dir} is at iteration {at}, not a multiple of the chunk {chunk}")
     if int(runner.iteration) >= n_iter:  # a finished run: nothing to compile or train
         if ckpt is not None:
             ckpt.close()
@@ -192,36 +154,41 @@ def train_run(
         write_jsonl(log_path, history)  # drops rows a killed run logged after its last checkpoint
 
     start_iter = int(runner.iteration)
-    if on_start is not None:
-        on_start(start_iter)
-    trained: list[dict] = []
-    t_run = time.perf_counter()
+
+    def record(c: Chunk) -> None:
+        history.extend(history_rows(c.metrics, c.first_iteration, c.iteration, cfg.agent_steps_per_iteration))
+
+    def append_log(c: Chunk) -> None:
+        with open(log_path, "a") as f:
+            f.write(jsonl(history[-chunk:]))
+
+    def save(c: Chunk) -> None:
+        # counted from iteration 0, so a resumed run checkpoints at the same iterations
+        if (c.iteration // chunk) % checkpoint_every == 0 or c.iteration >= n_iter:
+            ckpt.save(c.iteration, c.state, {"train": cfg.to_dict()}, {"history": history})
+
+    def progress(c: Chunk) -> None:  # measured to here: the chunk's wall time includes the host's work
+        on_chunk(c.iteration, time.perf_counter() - c.started, history[-1])
+
+    callbacks = [record]
+    callbacks += [append_log] if log_path else []
+    callbacks += [save] if ckpt is not None else []
+    callbacks += [progress] if on_chunk is not None else []
     try:
-        while int(runner.iteration) < n_iter:
-            t_chunk = time.perf_counter()
-            new_runner, metrics = run(runner, hp, expert)
-            metrics = jax.device_get(metrics)
-            if guard:
-                _raise_divergence(metrics, int(runner.iteration), n_iter, ckpt, ckpt_dir, label)
-            runner = new_runner
-            trained.append(metrics)
-            first = int(runner.iteration) - chunk
-            for j in range(chunk):
-                row = {"iteration": first + j + 1, "agent_steps": (first + j + 1) * cfg.agent_steps_per_iteration}
-                row.update({k: float(metrics[k][j]) for k in HISTORY_KEYS if k in metrics})
-                history.append(row)
-            if log_path:
-                with open(log_path, "a") as f:
-                    f.write(jsonl(history[-chunk:]))
-            # counted from iteration 0, so a resumed run checkpoints at the same iterations
-            if ckpt is not None and (
-                (int(runner.iteration) // chunk) % checkpoint_every == 0 or int(runner.iteration) >= n_iter
-            ):
-                ckpt.save(int(runner.iteration), runner, {"train": cfg.to_dict()}, {"history": history})
-            if on_chunk is not None:
-                on_chunk(int(runner.iteration), time.perf_counter() - t_chunk, history[-1])
-    except DivergenceError:
-        raise  # its checkpointer is already closed
+        runner, metrics, run_s = host_loop(
+            lambda r: run(r, hp, expert),
+            runner,
+            n_iterations=n_iter,
+            chunk=chunk,
+            first_iteration=start_iter,
+            guard=run_guard(n_iter, label) if guard else None,
+            on_start=on_start,
+            on_chunk=callbacks,
+        )
+    except DivergenceError as err:
+        if ckpt is None:
+            raise
+        raise DivergenceError(f"{err}{_kept_checkpoint(ckpt, ckpt_dir)}") from None
     except BaseException:
         # a failed save (a full disk) or an interrupt: release orbax's threads, keep what is on disk
         if ckpt is not None:
@@ -229,16 +196,38 @@ def train_run(
                 ckpt.close()
         raise
     if ckpt is not None:
-        ckpt.close()
-    run_s = time.perf_counter() - t_run
+        t_close = time.perf_counter()
+        ckpt.close()  # waits for the last checkpoint's asynchronous write: part of the run's time
+        run_s += time.perf_counter() - t_close
     done = int(runner.iteration) - start_iter
     timings = {
         "compile_s": compile_s,
         "run_s": run_s,
         "agent_steps_per_s": done * cfg.agent_steps_per_iteration / max(run_s, 1e-9),
     }
-    metrics = {k: np.concatenate([np.asarray(m[k]) for m in trained]) for k in trained[0]}
     return runner, metrics, history, timings
+
+
+def history_rows(
+    metrics: dict, first_iteration: int, last_iteration: int, agent_steps_per_iteration: int
+) -> list[dict]:
+    """One row per iteration first_iteration + 1 .. last_iteration of a run's chunk (metrics {name:
+    [C]}, C = last - first): its iteration, agent-steps so far and the HISTORY_KEYS it has, as floats."""
+    rows = []
+    for j, it in enumerate(range(first_iteration + 1, last_iteration + 1)):
+        row = {"iteration": it, "agent_steps": it * agent_steps_per_iteration}
+        row.update({k: float(metrics[k][j]) for k in HISTORY_KEYS if k in metrics})
+        rows.append(row)
+    return rows
+
+
+def _kept_checkpoint(ckpt: Checkpointer, ckpt_dir: str) -> str:
+    """Close the checkpointer of a diverged run; the end of its message: which checkpoint is kept."""
+    last = ckpt.latest_step()
+    ckpt.close()
+    if last is None:
+        return "; no checkpoint had been written yet"
+    return f"; the last good checkpoint (iteration {last}) is kept in {ckpt_dir}"
 
 
 def load_policy(ckpt_dir: str, deterministic: bool = False):

@@ -7,9 +7,10 @@ The pieces:
   device, so a run starts exactly as a single run starts, whatever its batch;
 - `step_program`: `length` iterations of every run, vmapped over runners [B], HParams [B] and the
   expert's row count n_valid [B] (its data shared), the batch axis sharded over a one-axis mesh;
-- `train_chunks`: the host loop, one compiled step per chunk of iterations, metrics gathered per
-  chunk, a progress line through `log`, and the divergence guard of `loop.train_run` run per run
-  (`loop.divergence_message`), naming the run and the iteration.
+- `train_chunks`: the engine's one host loop (`host.host_loop`) with the batched step: one
+  compiled call per chunk of iterations, metrics gathered per chunk, the batch's divergence guard
+  (`host.batch_guard`: `train_run`'s guard run by run, naming the run and the iteration) and a
+  progress line through `log`.
 
 Axes: B runs, I iterations, D observation features.
 """
@@ -24,7 +25,7 @@ import time
 import numpy as np
 
 from psairl_jax.engine.config import HPARAM_FIELDS, HParams, TrainConfig
-from psairl_jax.engine.loop import DivergenceError, divergence_message
+from psairl_jax.engine.host import Chunk, DivergenceError, batch_divergence, batch_guard, host_loop
 from psairl_jax.engine.spec import score_final, to_host
 
 
@@ -179,17 +180,12 @@ def fetch(tree):
 
 
 def check_batch(metrics: dict, first_iteration: int, n_iterations: int, n_runs: int, first_run: int = 0) -> None:
-    """Raise loop.DivergenceError for the run of `metrics` ({name: numpy [B, chunk]}, runs past
-    n_runs are padding) that went non-finite first (ties: the lowest index), named as `train_run`
-    names a run of a batch: its index first_run + b, the quantity and the iteration."""
-    found = []
-    for b in range(n_runs):
-        one = {k: v[b] for k, v in metrics.items()}
-        msg = divergence_message(one, first_iteration, n_iterations, f" (run {first_run + b} of the batch)")
-        if msg is not None:
-            found.append((msg[0], b, msg[1]))
-    if found:
-        raise DivergenceError(min(found)[2])
+    """Raise DivergenceError for the run of `metrics` ({name: numpy [B, chunk]}, runs past n_runs
+    are padding) that went non-finite first (ties: the lowest index), named as `train_run` names a
+    run of a batch: its index first_run + b, the quantity and the iteration (`host.batch_divergence`)."""
+    bad = batch_divergence(metrics, first_iteration, n_iterations, n_runs, first_run)
+    if bad is not None:
+        raise DivergenceError(bad[1])
 
 
 def train_chunks(
@@ -208,33 +204,38 @@ def train_chunks(
     where: str = "",
     every: int = 1,
 ):
-    """The host loop of a vmapped batch: `n_iterations // chunk` calls of `step(runners, *args) ->
-    (runners, metrics {name: [B, chunk]})` (one compiled program).
+    """A vmapped batch by the engine's one host loop (`host.host_loop`): `n_iterations // chunk`
+    calls of `step(runners, *args) -> (runners, metrics {name: [B, chunk]})` (one compiled program).
 
     After each call the metrics (only `names`, when given) are gathered to the host (`fetch`), and
     with guard a non-finite one raises DivergenceError naming its run (first_run + index; only the
-    first n_runs rows are runs, the rest padding) and iteration (`check_batch`); every `every`-th call
-    and the last one log a progress line "[desc]   {where}iteration i/I, s, mean training return".
+    first n_runs rows are runs, the rest padding) and iteration (`host.batch_guard`); every
+    `every`-th call and the last one log a progress line "[desc]   {where}iteration i/I, s, mean
+    training return" (the mean over the runs, padding left out).
     Returns (runners, metrics {name: numpy [B, n_iterations]}, run seconds).
     """
-    n_calls = n_iterations // chunk
-    parts = []
-    t0 = time.perf_counter()
-    for i in range(n_calls):
-        runners, m = step(runners, *args)
-        m = fetch(m if names is None else {k: m[k] for k in names})
-        b = n_runs if n_runs is not None else next(iter(m.values())).shape[0]
-        if guard:
-            check_batch(m, i * chunk, n_iterations, b, first_run)
-        parts.append(m)
-        if log is not None and ((i + 1) % max(1, every) == 0 or i + 1 == n_calls):
-            ret = np.mean(m["mean_return"][:b, -1]) if "mean_return" in m else float("nan")
-            log(
-                f"[{desc}]   {where}iteration {(i + 1) * chunk}/{n_iterations}, {time.perf_counter() - t0:.0f} s, "
-                f"mean training return {ret:.2f}"
-            )
-    metrics = {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}
-    return runners, metrics, time.perf_counter() - t0
+
+    def progress(c: Chunk) -> None:
+        if (c.index + 1) % max(1, every) and c.index + 1 != c.n_calls:
+            return
+        m = c.metrics
+        rows = n_runs if n_runs is not None else next(iter(m.values())).shape[0]
+        ret = np.mean(m["mean_return"][:rows, -1]) if "mean_return" in m else float("nan")
+        log(
+            f"[{desc}]   {where}iteration {c.iteration}/{n_iterations}, {time.perf_counter() - c.loop_started:.0f} s, "
+            f"mean training return {ret:.2f}"
+        )
+
+    return host_loop(
+        lambda r: step(r, *args),
+        runners,
+        n_iterations=n_iterations,
+        chunk=chunk,
+        fetch=lambda m: fetch(m if names is None else {k: m[k] for k in names}),
+        guard=batch_guard(n_iterations, n_runs, first_run) if guard else None,
+        on_chunk=[progress] if log is not None else [],
+        iteration_axis=1,
+    )
 
 
 # --------------------------------------------------------------------------- memory-sized chunks of runs
