@@ -8,6 +8,8 @@ leaves only a temporary directory, which is never listed as a step.
 A step that cannot be read (a truncated or corrupted file) is reported in one line and set aside
 as ``<step>.damaged``; ``restore`` and ``read_config`` of the latest step then fall back to the
 newest readable one. Every step is deterministic, so a run resumed from there ends where it would have.
+Where no readable step is left, ``NoReadableStepError`` lets a stage that can train from scratch
+say so in one line and start over (`start_over_if_unreadable`).
 
 Typed PRNG keys (``jax.random.key``) are stored as their raw ``key_data`` and wrapped
 back on restore using the template's key implementation.
@@ -18,6 +20,7 @@ commands that never touch a checkpoint.
 
 from __future__ import annotations
 
+import contextlib
 import numbers
 import os
 import sys
@@ -40,6 +43,27 @@ class CheckpointError(ValueError):
 
 class DamagedCheckpointError(CheckpointError):
     """A step whose files cannot be read (truncated, corrupted), as opposed to one that does not fit."""
+
+
+class NoReadableStepError(DamagedCheckpointError):
+    """The only steps left were damaged and are set aside: nothing is left to resume from.
+
+    A stage that can train from scratch catches it and reports `start_over` (one line) instead:
+    every step is deterministic, so starting over ends where an uninterrupted run would have."""
+
+    def __init__(self, message: str, start_over: str):
+        super().__init__(message)
+        self.start_over = start_over
+
+
+@contextlib.contextmanager
+def start_over_if_unreadable(report: Callable[[str], None] | None = None):
+    """Run a resume's reads; if they find no readable step, report `start_over` in one line and go on
+    (the caller's fresh state stands) instead of failing."""
+    try:
+        yield
+    except NoReadableStepError as e:
+        (report or _warn)(e.start_over)
 
 
 def _warn(message: str) -> None:
@@ -268,8 +292,11 @@ class Checkpointer:
                 aside = self._set_aside(latest)
                 older = [s for s in steps if s < latest]
                 if not older:
-                    raise CheckpointError(
-                        f"{str(e).rstrip('.')}; it is set aside as {aside} and no older step is left to resume from."
+                    damaged = str(e).rstrip(".")
+                    raise NoReadableStepError(
+                        f"{damaged}; it is set aside as {aside} and no older step is left to resume from.",
+                        f"warning: {damaged}; it is set aside as {os.path.basename(aside)} and no older step is "
+                        "left, so this stage starts over",
                     ) from None
                 self.report(
                     f"warning: {str(e).rstrip('.')}; it is set aside as {os.path.basename(aside)} and step "

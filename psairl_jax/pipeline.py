@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from psairl_jax import demos as demos_io
-from psairl_jax.checkpoint import Checkpointer
+from psairl_jax.checkpoint import Checkpointer, start_over_if_unreadable
 from psairl_jax.config import (  # noqa: F401  (re-exported: callers read the job's defaults here too)
     LEARNERS,
     RESULT_KEYS,
@@ -76,7 +76,7 @@ def train_bc_policy(
 
     ckpt_dir = os.path.join(out_dir, "ckpt") if out_dir else None
     if ckpt_dir and resume and os.path.isdir(ckpt_dir):
-        with Checkpointer(ckpt_dir) as ck:
+        with Checkpointer(ckpt_dir) as ck, start_over_if_unreadable(ck.report):  # damaged: BC again
             if ck.latest_step() is not None:
                 template = jax.eval_shape(lambda: _bc_template(hidden, demos.obs.shape[-1]))
                 params, _, extra = ck.restore(template)

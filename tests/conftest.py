@@ -61,6 +61,7 @@ SLOW = {
     "test_reliability.py": {
         "test_a_killed_run_resumes_from_its_last_checkpoint_to_the_same_final_parameters",
         "test_a_write_failing_inside_orbax_is_one_line_naming_the_cause_and_resume_gives_the_same_results",
+        "test_resume_with_every_checkpoint_of_both_learners_damaged_starts_them_over_to_the_same_results",
         "test_two_identical_runs_give_bitwise_identical_parameters_and_results",
     },
     "test_resume_stages.py": {

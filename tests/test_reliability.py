@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from flax import struct
 
-from psairl_jax.checkpoint import Checkpointer, CheckpointError
+from psairl_jax.checkpoint import Checkpointer, CheckpointError, start_over_if_unreadable
 from psairl_jax.loop import DivergenceError, fit, load_policy
 from psairl_jax.run import main
 
@@ -270,6 +270,26 @@ def test_with_every_step_damaged_restore_is_one_checkpoint_error(tmp_path):
     assert "\n" not in str(err.value) and str(err.value).endswith("no older step is left to resume from.")
 
 
+def test_with_every_step_damaged_a_stage_that_can_start_over_says_so_in_one_line_and_does(tmp_path):
+    lines = []
+    with Checkpointer(tmp_path) as ck:
+        ck.save(1, _state(1), {"i": 1})
+    _damage(tmp_path / "1", "truncated")
+    fresh = _state(0)
+    state = fresh
+    with Checkpointer(tmp_path) as ck, start_over_if_unreadable(lines.append):
+        state, _, _ = ck.restore(fresh)
+        pytest.fail("a restore with no readable step returned")
+    assert state is fresh
+    assert len(lines) == 1 and lines[0].startswith(f"warning: Checkpoint step 1 in {tmp_path} is damaged"), lines
+    assert lines[0].endswith("it is set aside as 1.damaged and no older step is left, so this stage starts over")
+    with Checkpointer(tmp_path) as ck:
+        assert ck.all_steps() == []
+        ck.save(1, _state(1), {"i": 1})  # the started-over stage writes its steps again
+    with start_over_if_unreadable(lines.append), pytest.raises(ValueError):  # any other error passes through
+        raise ValueError("not a checkpoint problem")
+
+
 @pytest.fixture
 def unfinished_copy(vicsek_run, tmp_path):
     """The finished reference run copied with only config, demonstrations and PS-AIRL kept: what a run
@@ -297,6 +317,23 @@ def test_resume_with_the_newest_checkpoint_truncated_falls_back_in_one_line_and_
     assert final_state(out) == final_state(vicsek_run.out)
     assert (out / "ps_airl" / "metrics.jsonl").read_text() == (vicsek_run.out / "ps_airl" / "metrics.jsonl").read_text()
     assert (ckpt / "4.damaged").is_dir()
+
+
+def test_resume_with_every_checkpoint_of_both_learners_damaged_starts_them_over_to_the_same_results(
+    vicsek_run, tmp_path, capsys
+):
+    out = tmp_path / "run"
+    shutil.copytree(vicsek_run.out, out)
+    (out / "results.json").unlink()  # a run killed while evaluating: both learners trained, nothing scored
+    for step in ("ps_airl/ckpt/3", "ps_airl/ckpt/4", "bc/ckpt/0"):
+        _damage(out / step, "truncated")
+    assert main([*vicsek_run.args, "--resume", "--out", str(out)]) == 0
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("warning:")]
+    assert len(err) == 3, err
+    assert err[0].endswith("step 3, the next newest, is used instead")
+    assert all(line.endswith("no older step is left, so this stage starts over") for line in err[1:]), err
+    assert results(out) == results(vicsek_run.out)
+    assert final_state(out) == final_state(vicsek_run.out)
 
 
 # The child: PS-AIRL's second checkpoint is written under a file-size limit of 1,000 bytes, so that

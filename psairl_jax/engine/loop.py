@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from psairl_jax.checkpoint import Checkpointer
+from psairl_jax.checkpoint import Checkpointer, start_over_if_unreadable
 from psairl_jax.engine.host import (  # the divergence names stay importable from here, as before the one loop
     Chunk,
     DivergenceError,
@@ -131,12 +131,13 @@ def train_run(
     history: list[dict] = []
     ckpt = Checkpointer(ckpt_dir, max_to_keep=2) if ckpt_dir else None
     if ckpt is not None and resume and ckpt.latest_step() is not None:
-        saved = ckpt.read_config()
-        if saved.get("train") != cfg.to_dict():
-            ckpt.close()
-            raise ResumeError(f"the checkpoint in {ckpt_dir} was made with a different training configuration")
-        runner, _, extra = ckpt.restore(runner)
-        history = list(extra.get("history", []))
+        with start_over_if_unreadable(ckpt.report):  # only damaged steps: the fresh runner trains from 0
+            saved = ckpt.read_config()
+            if saved.get("train") != cfg.to_dict():
+                ckpt.close()
+                raise ResumeError(f"the checkpoint in {ckpt_dir} was made with a different training configuration")
+            runner, _, extra = ckpt.restore(runner)
+            history = list(extra.get("history", []))
         at = int(runner.iteration)
         if at < n_iter and at % chunk:  # the loop's chunks start at 0: another chunk length would miss n_iter
             ckpt.close()
