@@ -25,6 +25,7 @@ import os
 import shutil
 import sys
 
+from psairl_jax import compile_cache
 from psairl_jax.cli import Parser, bool_value, int_value, real_value
 from psairl_jax.errors import (  # noqa: F401  (EXIT_* re-exported: the tests and scripts read them here)
     EXIT_BAD_INPUT,
@@ -96,6 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoints")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out directory")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--no-compile-cache", action="store_true", help=compile_cache.FLAG_HELP)
     p.add_argument("--json", action="store_true", help="print the results JSON to stdout instead of the summary")
     p.add_argument(
         "--reward-from",
@@ -458,6 +460,7 @@ def _main(argv) -> int:
         check_out(out, args.resume, args.force)
         check_job(job, args, out)
         prepare_out(out, args.resume, args.force)  # the only step before training that writes anything
+        compile_cache.use(not args.no_compile_cache)
     except bad_input_errors() as e:
         print(f"error: {one_line(e)}", file=sys.stderr)
         return EXIT_BAD_INPUT

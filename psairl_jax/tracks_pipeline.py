@@ -37,7 +37,6 @@ import functools
 import json
 import math
 import os
-import tempfile
 import time
 
 import jax
@@ -395,21 +394,15 @@ def _check_resume(out: str, job, options: TracksOptions) -> None:
 
 @contextlib.contextmanager
 def _seeds_share_compilations(n_seeds: int):
-    """Every seed compiles the same programs (only the keys differ), so with a persistent compilation
-    cache in a private temporary directory seeds 2..K load PS-AIRL's instead of compiling it again
-    (measured: 28 s -> 5 s for 8 fish). A cache the caller configured is used as it is."""
-    if n_seeds < 2 or jax.config.jax_compilation_cache_dir is not None:
-        yield
-        return
-    from jax.experimental.compilation_cache import compilation_cache as cc
+    """Every seed compiles the same programs (only the keys differ), so through the persistent
+    compilation cache (`compile_cache`, which `run` has on unless --no-compile-cache) seeds 2..K load
+    PS-AIRL's instead of compiling it again (measured: 28 s -> 5 s for 8 fish). A caller that has no
+    cache yet gets the shared one; one that turned it off compiles every seed."""
+    if n_seeds >= 2:
+        from psairl_jax import compile_cache
 
-    with tempfile.TemporaryDirectory(prefix="psairl_jax_jit_") as d:
-        cc.set_cache_dir(d)
-        try:
-            yield
-        finally:
-            jax.config.update("jax_compilation_cache_dir", None)
-            cc.reset_cache()
+        compile_cache.ensure()
+    yield
 
 
 def run_tracks(

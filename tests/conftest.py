@@ -191,12 +191,14 @@ def xla_cache(tmp_path_factory):
     """One persistent XLA compilation cache for the whole session: the tests' own compiles, every worker's, and the
     command-line children's (cli_env), so a program built twice (a fresh Trainer, a resumed run, another file's
     identical job) compiles once. A cached executable is the same program; the bitwise comparisons of the resume
-    and determinism tests would catch it if it were not."""
+    and determinism tests would catch it if it were not. $PSAIRL_XLA_CACHE names it too, so the commands, which
+    turn the cache on by default (psairl_jax.compile_cache), never write into the user's ~/.cache."""
     import jax
     from jax.experimental.compilation_cache import compilation_cache
 
     cache = _session_root(tmp_path_factory) / "xla_cache"
     cache.mkdir(exist_ok=True)
+    os.environ["PSAIRL_XLA_CACHE"] = str(cache)
     jax.config.update("jax_compilation_cache_dir", str(cache))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)

@@ -24,7 +24,6 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
-import tempfile
 import traceback
 
 ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
@@ -38,19 +37,12 @@ def usable_cores() -> list[int]:
     return list(range(os.cpu_count() or 1))
 
 
-def cache_dir() -> str:
-    """The persistent XLA compilation cache the workers share: $PSAIRL_XLA_CACHE, else the cache
-    this process's jax already uses, else a per-user folder in the temporary directory."""
-    if os.environ.get(CACHE_ENV):
-        return os.environ[CACHE_ENV]
-    if "jax" in sys.modules:
-        import jax
+def cache_dir() -> str | None:
+    """The persistent XLA compilation cache the workers share (`psairl_jax.compile_cache.directory()`),
+    or None when this process turned the cache off (`--no-compile-cache`)."""
+    from psairl_jax import compile_cache
 
-        d = jax.config.jax_compilation_cache_dir
-        if d:
-            return d
-    uid = os.getuid() if hasattr(os, "getuid") else 0
-    return os.path.join(tempfile.gettempdir(), f"psairl_jax_xla_cache_{uid}")
+    return compile_cache.for_workers()
 
 
 def _has_fileno(stream) -> bool:
@@ -99,10 +91,13 @@ def _serve(conn, core: int | None, cache: str) -> None:
     kind, path = conn.recv()
     if kind == "path":
         sys.path[:] = path
-    import jax
+    from psairl_jax import compile_cache  # after the parent's sys.path
 
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    # the parent checked the directory and warned once if it was unusable ("-": it is off)
+    if cache == "-":
+        compile_cache.disable()
+    else:
+        compile_cache.enable(cache, warn=lambda _: None)
     contexts: dict = {}
 
     chan = Channel(conn)
@@ -155,8 +150,11 @@ class Pool:
         from multiprocessing.connection import Connection
 
         cores = usable_cores()
+        from psairl_jax.compile_cache import writable
+
         self.cache = cache or cache_dir()
-        os.makedirs(self.cache, exist_ok=True)
+        if self.cache and writable(self.cache) is not None:
+            self.cache = None  # unusable: the workers compile without it, as the parent does
         self.conns, self.procs = [], []
         self._token, self._fingerprint = 0, None
         env = dict(os.environ)
@@ -165,7 +163,7 @@ class Pool:
             for i in range(n):
                 mine, theirs = socket.socketpair()
                 core = str(cores[i % len(cores)]) if pin and len(cores) > 1 else "-"
-                cmd = [sys.executable, "-m", "psairl_jax.engine.workers", str(theirs.fileno()), core, self.cache]
+                cmd = [sys.executable, "-m", "psairl_jax.engine.workers", str(theirs.fileno()), core, self.cache or "-"]
                 proc = subprocess.Popen(
                     cmd,
                     pass_fds=(theirs.fileno(),),
@@ -264,7 +262,8 @@ class Pool:
 
 
 def main(argv: list[str]) -> int:
-    """`python -m psairl_jax.engine.workers FD CORE CACHE`: serve on the socket FD (CORE "-": not pinned)."""
+    """`python -m psairl_jax.engine.workers FD CORE CACHE`: serve on the socket FD (CORE "-": not pinned;
+    CACHE "-": no compilation cache)."""
     from multiprocessing.connection import Connection
 
     fd, core, cache = argv

@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from psairl_jax import compile_cache
 from psairl_jax.errors import EXIT_BAD_INPUT, interrupted, one_line, sigterm_as_interrupt
 from psairl_jax.io import dumps
 from psairl_jax.sweep.grid import STATIC_FIELDS, SweepError, describe, fmt_value, run_budget, stack_hparams
@@ -133,6 +134,7 @@ def _claimed_main(argv, claim: contextlib.ExitStack) -> int:
             import jax
 
             jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
+        compile_cache.use(not args.no_compile_cache)  # before the demonstrations file is read (its rebuild compiles)
         plan = plan_from_args(args)
         log = (lambda m: None) if args.no_progress else (lambda m: print(m, file=sys.stderr, flush=True))
         if not args.distributed or jax.process_index() == 0:

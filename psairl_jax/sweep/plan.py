@@ -10,6 +10,7 @@ import dataclasses
 import math
 import os
 
+from psairl_jax import compile_cache
 from psairl_jax.cli import Parser, at_least
 from psairl_jax.engine.config import TrainConfig
 from psairl_jax.sweep.grid import DISC_ONLY, SweepError, describe, expand, group_configs, parse_grid, train_config
@@ -56,6 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out directory")
     p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
+    p.add_argument("--no-compile-cache", action="store_true", help=compile_cache.FLAG_HELP)
     return p
 
 
