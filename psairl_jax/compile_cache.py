@@ -85,6 +85,7 @@ def enable(path: str | None = None, warn=None) -> str | None:
         _off(jax, compilation_cache)
         return None
     _turned_off = False
+    _stamp_unstamped(path)
     jax.config.update("jax_enable_compilation_cache", True)
     jax.config.update("jax_compilation_cache_dir", path)
     # Every program is cached (jax's defaults skip those compiled in under 1 s), so a second run of the
@@ -94,6 +95,39 @@ def enable(path: str | None = None, warn=None) -> str | None:
     jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)
     compilation_cache.reset_cache()  # the next compile opens the cache with these settings
     return path
+
+
+# jax's file names: an entry <key>-cache, its last access <key>-atime (jax/_src/lru_cache.py)
+ENTRY_SUFFIX, ATIME_SUFFIX = "-cache", "-atime"
+
+
+def _stamp_unstamped(path: str) -> int:
+    """Give every entry of `path` without an access time one (now); returns how many were stamped.
+
+    With a size bound, jax reads the access time of every entry before each write, so one entry
+    written by a process without a bound (which keeps no access times) makes every later write of
+    a bounded one fail with a warning. Done under jax's own lock file, as jax's writes are."""
+    import time
+
+    import filelock
+
+    names = set(os.listdir(path))
+    keys = [n[: -len(ENTRY_SUFFIX)] for n in names if n.endswith(ENTRY_SUFFIX)]
+    missing = [k for k in keys if k + ATIME_SUFFIX not in names]
+    if not missing:
+        return 0
+    stamped = 0
+    try:
+        with filelock.FileLock(os.path.join(path, ".lockfile"), timeout=10):
+            for key in missing:
+                atime = os.path.join(path, key + ATIME_SUFFIX)
+                if os.path.exists(os.path.join(path, key + ENTRY_SUFFIX)) and not os.path.exists(atime):
+                    with open(atime, "wb") as f:
+                        f.write(time.time_ns().to_bytes(8, "little"))
+                    stamped += 1
+    except (OSError, filelock.Timeout):
+        pass  # then jax warns on a write and compiles as without a cache; the results never change
+    return stamped
 
 
 def use(on: bool) -> str | None:

@@ -42,6 +42,11 @@ HEAVY_FILES = {
 SLOW = {
     "test_batch.py": {"test_a_run_alone_and_inside_a_batch_of_worker_processes_gets_the_same_result"},
     "test_benchmarks_quick.py": {"test_quick_run_writes_the_fields_the_tables_read"},
+    "test_compile_cache.py": {  # 19-27 s each alone: three whole runs of the command
+        "test_run_compiles_into_the_cache_by_default_and_a_second_run_compiles_nothing",
+        "test_run_with_an_unwritable_cache_warns_once_and_succeeds",
+        "test_run_with_no_compile_cache_writes_no_cache",
+    },
     "test_concurrency.py": {
         "test_runs_started_at_once_in_one_folder_train_the_expert_once_and_match_runs_made_one_after_another"
     },
@@ -194,16 +199,14 @@ def xla_cache(tmp_path_factory):
     identical job) compiles once. A cached executable is the same program; the bitwise comparisons of the resume
     and determinism tests would catch it if it were not. $PSAIRL_XLA_CACHE names it too, so the commands, which
     turn the cache on by default (psairl_jax.compile_cache), never write into the user's ~/.cache."""
-    import jax
-    from jax.experimental.compilation_cache import compilation_cache
+    from psairl_jax import compile_cache
 
     cache = _session_root(tmp_path_factory) / "xla_cache"
     cache.mkdir(exist_ok=True)
     os.environ["PSAIRL_XLA_CACHE"] = str(cache)
-    jax.config.update("jax_compilation_cache_dir", str(cache))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
-    compilation_cache.reset_cache()  # in case something compiled before: the next compile opens this cache
+    # the commands' own settings (every program cached, jax's size bound and lock), so the tests, the
+    # workers and the command-line children write one kind of entry; the next compile opens this cache
+    assert compile_cache.enable(str(cache)) == str(cache)
     return cache
 
 
