@@ -10,14 +10,16 @@ The directory: $PSAIRL_XLA_CACHE, else a cache the caller configured for jax its
 else ~/.cache/psairl_jax/xla.
 
 Concurrency: several processes may compile into the cache at once (parallel runs, a worker pool).
-jax 0.10's file cache (jax/_src/lru_cache.py) writes an entry with a plain `Path.write_bytes`, not
-a rename, and never rewrites an entry that exists. Unguarded, a process could read another's
-half-written entry, and two processes writing one key could interleave their bytes into an entry
-that every later run fails to read. Giving the cache a size bound turns on jax's LRU eviction, and
-with it jax's inter-process `filelock` around every read and write of an entry, so no reader sees
-a partial write and one key is written by one process at a time. (An entry that still cannot be
-read, such as one left truncated by a process killed mid-write, makes jax warn and compile
-instead; the result never changes, since a cached executable is the same program.)
+jax 0.10's file cache writes an entry with a plain `Path.write_bytes` (not a rename) and never
+rewrites one that exists, so a reader may meet a half-written entry, and two processes writing one
+key at once may leave a mix of both (entries differ from process to process: they hold the
+compile time). Such an entry fails to decompress (zlib, jax's compression unless zstandard is
+installed, checks a checksum), and jax then compiles the program as without a cache: the result
+never changes, since a cached executable is the same program. The commands keep jax's warning
+about it off the terminal. jax's size-bounded cache would lock every entry, but before each write
+it reads the access time of every entry in the directory: 0.6 s per write at the 3,300 entries of
+one test-suite session (measured on the loaded 2-core machine), and a user's cache grows as
+large. So the cache is unbounded (`rm -r` the directory to empty it).
 """
 
 from __future__ import annotations
@@ -25,10 +27,11 @@ from __future__ import annotations
 import os
 import sys
 import tempfile
+import warnings
 
 CACHE_ENV = "PSAIRL_XLA_CACHE"
-# The bound that turns on jax's locking (see above); far above what this package's programs fill.
-MAX_BYTES = 4 * 2**30
+# jax's warnings when an entry cannot be read or written: it compiles instead (see above)
+CACHE_WARNINGS = r"Error (reading|writing) persistent compilation cache entry"
 
 FLAG_HELP = (
     "compile without the persistent XLA compilation cache (default: on, in $PSAIRL_XLA_CACHE, else "
@@ -85,49 +88,15 @@ def enable(path: str | None = None, warn=None) -> str | None:
         _off(jax, compilation_cache)
         return None
     _turned_off = False
-    _stamp_unstamped(path)
     jax.config.update("jax_enable_compilation_cache", True)
     jax.config.update("jax_compilation_cache_dir", path)
     # Every program is cached (jax's defaults skip those compiled in under 1 s), so a second run of the
     # same shapes compiles nothing: most of this package's programs compile in well under a second.
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
-    jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)
+    warnings.filterwarnings("ignore", message=CACHE_WARNINGS, category=UserWarning)
     compilation_cache.reset_cache()  # the next compile opens the cache with these settings
     return path
-
-
-# jax's file names: an entry <key>-cache, its last access <key>-atime (jax/_src/lru_cache.py)
-ENTRY_SUFFIX, ATIME_SUFFIX = "-cache", "-atime"
-
-
-def _stamp_unstamped(path: str) -> int:
-    """Give every entry of `path` without an access time one (now); returns how many were stamped.
-
-    With a size bound, jax reads the access time of every entry before each write, so one entry
-    written by a process without a bound (which keeps no access times) makes every later write of
-    a bounded one fail with a warning. Done under jax's own lock file, as jax's writes are."""
-    import time
-
-    import filelock
-
-    names = set(os.listdir(path))
-    keys = [n[: -len(ENTRY_SUFFIX)] for n in names if n.endswith(ENTRY_SUFFIX)]
-    missing = [k for k in keys if k + ATIME_SUFFIX not in names]
-    if not missing:
-        return 0
-    stamped = 0
-    try:
-        with filelock.FileLock(os.path.join(path, ".lockfile"), timeout=10):
-            for key in missing:
-                atime = os.path.join(path, key + ATIME_SUFFIX)
-                if os.path.exists(os.path.join(path, key + ENTRY_SUFFIX)) and not os.path.exists(atime):
-                    with open(atime, "wb") as f:
-                        f.write(time.time_ns().to_bytes(8, "little"))
-                    stamped += 1
-    except (OSError, filelock.Timeout):
-        pass  # then jax warns on a write and compiles as without a cache; the results never change
-    return stamped
 
 
 def use(on: bool) -> str | None:

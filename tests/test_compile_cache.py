@@ -110,43 +110,16 @@ def test_an_unwritable_directory_gives_one_warning_line_and_the_program_runs_unc
     assert total == program(tmp_path, tmp_path / "cache")[2]
 
 
-# A jax program that caches without a size bound (so keeps no access times), as a notebook would.
-UNBOUNDED = """
-import sys, jax, jax.numpy as jnp
-jax.config.update("jax_compilation_cache_dir", sys.argv[1])
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
-print(float(jax.jit(lambda x: jnp.sin(x) * 3.0)(jnp.ones(3)).sum()))
-"""
-
-
-def test_an_entry_without_an_access_time_is_stamped_so_the_bounded_cache_still_writes(tmp_path):
+def test_an_entry_that_cannot_be_read_is_compiled_again_quietly_with_the_same_result(tmp_path):
     cache = tmp_path / "cache"
-    p = subprocess.run(
-        [sys.executable, "-c", UNBOUNDED, str(cache)],
-        capture_output=True,
-        text=True,
-        env=child_env(tmp_path, cache),
-        timeout=300,
-    )
-    assert p.returncode == 0, p.stderr
-    foreign = entries(cache)
-    atimes = [cache / name.replace("-cache", "-atime") for name in foreign]
-    assert foreign and not any(a.exists() for a in atimes)  # what made bounded writes fail ("Error writing")
-    _, err, _, counts = program(tmp_path, cache)
-    assert "Error writing persistent compilation cache" not in err, err
-    assert counts["writes"] >= 1 and len(entries(cache)) == len(foreign) + counts["writes"]
-    assert all(len(a.read_bytes()) == 8 for a in atimes)  # jax's format: nanoseconds, 8 bytes little-endian
-
-
-def test_stamping_leaves_existing_access_times_alone(tmp_path):
-    (tmp_path / "a-cache").write_bytes(b"x")
-    (tmp_path / "a-atime").write_bytes((5).to_bytes(8, "little"))
-    (tmp_path / "b-cache").write_bytes(b"y")
-    assert compile_cache._stamp_unstamped(str(tmp_path)) == 1
-    assert (tmp_path / "a-atime").read_bytes() == (5).to_bytes(8, "little")
-    assert int.from_bytes((tmp_path / "b-atime").read_bytes(), "little") > 5
-    assert compile_cache._stamp_unstamped(str(tmp_path)) == 0
+    _, _, first_sum, first = program(tmp_path, cache)
+    for name in entries(cache):  # what a reader meets mid-write, or after a writer was killed
+        path = cache / name
+        path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    _, err, second_sum, second = program(tmp_path, cache)
+    assert second_sum == first_sum
+    assert second["hits"] == 0  # every entry was refused (zlib's checksum), so compiled again
+    assert "Error reading persistent compilation cache" not in err, err
 
 
 def run_command(tmp_path, cache, *flags, out="run"):
