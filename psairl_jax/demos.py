@@ -2,24 +2,35 @@
 
 Axes: M episodes, T time steps, N agents, D observation features.
 
-File format (version 2; version 1 files, which have no mask, still load): an ``.npz`` archive
-(compressed or not) holding
+File format (version 3; versions 1 and 2, which store ``obs`` and ``next_obs`` in full and of
+which 1 has no mask, still load): an ``.npz`` archive (compressed or not) holding
 
-- ``obs`` [M,T,N,D] float32, ``actions`` [M,T,N,2] float32 (v, omega),
-  ``next_obs`` [M,T,N,D] float32, ``states`` [M,T,N,4] float32 (x, y, phi, v),
+- ``actions`` [M,T,N,2] float32 (v, omega), ``states`` [M,T,N,4] float32 (x, y, phi, v),
   ``truncated`` [M,T] bool;
 - optionally ``mask`` [M,T,N] bool: False where a transition is not to be learned from (a tracked
   animal missing at t or t + 1); ``flat()`` leaves those rows out;
 - ``meta``: a 0-d unicode array holding a JSON object (see ``META_FIELDS``), so the
-  file loads with ``allow_pickle=False``.
+  file loads with ``allow_pickle=False``;
+- the observations in one of the ``LAYOUTS``, named by a 0-d unicode ``layout`` entry:
+  ``"full"`` (the default without one, as in versions 1 and 2): ``obs`` and ``next_obs``
+  [M,T,N,D] float32; ``"shifted"``: ``obs`` and ``final_obs`` [M,N,D] float32, with
+  ``next_obs[:, t] = obs[:, t + 1]`` and ``next_obs[:, -1] = final_obs``; ``"rebuilt"``:
+  ``final_obs`` alone, ``obs`` being the observations that the scenario's own environment
+  (``envs.make`` of the meta's scenario, n_agents, n_neighbours and env_params) computes from
+  ``states`` (``observe_states``).
 
 At a time-limit truncation (``truncated[m, t]``), ``next_obs[m, t]`` is the last
 observation of the episode before the reset, not the first one of the next episode.
+
+``save_demos`` writes version 3, compressed, in the most compact layout that gives back the very
+same bits: ``"rebuilt"`` for demonstrations recorded from a simulator (checked by rebuilding them
+before writing), else ``"shifted"`` where next_obs is obs shifted (tracks), else ``"full"``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import numbers
@@ -33,11 +44,16 @@ import numpy as np
 import psairl_jax
 from psairl_jax.io import atomic_write
 
-FORMAT_VERSION = 2
-READABLE_VERSIONS = (1, 2)  # version 2 added the optional mask
+FORMAT_VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)  # version 2 added the optional mask, version 3 the compact layouts
 
 ARRAY_NAMES = ("obs", "actions", "next_obs", "states", "truncated")
 OPTIONAL_ARRAYS = ("mask",)
+# version 3: layout -> the observation arrays a file of that layout holds (and no other)
+LAYOUTS = {"full": ("obs", "next_obs"), "shifted": ("obs", "final_obs"), "rebuilt": ("final_obs",)}
+OBS_MEMBERS = ("obs", "next_obs", "final_obs")
+# a rebuilt file's states [M*T, N, 4] are observed in batches of at most this many agent pairs
+REBUILD_PAIRS = 2**24
 
 
 class DemosError(ValueError):
@@ -305,18 +321,112 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
 
 
-def save_demos(path: str | os.PathLike, demos: Demonstrations) -> None:
-    """Validate ``demos`` and write it atomically to ``path`` (an uncompressed .npz; no suffix is added).
+def _bits_equal(a: np.ndarray, b: np.ndarray) -> bool:
+    """True if float32 arrays ``a`` and ``b`` hold the same bits (0.0 and -0.0 differ, unlike ==)."""
+    return a.shape == b.shape and np.array_equal(a.view(np.uint32), b.view(np.uint32))
 
-    The archive is written with ``psairl_jax.io.atomic_write`` (a synced temporary file renamed
-    over ``path``), so readers never see a partial file.
+
+def _simulator_check(meta: dict) -> None:
+    """Raise DemosError (a phrase) unless ``meta`` names a simulator that can rebuild its observations.
+
+    That is ``envs.make`` of the meta's scenario, n_agents, n_neighbours and every ``EnvParams``
+    field of its env_params (all of them, so that a later change of a default cannot change the
+    rebuilt observations), with the default static settings (neighbour search), observing
+    ``obs_size`` features.
+    """
+    from psairl_jax import envs
+
+    scenario, recorded = meta["scenario"], meta["env_params"]
+    if scenario not in envs.SCENARIOS:
+        raise DemosError(f"scenario {scenario!r} has no simulator to rebuild the observations with")
+    if set(recorded) != set(envs.PARAM_FIELDS):
+        raise DemosError(
+            "meta env_params must name exactly the parameters "
+            + ", ".join(envs.PARAM_FIELDS)
+            + " to rebuild the observations"
+        )
+    try:
+        env, _ = envs.make(scenario, n_agents=meta["n_agents"], n_neighbours=meta["n_neighbours"], **recorded)
+    except (ValueError, TypeError, OverflowError) as e:
+        raise DemosError(f"the environment to rebuild the observations with cannot be built ({e})") from None
+    if env.obs_size != meta["obs_size"]:
+        raise DemosError(
+            f"meta says obs_size={meta['obs_size']} but the {scenario} environment observes {env.obs_size}"
+        )
+
+
+@functools.lru_cache(maxsize=8)
+def _observer(scenario: str, n_agents: int, n_neighbours: int, env_params: tuple):
+    """The jitted observation of a batch of states (cached: one compile per environment and process).
+
+    Returns f(states [B, N, 4], omega [B, N]) -> obs [B, N, D]. The parameters are constants of the
+    program, as in ``pipeline.collect_demos``'s, so that XLA treats them alike.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from psairl_jax import envs
+    from psairl_jax.envs.swarm import EnvState
+
+    env, params = envs.make(scenario, n_agents=n_agents, n_neighbours=n_neighbours, **dict(env_params))
+
+    def observe(x):
+        s, omega = x
+        return env.observe(EnvState(s[:, :2], s[:, 2], s[:, 3], omega, jnp.zeros((), jnp.int32)), params)
+
+    # bounded batches: the dense neighbour search holds N x N pairs per state
+    batch = max(1, REBUILD_PAIRS // (n_agents * n_agents))
+    return jax.jit(lambda s, omega: jax.lax.map(observe, (s, omega), batch_size=min(batch, s.shape[0])))
+
+
+def observe_states(meta: dict, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """The observations [M,T,N,D] float32 the simulator of ``meta`` makes of ``states``, in one jitted pass.
+
+    states [M,T,N,4] (x, y, phi, v) and actions [M,T,N,2] float32 as in a Demonstrations; the
+    turn rate an observation shows is the one executed the step before (``actions[:, t - 1, :, 1]``,
+    0 at an episode's start, as ``SwarmEnv.init_state`` has it). Raises DemosError (a phrase) when
+    meta names no simulator (see ``_simulator_check``).
+    """
+    _simulator_check(meta)
+    m, t, n, _ = states.shape
+    omega = np.zeros((m, t, n), np.float32)
+    omega[:, 1:] = actions[:, :-1, :, 1]
+    f = _observer(meta["scenario"], meta["n_agents"], meta["n_neighbours"], tuple(sorted(meta["env_params"].items())))
+    obs = f(states.reshape(m * t, n, 4), omega.reshape(m * t, n))
+    return np.array(obs, np.float32).reshape(m, t, n, -1)  # a writable host copy, like a loaded array
+
+
+def _compact_layout(demos: Demonstrations) -> str:
+    """The most compact of ``LAYOUTS`` that gives back ``demos``' obs and next_obs bit for bit.
+
+    "rebuilt" when ``observe_states`` reproduces obs exactly (demonstrations recorded from the
+    simulator that meta names, with its default settings), else "shifted" when every next_obs but
+    the last of an episode is the next obs, else "full".
+    """
+    if not _bits_equal(demos.next_obs[:, :-1], demos.obs[:, 1:]):
+        return "full"
+    try:
+        rebuilt = observe_states(demos.meta, demos.states, demos.actions)
+    except DemosError:
+        return "shifted"
+    return "rebuilt" if _bits_equal(rebuilt, demos.obs) else "shifted"
+
+
+def save_demos(path: str | os.PathLike, demos: Demonstrations) -> None:
+    """Validate ``demos`` and write it atomically to ``path`` (a compressed .npz; no suffix is added).
+
+    The file is format version 3 (meta's ``format_version`` says so whatever ``demos.meta`` held),
+    in the most compact layout that loads back the same bits (``_compact_layout``). The archive is
+    written with ``psairl_jax.io.atomic_write`` (a synced temporary file renamed over ``path``), so
+    readers never see a partial file.
     """
     name = os.fspath(path)
     if not isinstance(demos, Demonstrations):
         raise DemosError(f"Cannot save {type(demos).__name__} to {name}: expected Demonstrations.")
     try:
         validate(demos)  # arrays are mutable, so check again what is actually written
-        meta_text = json.dumps(demos.meta, allow_nan=False, default=_json_default, sort_keys=True)
+        meta = {**demos.meta, "format_version": FORMAT_VERSION}  # the version describes the file written
+        meta_text = json.dumps(meta, allow_nan=False, default=_json_default, sort_keys=True)
     except DemosError as e:
         raise DemosError(f"Refusing to write invalid demonstrations to {name}: {e}.") from None
     except (TypeError, ValueError) as e:
@@ -327,9 +437,15 @@ def save_demos(path: str | os.PathLike, demos: Demonstrations) -> None:
         raise DemosError(f"Cannot write demonstrations file {name}: directory {directory} does not exist.")
     if os.path.isdir(name):
         raise DemosError(f"Cannot write demonstrations file {name}: it is a directory.")
-    arrays = {n: getattr(demos, n) for n in ARRAY_NAMES + (("mask",) if demos.mask is not None else ())}
+    layout = _compact_layout(demos)
+    kept = ("actions", "states", "truncated") + (("mask",) if demos.mask is not None else ())
+    arrays = {n: getattr(demos, n) for n in kept + tuple(k for k in ("obs", "next_obs") if k in LAYOUTS[layout])}
+    if "final_obs" in LAYOUTS[layout]:
+        arrays["final_obs"] = demos.next_obs[:, -1]
     try:
-        atomic_write(name, lambda f: np.savez(f, **arrays, meta=np.array(meta_text)))
+        atomic_write(
+            name, lambda f: np.savez_compressed(f, **arrays, layout=np.array(layout), meta=np.array(meta_text))
+        )
     except OSError as e:
         raise DemosError(f"Could not write demonstrations file {name}: {e.strerror or e}.") from None
 
@@ -357,20 +473,66 @@ def _read_member(zf: zipfile.ZipFile, member: str, key: str) -> np.ndarray:
     return array
 
 
-def _read_npz(f) -> tuple[dict[str, np.ndarray], str | None]:
-    """From an open binary file: the arrays of ``ARRAY_NAMES`` present and the meta text (None if absent)."""
+def _text(array: np.ndarray, key: str) -> str:
+    """The string a 0-d unicode member holds; DemosError (a phrase) for any other array."""
+    if array.ndim != 0 or array.dtype.kind != "U":
+        raise DemosError(f"'{key}' must be a 0-d unicode string, not a {array.dtype} array of shape {array.shape}")
+    return str(array[()])
+
+
+def _read_npz(f) -> tuple[dict[str, np.ndarray], str | None, np.ndarray | None]:
+    """From an open binary file: the arrays present of ``ARRAY_NAMES``, the mask and ``final_obs``,
+    the meta text (None if absent) and the ``layout`` member as read (None if absent)."""
     if f.read(4) not in (b"PK\x03\x04", b"PK\x05\x06"):
         raise DemosError("it is not an .npz archive")
     f.seek(0)
     with zipfile.ZipFile(f) as zf:
         members = {m[: -len(".npy")]: m for m in zf.namelist() if m.endswith(".npy")}
-        arrays = {k: _read_member(zf, members[k], k) for k in ARRAY_NAMES + OPTIONAL_ARRAYS if k in members}
+        names = ARRAY_NAMES + OPTIONAL_ARRAYS + ("final_obs",)
+        arrays = {k: _read_member(zf, members[k], k) for k in names if k in members}
         meta = _read_member(zf, members["meta"], "meta") if "meta" in members else None
-    if meta is None:
-        return arrays, None
-    if meta.ndim != 0 or meta.dtype.kind != "U":
-        raise DemosError(f"'meta' must be a 0-d unicode string, not a {meta.dtype} array of shape {meta.shape}")
-    return arrays, str(meta[()])
+        layout = _read_member(zf, members["layout"], "layout") if "layout" in members else None
+    return arrays, None if meta is None else _text(meta, "meta"), layout
+
+
+def _expand(arrays: dict[str, np.ndarray], layout: str, meta: Any) -> None:
+    """Fill in ``arrays``' obs and next_obs [M,T,N,D] from a "shifted" or "rebuilt" file's members, in place.
+
+    Raises DemosError (a bare phrase) for members whose shapes or values do not fit together, and,
+    for "rebuilt", for a meta that names no simulator; ``final_obs`` [M,N,D] is removed.
+    """
+    final = arrays.pop("final_obs")
+    if final.ndim != 3:
+        raise DemosError(f"'final_obs' has {final.ndim} dimensions but must have 3")
+    if layout == "shifted":
+        obs = arrays["obs"]
+        if obs.ndim != 4 or min(obs.shape) < 1:
+            raise DemosError(f"'obs' has shape {obs.shape} but must have 4 non-empty axes")
+        reference, shape = "obs", obs.shape
+    else:
+        states, actions = arrays["states"], arrays["actions"]
+        if states.ndim != 4 or states.shape[-1] != 4 or min(states.shape) < 1:
+            raise DemosError(f"'states' has shape {states.shape} but must be [M,T,N,4] with no empty axis")
+        if actions.shape != states.shape[:3] + (2,):
+            raise DemosError(
+                f"'actions' has shape {actions.shape}, inconsistent with 'states' shape {states.shape} "
+                f"(expected {states.shape[:3] + (2,)})"
+            )
+        for name in ("states", "actions"):
+            if not np.isfinite(arrays[name]).all():
+                raise DemosError(f"'{name}' contains NaN or infinite values")
+        reference, shape = "states", states.shape[:3] + final.shape[-1:]
+    m, _, n, d = shape
+    if final.shape != (m, n, d):
+        raise DemosError(
+            f"'final_obs' has shape {final.shape}, inconsistent with '{reference}' shape {shape} (expected {(m, n, d)})"
+        )
+    if not np.isfinite(final).all():
+        raise DemosError("'final_obs' contains NaN or infinite values")
+    if layout == "rebuilt":
+        _check_meta(meta, shape)  # the observations are rebuilt from what meta says
+        arrays["obs"] = observe_states(meta, arrays["states"], arrays["actions"])
+    arrays["next_obs"] = np.concatenate([arrays["obs"][:, 1:], final[:, None]], axis=1)
 
 
 def env_params_differences(recorded: dict, expected: dict) -> list[str]:
@@ -426,7 +588,7 @@ def load_demos(
         raise DemosError(f"Demonstrations file {name} could not be read: {e.strerror or e}.") from None
     try:
         with f:
-            arrays, meta_text = _read_npz(f)
+            arrays, meta_text, layout_member = _read_npz(f)
     except DemosError as e:
         raise DemosError(f"Demonstrations file {name} is unusable: {e}.") from None
     except Exception as e:
@@ -449,15 +611,35 @@ def load_demos(
             _check_version(meta)  # the version decides how the rest is read, so it comes first
         except DemosError as e:
             raise invalid(str(e)) from None
-    missing = [k for k in ARRAY_NAMES if k not in arrays] + (["meta"] if meta_text is None else [])
+    version = meta.get("format_version") if isinstance(meta, dict) else None
+    if _is_int(version) and version >= 3:
+        try:
+            layout = "full" if layout_member is None else _text(layout_member, "layout")
+        except DemosError as e:
+            raise invalid(str(e)) from None
+        if layout not in LAYOUTS:
+            raise invalid(f"'layout' is {layout!r}, not one of {', '.join(map(repr, LAYOUTS))}")
+    else:  # versions 1 and 2 are read as they always were: every array in full, nothing else
+        layout = "full"
+        arrays.pop("final_obs", None)
+    stored = LAYOUTS[layout]
+    needed = [k for k in ARRAY_NAMES + ("final_obs",) if k in stored or k not in OBS_MEMBERS]
+    missing = [k for k in needed if k not in arrays] + (["meta"] if meta_text is None else [])
     if missing:
         raise invalid("missing " + ", ".join(f"'{k}'" for k in missing))
+    extra = [k for k in OBS_MEMBERS if k in arrays and k not in stored]
+    if extra:
+        raise invalid(f"it holds {', '.join(map(repr, extra))}, which the layout {layout!r} does not store")
 
-    for key in ("obs", "actions", "next_obs", "states"):
+    for key in ("obs", "actions", "next_obs", "states", "final_obs"):
+        if key not in arrays:
+            continue
         if arrays[key].dtype.kind != "f":
             raise invalid(f"'{key}' has dtype {arrays[key].dtype} but must be floating point")
         arrays[key] = arrays[key].astype(np.float32, copy=False)
     try:
+        if layout != "full":
+            _expand(arrays, layout, meta)
         _check_arrays(arrays)
         _check_meta(meta, arrays["obs"].shape)
     except DemosError as e:

@@ -146,7 +146,7 @@ def test_a_save_failing_midway_keeps_the_old_file_and_leaves_no_temporary_file(t
         file.write(b"PK\x03\x04 half an archive")
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(demos_lib.np, "savez", failing_savez)
+    monkeypatch.setattr(demos_lib.np, "savez_compressed", failing_savez)  # the writer save_demos uses
     with pytest.raises(DemosError) as err:
         save_demos(path, make_demos(seed=1))
     assert_one_sentence(err.value, str(path), "No space left")
@@ -214,7 +214,14 @@ def test_truncated_and_bit_flipped_archives_are_demos_errors(tmp_path):
     path.write_bytes(data[: len(data) // 2])
     with pytest.raises(DemosError, match="corrupt or truncated"):
         load_demos(path)
-    # Flip a byte in the middle of the obs data: only the CRC check can notice.
+    # save_demos compresses: a flipped byte in the middle breaks the deflate stream or its CRC
+    middle = len(data) // 2
+    path.write_bytes(data[:middle] + bytes([data[middle] ^ 0xFF]) + data[middle + 1 :])
+    with pytest.raises(DemosError) as err:
+        load_demos(path)
+    assert_one_sentence(err.value, str(path), "corrupt or truncated")
+    # Flip a byte in the middle of the obs data of an uncompressed archive: only the CRC check can notice.
+    data = write_npz(tmp_path / "plain.npz", **members(make_demos())).read_bytes()
     offset = data.index(b"\x93NUMPY") + 200
     path.write_bytes(data[:offset] + bytes([data[offset] ^ 0xFF]) + data[offset + 1 :])
     with pytest.raises(DemosError) as err:
@@ -304,7 +311,7 @@ MALFORMED = {
     "meta bool seed": (_meta(seed=True), ["'seed'", "integer"]),
     "meta env_params not numbers": (_meta(env_params={"dt": "fast"}), ["'env_params'", "numbers"]),
     "meta huge int env param": (_meta(env_params={"dt": 10**400}), []),  # valid: ints are finite
-    "future format version": (_meta(format_version=FORMAT_VERSION + 1), ["format version", "2"]),
+    "future format version": (_meta(format_version=FORMAT_VERSION + 1), ["format version", f"1 to {FORMAT_VERSION}"]),
     "future version without new arrays": (
         lambda a: _meta(format_version=99)(_drop("states")(a)),
         ["format version is 99"],
