@@ -26,6 +26,7 @@ import bench_io  # noqa: E402
 
 # script: extra arguments of its quick run (each writes JSON to --json PATH)
 QUICK = {
+    "demos_disk.py": [],
     "env_scaling.py": [],
     "iteration_profile.py": ["--plot", "{tmp}/profile.png"],
     "scaling.py": [],
@@ -162,6 +163,18 @@ def check_env_scaling(recs, tmp_path):
             assert r["agent_steps_per_s"] == pytest.approx(r["n_agents"] * r["n_envs"] * r["steps"] / r["run_s"])
 
 
+def check_demos_disk(r, tmp_path):
+    has(r, *MACHINE, "command", "scenario", "n_agents", "episodes", "steps", "obs_size", "layout", "members")
+    has(r, "bytes_v2", "bytes_v3", "ratio", "save_s", "load_v2_s", "load_s", "first_load_s", "rebuild_compile_s")
+    assert (r["scenario"], r["n_agents"], r["episodes"], r["steps"], r["quick"]) == ("vicsek", 6, 4, 20, True)
+    assert r["bit_identical"] is True and r["layout"] == "rebuilt"
+    assert "obs" not in r["members"] and "next_obs" not in r["members"] and "states" in r["members"]
+    # version 2 holds obs and next_obs [M, T, N, D] float32 in full, uncompressed
+    assert r["bytes_v2"] > 2 * 4 * r["episodes"] * r["steps"] * r["n_agents"] * r["obs_size"] > r["bytes_v3"]
+    assert r["ratio"] == pytest.approx(r["bytes_v2"] / r["bytes_v3"])
+    assert r["first_load_s"] >= r["load_s"] > 0 and r["rebuild_compile_s"] > 0
+
+
 def check_iteration_profile(d, tmp_path):
     import iteration_profile as ip
 
@@ -182,6 +195,7 @@ def check_iteration_profile(d, tmp_path):
 
 
 CHECKS = {
+    "demos_disk.py": check_demos_disk,
     "env_scaling.py": check_env_scaling,
     "iteration_profile.py": check_iteration_profile,
     "scaling.py": check_scaling,
