@@ -194,6 +194,6 @@ def test_sixty_animals_with_missing_detections_run_end_to_end_over_two_seeds(tmp
     from psairl_jax.demos import load_demos
 
     demos = load_demos(out / "demos.npz")
-    assert demos.mask is not None and demos.meta["format_version"] == 2
+    assert demos.mask is not None and demos.meta["format_version"] == 3
     config = _strict((out / "config.json").read_text())["tracks"]
     assert config["seeds"] == 2 and config["vicsek_fit_episodes"] == 2  # the options the command ran with

@@ -241,7 +241,7 @@ def test_the_mask_round_trips_and_flat_leaves_masked_rows_out(tmp_path):
     demos = _small_demos()
     demos_io.save_demos(tmp_path / "d.npz", demos)
     back = demos_io.load_demos(tmp_path / "d.npz")
-    assert back == demos and back.meta["format_version"] == demos_io.FORMAT_VERSION == 2
+    assert back == demos and back.meta["format_version"] == demos_io.FORMAT_VERSION == 3
     obs, acts, nxt = back.flat()
     keep = demos.mask.reshape(-1)
     np.testing.assert_array_equal(obs, demos.obs.reshape(-1, 13)[keep])
