@@ -173,6 +173,8 @@ def check_demos_disk(r, tmp_path):
     assert r["bytes_v2"] > 2 * 4 * r["episodes"] * r["steps"] * r["n_agents"] * r["obs_size"] > r["bytes_v3"]
     assert r["ratio"] == pytest.approx(r["bytes_v2"] / r["bytes_v3"])
     assert r["first_load_s"] >= r["load_s"] > 0 and r["rebuild_compile_s"] > 0
+    text, command, _ = renderer().demos_disk({"record": r})
+    assert f"{r['bytes_v3'] / 1e6:,.1f} MB" in text and command == f"`{r['command']}`"
 
 
 def check_iteration_profile(d, tmp_path):

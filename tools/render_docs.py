@@ -447,6 +447,31 @@ def time_to_score(docs: dict):
     return text, "; ".join(commands), machine
 
 
+def demos_disk(docs: dict):
+    """Bytes on disk and load times of one default run's demonstrations, format version 2 against 3."""
+    r = docs["record"]
+    mb = lambda b: f"{b / 1e6:,.1f} MB"  # noqa: E731
+    head = ["format", "stores", "bytes on disk", "load s (best of 3)", "first load s"]
+    rows = [
+        ["version 2", "`obs`, `next_obs` in full, uncompressed", mb(r["bytes_v2"]), f"{r['load_v2_s']:.2f}", "—"],
+        [
+            f"version 3 (`{r['layout']}`)",
+            ", ".join(f"`{m}`" for m in r["members"] if m not in ("layout", "meta")),
+            f"**{mb(r['bytes_v3'])}**",
+            f"{r['load_s']:.2f}",
+            f"{r['first_load_s']:.2f}",
+        ],
+    ]
+    text = md_table(head, rows, "llrrr") + (
+        f"\n\n{r['scenario']}, N = {r['n_agents']}, K = {r['n_neighbours']}, {r['episodes']} episodes of "
+        f"{r['steps']} steps: version 3 is {r['ratio']:.0f}x smaller; its load rebuilds the observations in "
+        f"{r['rebuild_s']:.2f} s (compiling that pass: {r['rebuild_compile_s']:.2f} s, in the first load), "
+        f"bit-identical: {'yes' if r['bit_identical'] else 'no'}; saving took {r['save_s']:.1f} s."
+    )
+    machine = f"{DEV}, load average {r['load_average']:.1f}" if r.get("load_average") is not None else DEV
+    return text, f"`{r['command']}`", machine
+
+
 def thread_policy_table(docs: dict):
     d = docs["thread_policy"]
     best = {(b["mode"], b["config"]): b["agent_steps_per_s"] for b in d["best"]}
@@ -958,6 +983,7 @@ TABLES = {  # name: (the file it is in, {key: a file (its JSON) or a glob ([(pat
     "time_to_score_variants": (BR, {"runs": B + "time_to_score_*.json"}, time_to_score_variants),
     "scaling": (BR, {"scaling": B + "scaling.json"}, scaling_tables),
     "thread_policy": (BR, {"thread_policy": B + "thread_policy.json"}, thread_policy_table),
+    "demos_disk": (BR, {"record": B + "demos_disk.json"}, demos_disk),
     "targets": (
         RES,
         {
