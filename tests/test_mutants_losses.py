@@ -60,6 +60,18 @@ def test_clip_fraction_counts_only_ratios_strictly_outside_the_trust_region():
     assert float(m["clip_fraction"]) == 0.5
 
 
+def test_a_value_that_fell_is_clipped_from_below_by_vf_clip():
+    """Kills ppo_loss mutmut_68 (clip(v - V_old, +vf_clip, vf_clip)): a fall of the value is clipped
+    at -vf_clip, not moved up to +vf_clip. V_old = 0, V = -0.5, R = -1, vf_clip = 0.2: the clipped
+    value is -0.2, so max((V - R)^2, (V_clip - R)^2) = max(0.25, 0.64) and the loss 0.5 * 0.64 (with
+    the mutant V_clip = +0.2 and the loss 0.5 * 1.44)."""
+    params, pa, va, batch = _lookup_problem(0.0)
+    params = {**params, "value": {"v": jnp.array([-0.5, -0.5])}}
+    batch = batch._replace(returns=jnp.array([-1.0, -1.0]))
+    _, m = ppo_loss(params, pa, va, batch, 0.2, 0.5, 0.0, jnp.float32(0.2))
+    np.testing.assert_allclose(m["value_loss"], 0.5 * 0.64, rtol=1e-5)
+
+
 def test_gae_starts_from_a_zero_advantage_beyond_the_last_step():
     # kills the initial carry mutants of gae (zeros -> ones) and the recursion without truncation:
     # gamma = 0.5, lam = 1: A_1 = 1 + 0.5 * 0 - 0 = 1, A_0 = 0 + 0.5 * 1 ... with V = 0, next V = 0

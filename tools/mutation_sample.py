@@ -66,10 +66,21 @@ SAMPLED = [
 
 # Survivors judged equivalent (no test can tell them from the original), with the reason. Keyed by mutant name,
 # which depends on the source text: re-judge after the formula modules change.
-EQUIVALENT: dict[str, str] = {}
+EQUIVALENT: dict[str, str] = {
+    "psairl_jax.airl.x_mixture_log_pi__mutmut_2": "shape[+1] is shape[-1]: actions are [B, A], always 2-D",
+    "psairl_jax.airl.x_mixture_log_pi__mutmut_22": "axis=+1 is axis=-1 on the 2-D actions [B, A]",
+    "psairl_jax.airl.x_mixture_log_pi__mutmut_53": (
+        "alpha >= 0 also takes the mixture at alpha = 0, where it is logaddexp(log_pi, -inf) = log_pi"
+    ),
+    "psairl_jax.networks.x_entropy__mutmut_12": "axis=+1 is axis=-1 on log_std [B, A], always 2-D",
+}
 
 # Tests written to kill a survivor of this sample: mutant name -> test.
-KILLED_BY_NEW_TEST: dict[str, str] = {}
+KILLED_BY_NEW_TEST: dict[str, str] = {
+    "psairl_jax.ppo.x_ppo_loss__mutmut_68": (
+        "tests/test_mutants_losses.py::test_a_value_that_fell_is_clipped_from_below_by_vf_clip"
+    ),
+}
 
 
 def function_of(name: str) -> str:
