@@ -11,7 +11,7 @@ import pytest
 from psairl_jax.envs import EnvState, make
 from psairl_jax.envs.neighbours import neighbour_features
 from psairl_jax.envs.rendezvous import mean_pair_distance
-from psairl_jax.envs.swarm import order_parameter, wall_features
+from psairl_jax.envs.swarm import WALLS, EnvParams, integrate, order_parameter, wall_features
 
 
 def state_of(pos, heading, speed=None, omega=None, t=0):
@@ -218,3 +218,16 @@ def test_eq14_features_of_coincident_agents_use_the_unit_vector_1_0():
     np.testing.assert_allclose(f[0], [0.0, 0.0, -1.0, -1.0, 0.0, (0 - 1.0) / 2, (0.5 - 0) / 2, 1.0], atol=1e-6)
     # agent 1 heads east: u = (1, 0) dead ahead; agent 0 heads north: -u lies at +90 deg from it
     np.testing.assert_allclose(f[1], [0.0, 1.0, 0.0, 0.0, 1.0, (1.0 - 0) / 2, (0 - 0.5) / 2, 1.0], atol=1e-6)
+
+
+def test_a_wall_stops_an_agent_at_every_sub_step_not_only_at_the_end():
+    """Kills swarm.integrate mutmut_46 (no upper clip of y inside the sub-steps). Three sub-steps of
+    h = 1/3, v = 0.09 (ds = 0.03), a quarter turn per sub-step (omega = 3 pi / 2) from heading 0: up
+    from y = 0.98 to the top wall (1.01 clipped to 1.0), left (x 0.5 -> 0.47), then down to 0.97. Left
+    above the wall the agent would come down to 0.98 instead."""
+    params = EnvParams(world_size=1.0)
+    pos, heading = integrate(
+        jnp.array([[0.5, 0.98]]), jnp.array([0.0]), jnp.array([[0.09, 1.5 * jnp.pi]]), params, 3, WALLS
+    )
+    np.testing.assert_allclose(np.asarray(pos), [[0.47, 0.97]], atol=1e-6)
+    np.testing.assert_allclose(float(heading[0]), -0.5 * math.pi, atol=1e-6)  # 3 pi / 2, wrapped

@@ -242,3 +242,14 @@ def test_an_action_exactly_bound_tol_inside_a_bound_is_on_the_bound():
     np.testing.assert_allclose(float(networks.censored_log_prob(mean, log_std, edge)[0]), 2 * math.log(phi1), rtol=1e-5)
     got = mixture_log_pi(jnp.log(jnp.array([0.5, 0.5])), jnp.array([[1.0 - tol, 0.0], [0.0, -1.0 + tol]]), 0.2, True)
     np.testing.assert_allclose(np.asarray(got), [math.log(0.4)] * 2, rtol=1e-6)
+
+
+@pytest.mark.parametrize("dtype", [jnp.bfloat16, jnp.float16])
+def test_the_mixture_density_keeps_the_dtype_of_log_pi(dtype):
+    """Kills mixture_log_pi mutmut_34 and _36 (alpha's dtype not log_pi's): a half-precision log_pi
+    gives a half-precision density, log(0.8 * 0.5 + 0.2 / 4) = log(0.45) to its precision, also for
+    an alpha given as a float32 array (a Python float is weakly typed and would not show it)."""
+    for alpha in (0.2, jnp.float32(0.2)):
+        got = mixture_log_pi(jnp.log(jnp.array([0.5], dtype)), jnp.zeros((1, 2)), alpha, False)
+        assert got.dtype == dtype
+        np.testing.assert_allclose(float(got[0]), math.log(0.45), rtol=1e-2)

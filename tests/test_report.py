@@ -21,6 +21,7 @@ _spec.loader.exec_module(report)
 
 def test_the_documents_with_tables_are_the_readme_docs_and_the_benchmarks_readme():
     assert sorted(report.DOCS) == [
+        "CONTRIBUTING.md",
         "README.md",
         "benchmarks/README.md",
         "docs/method.md",

@@ -73,12 +73,36 @@ EQUIVALENT: dict[str, str] = {
         "alpha >= 0 also takes the mixture at alpha = 0, where it is logaddexp(log_pi, -inf) = log_pi"
     ),
     "psairl_jax.networks.x_entropy__mutmut_12": "axis=+1 is axis=-1 on log_std [B, A], always 2-D",
+    "psairl_jax.networks.x_censored_log_prob__mutmut_52": "axis=+1 is axis=-1 on per_dim [B, A], always 2-D",
+    "psairl_jax.envs.vicsek.xǁVicsekǁdefault_params__mutmut_11": "radius=0.3 dropped: EnvParams' default is 0.3",
+    "psairl_jax.envs.vicsek.xǁVicsekǁdefault_params__mutmut_15": "noise=0.3 dropped: EnvParams' default is 0.3",
+    "psairl_jax.envs.rendezvous.xǁRendezvousǁexpert_action__mutmut_69": (
+        "no lower clip at 0 of dist / (v_max dt): a distance is never negative"
+    ),
+    "psairl_jax.envs.base.xǁSwarmEnvǁobserve_with_overflow__mutmut_29": (
+        "stack(axis=+1) is stack(axis=-1) of the 1-D own features [N]"
+    ),
+    "psairl_jax.envs.neighbours.x_neighbour_features__mutmut_42": (
+        "the 1.0 -> 2.0 stand-in distance only avoids 0 / 0; where it is used the outer where gives 0"
+    ),
+    "psairl_jax.envs.neighbours.x_neighbour_features__mutmut_56": (
+        "disp[..., 2] of disp [N, K, 2]: jnp clamps the static index to 1, so it is disp[..., 1]"
+    ),
 }
 
 # Tests written to kill a survivor of this sample: mutant name -> test.
 KILLED_BY_NEW_TEST: dict[str, str] = {
     "psairl_jax.ppo.x_ppo_loss__mutmut_68": (
         "tests/test_mutants_losses.py::test_a_value_that_fell_is_clipped_from_below_by_vf_clip"
+    ),
+    "psairl_jax.airl.x_mixture_log_pi__mutmut_34": (
+        "tests/test_mutants_losses.py::test_the_mixture_density_keeps_the_dtype_of_log_pi"
+    ),
+    "psairl_jax.airl.x_mixture_log_pi__mutmut_36": (
+        "tests/test_mutants_losses.py::test_the_mixture_density_keeps_the_dtype_of_log_pi"
+    ),
+    "psairl_jax.envs.swarm.x_integrate__mutmut_46": (
+        "tests/test_mutants_envs.py::test_a_wall_stops_an_agent_at_every_sub_step_not_only_at_the_end"
     ),
 }
 
@@ -229,7 +253,7 @@ def report(batches: list[tuple[str, str | None, list[str]]], runs: dict, scale: 
     survivors = []
     for n in ran:
         first, last = res[n][0]["status"], res[n][-1]["status"]
-        if first in caught:
+        if first in caught and last in caught:  # a timeout under load that survives a quiet re-run is listed
             continue
         entry = {"mutant": n, "diff": diff_lines(n), "first": first, "latest": last}
         if n in EQUIVALENT:

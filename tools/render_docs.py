@@ -1,5 +1,5 @@
-"""The generated tables of the documentation (README.md, docs/*.md, benchmarks/README.md), rendered from
-the committed result files (benchmarks/results/, experiments/results/).
+"""The generated tables of the documentation (README.md, docs/*.md, benchmarks/README.md,
+CONTRIBUTING.md), rendered from the committed result files (benchmarks/results/, experiments/results/).
 
     python tools/render_docs.py           # rewrite every table from the result files
     python tools/render_docs.py --check   # change nothing; exit 1 naming each table that differs (CI runs it)
@@ -470,6 +470,35 @@ def demos_disk(docs: dict):
     )
     machine = f"{DEV}, load average {r['load_average']:.1f}" if r.get("load_average") is not None else DEV
     return text, f"`{r['command']}`", machine
+
+
+def mutation_score(docs: dict):
+    """The seeded mutation sample (tools/mutation_sample.py): caught per module, first run and latest."""
+    r = docs["report"]
+    head = ["module", "mutated", "caught", "survivors"]
+    rows = []
+    for key, m in r["modules"].items():
+        caught, n = m["after"]
+        rows.append([f"`{key}`", m["scope"], f"{caught}/{n}", str(n - caught)])
+    before, after = r["score"]["before"], r["score"]["after"]
+    rows.append(
+        [
+            "**all**",
+            r["sample"],
+            f"**{after[0]}/{after[1]} ({r['score']['after_percent']:.1f} %)**",
+            str(after[1] - after[0]),
+        ]
+    )
+    verdicts = {}
+    for s in r["survivors"]:
+        kind = s["verdict"].split(":")[0] if s["verdict"].startswith("equivalent") else s["verdict"]
+        kind = "gaps now killed by a new test" if kind.startswith("gap, now killed") else kind
+        verdicts[kind] = verdicts.get(kind, 0) + 1
+    text = md_table(head, rows, "lllr") + (
+        f"\n\nCaught: killed or timed out (mutmut's counting). First run of each mutant: {before[0]}/{before[1]}; "
+        "the survivors' verdicts: " + (", ".join(f"{n} {v}" for v, n in sorted(verdicts.items())) or "none") + "."
+    )
+    return text, f"`python tools/mutation_sample.py --run` ({r['tool']})", r["machine"]
 
 
 def thread_policy_table(docs: dict):
@@ -984,6 +1013,7 @@ TABLES = {  # name: (the file it is in, {key: a file (its JSON) or a glob ([(pat
     "scaling": (BR, {"scaling": B + "scaling.json"}, scaling_tables),
     "thread_policy": (BR, {"thread_policy": B + "thread_policy.json"}, thread_policy_table),
     "demos_disk": (BR, {"record": B + "demos_disk.json"}, demos_disk),
+    "mutation_score": ("CONTRIBUTING.md", {"report": B + "mutation_score.json"}, mutation_score),
     "targets": (
         RES,
         {
