@@ -20,9 +20,25 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from psairl_jax import compile_cache
 from psairl_jax.checkpoint import Checkpointer
 from psairl_jax.loop import load_policy
 from psairl_jax.run import main
+
+
+@pytest.fixture(autouse=True)
+def own_compile_cache(tmp_path, monkeypatch, cli_env, xla_cache):
+    """Each test compiles into a cache of its own, shared by its uninterrupted, killed and resumed runs
+    (children and in-process): the session's holds executables other files' processes compiled, and
+    with them one resumed expert once scored off its uninterrupted run in the last bits (CI, 2026-12-22)."""
+    cache = str(tmp_path / "xla_cache")
+    monkeypatch.setitem(cli_env, "PSAIRL_XLA_CACHE", cache)
+    monkeypatch.setitem(cli_env, "JAX_COMPILATION_CACHE_DIR", cache)
+    monkeypatch.setenv("PSAIRL_XLA_CACHE", cache)
+    compile_cache.enable(cache)
+    yield
+    compile_cache.enable(str(xla_cache))  # the session's again, for the files that follow
+
 
 # conftest's VICSEK_RUN (the `vicsek_run` fixture): PS-AIRL and BC, four iterations, one chunk and checkpoint each
 # --algos bc: the expert stage without a PS-AIRL training after it
