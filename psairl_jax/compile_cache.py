@@ -123,11 +123,6 @@ def _off(jax, compilation_cache) -> None:
     compilation_cache.reset_cache()
 
 
-def turned_off() -> bool:
-    """Whether `disable()` was called (and no `enable()` since) in this process."""
-    return _turned_off
-
-
 def for_workers() -> str | None:
     """The directory worker processes compile into: None when this process turned the cache off."""
     return None if _turned_off else directory()

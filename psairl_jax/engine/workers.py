@@ -27,7 +27,6 @@ import sys
 import traceback
 
 ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
-CACHE_ENV = "PSAIRL_XLA_CACHE"
 
 
 def usable_cores() -> list[int]:
