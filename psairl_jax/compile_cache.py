@@ -25,6 +25,7 @@ large. So the cache is unbounded (`rm -r` the directory to empty it).
 from __future__ import annotations
 
 import os
+import re
 import sys
 import tempfile
 import warnings
@@ -42,15 +43,32 @@ _turned_off = False  # `disable()` was called: workers and tracks jobs stay unca
 
 
 def directory(environ=None) -> str:
-    """The cache directory (see the module docstring), created or not; `environ` defaults to os.environ."""
+    """The cache directory (see the module docstring), created or not; `environ` defaults to os.environ.
+
+    A process whose XLA_FLAGS force another number of host devices gets a subdirectory of its own
+    (`devices<K>`): jax leaves that flag out of its cache key, so without one such a process would
+    read and write the same entries as a one-device process, although XLA compiles for the CPU
+    differently when the host is split into devices."""
     env = os.environ if environ is None else environ
+    return _per_device_count(_base_directory(env, environ is None), env.get("XLA_FLAGS", ""))
+
+
+def _base_directory(env, own_process: bool) -> str:
     if env.get(CACHE_ENV):
         return env[CACHE_ENV]
-    configured = _jax_configured_dir() if environ is None else env.get("JAX_COMPILATION_CACHE_DIR")
+    configured = _jax_configured_dir() if own_process else env.get("JAX_COMPILATION_CACHE_DIR")
     if configured:
         return configured
     base = env.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return os.path.join(base, "psairl_jax", "xla")
+
+
+def _per_device_count(path: str, xla_flags: str) -> str:
+    """`path`, or `path/devices<K>` when `xla_flags` forces K != 1 host devices (the last such flag wins)."""
+    counts = re.findall(r"--xla_force_host_platform_device_count=(\d+)", xla_flags)
+    if not counts or int(counts[-1]) == 1 or os.path.basename(path) == f"devices{int(counts[-1])}":
+        return path
+    return os.path.join(path, f"devices{int(counts[-1])}")
 
 
 def _jax_configured_dir() -> str | None:

@@ -77,6 +77,17 @@ def test_the_directory_is_psairl_xla_cache_else_jax_s_own_else_the_user_cache_fo
     assert compile_cache.directory({**both, "PSAIRL_XLA_CACHE": "/p"}) == "/p"
 
 
+def test_a_process_split_into_several_host_devices_compiles_into_a_directory_of_its_own():
+    # jax leaves --xla_force_host_platform_device_count out of its cache key: a sweep child run with it
+    # must not share entries with one-device processes (a resumed run once differed in the last bits)
+    two = {"PSAIRL_XLA_CACHE": "/p", "XLA_FLAGS": "--xla_cpu_foo=1 --xla_force_host_platform_device_count=2"}
+    assert compile_cache.directory(two) == os.path.join("/p", "devices2")
+    assert compile_cache.directory({**two, "PSAIRL_XLA_CACHE": "/p/devices2"}) == os.path.join("/p", "devices2")
+    one = {"PSAIRL_XLA_CACHE": "/p", "XLA_FLAGS": "--xla_force_host_platform_device_count=1"}
+    assert compile_cache.directory(one) == "/p"
+    assert compile_cache.directory({"PSAIRL_XLA_CACHE": "/p", "XLA_FLAGS": "--xla_cpu_foo=1"}) == "/p"
+
+
 def test_a_second_process_with_the_same_shapes_reads_every_program_from_the_cache(tmp_path):
     cache = tmp_path / "cache"
     _, _, first_sum, first = program(tmp_path, cache)
