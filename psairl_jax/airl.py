@@ -72,7 +72,8 @@ def disc_loss(
       disc_apply: (params, obs [B, D], act [B, A], next_obs [B, D], gamma) -> f [B].
       expert, policy: DiscBatch each (their B may differ).
       gamma: discount used inside f (may be traced).
-      grad_penalty: coefficient >= 0 (may be traced); 0 disables the penalty.
+      grad_penalty: coefficient >= 0 (may be traced); 0 disables the penalty, which is then not
+        computed (its metric is 0).
 
     Returns:
       (loss scalar, metrics dict).
@@ -94,12 +95,17 @@ def disc_loss(
         + jnp.mean(optax.sigmoid_binary_cross_entropy(policy_logits, jnp.zeros_like(policy_logits)))
     )
 
-    # Each sample's logit depends only on its own inputs, so the gradient of the sum gives
-    # per-sample input gradients in one backward pass.
-    grad_obs, grad_act = jax.grad(lambda o, a: jnp.sum(logits_of(o, a, expert)), argnums=(0, 1))(
-        expert.obs, expert.actions
-    )
-    penalty = jnp.mean(jnp.sum(jnp.square(grad_obs), -1) + jnp.sum(jnp.square(grad_act), -1))
+    def input_gradient_norm(_):
+        # Each sample's logit depends only on its own inputs, so the gradient of the sum gives
+        # per-sample input gradients in one backward pass.
+        grad_obs, grad_act = jax.grad(lambda o, a: jnp.sum(logits_of(o, a, expert)), argnums=(0, 1))(
+            expert.obs, expert.actions
+        )
+        return jnp.mean(jnp.sum(jnp.square(grad_obs), -1) + jnp.sum(jnp.square(grad_act), -1))
+
+    # Off (the default), the penalty is not computed: its second-order gradient, multiplied by 0, cost
+    # about a third of a discriminator step. Under a vmap over grad_penalty the cond becomes a select.
+    penalty = jax.lax.cond(jnp.asarray(grad_penalty) > 0, input_gradient_norm, lambda _: jnp.zeros((), bce.dtype), None)
     loss = bce + grad_penalty * penalty
 
     metrics = {

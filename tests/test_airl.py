@@ -106,3 +106,21 @@ def test_disc_loss_adam_steps_separate_two_gaussian_clouds():
     _, m = disc_loss(params, disc.apply, _clouds(keys[3], 512, 1.0), _clouds(keys[4], 512, -1.0), 0.99, 0.0)
     assert float(m["expert_accuracy"]) > 0.9
     assert float(m["policy_accuracy"]) > 0.9
+
+
+def test_a_penalty_switched_off_is_not_computed_and_leaves_loss_and_gradient_unchanged():
+    # the penalty's input gradient of a sqrt(|o|) f is infinite at o = 0: computed and multiplied by 0
+    # it would make the gradient NaN, so a finite gradient shows that the switched-off penalty is skipped
+    apply = lambda p, o, a, o2, g: p["w"] * jnp.sum(jnp.sqrt(jnp.abs(o)), -1) + a[:, 0]
+    expert = _batch(jnp.zeros((2, 2)), jnp.ones((2, 1)), jnp.zeros((2, 2)), jnp.zeros(2))
+    policy = _batch(jnp.ones((2, 2)), -jnp.ones((2, 1)), jnp.zeros((2, 2)), jnp.zeros(2))
+    params = {"w": jnp.float32(0.5)}
+    (loss, m), g = jax.value_and_grad(disc_loss, has_aux=True)(params, apply, expert, policy, 0.99, 0.0)
+    assert float(m["grad_penalty"]) == 0.0 and np.isfinite(float(g["w"]))
+    # the gradient is the BCE's alone: policy logits w * 2 - 1, expert logits 1 (no w)
+    z = 2 * 0.5 - 1.0
+    want = 0.5 * jax.nn.sigmoid(z) * 2.0  # d/dw of 0.5 * mean softplus(w * 2 - 1)
+    np.testing.assert_allclose(float(g["w"]), float(want), rtol=1e-6)
+    # switched on, the same penalty is computed (infinite here)
+    _, on = disc_loss(params, apply, expert, policy, 0.99, jnp.float32(1.0))
+    assert not np.isfinite(float(on["grad_penalty"]))
