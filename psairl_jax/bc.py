@@ -102,7 +102,7 @@ def clone_demos(
     normalised into the policy's space (clipped into [-1, 1] with clip_actions); settings:
     batch_size, max_epochs, patience (`defaults.BC_JOB`, `defaults.BC_TRACKS`). by_episode: the
     validation split holds whole episodes (when there are at least 2).
-    Returns (params, {"best_val_loss", "epochs_run"})."""
+    Returns (params, {"best_val_loss", "epochs_run", "samples_seen"})."""
     from psairl_jax.rollout import from_env_action
 
     obs, actions, _ = demos.flat()
@@ -111,7 +111,8 @@ def clone_demos(
         u = np.clip(u, -1.0, 1.0)
     ids = demos.flat_episode_ids() if by_episode and demos.obs.shape[0] >= 2 else None
     params, info = train_bc(key, obs, u, hidden=tuple(hidden), likelihood=likelihood, episode_ids=ids, **settings)
-    return params, {"best_val_loss": float(info["best_val_loss"]), "epochs_run": int(info["epochs_run"])}
+    kept = {"best_val_loss": float(info["best_val_loss"]), "epochs_run": int(info["epochs_run"])}
+    return params, {**kept, "samples_seen": int(info["samples_seen"])}
 
 
 def train_bc(
@@ -128,8 +129,16 @@ def train_bc(
     init_log_std: float = -0.5,
     likelihood: str = "gaussian",
     episode_ids: np.ndarray | None = None,
+    max_samples: int | None = None,
+    check_every: int | None = None,
+    min_delta: float = 0.0,
 ) -> tuple[Params, dict[str, Any]]:
     """Fit a PolicyNet to demonstrations by minibatch Adam, with early stopping on a held-out split.
+
+    Training runs in rounds, each followed by a validation check: a round is one epoch (a fresh
+    shuffle of the training split in minibatches, its remainder dropped) or, with `check_every`,
+    the minibatches of the first `check_every` samples of a fresh shuffle when that is fewer (so a
+    large data set is checked before a whole epoch has been spent on it).
 
     Args:
       key: typed PRNG key (jax.random.key).
@@ -142,13 +151,19 @@ def train_bc(
         holds whole episodes (transitions of one episode are near-copies of each other, so a
         random split would let early stopping see its training data).
       lr, batch_size, max_epochs, patience, val_fraction: optimisation settings. The batch
-        size is capped at the training-split size; each epoch drops the remainder of a
-        fresh shuffle. Training stops after `patience` epochs without a new best
-        validation loss.
+        size is capped at the training-split size. Training stops after `patience` checks
+        without a new best validation loss, or after `max_epochs` epochs' worth of samples.
+      max_samples: a budget in samples seen (minibatch rows summed over the steps), whichever of it
+        and `max_epochs` comes first; None: no budget but the epochs.
+      check_every: samples between validation checks (None: one epoch).
+      min_delta: patience starts again only at a check that lowers the validation loss by more
+        than this (nats per sample) below the last such check: with min_delta > 0 a loss that
+        still creeps down but is flat stops training. The best check is kept either way.
 
     Returns:
-      (params of the epoch with the best validation loss, info) where info has
-      best_val_loss (float), epochs_run (int), train_losses and val_losses (lists of float).
+      (params of the check with the best validation loss, info) where info has best_val_loss
+      (float), epochs_run (int, checks run: epochs unless `check_every` makes rounds shorter),
+      samples_seen (int), train_losses and val_losses (lists of float, one per check).
     """
     obs = jnp.asarray(obs, jnp.float32)
     actions = jnp.asarray(actions, jnp.float32)
@@ -162,6 +177,10 @@ def train_bc(
         raise ValueError(
             f"batch_size, max_epochs and patience must be >= 1, got {batch_size}, {max_epochs}, {patience}."
         )
+    if (max_samples is not None and max_samples < 1) or (check_every is not None and check_every < 1):
+        raise ValueError(f"max_samples and check_every must be >= 1 or None, got {max_samples} and {check_every}.")
+    if not min_delta >= 0.0:
+        raise ValueError(f"min_delta must be >= 0, got {min_delta}.")
     m = obs.shape[0]
     n_val = int(round(val_fraction * m))
     n_train = m - n_val
@@ -185,7 +204,10 @@ def train_bc(
     tx = optax.adam(lr)
     opt_state = tx.init(params)
     bs = min(batch_size, n_train)
-    n_batches = n_train // bs
+    n_batches = n_train // bs  # minibatches per epoch
+    per_round = n_batches if check_every is None else max(1, min(n_batches, -(-check_every // bs)))
+    budget = max_epochs * n_batches * bs if max_samples is None else min(max_samples, max_epochs * n_batches * bs)
+    max_rounds = max(1, -(-budget // (per_round * bs)))
 
     update = bc_update(tx, policy.apply, likelihood)
 
@@ -193,8 +215,8 @@ def train_bc(
         return bc_loss(p, policy.apply, o, a, likelihood)
 
     @jax.jit
-    def run_epoch(params, opt_state, key):
-        idx = jax.random.permutation(key, n_train)[: n_batches * bs].reshape(n_batches, bs)
+    def run_round(params, opt_state, key):
+        idx = jax.random.permutation(key, n_train)[: per_round * bs].reshape(per_round, bs)
 
         def step(carry, batch_idx):
             p, s, loss = update(*carry, train_obs[batch_idx], train_act[batch_idx])
@@ -206,14 +228,16 @@ def train_bc(
     best_params, best_val = params, np.inf
     train_losses: list[float] = []
     val_losses: list[float] = []
-    since_best = 0
-    for _ in range(max_epochs):
-        key, epoch_key = jax.random.split(key)
-        params, opt_state, train_loss, val_loss = run_epoch(params, opt_state, epoch_key)
+    since_best, last_gain = 0, np.inf  # checks since, and loss at, the last gain of more than min_delta
+    for _ in range(max_rounds):
+        key, round_key = jax.random.split(key)
+        params, opt_state, train_loss, val_loss = run_round(params, opt_state, round_key)
         train_losses.append(float(train_loss))
         val_losses.append(float(val_loss))
         if val_losses[-1] < best_val:
-            best_params, best_val, since_best = params, val_losses[-1], 0
+            best_params, best_val = params, val_losses[-1]
+        if val_losses[-1] < last_gain - min_delta:  # progress: patience starts again
+            last_gain, since_best = val_losses[-1], 0
         else:
             since_best += 1
             if since_best >= patience:
@@ -222,6 +246,7 @@ def train_bc(
     info = {
         "best_val_loss": float(best_val),
         "epochs_run": len(train_losses),
+        "samples_seen": len(train_losses) * per_round * bs,
         "train_losses": train_losses,
         "val_losses": val_losses,
     }

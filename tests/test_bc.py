@@ -94,3 +94,43 @@ def test_train_bc_with_episode_ids_validates_on_held_out_episodes():
     assert info["epochs_run"] == 30 and info["val_losses"][-1] < info["val_losses"][0] - 1.0
     with pytest.raises(ValueError, match="at least 2 episodes"):
         train_bc(jax.random.key(1), obs, acts, hidden=(8,), max_epochs=2, episode_ids=np.zeros(400, int))
+
+
+def _linear_problem(m=1000):
+    k = jax.random.split(jax.random.key(5), 2)
+    obs = jax.random.normal(k[0], (m, 2))
+    return obs, 0.5 * obs[:, :1] + 0.1 * jax.random.normal(k[1], (m, 1))
+
+
+def test_a_sample_budget_and_checks_every_few_minibatches_bound_the_work_as_computed():
+    obs, actions = _linear_problem()  # 900 training rows: 9 minibatches of 100 per epoch
+    settings = dict(hidden=(8,), batch_size=100, max_epochs=50, patience=50, val_fraction=0.1)
+    # a round = the 3 minibatches of 250 samples rounded up; 1000 samples need 4 rounds of 300
+    _, info = train_bc(jax.random.key(0), obs, actions, max_samples=1000, check_every=250, **settings)
+    assert (info["epochs_run"], info["samples_seen"]) == (4, 1200)
+    assert len(info["val_losses"]) == 4
+    # no check_every: whole epochs, 2 of them for 1000 samples (the second one finishes the budget)
+    _, info = train_bc(jax.random.key(0), obs, actions, max_samples=1000, **settings)
+    assert (info["epochs_run"], info["samples_seen"]) == (2, 1800)
+    # the epochs cap still holds under a larger budget
+    _, info = train_bc(jax.random.key(0), obs, actions, max_samples=10**9, **{**settings, "max_epochs": 3})
+    assert (info["epochs_run"], info["samples_seen"]) == (3, 2700)
+
+
+def test_a_flat_loss_stops_training_but_the_best_check_is_kept():
+    obs, actions = _linear_problem()
+    settings = dict(hidden=(8,), batch_size=100, max_epochs=40, patience=3, val_fraction=0.1, lr=3e-3)
+    _, free = train_bc(jax.random.key(0), obs, actions, **settings)
+    assert free["epochs_run"] == 40  # the loss still falls a little every epoch
+    # a gain of at least 10 nats per sample never comes again after the first check: 1 + patience checks
+    _, flat = train_bc(jax.random.key(0), obs, actions, min_delta=10.0, **settings)
+    assert flat["epochs_run"] == 1 + 3
+    assert flat["val_losses"] == free["val_losses"][:4]  # the same steps until it stopped
+    assert flat["best_val_loss"] == min(flat["val_losses"]) < flat["val_losses"][0]
+
+
+@pytest.mark.parametrize("kwargs", [{"max_samples": 0}, {"check_every": 0}, {"min_delta": -1.0}])
+def test_bad_budget_settings_are_refused_in_one_sentence(kwargs):
+    obs, actions = _linear_problem(100)
+    with pytest.raises(ValueError, match=r"must be >= .*\.$"):
+        train_bc(jax.random.key(0), obs, actions, **kwargs)

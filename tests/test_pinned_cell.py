@@ -93,4 +93,8 @@ def test_the_main_commands_training_and_bc_reach_the_recorded_numbers(cell):
         demos, trainer.env_params, jax.random.key(4), None, (16,), likelihood="censored"
     )
     assert _abs_sum(params) == pytest.approx(94.93724829683197, rel=RTOL)
-    assert info == {"best_val_loss": pytest.approx(1.7552688121795654, rel=RTOL), "epochs_run": 60}
+    assert info == {
+        "best_val_loss": pytest.approx(1.7552688121795654, rel=RTOL),
+        "epochs_run": 60,
+        "samples_seen": 60 * 400,  # 60 epochs of one minibatch: the batch is capped at the 400 training rows
+    }
