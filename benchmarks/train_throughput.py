@@ -118,10 +118,12 @@ def make_config(
     density: float = VICSEK_DENSITY,
     minibatch_rows: int | None = None,
     bc_steps: int | None = None,
+    disc: tuple[int, int] | None = None,
 ):
     """The pipeline's configuration with E envs of T steps; Vicsek's world side sqrt(N / density),
     never below 1 (its default); 4 PPO minibatches, or with `minibatch_rows` the number (`split`)
-    that gives minibatches nearest that many rows; `bc_steps` replaces PS-AIRL's BC warm start."""
+    that gives minibatches nearest that many rows; `bc_steps` replaces PS-AIRL's BC warm start;
+    `disc` = (steps, batch) replaces its discriminator's steps per iteration and batch."""
     from psairl_jax.pipeline import default_airl_config, default_expert_config
 
     if algo == "ppo":
@@ -132,6 +134,8 @@ def make_config(
             cfg = dataclasses.replace(cfg, env_overrides=(("world_size", math.sqrt(n / density)),))
     if bc_steps is not None and algo != "ppo":
         cfg = cfg.with_fields(bc_warm_start=bc_steps)
+    if disc is not None and algo != "ppo":
+        cfg = cfg.with_fields(disc_steps=disc[0], disc_batch=disc[1])
     minibatches = 4 if minibatch_rows is None else split(n * e * t, minibatch_rows)
     return cfg.with_fields(n_envs=e, n_steps=t, n_epochs=4, n_minibatches=minibatches, hidden=(64, 64))
 
@@ -183,12 +187,14 @@ def bench_config(
     demo_rows: int | None = None,
     minibatch_rows: int | None = None,
     quick: bool = False,
+    disc: tuple[int, int] | None = None,
 ) -> dict:
     """One configuration: compile, steady-state throughput, parts, FLOPs, peak memory.
 
     PS-AIRL's Vicsek world has `density` agents per unit area; its demonstrations (`demo_shape`)
     are bounded to about `demo_rows` transitions when given; `minibatch_rows`: see `make_config`.
     quick: QUICK_BC_STEPS of BC, at most QUICK_DEMO_ROWS demonstrations, a QUICK_MATMUL_SIZE matmul.
+    disc: (steps, batch) of the discriminator in place of the shipped ones (`make_config`).
     """
     import jax
     import jax.numpy as jnp
@@ -197,7 +203,7 @@ def bench_config(
     from psairl_jax import ppo
     from psairl_jax.train import Trainer
 
-    cfg = make_config(algo, n, e, t, density, minibatch_rows, QUICK_BC_STEPS if quick else None)
+    cfg = make_config(algo, n, e, t, density, minibatch_rows, QUICK_BC_STEPS if quick else None, disc)
     trainer = Trainer(cfg)
     hp = cfg.hparams
     episodes, steps = demo_shape(n, trainer.env.max_steps, QUICK_DEMO_ROWS if quick else demo_rows)
@@ -414,6 +420,10 @@ def main(argv=None) -> int:
         if kind == "config":
             n, e, t, reps, chunk, parts, quick = map(int, nums)
             print(json.dumps(bench_config(algo, n, e, t, reps, chunk, bool(parts), quick=bool(quick))))
+        elif kind == "airl":  # benchmarks/peer_throughput.py: PS-AIRL with given discriminator steps and batch
+            n, e, t, reps, chunk, disc_steps, disc_batch, quick = map(int, nums)
+            rec = bench_config(algo, n, e, t, reps, chunk, False, quick=bool(quick), disc=(disc_steps, disc_batch))
+            print(json.dumps(rec))
         elif kind == "vmap":
             n, e, t, seeds, reps = map(int, nums)
             print(json.dumps(bench_vmap(algo, n, e, t, seeds, reps)))

@@ -28,6 +28,8 @@ import bench_io  # noqa: E402
 QUICK = {
     "demos_disk.py": [],
     "env_scaling.py": [],
+    "first_run.py": [],
+    "peer_throughput.py": ["--peer-python", sys.executable, "--peer-script", "{tmp}/peer.py"],
     "iteration_profile.py": ["--plot", "{tmp}/profile.png"],
     "scaling.py": [],
     "sweep_speedup.py": [],
@@ -36,6 +38,12 @@ QUICK = {
     "train_throughput.py": [],
 }
 NOT_SCRIPTS: set = set()  # files with a __main__ block that are not benchmarks (none today)
+# a stand-in for the imitation + SB3 peer (its venv is optional): the line the real one prints
+FAKE_PEER = (
+    "import sys\n"
+    "print(f'N={sys.argv[1]} E={sys.argv[2]}: imitation AIRL 12,345 agent-steps/s over 81920 steps (6.6s); "
+    "numpy env+expert alone 99,999 agent-steps/s')\n"
+)
 
 
 def _refuse(token):
@@ -45,6 +53,7 @@ def _refuse(token):
 def run_quick(script: str, tmp_path: Path):
     out = tmp_path / "out.json"
     args = [a.replace("{tmp}", str(tmp_path)) for a in QUICK[script]]
+    (tmp_path / "peer.py").write_text(FAKE_PEER)
     env = dict(os.environ, JAX_DISABLE_MOST_OPTIMIZATIONS="1", MPLBACKEND="Agg")
     env.pop("XLA_FLAGS", None)  # a test before this one in the worker may have set it; the scripts record it
     proc = subprocess.run(
@@ -196,8 +205,40 @@ def check_iteration_profile(d, tmp_path):
     assert (tmp_path / "profile.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def check_first_run(d, tmp_path):
+    has(d["meta"], *MACHINE, "command")
+    cold, warm = d["records"]
+    assert (cold["case"], cold["cache"], warm["case"], warm["cache"]) == ("vicsek4", "cold", "vicsek4", "warm")
+    for r in (cold, warm):
+        has(r, "wall_s", "timings_s", "written_bytes", "cache_bytes", "cache_entries", "normalised")
+        assert r["wall_s"] > r["timings_s"]["ps_airl_train"] > 0 and r["written_bytes"] > 0
+    # the first run filled the cache; the second read its programs back instead of compiling them
+    assert cold["cache_entries"] > 0 and warm["cache_entries"] == cold["cache_entries"]
+    assert warm["timings_s"]["ps_airl_compile"] < 0.5 * cold["timings_s"]["ps_airl_compile"]
+    text, command, _ = renderer().first_run({"report": d})
+    assert "`--scenario vicsek --agents 4 " in text and command == "`python benchmarks/first_run.py --quick`"
+
+
+def check_peer_throughput(d, tmp_path):
+    has(d["meta"], *MACHINE, "command", "peer_python", "peer_script")
+    by = {(r["side"], r["shape"]): r for r in d["records"]}
+    assert set(by) == {("peer", "peer"), ("ours", "shipped"), ("ours", "peer_shape")}
+    peer = by["peer", "peer"]
+    assert (peer["skipped"], peer["agent_steps_per_s"], peer["agent_steps"]) == (None, 12345.0, 81920)
+    assert peer["n_agents"] == 6 and peer["n_envs"] == 32
+    for shape in ("shipped", "peer_shape"):
+        ours = by["ours", shape]
+        assert ours["agent_steps_per_s"] > 0
+        assert d["ratio_to_peer"][f"ours_{shape}"] == pytest.approx(ours["agent_steps_per_s"] / 12345.0)
+    assert (by["ours", "peer_shape"]["disc_steps"], by["ours", "peer_shape"]["disc_batch"]) == (4, 1024)
+    text, command, _ = renderer().peer_throughput({"report": d})
+    assert "12.3 k" in text and command == "`python benchmarks/peer_throughput.py --quick`"
+
+
 CHECKS = {
     "demos_disk.py": check_demos_disk,
+    "first_run.py": check_first_run,
+    "peer_throughput.py": check_peer_throughput,
     "env_scaling.py": check_env_scaling,
     "iteration_profile.py": check_iteration_profile,
     "scaling.py": check_scaling,

@@ -472,6 +472,61 @@ def demos_disk(docs: dict):
     return text, f"`{r['command']}`", machine
 
 
+def first_run(docs: dict):
+    """The main command's first run from a cold and a warm compilation cache (benchmarks/first_run.py)."""
+    d = docs["report"]
+    head = ["command", "cache", "wall s", "stages s", "PS-AIRL compile s", "written", "normalised PS-AIRL / BC"]
+    rows = []
+    for r in d["records"]:
+        t = r["timings_s"] or {}
+        stages = ", ".join(f"{k.replace('_', ' ')} {v:.0f}" for k, v in t.items() if k not in ("total",))
+        norm = r.get("normalised") or {}
+        scores = " / ".join("–" if norm.get(k) is None else f"{norm[k]:.2f}" for k in ("ps_airl", "bc"))
+        rows.append(
+            [
+                f"`{' '.join(r['args'])}`",
+                r["cache"],
+                f"**{r['wall_s']:.0f}**",
+                stages,
+                f"{t.get('ps_airl_compile', 0.0):.1f}",
+                f"{r['written_bytes'] / 1e6:,.1f} MB",
+                scores,
+            ]
+        )
+    return md_table(head, rows, "llrlrrr"), f"`{d['meta']['command']}`", bench_machine(d["meta"])
+
+
+def peer_throughput(docs: dict):
+    """PS-AIRL's training agent-steps/s beside the imitation + SB3 peer's (benchmarks/peer_throughput.py)."""
+    d = docs["report"]
+    best, ratio = d["best_agent_steps_per_s"], d["ratio_to_peer"]
+    label = {
+        "peer_peer": "imitation 1.0.1 AIRL + SB3 PPO (PyTorch, 2 threads)",
+        "ours_shipped": "psairl_jax PS-AIRL, the job's configuration",
+        "ours_peer_shape": "psairl_jax PS-AIRL, the peer's iteration",
+    }
+    shape = {}
+    for r in d["records"]:
+        key = f"{r['side']}_{r['shape']}"
+        disc = f"{r.get('disc_steps', '–')} × {r.get('disc_batch', '–')} + {r.get('disc_batch', '–')}"
+        shape[key] = f"{r['n_envs']} × {r['n_steps']}, disc {disc}"
+    rows = [
+        [
+            label[k],
+            shape.get(k, "–"),
+            "skipped" if best[k] is None else kilo(best[k]),
+            "–" if k == "peer_peer" or ratio.get(k) is None else f"**{ratio[k]:.1f}×**",
+        ]
+        for k in ("peer_peer", "ours_shipped", "ours_peer_shape")
+        if k in best
+    ]
+    head = ["trainer", "E × T, discriminator steps × batch", "agent-steps/s (best of rounds)", "vs the peer"]
+    text = md_table(head, rows, "llrr") + (
+        f"\n\nVicsek N = {d['meta']['n_agents']}, {d['meta']['rounds']} round(s), the three measured in turn."
+    )
+    return text, f"`{d['meta']['command']}`", bench_machine(d["meta"])
+
+
 def mutation_score(docs: dict):
     """The seeded mutation sample (tools/mutation_sample.py): caught per module, first run and latest."""
     r = docs["report"]
