@@ -212,7 +212,11 @@ def profile(scenario: str, n: int, threads: int, quick: bool) -> dict:
     policy_flat = (traj.obs.reshape(-1, d), u_c, traj.next_obs.reshape(-1, d), traj.log_prob.reshape(-1))
     disc_args = (r1, hp, expert, policy_flat, keys[3])
     c_s, run_s, (dp, _, _) = timed(trainer._disc_update, disc_args, reps)
-    add("discriminator", c_s, run_s, *counted(one_step({"disc_steps": 1})._disc_update, disc_args, cfg.airl.disc_steps))
+    # counted with the penalty's coefficient known when tracing: XLA's cost analysis would count both
+    # branches of the cond the training program runs on a traced one (it executes only one)
+    one_disc, gp = one_step({"disc_steps": 1}), float(hp.grad_penalty)
+    static = lambda r, e, pf, k: one_disc._disc_update(r, hp.replace(grad_penalty=gp), e, pf, k)  # noqa: E731
+    add("discriminator", c_s, run_s, *counted(static, (r1, expert, policy_flat, keys[3]), cfg.airl.disc_steps))
 
     def relabel(dp, obs, u, next_obs, logp):
         reward = airl.airl_reward(trainer.disc_apply(dp, obs, u, next_obs, hp.gamma), logp)

@@ -6,6 +6,11 @@
 --quick is a smoke run in seconds that writes the same record (not a measurement): 5 demonstrations,
 1 env x 16 steps, a 20-step BC warm start, 2 chunks, 2 evaluation episodes.
 
+--compile-cache DIR compiles through the persistent XLA compilation cache in DIR, as `run` does by
+default (without it nothing is cached, and every program is compiled): the record says whether DIR
+was empty before (a cold cache: everything compiled and written) or not (warm: read back). Run it
+twice on a fresh DIR for the time a user's second run takes.
+
 --set overrides a TrainConfig or HParams field of the PS-AIRL config (e.g. --set disc_steps=4), to
 measure how a setting changes the time to the target.
 
@@ -39,6 +44,7 @@ def main(argv=None) -> int:
     p.add_argument("--target", type=float, default=0.9)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--stop-at-target", action="store_true", help="stop at the first chunk at the target")
+    p.add_argument("--compile-cache", metavar="DIR", default=None, help="compile through the XLA cache in DIR")
     p.add_argument(
         "--set",
         action="append",
@@ -53,6 +59,14 @@ def main(argv=None) -> int:
         overrides = field_overrides(args.set)
     except UsageError as e:
         p.error(str(e))
+
+    cache_state = None
+    if args.compile_cache:
+        from psairl_jax import compile_cache
+
+        cache_state = "warm" if os.path.isdir(args.compile_cache) and os.listdir(args.compile_cache) else "cold"
+        if compile_cache.enable(args.compile_cache) is None:
+            p.error(f"--compile-cache {args.compile_cache} is not writable")
 
     from psairl_jax.config import apply_overrides, default_airl_config, with_budget
     from psairl_jax.evaluate import evaluate, expert_act, normalised, random_act
@@ -115,6 +129,7 @@ def main(argv=None) -> int:
         "expert_score": expert_score,
         "random_score": random_score,
         "overrides": overrides,
+        "compile_cache": cache_state,
         "curve": curve,
         "quick": args.quick,
         "date": time.strftime("%Y-%m-%d", time.gmtime()),

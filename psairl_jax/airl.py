@@ -104,8 +104,13 @@ def disc_loss(
         return jnp.mean(jnp.sum(jnp.square(grad_obs), -1) + jnp.sum(jnp.square(grad_act), -1))
 
     # Off (the default), the penalty is not computed: its second-order gradient, multiplied by 0, cost
-    # about a third of a discriminator step. Under a vmap over grad_penalty the cond becomes a select.
-    penalty = jax.lax.cond(jnp.asarray(grad_penalty) > 0, input_gradient_norm, lambda _: jnp.zeros((), bce.dtype), None)
+    # a seventh of an iteration. A coefficient known when tracing decides here; a traced one (HParams
+    # in the training program) in a cond, which a vmap over grad_penalty turns into a select.
+    off = lambda _: jnp.zeros((), bce.dtype)  # noqa: E731
+    if isinstance(grad_penalty, int | float):
+        penalty = input_gradient_norm(None) if grad_penalty > 0 else off(None)
+    else:
+        penalty = jax.lax.cond(jnp.asarray(grad_penalty) > 0, input_gradient_norm, off, None)
     loss = bce + grad_penalty * penalty
 
     metrics = {

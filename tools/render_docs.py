@@ -421,11 +421,13 @@ def time_to_score(docs: dict):
             if r[key] != d
         )
         sets = "".join(f" --set {k}={json.dumps(v)}" for k, v in r["overrides"].items())
-        flags += sets + " --quick" * r["quick"]
+        cache = r.get("compile_cache")
+        flags += sets + " --quick" * r["quick"] + (" --compile-cache DIR" if cache else "")
         held = r.get("min_after_reached")
         rows.append(
             [
-                f"`{sets.strip()}`" if sets else "shipped defaults",
+                (f"`{sets.strip()}`" if sets else "shipped defaults")
+                + (f", {cache} compilation cache" if cache else ""),
                 "yes" if r["reached"] else "no",
                 f"**{r['agent_steps']:,}**" if r["reached"] else "—",
                 f"{r['train_wall_s']:.0f}" if r["reached"] else "—",
@@ -470,6 +472,86 @@ def demos_disk(docs: dict):
     )
     machine = f"{DEV}, load average {r['load_average']:.1f}" if r.get("load_average") is not None else DEV
     return text, f"`{r['command']}`", machine
+
+
+iteration_profile = script("benchmarks/iteration_profile.py")  # its phases and table
+
+# why a phase of the iteration runs below 25 % of the dense-matmul rate (the roofline target)
+PHASE_BOUNDS = {
+    "env_step": "sequential scan: T = 100 dependent steps of a few elementwise ops on E × N rows (latency)",
+    "observation": "neighbour search and features: gathers, sorts and elementwise work, no matmul (memory)",
+    "policy_value": "sequential scan: T = 100 dependent passes of [E × N, D] rows, too few to fill a matmul",
+    "rollout_other": "sequential scan bookkeeping (resets, keys, the carry): no arithmetic to speak of",
+    "relabel": "one pass of g and h over the batch: elementwise-heavy (tanh), memory",
+    "gae": "the backward recursion over T = 100 steps: sequential, a few FLOPs per step (latency)",
+    "ppo": "[B / 4, 64] matmuls with tanh and Adam passes (memory)",
+    "discriminator": "[2048, 64] matmuls with tanh and Adam passes (memory)",
+    "host": "Python between chunks: fetching metrics, the divergence guard (no FLOPs)",
+}
+
+
+def profile_records(d: dict) -> dict:
+    return {(r["scenario"], r["n_agents"], r["threads"]): r for r in d["records"] if not r.get("error")}
+
+
+def iteration_profile_table(docs: dict):
+    """The phases of one PS-AIRL iteration (benchmarks/iteration_profile.py), before and after the change."""
+    after, before = docs["after"], docs["before"]
+    a, b = profile_records(after), profile_records(before)
+    ms = lambda x: f"{1e3 * x:.1f}"  # noqa: E731
+    head = ["scenario", "N", "threads", "E × T", "iteration ms before → after", "discriminator ms before → after"]
+    head += ["agent-steps/s after", "speed-up"]
+    rows = []
+    for key, r in a.items():
+        old = b.get(key)
+        rows.append(
+            [
+                *key[:3],
+                f"{r['n_envs']} × {r['n_steps']}",
+                f"{ms(old['iteration_s']) if old else '–'} → **{ms(r['iteration_s'])}**",
+                f"{ms(old['phases']['discriminator']['s']) if old else '–'} → {ms(r['phases']['discriminator']['s'])}",
+                kilo(r["agent_steps_per_s"]),
+                f"{old['iteration_s'] / r['iteration_s']:.2f}×" if old else "–",
+            ]
+        )
+    roof = []
+    for key in sorted(k for k in a if k[1] == 20):
+        r = a[key]
+        for name in iteration_profile.PHASES:
+            ph = r["phases"][name]
+            frac = ph["matmul_fraction"]
+            ok = frac is not None and frac >= 0.25
+            fpb = ph.get("flops_per_byte")
+            roof.append(
+                [
+                    f"{key[0]} {key[2]} thr",
+                    name,
+                    ms(ph["s"]),
+                    f"{100 * ph['share']:.0f} %",
+                    "–" if frac is None else f"{100 * frac:.0f} %",
+                    "–" if fpb is None else f"{fpb:.1f}",
+                    "≥ 25 %" if ok else PHASE_BOUNDS[name],
+                ]
+            )
+    at = lambda s, n, t: a.get((s, n, t), {}).get("agent_steps_per_s")  # noqa: E731
+    v10, v20 = at("vicsek", 10, 1), at("vicsek", 20, 2)
+    targets = [
+        ["one thread, Vicsek N = 10: ≥ 60 k agent-steps/s", "–" if v10 is None else kilo(v10), met((v10 or 0) >= 6e4)],
+        ["two threads, Vicsek N = 20: ≥ 200 k", "–" if v20 is None else kilo(v20), met((v20 or 0) >= 2e5)],
+    ]
+    text = (
+        md_table(head, rows, "lrrrrrrr")
+        + "\n\nAfter, by phase (ms per iteration, its fraction of the dense-matmul rate measured in the same"
+        + " process):\n\n"
+        + iteration_profile.table(after["records"]).replace(" x ", " × ")
+        + "\n\nThe roofline at N = 20 (after): each phase's FLOP rate against the dense-matmul rate, and what"
+        + " bounds it where it is below 25 %:\n\n"
+        + md_table(["configuration", "phase", "ms", "share", "vs matmul", "FLOPs / byte", "bound"], roof, "llrrrrl")
+        + "\n\n"
+        + md_table(["target", "measured", ""], targets, "lll")
+    )
+    m = after["meta"]
+    return text, "`python benchmarks/iteration_profile.py --json PATH --plot PATH`", bench_machine(m)
 
 
 def first_run(docs: dict):
@@ -1068,6 +1150,13 @@ TABLES = {  # name: (the file it is in, {key: a file (its JSON) or a glob ([(pat
     "scaling": (BR, {"scaling": B + "scaling.json"}, scaling_tables),
     "thread_policy": (BR, {"thread_policy": B + "thread_policy.json"}, thread_policy_table),
     "demos_disk": (BR, {"record": B + "demos_disk.json"}, demos_disk),
+    "iteration_profile": (
+        BR,
+        {"after": B + "iteration_profile.json", "before": B + "iteration_profile_before.json"},
+        iteration_profile_table,
+    ),
+    "first_run": (BR, {"report": B + "first_run.json"}, first_run),
+    "peer_throughput": (BR, {"report": B + "peer_throughput.json"}, peer_throughput),
     "mutation_score": ("CONTRIBUTING.md", {"report": B + "mutation_score.json"}, mutation_score),
     "targets": (
         RES,
