@@ -29,6 +29,7 @@ QUICK = {
     "demos_disk.py": [],
     "env_scaling.py": [],
     "first_run.py": [],
+    "penalty_skip.py": [],
     "peer_throughput.py": ["--peer-python", sys.executable, "--peer-script", "{tmp}/peer.py"],
     "iteration_profile.py": ["--plot", "{tmp}/profile.png"],
     "scaling.py": [],
@@ -235,8 +236,18 @@ def check_peer_throughput(d, tmp_path):
     assert "12.3 k" in text and command == "`python benchmarks/peer_throughput.py --quick`"
 
 
+def check_penalty_skip(d, tmp_path):
+    has(d["meta"], *MACHINE, "command")
+    (r,) = d["records"]
+    assert (r["scenario"], r["n_agents"], r["threads"], r["disc_batch"]) == ("vicsek", 5, 1, 256)
+    assert r["on_s"] > 0 and r["off_s"] > 0 and r["saving"] == pytest.approx(1 - r["off_s"] / r["on_s"])
+    text, command, _ = renderer().penalty_skip({"report": d})
+    assert "| vicsek | 5 | 1 |" in text and command == "`python benchmarks/penalty_skip.py --quick`"
+
+
 CHECKS = {
     "demos_disk.py": check_demos_disk,
+    "penalty_skip.py": check_penalty_skip,
     "first_run.py": check_first_run,
     "peer_throughput.py": check_peer_throughput,
     "env_scaling.py": check_env_scaling,

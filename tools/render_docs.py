@@ -554,14 +554,70 @@ def iteration_profile_table(docs: dict):
     return text, "`python benchmarks/iteration_profile.py --json PATH --plot PATH`", bench_machine(m)
 
 
+def bc_budget_screen(docs: dict):
+    """The job's BC under each screened budget (experiments/screens/bc_budget_screen.py), per seed."""
+    d = docs["screen"]
+    by: dict = {}
+    for r in d["rows"]:
+        by.setdefault(r["setting"], []).append(r)
+    head = ["setting", "settings", "seeds", "wall s", "checks", "samples seen (M)", "normalised score"]
+    rows = []
+    for name, rs in by.items():
+        sets = ", ".join(f"{k} {v:g}" for k, v in rs[0]["settings"].items())
+        rows.append(
+            [
+                name,
+                sets,
+                ", ".join(str(r["seed"]) for r in rs),
+                span([r["wall_s"] for r in rs], 1),
+                span([r["epochs_run"] for r in rs], 0),
+                span([r["samples_seen"] / 1e6 for r in rs], 1),
+                span([r["normalised"] for r in rs], 3),
+            ]
+        )
+    n = d["rows"][0]["agents"]
+    text = md_table(head, rows, "llrrrrr") + f"\n\nVicsek N = {n}, {d['demos']} rule-expert demonstrations per seed."
+    cmd = f"`python experiments/screens/bc_budget_screen.py --out FILE --agents {n} --seeds 0,1,2`"
+    return text, cmd, DEV + ", nothing else running"
+
+
+def penalty_skip(docs: dict):
+    """The discriminator update with the penalty skipped and computed (benchmarks/penalty_skip.py)."""
+    d = docs["report"]
+    head = ["scenario", "N", "threads", "disc steps × batch", "penalty computed ms", "skipped ms", "saved"]
+    rows = [
+        [
+            r["scenario"],
+            r["n_agents"],
+            r["threads"],
+            f"{r['disc_steps']} × {r['disc_batch']} + {r['disc_batch']}",
+            f"{1e3 * r['on_s']:.1f}",
+            f"{1e3 * r['off_s']:.1f}",
+            f"**{100 * r['saving']:.0f} %**",
+        ]
+        for r in d["records"]
+    ]
+    return md_table(head, rows, "lrrrrrr"), f"`{d['meta']['command']}`", bench_machine(d["meta"])
+
+
 def first_run(docs: dict):
     """The main command's first run from a cold and a warm compilation cache (benchmarks/first_run.py)."""
     d = docs["report"]
-    head = ["command", "cache", "wall s", "stages s", "PS-AIRL compile s", "written", "normalised PS-AIRL / BC"]
+    head = [
+        "command",
+        "cache",
+        "wall s",
+        "stages s",
+        "of which PS-AIRL compile s",
+        "written",
+        "normalised PS-AIRL / BC",
+    ]
     rows = []
     for r in d["records"]:
         t = r["timings_s"] or {}
-        stages = ", ".join(f"{k.replace('_', ' ')} {v:.0f}" for k, v in t.items() if k not in ("total",))
+        stages = ", ".join(
+            f"{k.replace('_', ' ')} {v:.0f}" for k, v in t.items() if k != "total" and "compile" not in k
+        )
         norm = r.get("normalised") or {}
         scores = " / ".join("–" if norm.get(k) is None else f"{norm[k]:.2f}" for k in ("ps_airl", "bc"))
         rows.append(
@@ -1156,6 +1212,8 @@ TABLES = {  # name: (the file it is in, {key: a file (its JSON) or a glob ([(pat
         iteration_profile_table,
     ),
     "first_run": (BR, {"report": B + "first_run.json"}, first_run),
+    "penalty_skip": (BR, {"report": B + "penalty_skip.json"}, penalty_skip),
+    "bc_budget_screen": ("docs/method.md", {"screen": E + "bc_budget_screen/screen.json"}, bc_budget_screen),
     "peer_throughput": (BR, {"report": B + "peer_throughput.json"}, peer_throughput),
     "mutation_score": ("CONTRIBUTING.md", {"report": B + "mutation_score.json"}, mutation_score),
     "targets": (

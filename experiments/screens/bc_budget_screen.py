@@ -22,11 +22,12 @@ import jax
 
 from psairl_jax.bc import clone_demos
 from psairl_jax.config import job_keys
+from psairl_jax.defaults import default_airl_config
 from psairl_jax.envs import make
 from psairl_jax.evaluate import evaluate, expert_act, random_act
 from psairl_jax.io import write_json
 from psairl_jax.pipeline import collect_demos
-from psairl_jax.train import Trainer, default_airl_config
+from psairl_jax.train import Trainer
 
 # the job's settings before this screen (60 epochs, patience 5 epochs) and the budgeted ones
 SETTINGS = {
@@ -110,7 +111,9 @@ def main(argv=None) -> int:
                     f"val {info['best_val_loss']:.4f}  normalised {norm:.3f}",
                     flush=True,
                 )
-                write_json(args.out, {"rows": rows, "demos": args.demos})
+                write_json(
+                    args.out, {"date": time.strftime("%Y-%m-%d", time.gmtime()), "rows": rows, "demos": args.demos}
+                )
     return 0
 
 
