@@ -74,7 +74,7 @@ PINNED = {  # table: (digest of its files, date, machine) for files that record 
     "vicsek_seeds": ("094c5fd4fdce", "2026-12-15", SHARED),
     "vicsek_large_n": ("4a8d2904fc03", "2026-12-15", SHARED),
     "expert_seeds": ("de44556509ea", "2026-12-15", f"{DEV}, two runs at a time, one core each, beside other jobs"),
-    "train_throughput": ("3d0f6b9e7af8", "2026-12-22", f"{DEV} (AMD EPYC), nothing else running"),
+    "train_throughput": ("6bf5d4f742ce", "2026-12-22", f"{DEV} (AMD EPYC), nothing else running"),
     "scaling": ("9c2533038f17", "2026-12-22", f"{DEV} (AMD EPYC), nothing else running"),
     "table1": (
         "6f4da9fce08e",

@@ -82,6 +82,17 @@ def _compiled(programs: dict, name: str, fn, *args):
     return programs[sig]
 
 
+def _penalty_off(hp: HParams) -> bool:
+    """Whether the gradient penalty is 0 in `hp` (a concrete value, of every run it holds)."""
+    return bool(np.all(np.asarray(hp.grad_penalty) == 0))
+
+
+def _no_penalty(hp: HParams) -> HParams:
+    """hp with the gradient penalty a Python 0.0: known when tracing, so the training program has no
+    penalty branch to compile (a traced coefficient compiles both sides of a cond: 2-4 s more)."""
+    return hp.replace(grad_penalty=0.0)
+
+
 def train_run(
     trainer: Trainer,
     key,
@@ -149,7 +160,12 @@ def train_run(
             write_jsonl(log_path, history)
         # nothing was trained, so there is no rate to report (None, which JSON writes as null)
         return runner, {}, history, {"compile_s": 0.0, "run_s": 0.0, "agent_steps_per_s": None}
-    run = _compiled(programs, f"run{chunk}", lambda r, h, e: trainer.run(r, h, e, chunk), runner, hp, expert)
+    if _penalty_off(hp):  # compiled without the penalty's branch: airl.disc_loss skips it when tracing
+        run = _compiled(
+            programs, f"run{chunk}-nogp", lambda r, h, e: trainer.run(r, _no_penalty(h), e, chunk), runner, hp, expert
+        )
+    else:
+        run = _compiled(programs, f"run{chunk}", lambda r, h, e: trainer.run(r, h, e, chunk), runner, hp, expert)
     compile_s = time.perf_counter() - t0
     if log_path:
         write_jsonl(log_path, history)  # drops rows a killed run logged after its last checkpoint
