@@ -5,6 +5,7 @@ hand-computed markdown."""
 import importlib.util
 import json
 import os
+import re
 import shutil
 import sys
 from pathlib import Path
@@ -61,7 +62,10 @@ def test_check_exits_1_and_names_the_stale_table_and_the_write_mode_repairs_it(t
         shutil.copyfile(ROOT / doc, tmp_path / doc)
     bench = tmp_path / "benchmarks" / "README.md"
     good = bench.read_text(encoding="utf-8")
-    stale = good.replace("| PS-AIRL | 20 | 16 × 128 | 88.5 k |", "| PS-AIRL | 20 | 16 × 128 | 150.0 k |")
+    # the PS-AIRL N = 20 row of the training-speed table, whatever its measured rate, made wrong
+    stale = re.sub(
+        r"\| PS-AIRL \| 20 \| 16 × 128 \| [\d.]+ k \|", "| PS-AIRL | 20 | 16 × 128 | 999.0 k |", good, count=1
+    )
     assert stale != good
     bench.write_text(stale, encoding="utf-8")
     monkeypatch.setattr(report, "ROOT", str(tmp_path))
@@ -71,7 +75,8 @@ def test_check_exits_1_and_names_the_stale_table_and_the_write_mode_repairs_it(t
         "benchmarks/README.md: table 'train_throughput' differs from what its result files give "
         "(python tools/render_docs.py rewrites it):"
     ]
-    assert "+| PS-AIRL | 20 | 16 × 128 | 88.5 k |" in err
+    row = re.search(r"\| PS-AIRL \| 20 \| 16 × 128 \| [\d.]+ k \|", good).group(0)
+    assert "+" + row in err and "-| PS-AIRL | 20 | 16 × 128 | 999.0 k |" in err
     assert bench.read_text(encoding="utf-8") == stale  # --check writes nothing
     assert report.main([]) == 0 and bench.read_text(encoding="utf-8") == good
     assert report.main(["--check"]) == 0

@@ -84,7 +84,8 @@ def _compiled(programs: dict, name: str, fn, *args):
 
 def _penalty_off(hp: HParams) -> bool:
     """Whether the gradient penalty is 0 in `hp` (a concrete value, of every run it holds)."""
-    return bool(np.all(np.asarray(hp.grad_penalty) == 0))
+    penalty = getattr(hp, "grad_penalty", None)  # None: a stand-in trainer's HParams without one
+    return penalty is not None and bool(np.all(np.asarray(penalty) == 0))
 
 
 def _no_penalty(hp: HParams) -> HParams:
