@@ -269,7 +269,7 @@ def profile(scenario: str, n: int, threads: int, quick: bool) -> dict:
         programs=programs,
         on_chunk=lambda it, s, row: chunk_walls.append(s),
     )
-    run = next(p for (name, _), p in programs.items() if name == f"run{chunk}")
+    run = next(p for (name, _), p in programs.items() if name in (f"run{chunk}", f"run{chunk}-nogp"))
     state = {"r": runner}
 
     def one_chunk():
