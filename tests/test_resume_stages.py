@@ -7,7 +7,8 @@ then resumed with the command's main() (in-process: a fresh interpreter adds not
 resume reads, which is the run directory) and must give the uninterrupted run's results.json (timings
 aside), final PS-AIRL parameters and metrics. The uninterrupted run is conftest's `vicsek_run` (shared
 with test_cli.py and test_reliability.py); the children and the resumes share the session's
-persistent XLA compilation cache (conftest's `xla_cache`).
+persistent XLA compilation cache (conftest's `xla_cache`). The expert-stage test runs its uninterrupted
+run and its resume in children too (it says why).
 """
 
 import json
@@ -216,8 +217,18 @@ def test_resume_on_a_finished_run_only_reports(reference, run_args, capsys):
     assert {p: p.read_bytes() for p in reference.rglob("*") if p.is_file()} == before
 
 
+def command_child(env, *args):
+    """`python -m psairl_jax.run ARGS` in a child process; the CompletedProcess."""
+    return subprocess.run(
+        [sys.executable, "-m", "psairl_jax.run", *args], capture_output=True, text=True, env=env, timeout=600
+    )
+
+
 @pytest.mark.slow
 def test_a_run_ended_during_expert_training_resumes_to_the_same_results(cli_env, tmp_path, strict_json):
+    # Every run here is a fresh child process, the uninterrupted one and the resume included: run
+    # in-process, after other files' tests in the same pytest worker, the uninterrupted expert once
+    # scored off the resumed one in the 7th digit (CI, 2026-12-22, twice), while the file alone passed.
     runs = {}
     for name in ("reference", "killed"):
         out = tmp_path / name / "run"
@@ -228,9 +239,10 @@ def test_a_run_ended_during_expert_training_resumes_to_the_same_results(cli_env,
             assert not (tmp_path / name / "expert").exists()  # not published while it is being built
             with Checkpointer(tmp_path / name / ".expert.partial" / "ckpt") as ck:
                 assert ck.latest_step() == 1
-            assert resume(*args) == 0
+            proc = command_child(cli_env, *args, "--resume")
         else:
-            assert main(args) == 0  # the uninterrupted run, in-process too
+            proc = command_child(cli_env, *args)
+        assert proc.returncode == 0, proc.stderr[-3000:]
         runs[name] = out
     assert results(runs["killed"]) == results(runs["reference"])
     assert (tmp_path / "killed" / "expert" / "metrics.jsonl").read_text() == (
