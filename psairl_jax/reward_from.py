@@ -132,7 +132,7 @@ def read_source_config(path: str, scenario: str, neighbours: int | None):
     except (OSError, ValueError):
         saved = None
     if isinstance(saved, dict) and "tracks" in saved:
-        _refuse(path, "is a tracks run; training on the fish's learned reward is not available yet")
+        _refuse(path, f"is a tracks run, not a {scenario} one; pass --scenario tracks to train on the fish's reward")
     if not isinstance(saved, dict) or not isinstance(saved.get("ps_airl"), dict) or not os.path.isdir(ckpt_dir):
         _refuse(path, "holds no PS-AIRL model (no config.json with a ps_airl config and ps_airl/ckpt beside it)")
     try:
@@ -396,14 +396,15 @@ def job_from_args(args, job_fields: dict):
     from psairl_jax.config import JobConfig
     from psairl_jax.tracks.options import given_tracks_flags
 
-    if args.scenario == "tracks":
-        raise UsageError(
-            "--reward-from with --scenario tracks is not available yet; it takes vicsek or rendezvous runs"
-        )
-    if args.scenario not in ("vicsek", "rendezvous"):
-        raise UsageError(f"unknown scenario {args.scenario!r}; --reward-from takes vicsek or rendezvous")
-    given = [flag for name, flag in UNUSED_FLAGS if getattr(args, name, None) not in (None, False)]
+    if args.scenario not in ("vicsek", "rendezvous", "tracks"):
+        raise UsageError(f"unknown scenario {args.scenario!r}; --reward-from takes vicsek, rendezvous or tracks")
+    tracks = args.scenario == "tracks"
+    # a tracks source re-reads its recording (--data where it has moved) with its own tracks settings
+    unused = [(n, f) for n, f in UNUSED_FLAGS if not (tracks and n == "data")]
+    given = [flag for name, flag in unused if getattr(args, name, None) not in (None, False)]
     given += list(given_tracks_flags(args))
+    if tracks and args.density is not None:
+        given.append("--density")  # the arena is the recording's tank: only the group size changes
     if args.accept_env_mismatch:
         given.append("--accept-env-mismatch")
     if given:
@@ -412,7 +413,16 @@ def job_from_args(args, job_fields: dict):
             "which trains PS-PPO on a learned reward"
         )
     neighbours = None if args.neighbours is None else job_fields["neighbours"]("--neighbours", args.neighbours)
-    cfg, _ = read_source_config(args.reward_from, args.scenario, neighbours)
+    if tracks:
+        from psairl_jax.tracks_reward_from import is_tracks_run, read_tracks_source
+
+        if not os.path.isdir(args.reward_from):
+            _refuse(args.reward_from, "is not a directory")
+        if not is_tracks_run(args.reward_from):
+            _refuse(args.reward_from, "is not a tracks run (no config.json with a tracks part); drop --scenario tracks")
+        cfg = read_tracks_source(args.reward_from, neighbours, args.data).config
+    else:
+        cfg, _ = read_source_config(args.reward_from, args.scenario, neighbours)
     base = {"scenario": args.scenario, "neighbours": cfg.n_neighbours, "agents": cfg.n_agents}
     for field in ("agents", "seed", "budget", "eval_seeds", "eval_episodes", "checkpoint_every"):
         v = getattr(args, field)
@@ -423,7 +433,8 @@ def job_from_args(args, job_fields: dict):
         raise UsageError(f"--density must be a positive factor of the training density, got {args.density}")
     job = JobConfig(**base)
     name = os.path.basename(os.path.normpath(args.reward_from))
-    out = args.out or os.path.join("runs", f"{args.scenario}_N{job.agents}_k{density:g}_from_{name}_seed{job.seed}")
+    tag = f"N{job.agents}" if tracks else f"N{job.agents}_k{density:g}"
+    out = args.out or os.path.join("runs", f"{args.scenario}_{tag}_from_{name}_seed{job.seed}")
     src, dst = os.path.realpath(args.reward_from), os.path.realpath(out)
     if dst == src or src.startswith(dst + os.sep):
         raise UsageError(f"--out {out} would overwrite the --reward-from run {args.reward_from}; choose another --out")
@@ -433,6 +444,10 @@ def job_from_args(args, job_fields: dict):
 def check_args(job, args, out: str, max_iterations: int) -> None:
     """`run.check_job` for --reward-from: the source's model, checkpoint and demonstrations are read,
     the PS-PPO config built, and a --resume compared with the run's settings."""
+    if job.scenario == "tracks":
+        from psairl_jax.tracks_reward_from import check_args as check_tracks
+
+        return check_tracks(job, args, out, max_iterations)
     source = load_source(args.reward_from, job.scenario, job.neighbours)
     density = 1.0 if args.density is None else float(args.density)
     from psairl_jax.train import Trainer
@@ -475,6 +490,21 @@ def run_from_args(job, args, out: str) -> dict:
     import sys
 
     log = (lambda *a, **k: None) if args.no_progress else (lambda m: print(m, file=sys.stderr))
+    if job.scenario == "tracks":
+        from psairl_jax.tracks_reward_from import read_tracks_source, run_tracks_reward_from
+
+        return run_tracks_reward_from(
+            read_tracks_source(args.reward_from, job.neighbours, args.data),
+            out,
+            agents=job.agents,
+            seed=job.seed,
+            budget=job.budget,
+            eval_seeds=job.eval_seeds,
+            eval_episodes=job.eval_episodes,
+            checkpoint_every=job.checkpoint_every,
+            resume=args.resume,
+            log=log,
+        )
     return run_reward_from(
         load_source(args.reward_from, job.scenario, job.neighbours),
         out,

@@ -92,6 +92,11 @@ SLOW = {
     },
     "test_tracks_job.py": {"test_sixty_animals_with_missing_detections_run_end_to_end_over_two_seeds"},
     "test_tracks_pipeline.py": {"test_a_tiny_end_to_end_run_writes_the_comparison"},
+    "test_tracks_reward_from.py": {  # 140 s together: they share one tiny tracks run (its fixture)
+        "test_another_group_size_trains_on_the_fish_reward_and_reports_statistics_without_distances",
+        "test_the_recorded_group_size_is_scored_by_its_distance_to_the_held_out_recording",
+        "test_mismatched_inputs_for_a_tracks_source_are_refused",
+    },
     "test_tracks_scaling.py": {"test_a_quick_cell_scores_every_method_and_the_generating_rule_then_is_skipped"},
     "test_train.py": {
         "test_short_rendezvous_ps_ppo_training_beats_the_random_policy_by_a_clear_margin",
