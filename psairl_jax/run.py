@@ -105,7 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="RUN_DIR",
         help="train PS-PPO from scratch on the learned reward g of this finished PS-AIRL run (vicsek or "
         "rendezvous) at --agents N and --density, and score it; g rather than f = g + gamma h(o') - h(o), "
-        "whose shaping term h is fitted to the training swarm and changes no optimal policy (docs/reward.md)",
+        "whose shaping term h is fitted to the training swarm and changes no optimal policy; with --scenario "
+        "tracks, a tracks run's: the fish's g in the recording's arena at --agents N (docs/reward.md)",
     )
     p.add_argument(
         "--density",
