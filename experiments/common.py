@@ -321,25 +321,27 @@ def demos_digest(demos, m: int) -> str:
     return h.hexdigest()[:8]
 
 
-def model_path(cache: str, scenario: str, n: int, m: int, cfg, seeds: int, demos) -> str:
-    """Cache file of the PS-AIRL models of one (scenario, N, M, seeds), training config and
-    demonstration set (its first M episodes)."""
+def model_path(cache: str, scenario: str, n: int, m: int, cfg, seeds: int, demos, first: int = 0) -> str:
+    """Cache file of the PS-AIRL models of one (scenario, N, M, seeds first..first+seeds-1), training
+    config and demonstration set (its first M episodes)."""
     digest = config_digest(cfg)
+    tag = f"seeds{seeds}" if first == 0 else f"seeds{first}to{first + seeds - 1}"
     return os.path.join(
-        cache, f"airl_{scenario}_N{n}_M{m}_it{cfg.n_iterations}_seeds{seeds}_{digest}_{demos_digest(demos, m)}.npz"
+        cache, f"airl_{scenario}_N{n}_M{m}_it{cfg.n_iterations}_{tag}_{digest}_{demos_digest(demos, m)}.npz"
     )
 
 
 # --------------------------------------------------------------------------- the experiments' PS-AIRL config
 
 
-def load_cached_models(cache: str, cfg, n: int, m: int, seeds: int, trainer, demos):
-    """Cached models of seeds 0..seeds-1: from a file of exactly that many seeds or of more (sliced)."""
+def load_cached_models(cache: str, cfg, n: int, m: int, seeds: int, trainer, demos, first: int = 0):
+    """Cached models of seeds first..first+seeds-1: from a file of exactly those seeds or, from seed 0,
+    of more (sliced)."""
     import glob
 
-    exact = model_path(cache, cfg.scenario, n, m, cfg, seeds, demos)
+    exact = model_path(cache, cfg.scenario, n, m, cfg, seeds, demos, first)
     got = load_models(exact, trainer, seeds)
-    if got is not None:
+    if got is not None or first:
         return got
     head, tail = exact.split(f"_seeds{seeds}_")
     for path in sorted(glob.glob(f"{head}_seeds*_{tail}")):
@@ -356,24 +358,41 @@ def train_key(seed: int):
 
 
 def airl_models(
-    trainer: Trainer, demos, ms: list[int], seeds: int, cache: str | None, *, log=log_to_stderr, desc="ps-airl"
+    trainer: Trainer,
+    demos,
+    ms: list[int],
+    seeds: int,
+    cache: str | None,
+    *,
+    log=log_to_stderr,
+    desc="ps-airl",
+    first: int = 0,
 ) -> tuple[dict, dict]:
     """`_airl_models` under the inter-process lock of this config's models in `cache`: invocations
     side by side train each model once, the later ones wait (a line says for whom) and load it."""
     if not cache:
-        return _airl_models(trainer, demos, ms, seeds, cache, log=log, desc=desc)
+        return _airl_models(trainer, demos, ms, seeds, cache, log=log, desc=desc, first=first)
     from psairl_jax.cache import entry_lock
 
     cfg = trainer.config
     group = os.path.join(cache, f"airl_{cfg.scenario}_N{cfg.n_agents}_{config_digest(cfg)}")
     with entry_lock(group, f"the PS-AIRL models of {desc}", log):
-        return _airl_models(trainer, demos, ms, seeds, cache, log=log, desc=desc)
+        return _airl_models(trainer, demos, ms, seeds, cache, log=log, desc=desc, first=first)
 
 
 def _airl_models(
-    trainer: Trainer, demos, ms: list[int], seeds: int, cache: str | None, *, log=log_to_stderr, desc="ps-airl"
+    trainer: Trainer,
+    demos,
+    ms: list[int],
+    seeds: int,
+    cache: str | None,
+    *,
+    log=log_to_stderr,
+    desc="ps-airl",
+    first: int = 0,
 ) -> tuple[dict, dict]:
-    """{M: Models [seeds]} of PS-AIRL trained on the first M episodes of `demos`, seeds 0..seeds-1.
+    """{M: Models [seeds]} of PS-AIRL trained on the first M episodes of `demos`, seeds
+    first..first+seeds-1.
 
     Models found in `cache` (same scenario, N, M, iteration count and seeds) are loaded; the rest are
     trained in one program (every M x seed) and saved there. Returns (models, timings).
@@ -381,14 +400,14 @@ def _airl_models(
     cfg, n = trainer.config, trainer.config.n_agents
     out, todo = {}, []
     for m in ms:
-        got = load_cached_models(cache, cfg, n, m, seeds, trainer, demos) if cache else None
+        got = load_cached_models(cache, cfg, n, m, seeds, trainer, demos, first) if cache else None
         if got is not None:
             out[m] = got
         else:
             todo.append(m)
     timings = {"loaded": sorted(out), "trained": todo}
     if todo:
-        runs = [(m, s) for m in todo for s in range(seeds)]
+        runs = [(m, s) for m in todo for s in range(first, first + seeds)]
         expert = prefix_expert(demos, trainer.env_params)
         keys = jnp.stack([train_key(s) for _, s in runs])
         n_valid = np.array([rows_of(m, demos.n_steps, n) for m, _ in runs], np.int32)
@@ -398,7 +417,7 @@ def _airl_models(
         for i, m in enumerate(todo):
             out[m] = jax.tree.map(lambda x, i=i: x[i * seeds : (i + 1) * seeds], models)
             if cache:
-                save_models(model_path(cache, cfg.scenario, n, m, cfg, seeds, demos), out[m])
+                save_models(model_path(cache, cfg.scenario, n, m, cfg, seeds, demos, first), out[m])
     return out, timings
 
 

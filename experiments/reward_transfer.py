@@ -1,15 +1,18 @@
 """What IRL gives that BC cannot: a reward learned at N = 10 that trains good policies at other N.
 
-    python experiments/reward_transfer.py --out DIR [--quick] [--train-agents 10] [--demos 100]
-        [--seeds 5] [--eval-agents 20,50,100] [--densities 1,2] [--reward g|f]
-        [--budget STEPS] [--retrain-budget STEPS] [--eval-episodes 10]
+    python experiments/reward_transfer.py --out DIR [--quick] [--scenario vicsek|rendezvous]
+        [--train-agents 10] [--demos 100] [--seeds 5] [--eval-agents 20,50,100] [--densities 1,2]
+        [--reward g|f] [--budget STEPS] [--retrain-budget STEPS] [--eval-episodes 10] [--first-seed 0]
 
-Vicsek. At N0 = --train-agents, PS-AIRL (the shipped defaults) and BC learn from M = --demos rule
-expert episodes, one model per seed. Then, for every N in --eval-agents and every density factor
+Vicsek (default) or rendezvous. At N0 = --train-agents, PS-AIRL (the shipped defaults) and BC learn
+from M = --demos expert episodes (Vicsek: the rule expert's; rendezvous: the PS-PPO expert's, trained
+once at N0 and cached), one model per seed (seeds --first-seed, ..., + --seeds - 1: held-back seeds
+are a --first-seed past the screened ones). Then, for every N in --eval-agents and every density factor
 k in --densities (the world's side grown as sqrt(N / (k N0)), so k = 1 is the training density
 and k = 2 twice it, where the demonstrations never went), four policies are scored:
 
-- the rule expert and uniform random actions at that N (normalised: random 0, expert 1);
+- the reference and uniform random actions at that N (normalised: random 0, reference 1): Vicsek's
+  rule expert; for rendezvous the scripted centroid controller (no expert is trained at that N);
 - the N0 PS-AIRL and BC policies, simply transferred (K = 10 neighbours, so the networks fit);
 - a fresh PS-PPO policy trained at that N on the frozen learned reward (g, or f with --reward f),
   scaled by 1 / std of g over the demonstrations; PPO settings: `common.retrain_config`.
@@ -17,8 +20,8 @@ and k = 2 twice it, where the demonstrations never went), four policies are scor
 Each (N, k) is one row, written to DIR/rows/N{N}_k{k}.json as soon as it is done, so two
 invocations with disjoint --eval-agents / --densities can share DIR and run side by side (one
 per core) once the N0 models are in the cache. Every invocation renders DIR/reward_transfer.md
-from all rows present. Scores are the episode sums of the order parameter (eq. 13); mean ± std
-over the seeds' means.
+from all rows present. Scores are the episode sums of the order parameter (eq. 13) or the
+rendezvous returns (eq. 11); mean ± std over the seeds' means.
 """
 
 from __future__ import annotations
@@ -74,6 +77,9 @@ def build_parser():
     p.add_argument("--eval-agents", default=None, help="comma-separated N to transfer to (default 20,50,100)")
     p.add_argument("--densities", default=None, help="comma-separated density factors k (default 1,2)")
     p.add_argument("--reward", default="g", choices=("g", "f"), help="which learned reward PS-PPO trains on")
+    p.add_argument("--scenario", default="vicsek", choices=("vicsek", "rendezvous"))
+    p.add_argument("--first-seed", type=int, default=0, help="the first seed (held-back seeds: past the screened)")
+    p.add_argument("--expert-budget", type=int, default=None, help="rendezvous: the N0 expert's agent-steps")
     for k, h in (
         ("train-agents", "N0 of the demonstrations"),
         ("demos", "M demonstrations at N0"),
@@ -100,8 +106,17 @@ def parse(argv) -> dict:
             st[k] = v if v is not None else base[k]
             if st[k] is not None and st[k] < 1:
                 raise UsageError(f"--{k.replace('_', '-')} must be at least 1, got {st[k]}")
+    if a.first_seed < 0:
+        raise UsageError(f"--first-seed must be at least 0, got {a.first_seed}")
     st.update(out=a.out, cache=a.cache or os.path.join(a.out, "cache"), reward=a.reward, quick=a.quick)
+    st.update(scenario=a.scenario, first_seed=a.first_seed, expert_budget=a.expert_budget)
+    if a.quick and st["expert_budget"] is None:
+        st["expert_budget"] = 4_000
     return st
+
+
+def seed_range(st: dict) -> list[int]:
+    return list(range(st["first_seed"], st["first_seed"] + st["seeds"]))
 
 
 def world_side(world0: float, n: int, n0: int, k: int) -> float:
@@ -116,17 +131,18 @@ def summary(scores, lo: float, hi: float) -> dict:
 
 def train_at_n0(st: dict, log):
     """(PS-AIRL trainer, its models [seeds], BC params [seeds], reward scales [seeds]) at N0."""
-    n0, seeds = st["train_agents"], st["seeds"]
-    cfg = common.airl_config("vicsek", n0, st["budget"], "pipeline")
+    n0, seeds, sc = st["train_agents"], st["seeds"], st["scenario"]
+    cfg = common.airl_config(sc, n0, st["budget"], "pipeline")
     trainer = Trainer(cfg)
     env, ep = trainer.env, trainer.env_params
-    demos = common.demos_for(env, ep, expert_act(env, ep), st["demos"], source="rule")
+    act, source = common.expert_for(sc, n0, st["cache"], st["expert_budget"], env, ep, log)
+    demos = common.demos_for(env, ep, act, st["demos"], source=source)
     models, _ = common.airl_models(
-        trainer, demos, [st["demos"]], seeds, st["cache"], log=log, desc=f"vicsek N={n0} ps-airl"
+        trainer, demos, [st["demos"]], seeds, st["cache"], log=log, desc=f"{sc} N={n0} ps-airl", first=st["first_seed"]
     )
     models = models[st["demos"]]
     rows = common.rows_of(st["demos"], demos.n_steps, n0)
-    bc_keys = jnp.stack([jax.random.fold_in(jax.random.key(s), 2) for s in range(seeds)])
+    bc_keys = jnp.stack([jax.random.fold_in(jax.random.key(s), 2) for s in seed_range(st)])
     bc_params, _ = common.bc_many(
         bc_keys,
         demos,
@@ -136,7 +152,7 @@ def train_at_n0(st: dict, log):
         steps=st["bc_steps"],
         likelihood=cfg.action_likelihood,
         log=log,
-        desc=f"vicsek N={n0} bc",
+        desc=f"{sc} N={n0} bc",
     )
     obs, _, _ = demos.flat()
     u = common.prefix_expert(demos, ep).actions
@@ -149,12 +165,12 @@ def run_row(st: dict, n: int, k: int, trainer: Trainer, models, bc_params, g_std
     clock = common.Clock()
     seeds, n0 = st["seeds"], st["train_agents"]
     world = world_side(float(trainer.env_params.world_size), n, n0, k)
-    cfg = common.airl_config("vicsek", n0, st["budget"], "pipeline")
+    cfg = common.airl_config(st["scenario"], n0, st["budget"], "pipeline")
     at_n = Trainer(
         common.dataclasses.replace(cfg, n_agents=n, n_envs=envs_for(n), env_overrides=(("world_size", world),))
     )
     env, ep = at_n.env, at_n.env_params
-    k_eval = jax.random.split(jax.random.key(12345), seeds)
+    k_eval = jax.random.split(jax.random.key(12345), seeds)  # per seed's place: the references are the same
     score = lambda act: common.score_fn(env, ep, act, k_eval, st["eval_episodes"])  # noqa: E731
     expert, rand = common.summarise(score(expert_act(env, ep))), common.summarise(score(random_act(env, ep)))
     lo, hi = rand["mean"], expert["mean"]
@@ -168,7 +184,7 @@ def run_row(st: dict, n: int, k: int, trainer: Trainer, models, bc_params, g_std
         hi,
     )
 
-    pcfg = common.retrain_config("vicsek", n, st["retrain_budget"], world)
+    pcfg = common.retrain_config(st["scenario"], n, st["retrain_budget"], world)
     rtrainer = common.learned_reward_trainer(pcfg, trainer)
     shaping = 1.0 if st["reward"] == "f" else 0.0
     rp = common.stack_trees(
@@ -177,12 +193,15 @@ def run_row(st: dict, n: int, k: int, trainer: Trainer, models, bc_params, g_std
             for s in range(seeds)
         ]
     )
-    keys = jnp.stack([jax.random.fold_in(jax.random.key(s), 3) for s in range(seeds)])
+    keys = jnp.stack([jax.random.fold_in(jax.random.key(s), 3) for s in seed_range(st)])
     runners, _, tm = common.train_many(
         rtrainer, keys, None, None, log=log, desc=f"N={n} k={k} re-train", disc_params=rp
     )
     retrained = summary(common.score_runners(rtrainer, runners, k_eval, st["eval_episodes"], env=rtrainer.env), lo, hi)
     row = {
+        "scenario": st["scenario"],
+        "seeds": seed_range(st),
+        "reference": "expert" if st["scenario"] == "vicsek" else "scripted",
         "agents": n,
         "density_factor": k,
         "world_size": world,
@@ -204,14 +223,31 @@ def run_row(st: dict, n: int, k: int, trainer: Trainer, models, bc_params, g_std
 
 def markdown(meta: dict, rows: list[dict]) -> str:
     pm = lambda s: f"{s['normalised']:.2f} ({common.fmt_pm(s['mean'], s['std'])})"  # noqa: E731
+    sc = meta.get("scenario", "vicsek")
+    first = meta.get("first_seed", 0)
+    seeds = f"{first}-{first + meta['seeds'] - 1}"
+    if sc == "vicsek":
+        source, ref, short, score = (
+            "rule-expert",
+            "the rule expert",
+            "expert",
+            "sum of the order parameter over 300 steps",
+        )
+    else:
+        source, ref, short, score = (
+            "PS-PPO-expert",
+            "the scripted centroid controller",
+            "scripted",
+            "episode return, eq. 11",
+        )
     lines = [
-        "# Transfer through the learned reward (Vicsek)",
+        f"# Transfer through the learned reward ({sc.capitalize()})",
         "",
-        f"Learned at N = {meta['train_agents']} from {meta['demos']} rule-expert episodes; {meta['seeds']} seeds. "
-        "Normalised: random 0, the rule expert at the same N and density; raw scores (sum of the order "
-        "parameter over 300 steps, mean ± std over seed means) in brackets.",
+        f"Learned at N = {meta['train_agents']} from {meta['demos']} {source} episodes; seeds {seeds}. "
+        f"Normalised: random 0, {ref} at the same N and density; raw scores ({score}, mean ± std over "
+        "seed means) in brackets.",
         "",
-        "| N | density × | expert | random | PS-AIRL transferred | BC transferred | PS-PPO on the learned reward |",
+        f"| N | density × | {short} | random | PS-AIRL transferred | BC transferred | PS-PPO on the learned reward |",
         "|---|---|---|---|---|---|---|",
     ]
     for r in sorted(rows, key=lambda r: (r["density_factor"], r["agents"])):
@@ -250,7 +286,7 @@ def main(argv=None) -> int:
             row = run_row(st, n, k, trainer, models, bc_params, g_std, log)
             common.atomic_json(os.path.join(st["out"], "rows", f"N{n}_k{k}.json"), row)
     rows = [common.read_json(p, None) for p in sorted(glob.glob(os.path.join(st["out"], "rows", "*.json")))]
-    meta = {k: st[k] for k in ("train_agents", "demos", "seeds")}
+    meta = {k: st[k] for k in ("scenario", "train_agents", "demos", "seeds", "first_seed")}
     common.atomic_json(os.path.join(st["out"], "reward_transfer.json"), {"settings": meta, "rows": rows})
     common.atomic_text(os.path.join(st["out"], "reward_transfer.md"), markdown(meta, rows))
     log(f"[reward_transfer] done in {clock.wall():.0f} s wall; {json.dumps(clock.as_dict())}")

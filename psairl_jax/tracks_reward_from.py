@@ -330,6 +330,7 @@ def run_tracks_reward_from(
             mean_normalised_distance=mean_norm,
             dropped_statistics=dropped,
         )
+    results["exploited"] = exploited(learned, results["mean_normalised_distance"])
     timings["total"] = sum(v for k, v in timings.items() if not k.endswith("compile"))
     results["timings_s"] = timings
     results["config"] = {"reward_from": settings, "ppo": pcfg.to_dict(), "ps_airl": scfg.to_dict()}
@@ -337,6 +338,19 @@ def run_tracks_reward_from(
     atomic_write(os.path.join(out, "summary.md"), summary_markdown(results))
     write_json(os.path.join(out, "results.json"), results)
     return results
+
+
+def exploited(learned: dict, distance: dict | None) -> bool | None:
+    """Whether PS-PPO exploits g: g rates its rollouts above the PS-AIRL policy's (a larger shift over
+    the demonstrations) while they are farther from the recording (a larger mean normalised
+    distance). None where there is no recording of the group size to measure the distance on."""
+    if distance is None:
+        return None
+    ppo, ref = "ppo_on_learned_g", "ps_airl"
+    shifts = learned[ppo]["shift"], learned[ref]["shift"]
+    if None in shifts:
+        return None
+    return bool(shifts[0] > shifts[1] and distance[ppo] > distance[ref])
 
 
 def _learning_curve(out: str, history: list[dict], results: dict) -> None:
@@ -390,6 +404,15 @@ def summary_markdown(results: dict) -> str:
             "Mean normalised distance to the held-out recording (random = 1, lower is better): "
             + ", ".join(f"{LABELS[m]} {d[m]:.3f}" for m in d),
         ]
+        if results["exploited"]:
+            g = results["learned_reward"]
+            lines += [
+                "",
+                f"Warning: g rates PS-PPO's rollouts above the PS-AIRL policy's ("
+                f"{g['ppo_on_learned_g']['shift']:+.2f} against {g['ps_airl']['shift']:+.2f} demonstration stds) "
+                f"while they are farther from the recording ({d['ppo_on_learned_g']:.3f} against "
+                f"{d['ps_airl']:.3f}): PS-PPO exploits this g, so a policy trained on it is not the fish's.",
+            ]
     else:
         lines += ["", f"No recording of {n} individuals to compare with: the distances are given at N = {n0} only."]
     lines += ["", "Timings (s): " + ", ".join(f"{k} {v:.1f}" for k, v in results["timings_s"].items())]

@@ -14,7 +14,7 @@ import pytest
 
 from psairl_jax.run import EXIT_BAD_INPUT, main
 from psairl_jax.tracks.synthetic import synthetic_school
-from psairl_jax.tracks_reward_from import group_starts
+from psairl_jax.tracks_reward_from import exploited, group_starts
 
 TINY = ["--budget", "1", "--eval-seeds", "1", "--eval-episodes", "2", "--no-progress"]  # one iteration
 METHODS = {"ppo_on_learned_g", "ps_airl", "vicsek", "random"}
@@ -58,6 +58,7 @@ def test_another_group_size_trains_on_the_fish_reward_and_reports_statistics_wit
     assert got == ("tracks", 9, 6, 6, "g")
     assert s["data"] == str(data.resolve()) and s["source_seed"] == 0
     assert r["distances"] is None and r["mean_normalised_distance"] is None  # no recording of 9 animals
+    assert r["exploited"] is None  # nothing to measure it on
     assert set(r["statistics_means"]) == METHODS | {"recording"}
     for m in METHODS:
         assert r["statistics_means"][m]["speed"] > 0.0
@@ -80,7 +81,20 @@ def test_the_recorded_group_size_is_scored_by_its_distance_to_the_held_out_recor
     assert set(r["mean_normalised_distance"]) == METHODS
     assert r["mean_normalised_distance"]["random"] == pytest.approx(1.0)  # random is the unit
     assert all(np.isfinite(v) and v > 0 for v in r["mean_normalised_distance"].values())
-    assert "Mean normalised distance to the held-out recording" in (out / "summary.md").read_text()
+    summary = (out / "summary.md").read_text()
+    assert "Mean normalised distance to the held-out recording" in summary
+    assert r["exploited"] == exploited(r["learned_reward"], r["mean_normalised_distance"])
+    assert ("PS-PPO exploits this g" in summary) == r["exploited"]
+
+
+def test_g_is_exploited_when_it_rates_ps_ppo_above_the_ps_airl_policy_that_is_closer_to_the_recording():
+    g = lambda a, b: {"ppo_on_learned_g": {"shift": a}, "ps_airl": {"shift": b}}  # noqa: E731
+    d = lambda a, b: {"ppo_on_learned_g": a, "ps_airl": b, "random": 1.0}  # noqa: E731
+    assert exploited(g(-2.7, -3.6), d(2.07, 0.61)) is True  # higher g, farther: the fish8 case
+    assert exploited(g(-2.7, -3.6), d(0.50, 0.61)) is False  # higher g and closer: g is right
+    assert exploited(g(-3.9, -3.6), d(2.07, 0.61)) is False  # farther, but g agrees it is worse
+    assert exploited(g(-2.7, -3.6), None) is None  # another group size: no recording
+    assert exploited(g(None, -3.6), d(2.07, 0.61)) is None  # constant demonstrations: no shift
 
 
 def test_start_frames_of_another_group_size_are_recorded_individuals_without_repeats():

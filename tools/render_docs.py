@@ -102,6 +102,7 @@ PINNED = {  # table: (digest of its files, date, machine) for files that record 
         f"{DEV}, load average 6-10 from other jobs, each screen under `nice -n 15` (wall times in the file)",
     ),
     "reward_transfer": ("b1d6864f8a1b", "2026-12-15", f"{DEV}, load average 6-12 from other jobs"),
+    "tracks_reward_from": ("de3131e08ba4", "2026-12-22", DEV),
 }
 RUN_DEFAULTS = {
     "agents": 10,
@@ -579,6 +580,51 @@ def bc_budget_screen(docs: dict):
     text = md_table(head, rows, "llrrrrr") + f"\n\nVicsek N = {n}, {d['demos']} rule-expert demonstrations per seed."
     cmd = f"`python experiments/screens/bc_budget_screen.py --out FILE --agents {n} --seeds 0,1,2`"
     return text, cmd, DEV + ", nothing else running"
+
+
+def tracks_reward_from(docs: dict):
+    """PS-PPO on a fish recording's learned g at several group sizes (psairl_jax/tracks_reward_from.py), one row per
+    run: the mean normalised distance to the held-out recording (at its own N), polarisation and milling, g's shift."""
+    runs = sorted((r for _, r in docs["runs"]), key=lambda r: (r["agents"], r["seed"]))
+    methods = ("ppo_on_learned_g", "ps_airl", "vicsek", "random")
+    short = {"ppo_on_learned_g": "PS-PPO on g", "ps_airl": "PS-AIRL", "vicsek": "Vicsek", "random": "random"}
+    body = []
+    for r in runs:
+        d, means, g = r["mean_normalised_distance"], r["statistics_means"], r["learned_reward"]
+        dist = " / ".join(num(d[m], 2) for m in methods) if d else "no recording at this N"
+        stat = lambda k, means=means: " / ".join(num(means[m][k], 2) for m in (*methods, "recording"))  # noqa: E731
+        flag = {True: "**exploited**", False: "no", None: "n/a"}[r["exploited"]]
+        body.append(
+            [
+                r["agents"],
+                r["seed"],
+                dist,
+                stat("polarisation"),
+                stat("milling"),
+                " / ".join(num(g[m]["shift"], 2) for m in methods),
+                flag,
+            ]
+        )
+    head = [
+        "N",
+        "seed",
+        "distance: " + " / ".join(short[m] for m in methods),
+        "polarisation (… / recording)",
+        "milling (… / recording)",
+        "g shift (demo stds)",
+        "g exploited",
+    ]
+    src = runs[0]["reward_from"]
+    text = md_table(head, body, "rrlllll") + (
+        f"\n\nThe reward of seed {src['source_seed']} of a tracks run on `{os.path.basename(src['data'])}` "
+        f"({src['source_agents']} fish, `python -m psairl_jax.run --scenario tracks --data FILE --seeds 1`, shipped "
+        "settings). Distance: mean normalised Wasserstein distance to the held-out recording (random = 1, lower is "
+        "better), only at the recording's N. The statistics columns list the methods in the distance column's order, "
+        "then the recording's (at its own N)."
+    )
+    agents = ",".join(str(a) for a in sorted({r["agents"] for r in runs}))
+    cmd = f"`python -m psairl_jax.run --scenario tracks --reward-from RUN --agents N --seed S` for N in {agents}"
+    return text, cmd, None
 
 
 def penalty_skip(docs: dict):
@@ -1242,6 +1288,7 @@ TABLES = {  # name: (the file it is in, {key: a file (its JSON) or a glob ([(pat
     "policy_step_screen": (RES, {"rows": E + "policy_step_screen/screen.jsonl"}, policy_step_screen),
     "reward_recovery": (RES, {"rows": E + "reward_recovery/reward_recovery.json"}, reward_recovery),
     "reward_transfer": (RES, {"transfer": E + "reward_transfer/reward_transfer.json"}, reward_transfer),
+    "tracks_reward_from": ("docs/reward.md", {"runs": E + "tracks_reward_from/fish8_N*/results.json"}, tracks_reward_from),
 }
 DOCS = list(dict.fromkeys(t[0] for t in TABLES.values()))  # every file with a table, in TABLES' order
 MARKER = re.compile(r"<!-- report:([\w-]+) -->\n(.*?)<!-- /report:\1 -->", re.S)
