@@ -111,8 +111,11 @@ def clone_demos(
         u = np.clip(u, -1.0, 1.0)
     ids = demos.flat_episode_ids() if by_episode and demos.obs.shape[0] >= 2 else None
     params, info = train_bc(key, obs, u, hidden=tuple(hidden), likelihood=likelihood, episode_ids=ids, **settings)
-    kept = {"best_val_loss": float(info["best_val_loss"]), "epochs_run": int(info["epochs_run"])}
-    return params, {**kept, "samples_seen": int(info["samples_seen"])}
+    return params, {
+        "best_val_loss": float(info["best_val_loss"]),
+        "epochs_run": int(info["epochs_run"]),
+        "samples_seen": int(info["samples_seen"]),
+    }
 
 
 def train_bc(

@@ -161,12 +161,11 @@ def train_run(
             write_jsonl(log_path, history)
         # nothing was trained, so there is no rate to report (None, which JSON writes as null)
         return runner, {}, history, {"compile_s": 0.0, "run_s": 0.0, "agent_steps_per_s": None}
-    if _penalty_off(hp):  # compiled without the penalty's branch: airl.disc_loss skips it when tracing
-        run = _compiled(
-            programs, f"run{chunk}-nogp", lambda r, h, e: trainer.run(r, _no_penalty(h), e, chunk), runner, hp, expert
-        )
-    else:
-        run = _compiled(programs, f"run{chunk}", lambda r, h, e: trainer.run(r, h, e, chunk), runner, hp, expert)
+    # with the penalty 0 it is compiled without the penalty's branch (airl.disc_loss skips it when tracing)
+    off = _penalty_off(hp)
+    at = _no_penalty if off else (lambda h: h)
+    name = f"run{chunk}-nogp" if off else f"run{chunk}"
+    run = _compiled(programs, name, lambda r, h, e: trainer.run(r, at(h), e, chunk), runner, hp, expert)
     compile_s = time.perf_counter() - t0
     if log_path:
         write_jsonl(log_path, history)  # drops rows a killed run logged after its last checkpoint
