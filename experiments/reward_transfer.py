@@ -198,6 +198,19 @@ def run_row(st: dict, n: int, k: int, trainer: Trainer, models, bc_params, g_std
         rtrainer, keys, None, None, log=log, desc=f"N={n} k={k} re-train", disc_params=rp
     )
     retrained = summary(common.score_runners(rtrainer, runners, k_eval, st["eval_episodes"], env=rtrainer.env), lo, hi)
+    true = None
+    if st["scenario"] == "rendezvous":  # the expert at N: PS-PPO on the true reward, same settings, keys, budget
+        over = {**dict(pcfg.env_overrides), "reward_split": "agent"}  # the expert's per-agent credit
+        ttrainer = Trainer(common.dataclasses.replace(pcfg, env_overrides=tuple(sorted(over.items()))))
+        truns, _, _ = common.train_many(ttrainer, keys, None, None, log=log, desc=f"N={n} k={k} true reward")
+        # scored on the team reward, as every other policy of the row
+        true = summary(
+            common.score_runners(
+                ttrainer, truns, k_eval, st["eval_episodes"], env=rtrainer.env, env_params=rtrainer.env_params
+            ),
+            lo,
+            hi,
+        )
     row = {
         "scenario": st["scenario"],
         "seeds": seed_range(st),
@@ -212,8 +225,15 @@ def run_row(st: dict, n: int, k: int, trainer: Trainer, models, bc_params, g_std
         f"ppo_on_learned_{st['reward']}": retrained,
         "retrain_budget": pcfg.n_iterations * pcfg.agent_steps_per_iteration,
         "retrain_timings": tm,
-        "timings": clock.as_dict(),
     }
+    if true is not None:
+        # of the expert at N: random 0, PS-PPO on the true reward 1 (the mean, and each seed's against the mean)
+        row["ppo_on_true_reward"] = true
+        row["of_true_reward_expert"] = {
+            "mean": common.normalised(retrained["mean"], lo, true["mean"]),
+            "seeds": [common.normalised(x, lo, true["mean"]) for x in retrained["seed_means"]],
+        }
+    row["timings"] = clock.as_dict()
     log(
         f"[reward_transfer] N={n} k={k}: PS-AIRL {airl['normalised']:.2f}, BC {bc['normalised']:.2f}, "
         f"PPO on learned {st['reward']} {retrained['normalised']:.2f}"
@@ -259,6 +279,21 @@ def markdown(meta: dict, rows: list[dict]) -> str:
             f"{pm(r['bc_transferred'])} | {pm(learned)} |"
         )
     kinds = sorted({k for r in rows for k in r if k.startswith("ppo_on_learned_")})
+    true_rows = [r for r in rows if "ppo_on_true_reward" in r]
+    if true_rows:
+        lines += [
+            "",
+            "Against the expert at each N, PS-PPO on the true reward (same settings, keys and budget; random 0, "
+            "its mean 1):",
+            "",
+            "| N | PS-PPO on the true reward | PS-PPO on the learned reward, of it | per seed |",
+            "|---|---|---|---|",
+        ]
+        for r in sorted(true_rows, key=lambda r: r["agents"]):
+            t, o = r["ppo_on_true_reward"], r["of_true_reward_expert"]
+            lines.append(
+                f"| {r['agents']} | {pm(t)} | {o['mean']:.2f} | {' / '.join(f'{x:.2f}' for x in o['seeds'])} |"
+            )
     lines += [
         "",
         f"Learned reward used: {', '.join(k.rsplit('_', 1)[1] for k in kinds)}; re-training budget "

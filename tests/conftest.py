@@ -55,6 +55,7 @@ SLOW = {
         "test_grid_run_metrics_retrains_one_grid_run_and_writes_its_diagnostics",
         "test_reward_recovery_retrains_on_the_learned_reward_and_scores_agreement",
         "test_reward_transfer_writes_one_row_per_size_and_density_and_renders_them_all",
+        "test_reward_transfer_on_rendezvous_scores_the_learned_reward_against_ppo_on_the_true_one",
         "test_the_learned_reward_trainer_trains_on_the_learned_reward_not_the_true_one",
         "test_the_paper_grid_writes_cells_tables_and_figures_and_resumes",
         "test_transfer_scores_the_learned_policy_at_other_swarm_sizes",

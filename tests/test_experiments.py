@@ -158,6 +158,23 @@ def test_reward_transfer_writes_one_row_per_size_and_density_and_renders_them_al
     assert "| 6 | 1 |" in (out / "reward_transfer.md").read_text()
 
 
+def test_reward_transfer_on_rendezvous_scores_the_learned_reward_against_ppo_on_the_true_one(tmp_path):
+    rt = script("reward_transfer")
+    out = tmp_path / "rt"
+    assert rt.main(["--out", str(out), "--quick", "--scenario", "rendezvous", "--first-seed", "3"]) == 0
+    (row,) = json.loads((out / "reward_transfer.json").read_text())["rows"]
+    assert (row["scenario"], row["reference"], row["seeds"]) == ("rendezvous", "scripted", [3])
+    lo, true, learned = row["random"]["mean"], row["ppo_on_true_reward"]["mean"], row["ppo_on_learned_g"]["mean"]
+    assert row["of_true_reward_expert"]["mean"] == pytest.approx((learned - lo) / (true - lo))
+    assert row["of_true_reward_expert"]["seeds"] == [pytest.approx(row["of_true_reward_expert"]["mean"])]  # 1 seed
+    for k in ("expert", "random", "ps_airl_transferred", "bc_transferred", "ppo_on_learned_g", "ppo_on_true_reward"):
+        assert row[k]["mean"] < 0.0  # rendezvous returns are costs
+    # seed 3's models are cached apart from seed 0's
+    assert any("_seeds3to3_" in p.name for p in (out / "cache").iterdir())
+    text = (out / "reward_transfer.md").read_text()
+    assert "(Rendezvous)" in text and "Against the expert at each N" in text
+
+
 def test_a_large_swarm_uses_the_grid_search_and_reports_its_wall_time(tmp_path):
     ls = script("large_swarm")
     out = tmp_path / "ls"
