@@ -461,28 +461,35 @@ def check_args(job, args, out: str, max_iterations: int) -> None:
         Trainer(cfg)  # the environment at this N and world
     except (TypeError, ValueError) as e:
         raise UsageError(f"invalid training settings for --reward-from: {e}") from None
+    now = {
+        "reward_from": os.path.abspath(args.reward_from),
+        "agents": job.agents,
+        "density_factor": density,
+        "seed": job.seed,
+    }
+    check_budget_and_resume(cfg, max_iterations, out, args.resume, now)
+
+
+def check_budget_and_resume(cfg, max_iterations: int, out: str, resume: bool, now: dict) -> None:
+    """UsageError for a PS-PPO config of more than max_iterations iterations, or for a --resume of `out`
+    whose config.json was written with other settings (`now`: {name: value} of its reward_from part)
+    or another PS-PPO config."""
     if cfg.n_iterations > max_iterations:
         raise UsageError(f"the budget asks for {cfg.n_iterations} iterations, more than {max_iterations}")
     path = os.path.join(out, "config.json")
-    if args.resume and os.path.isfile(path):
-        try:
-            with open(path, encoding="utf-8") as f:
-                saved = json.load(f)
-            settings, ppo = saved["reward_from"], saved["ppo"]
-        except (OSError, ValueError, KeyError, TypeError) as e:
-            raise UsageError(
-                f"cannot resume {out}: its config.json is not a --reward-from run's ({type(e).__name__})"
-            ) from None
-        now = {
-            "reward_from": os.path.abspath(args.reward_from),
-            "agents": job.agents,
-            "density_factor": density,
-            "seed": job.seed,
-        }
-        differ = sorted(k for k in now if settings.get(k) != now[k])
-        if differ or ppo != json.loads(json.dumps(cfg.to_dict())):
-            detail = ", ".join(f"{k} {settings.get(k)!r} -> {now[k]!r}" for k in differ) or "the training settings"
-            raise UsageError(f"cannot resume {out} with different settings ({detail}); rerun with the original flags")
+    if not (resume and os.path.isfile(path)):
+        return
+    try:
+        with open(path, encoding="utf-8") as f:
+            saved = json.load(f)
+        settings, ppo = saved["reward_from"], saved["ppo"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        why = type(e).__name__
+        raise UsageError(f"cannot resume {out}: its config.json is not a --reward-from run's ({why})") from None
+    differ = sorted(k for k in now if settings.get(k) != now[k])
+    if differ or ppo != json.loads(json.dumps(cfg.to_dict())):
+        detail = ", ".join(f"{k} {settings.get(k)!r} -> {now[k]!r}" for k in differ) or "the training settings"
+        raise UsageError(f"cannot resume {out} with different settings ({detail}); rerun with the original flags")
 
 
 def run_from_args(job, args, out: str) -> dict:

@@ -423,6 +423,7 @@ def check_args(job, args, out: str, max_iterations: int) -> None:
     """`run.check_job` for a tracks --reward-from: the recording re-read into the run's arena, the
     model restored, the PS-PPO config built, and a --resume compared with the run's settings."""
     from psairl_jax.config import job_keys
+    from psairl_jax.reward_from import check_budget_and_resume
     from psairl_jax.train import Trainer
 
     source = read_tracks_source(args.reward_from, job.neighbours, args.data)
@@ -435,20 +436,5 @@ def check_args(job, args, out: str, max_iterations: int) -> None:
         Trainer(pcfg, env, params)
     except (TypeError, ValueError) as e:
         raise UsageError(f"invalid training settings for --reward-from: {e}") from None
-    if pcfg.n_iterations > max_iterations:
-        raise UsageError(f"the budget asks for {pcfg.n_iterations} iterations, more than {max_iterations}")
-    path = os.path.join(out, "config.json")
-    if args.resume and os.path.isfile(path):
-        try:
-            with open(path, encoding="utf-8") as f:
-                saved = json.load(f)
-            settings, ppo = saved["reward_from"], saved["ppo"]
-        except (OSError, ValueError, KeyError, TypeError) as e:
-            raise UsageError(
-                f"cannot resume {out}: its config.json is not a --reward-from run's ({type(e).__name__})"
-            ) from None
-        now = {"reward_from": os.path.abspath(args.reward_from), "agents": job.agents, "seed": job.seed}
-        differ = sorted(k for k in now if settings.get(k) != now[k])
-        if differ or ppo != json.loads(json.dumps(pcfg.to_dict())):
-            detail = ", ".join(f"{k} {settings.get(k)!r} -> {now[k]!r}" for k in differ) or "the training settings"
-            raise UsageError(f"cannot resume {out} with different settings ({detail}); rerun with the original flags")
+    now = {"reward_from": os.path.abspath(args.reward_from), "agents": job.agents, "seed": job.seed}
+    check_budget_and_resume(pcfg, max_iterations, out, args.resume, now)

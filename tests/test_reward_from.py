@@ -129,3 +129,27 @@ def test_an_output_directory_that_would_overwrite_the_source_run_is_refused(layo
     assert main([*argv, "--no-progress"]) == EXIT_BAD_INPUT
     assert "would overwrite the --reward-from run" in capsys.readouterr().err
     assert sorted(str(p) for p in layout.rglob("*")) == before
+
+
+def test_a_resume_with_other_settings_and_a_budget_over_the_cap_are_refused(tmp_path):
+    from psairl_jax.config import default_expert_config
+    from psairl_jax.errors import UsageError
+    from psairl_jax.reward_from import check_budget_and_resume
+
+    cfg = default_expert_config(5, budget=2_000)  # 1 iteration of 8 x 100 x 5 = 4,000 agent-steps
+    now = {"reward_from": "/src", "agents": 5, "seed": 0}
+    out = tmp_path / "run"
+    out.mkdir()
+    check_budget_and_resume(cfg, 1, str(out), True, now)  # nothing written yet: a fresh start
+    with pytest.raises(UsageError, match="1 iterations, more than 0"):
+        check_budget_and_resume(cfg, 0, str(out), False, now)
+    (out / "config.json").write_text(json.dumps({"reward_from": now, "ppo": cfg.to_dict()}))
+    check_budget_and_resume(cfg, 1, str(out), True, now)  # the same settings resume
+    with pytest.raises(UsageError, match=r"agents 5 -> 6"):
+        check_budget_and_resume(cfg, 1, str(out), True, {**now, "agents": 6})
+    with pytest.raises(UsageError, match="the training settings"):
+        check_budget_and_resume(default_expert_config(5, budget=8_000), 2, str(out), True, now)
+    check_budget_and_resume(cfg, 1, str(out), False, {**now, "agents": 6})  # no --resume: nothing compared
+    (out / "config.json").write_text("{}")
+    with pytest.raises(UsageError, match="not a --reward-from run's"):
+        check_budget_and_resume(cfg, 1, str(out), True, now)

@@ -906,6 +906,51 @@ def reward_transfer(docs: dict):
     return text, "; ".join(commands), None
 
 
+def reward_transfer_rendezvous(docs: dict):
+    """The rendezvous transfer (experiments/reward_transfer.py --scenario rendezvous): every policy normalised by
+    the scripted controller at N, and PS-PPO on the learned reward as a share of PS-PPO on the true one."""
+    d = docs["transfer"]
+    rows = sorted(d["rows"], key=lambda r: r["agents"])
+    raw = lambda r, k: pm(r[k]["mean"], r[k]["std"])  # noqa: E731
+    norm = lambda r, k: f"{r[k]['normalised']:.2f} ({raw(r, k)})"  # noqa: E731
+    body = [
+        [
+            r["agents"],
+            raw(r, "expert"),
+            raw(r, "random"),
+            norm(r, "ppo_on_true_reward"),
+            norm(r, "ps_airl_transferred"),
+            norm(r, "bc_transferred"),
+            norm(r, "ppo_on_learned_g"),
+            f"**{r['of_true_reward_expert']['mean']:.2f}**",
+            " / ".join(f"{x:.2f}" for x in r["of_true_reward_expert"]["seeds"]),
+        ]
+        for r in rows
+    ]
+    head = [
+        "N",
+        "scripted",
+        "random",
+        "PS-PPO on the true reward",
+        "PS-AIRL transferred",
+        "BC transferred",
+        "PS-PPO on the learned g",
+        "learned g / true reward",
+        "per seed",
+    ]
+    s = d["settings"]
+    wall, cpu = (sum(r["timings"][t] for r in rows) for t in ("wall_s", "cpu_s"))
+    text = md_table(head, body, "rllllllrl") + (
+        f"\n\nLearned at N = {s['train_agents']} from {s['demos']} PS-PPO-expert demonstrations, seeds "
+        f"{s['first_seed']}–{s['first_seed'] + s['seeds'] - 1}; re-training budget {rows[0]['retrain_budget']:,} "
+        f"agent-steps, the same for PS-PPO on the true reward. The rows' timings add up to {wall:,.0f} s wall "
+        f"({cpu:,.0f} s CPU)."
+    )
+    agents = ",".join(str(r["agents"]) for r in rows)
+    cmd = f"`python experiments/reward_transfer.py --scenario rendezvous --eval-agents {agents} --densities 1`"
+    return text, cmd, None
+
+
 def retrain_screen(docs: dict):
     """PS-PPO re-trained from scratch on the learned Vicsek reward, one row per screened setting."""
     cell = lambda r, k: " / ".join(f"{v:.2f}" for v in r[k]) if k in r else "–"  # noqa: E731
@@ -1288,7 +1333,16 @@ TABLES = {  # name: (the file it is in, {key: a file (its JSON) or a glob ([(pat
     "policy_step_screen": (RES, {"rows": E + "policy_step_screen/screen.jsonl"}, policy_step_screen),
     "reward_recovery": (RES, {"rows": E + "reward_recovery/reward_recovery.json"}, reward_recovery),
     "reward_transfer": (RES, {"transfer": E + "reward_transfer/reward_transfer.json"}, reward_transfer),
-    "tracks_reward_from": ("docs/reward.md", {"runs": E + "tracks_reward_from/fish8_N*/results.json"}, tracks_reward_from),
+    "reward_transfer_rendezvous": (
+        RES,
+        {"transfer": E + "reward_transfer_rendezvous/reward_transfer.json"},
+        reward_transfer_rendezvous,
+    ),
+    "tracks_reward_from": (
+        "docs/reward.md",
+        {"runs": E + "tracks_reward_from/fish8_N*/results.json"},
+        tracks_reward_from,
+    ),
 }
 DOCS = list(dict.fromkeys(t[0] for t in TABLES.values()))  # every file with a table, in TABLES' order
 MARKER = re.compile(r"<!-- report:([\w-]+) -->\n(.*?)<!-- /report:\1 -->", re.S)
