@@ -103,6 +103,7 @@ PINNED = {  # table: (digest of its files, date, machine) for files that record 
     ),
     "reward_transfer": ("b1d6864f8a1b", "2026-12-15", f"{DEV}, load average 6-12 from other jobs"),
     "tracks_reward_from": ("de3131e08ba4", "2026-12-22", DEV),
+    "reward_transfer_rendezvous": ("56286adad677", "2026-12-22", f"{DEV}, nothing else running but an 8 s test"),
 }
 RUN_DEFAULTS = {
     "agents": 10,
@@ -951,6 +952,34 @@ def reward_transfer_rendezvous(docs: dict):
     return text, cmd, None
 
 
+def transfer_headline(docs: dict):
+    """README: PS-PPO trained at N on the reward learned at N = 10, both scenarios, at the training density."""
+
+    def cells(rows, share):
+        at = {r["agents"]: r for r in rows if r["density_factor"] == 1}
+        return [share(at[n]) if n in at else "" for n in (10, 20, 50, 100)]
+
+    def vicsek(r):
+        lo, hi = r["random"]["mean"], r["expert"]["mean"]
+        seeds = [(x - lo) / (hi - lo) for x in r["ppo_on_learned_g"]["seed_means"]]
+        return f"{r['ppo_on_learned_g']['normalised']:.2f} (seeds {span(seeds, 2)})"
+
+    def rendezvous(r):
+        o = r["of_true_reward_expert"]
+        return f"{o['mean']:.2f} (seeds {span(o['seeds'], 2)})"
+
+    body = [
+        ["Vicsek", "the rule expert", *cells(docs["vicsek"]["rows"], vicsek)],
+        ["rendezvous", "PS-PPO on the true reward", *cells(docs["rendezvous"]["rows"], rendezvous)],
+    ]
+    text = md_table(["scenario", "reference (1)", "N = 10", "N = 20", "N = 50", "N = 100"], body, "llllll") + (
+        "\n\nPS-PPO trained from scratch at N on the frozen reward g learned at N = 10 (training density, 5 seeds), "
+        "normalised between random (0) and the expert at that N (1). At N = 100 PS-PPO on rendezvous's true reward "
+        "itself fails at this budget, hence a share above 1 ([docs/results.md](docs/results.md))."
+    )
+    return text, None, None
+
+
 def retrain_screen(docs: dict):
     """PS-PPO re-trained from scratch on the learned Vicsek reward, one row per screened setting."""
     cell = lambda r, k: " / ".join(f"{v:.2f}" for v in r[k]) if k in r else "–"  # noqa: E731
@@ -1337,6 +1366,14 @@ TABLES = {  # name: (the file it is in, {key: a file (its JSON) or a glob ([(pat
         RES,
         {"transfer": E + "reward_transfer_rendezvous/reward_transfer.json"},
         reward_transfer_rendezvous,
+    ),
+    "transfer_headline": (
+        "README.md",
+        {
+            "vicsek": E + "reward_transfer/reward_transfer.json",
+            "rendezvous": E + "reward_transfer_rendezvous/reward_transfer.json",
+        },
+        transfer_headline,
     ),
     "tracks_reward_from": (
         "docs/reward.md",
