@@ -27,6 +27,7 @@ def test_the_documents_with_tables_are_the_readme_docs_and_the_benchmarks_readme
         "benchmarks/README.md",
         "docs/method.md",
         "docs/results.md",
+        "docs/reward.md",
         "docs/sweeps.md",
         "docs/tracks.md",
     ]
