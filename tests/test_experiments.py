@@ -285,3 +285,22 @@ def test_a_group_run_that_replaces_only_some_cells_keeps_the_earlier_runs_timing
     # a run that recomputes every M of the earlier one replaces it: its cells are all gone
     pt.keep_group_timing(timings, "rendezvous_N5", {"total": {"wall_s": 800.0}}, [50, 80, 150])
     assert len(timings["earlier"]["rendezvous_N5"]) == 1
+
+
+def test_the_arena_reproduces_a_recording_step_by_step_and_observes_it_as_the_demonstrations_do(tmp_path):
+    from psairl_jax.tracks.synthetic import synthetic_school
+
+    tc = script("tracks_consistency")
+    data = tmp_path / "school.npy"
+    np.save(data, synthetic_school(n_animals=6, n_frames=200, fps=30.0, seed=2), allow_pickle=True)
+    out = tmp_path / "c.json"
+    assert tc.main(["--data", str(data), "--out", str(out)]) == 0
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["individuals"] == 6 and row["transitions"] > 300  # 6 x 70 % of 100 frames
+    # the recorded action from frame t gives frame t + 1 (unicycle, one sub-step), but where the box clips it
+    assert row["position_error"]["median"] < 1e-4
+    assert row["position_error"]["share_above_0.01"] <= row["action_box_clipped_share"] + 0.005
+    assert 0.0 < row["action_box_clipped_share"] < 0.05  # the 99th percentiles of v and |omega|
+    nxt = row["next_observation"]  # the arena's state after the step, observed as the demonstrations observe t + 1
+    assert nxt["own_speed_turn_p90_abs_difference"] == 0.0 and nxt["walls_median_abs_difference"] < 1e-5
+    assert nxt["neighbour_median_abs_difference"] < 1e-5

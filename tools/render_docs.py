@@ -103,6 +103,7 @@ PINNED = {  # table: (digest of its files, date, machine) for files that record 
     ),
     "reward_transfer": ("b1d6864f8a1b", "2026-12-15", f"{DEV}, load average 6-12 from other jobs"),
     "tracks_reward_from": ("de3131e08ba4", "2026-12-22", DEV),
+    "tracks_consistency": ("9f6660fc44b3", "2026-12-22", f"{DEV}, the scaling run beside it"),
     "reward_transfer_rendezvous": ("56286adad677", "2026-12-22", f"{DEV}, nothing else running but an 8 s test"),
 }
 RUN_DEFAULTS = {
@@ -980,6 +981,41 @@ def transfer_headline(docs: dict):
     return text, None, None
 
 
+def tracks_consistency(docs: dict):
+    """Each recording stepped by the arena with its own actions (experiments/screens/tracks_consistency.py)."""
+    rows = docs["report"]["rows"]
+    body = [
+        [
+            r["data"],
+            r["individuals"],
+            f"{r['transitions']:,}",
+            "body lengths" if r["units"] == "body_length" else "pixels",
+            f"{r['position_error']['median']:.1e}",
+            num(r["position_error"]["p99"], 3),
+            f"{100 * r['position_error']['share_above_0.01']:.1f} %",
+            f"{100 * r['action_box_clipped_share']:.1f} %",
+            f"{r['next_observation']['own_speed_turn_p90_abs_difference']:.0e}",
+            f"{r['next_observation']['neighbour_median_abs_difference']:.0e}",
+        ]
+        for r in rows
+    ]
+    head = [
+        "recording",
+        "N",
+        "transitions",
+        "units",
+        "position error: median",
+        "99th pct",
+        "> 0.01",
+        "actions clipped by the box",
+        "next obs: own (90th pct)",
+        "neighbours (median)",
+    ]
+    files = " ".join(f"--data {r['data']}" for r in rows)
+    cmd = f"`python experiments/screens/tracks_consistency.py {files} --out FILE` (fish100: `@32`, its frame rate)"
+    return md_table(head, body, "lrrlrrrrrr"), cmd, None
+
+
 def retrain_screen(docs: dict):
     """PS-PPO re-trained from scratch on the learned Vicsek reward, one row per screened setting."""
     cell = lambda r, k: " / ".join(f"{v:.2f}" for v in r[k]) if k in r else "–"  # noqa: E731
@@ -1367,6 +1403,7 @@ TABLES = {  # name: (the file it is in, {key: a file (its JSON) or a glob ([(pat
         {"transfer": E + "reward_transfer_rendezvous/reward_transfer.json"},
         reward_transfer_rendezvous,
     ),
+    "tracks_consistency": ("docs/tracks.md", {"report": E + "tracks/consistency.json"}, tracks_consistency),
     "transfer_headline": (
         "README.md",
         {
