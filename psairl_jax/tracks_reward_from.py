@@ -49,7 +49,7 @@ CHECK_EPISODES = 4  # rollouts per method for g's view of it
 
 class TracksSource(NamedTuple):
     """A finished tracks run: directory, tracks settings (dict), job dict, PS-AIRL TrainConfig,
-    the first seed, the recording's path and the first seed's fitted Vicsek rule."""
+    the first seed, the recording's path, the first seed's fitted Vicsek rule and the data's info."""
 
     path: str
     options: dict
@@ -58,6 +58,7 @@ class TracksSource(NamedTuple):
     seed: int
     data_path: str
     vicsek_fit: dict
+    data_info: dict  # results.json's data_info (v_max, omega_max, ...): the rebuilt arena is checked against it
 
 
 def _refuse(path: str, why: str):
@@ -106,10 +107,14 @@ def read_tracks_source(path: str, neighbours: int | None, data: str | None = Non
         recorded = results["data"]
     except (KeyError, IndexError, TypeError, ValueError):
         _refuse(path, "holds a results.json without its seeds, data path and fitted Vicsek rule")
+    rule = ("align_radius", "noise", "align_rate", "wall_range")
+    if not isinstance(fit, dict) or not all(isinstance(fit.get(k), (int, float)) for k in rule):
+        _refuse(path, "holds a results.json whose fitted Vicsek rule lacks " + ", ".join(rule))
     data_path = data or recorded
     if not isinstance(data_path, str) or not os.path.isfile(data_path):
         _refuse(path, f"was trained on the recording {data_path}, which is not a file here; pass --data FILE")
-    return TracksSource(path, saved["tracks"], saved["job"], cfg, seed, data_path, fit)
+    info = results.get("data_info") if isinstance(results.get("data_info"), dict) else {}
+    return TracksSource(path, saved["tracks"], saved["job"], cfg, seed, data_path, fit, info)
 
 
 def options_from_dict(d: dict):
@@ -182,6 +187,18 @@ def _restore_policy(source: TracksSource, airl_trainer):
     return runner
 
 
+def load_expert(source: TracksSource, env, params):
+    """The source's demonstrations as discriminator inputs (train.Expert: masked rows left out)."""
+    from psairl_jax import demos as demos_io
+    from psairl_jax.train import expert_from_demos
+
+    try:
+        demos = demos_io.load_demos(os.path.join(source.path, "demos.npz"), obs_size=env.obs_size)
+    except demos_io.DemosError as e:
+        _refuse(source.path, f"holds demonstrations that cannot be used ({str(e).rstrip('.')})")
+    return expert_from_demos(demos, params)
+
+
 def load_arena(source: TracksSource):
     """(TracksOptions, TracksData, env, params, held-out params) of the source's recording, rebuilt
     with the run's own settings; UsageError when the recording no longer gives the run's arena."""
@@ -199,6 +216,14 @@ def load_arena(source: TracksSource):
             f"was trained on {source.config.n_agents} individuals, but {source.data_path} gives {data.n_agents}",
         )
     env, params, test_params = build_arena(data, source.config.n_neighbours, options.episode_steps)
+    recorded = source.data_info
+    for name, value in (("v_max", float(params.v_max)), ("omega_max", float(params.omega_max))):
+        if name in recorded and not math.isclose(value, float(recorded[name]), rel_tol=1e-6):
+            _refuse(
+                source.path,
+                f"was trained on a recording with {name} {float(recorded[name]):.6g}, but {source.data_path} gives "
+                f"{value:.6g}: not the same recording",
+            )
     return options, data, env, params, test_params
 
 
@@ -218,7 +243,6 @@ def run_tracks_reward_from(
     """Train PS-PPO on the source's scaled g with `agents` fish in its arena and score it (module
     docstring); writes config.json, ppo_on_g/ (checkpoints, metrics.jsonl), learning_curve.png,
     summary.md and results.json (last) into `out`; returns the results."""
-    from psairl_jax import demos as demos_io
     from psairl_jax import exploit
     from psairl_jax.config import job_keys
     from psairl_jax.evaluate import expert_act, random_act
@@ -227,7 +251,7 @@ def run_tracks_reward_from(
     from psairl_jax.reward_from import REWARD, g_scale, learned_reward, reward_params
     from psairl_jax.tracks.data import track_positions
     from psairl_jax.tracks_pipeline import _compare, rollout_positions, statistics
-    from psairl_jax.train import Trainer, expert_from_demos
+    from psairl_jax.train import Trainer
 
     timings: dict[str, float] = {}
     t = time.perf_counter()
@@ -235,11 +259,7 @@ def run_tracks_reward_from(
     scfg = source.config
     airl_trainer = Trainer(scfg, env0, params0)
     source_runner = _restore_policy(source, airl_trainer)
-    try:
-        demos = demos_io.load_demos(os.path.join(source.path, "demos.npz"), obs_size=env0.obs_size)
-    except demos_io.DemosError as e:
-        _refuse(source.path, f"holds demonstrations that cannot be used ({str(e).rstrip('.')})")
-    expert = expert_from_demos(demos, params0)
+    expert = load_expert(source, env0, params0)
     disc = source_runner.disc_params
     scale = g_scale(airl_trainer, disc, expert.obs, expert.actions)
     keys = job_keys(seed)
@@ -284,12 +304,12 @@ def run_tracks_reward_from(
     steps = options.eval_steps or options.episode_steps
     k_starts, k_roll = jax.random.split(keys.eval)
     starts = jax.random.randint(k_starts, (eval_seeds * eval_episodes,), 0, test_params.starts.shape[0])
-    vic = test_params.replace(
-        **{k: source.vicsek_fit[k] for k in ("align_radius", "noise", "align_rate", "wall_range")}
-    )
+    det = bool(source.job.get("eval_deterministic", False))  # as the source's tracks job scored its policies
+    rule = ("align_radius", "noise", "align_rate", "wall_range")
+    vic = test_params.replace(**{k: source.vicsek_fit[k] for k in rule})
     acts = {
-        "ppo_on_learned_g": trainer.act_fn(runner.params, runner.norm),
-        "ps_airl": trainer.act_fn({"policy": source_runner.params["policy"]}, source_runner.norm),
+        "ppo_on_learned_g": trainer.act_fn(runner.params, runner.norm, det),
+        "ps_airl": trainer.act_fn({"policy": source_runner.params["policy"]}, source_runner.norm, det),
         "vicsek": expert_act(env, vic),
         "random": random_act(env, test_params),
     }
@@ -429,6 +449,13 @@ def check_args(job, args, out: str, max_iterations: int) -> None:
     source = read_tracks_source(args.reward_from, job.neighbours, args.data)
     _, _, env0, params0, test0 = load_arena(source)
     _restore_policy(source, Trainer(source.config, env0, params0))
+    load_expert(source, env0, params0)
+    frames = min(int(test0.starts.shape[0]), int(params0.starts.shape[0]))
+    if math.ceil(job.agents / env0.n_agents) > frames:  # group_starts draws from that many distinct frames
+        raise UsageError(
+            f"--agents {job.agents} needs more start frames than the recording has ({frames} of "
+            f"{env0.n_agents} individuals): at most {frames * env0.n_agents} agents"
+        )
     pcfg = ppo_config(source.config, job.agents, job.budget)
     try:
         pcfg.validate()

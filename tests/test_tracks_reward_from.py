@@ -130,6 +130,7 @@ def test_mismatched_inputs_for_a_tracks_source_are_refused(fish_run, tmp_path, c
     _refused(capsys, [*rf, "--density", "2"], tmp_path / "o2", "--density", "not read by --reward-from")
     _refused(capsys, [*rf, "--episode-steps", "10"], tmp_path / "o3", "--episode-steps", "not read")
     _refused(capsys, ["--scenario", "vicsek", "--reward-from", str(src)], tmp_path / "o4", "--scenario tracks")
+    _refused(capsys, [*rf, "--agents", "100000"], tmp_path / "o7", "at most")  # more than the start frames hold
     # the recording moved: named, with the flag that points to it
     moved = tmp_path / "moved"
     shutil.copytree(src, moved, ignore=shutil.ignore_patterns("ps_airl"))
@@ -142,3 +143,10 @@ def test_mismatched_inputs_for_a_tracks_source_are_refused(fish_run, tmp_path, c
     other = tmp_path / "other.npy"
     np.save(other, synthetic_school(n_animals=4, n_frames=240, fps=30.0, seed=3), allow_pickle=True)
     _refused(capsys, [*rf, "--data", str(other)], tmp_path / "o6", "trained on 6 individuals")
+    same_n = tmp_path / "same_n.npy"  # another school of 6: its action box gives it away
+    np.save(same_n, synthetic_school(n_animals=6, n_frames=240, fps=30.0, seed=4), allow_pickle=True)
+    _refused(capsys, [*rf, "--data", str(same_n)], tmp_path / "o8", "not the same recording")
+    (moved / "demos.npz").write_bytes(b"not an npz")
+    res["data"] = str(data)
+    (moved / "results.json").write_text(json.dumps(res))
+    _refused(capsys, ["--scenario", "tracks", "--reward-from", str(moved)], tmp_path / "o9", "demonstrations")

@@ -60,6 +60,7 @@ thread_policy = script("benchmarks/thread_policy.py")  # its table
 tracks_tables = script("experiments/tracks_tables.py")  # the tracks tables
 compare_paper = script("experiments/compare_paper.py")  # the paper's Tables I and II
 tracks_screen = script("experiments/screens/tracks_screen.py")  # the tracks screen's table
+tracks_scaling = script("experiments/tracks_scaling.py")  # the data-scaling tables
 
 DEV = "the 2-core development machine (no GPU)"
 SHARED = f"{DEV}, shared with other jobs (load average 4-9)"
@@ -1016,6 +1017,23 @@ def tracks_consistency(docs: dict):
     return md_table(head, body, "lrrlrrrrrr"), cmd, None
 
 
+def tracks_scaling_table(docs: dict):
+    """The synthetic schools' data-scaling cells (experiments/tracks_scaling.py), as its own scaling.md shows them."""
+    d = docs["scaling"]
+    rows = d["rows"]
+    text = tracks_scaling.markdown(rows).rstrip()
+    zones = tracks_scaling.zones_markdown(d.get("reward_zones", [])).rstrip()
+    cells = sorted({(r["model"], r["animals"], r["frames"]) for r in rows})
+    models = ",".join(dict.fromkeys(c[0] for c in cells))
+    animals = ",".join(str(a) for a in sorted({c[1] for c in cells}))
+    frames = ",".join(str(f) for f in sorted({c[2] for c in cells}))
+    cmd = (
+        f"`python experiments/tracks_scaling.py --out experiments/results/tracks/scaling --models {models} "
+        f"--animals {animals} --frames {frames} --seeds 3`"
+    )
+    return text + ("\n\n" + zones if zones else ""), cmd, None
+
+
 def retrain_screen(docs: dict):
     """PS-PPO re-trained from scratch on the learned Vicsek reward, one row per screened setting."""
     cell = lambda r, k: " / ".join(f"{v:.2f}" for v in r[k]) if k in r else "–"  # noqa: E731
@@ -1403,6 +1421,7 @@ TABLES = {  # name: (the file it is in, {key: a file (its JSON) or a glob ([(pat
         {"transfer": E + "reward_transfer_rendezvous/reward_transfer.json"},
         reward_transfer_rendezvous,
     ),
+    "tracks_scaling": ("docs/tracks.md", {"scaling": E + "tracks/scaling/scaling.json"}, tracks_scaling_table),
     "tracks_consistency": ("docs/tracks.md", {"report": E + "tracks/consistency.json"}, tracks_consistency),
     "transfer_headline": (
         "README.md",
