@@ -247,8 +247,8 @@ def run_tracks_reward_from(
     from psairl_jax.config import job_keys
     from psairl_jax.evaluate import expert_act, random_act
     from psairl_jax.io import atomic_write, write_json
+    from psairl_jax.learned_reward import REWARD, g_scale, learned_reward, reward_params
     from psairl_jax.loop import train_run
-    from psairl_jax.reward_from import REWARD, g_scale, learned_reward, reward_params
     from psairl_jax.tracks.data import track_positions
     from psairl_jax.tracks_pipeline import _compare, rollout_positions, statistics
     from psairl_jax.train import Trainer
@@ -443,7 +443,7 @@ def check_args(job, args, out: str, max_iterations: int) -> None:
     """`run.check_job` for a tracks --reward-from: the recording re-read into the run's arena, the
     model restored, the PS-PPO config built, and a --resume compared with the run's settings."""
     from psairl_jax.config import job_keys
-    from psairl_jax.reward_from import check_budget_and_resume
+    from psairl_jax.learned_reward import check_budget_and_resume
     from psairl_jax.train import Trainer
 
     source = read_tracks_source(args.reward_from, job.neighbours, args.data)
