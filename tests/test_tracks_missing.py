@@ -297,3 +297,22 @@ def test_turning_side_of_animals_circling_left_and_of_policies_turning_each_way(
         turns = jax.jit(lambda w=w: simulate_turns(env, params, replay, pairs.frames, pairs.horizon, const(w)))()
         assert turns.shape == pairs.ok.shape
         assert accuracy(turns, pairs) == pytest.approx(want)
+
+
+def test_nearest_neighbour_distances_count_only_the_columns_present_in_each_frame():
+    from psairl_jax.tracks.stats import _nn_distances
+
+    nan = np.nan
+    # 3 frames x 5 columns (tracks): most columns absent in most frames, as after splitting at breaks
+    p = np.array(
+        [
+            [[0, 0], [3, 4], [nan, nan], [nan, nan], [0, 1]],  # 3 present: 1, 5, 1
+            [[nan, nan], [nan, nan], [2, 0], [nan, nan], [nan, nan]],  # 1 present: no distance
+            [[nan, nan], [1, 1], [nan, nan], [1, 3], [nan, nan]],  # 2 present: 2, 2
+        ],
+        dtype=np.float64,
+    )
+    ok = np.isfinite(p[..., 0])
+    # in (frame, column) order; frame 0: column 1 is 5 from column 0 and sqrt(9 + 9) from column 4
+    np.testing.assert_allclose(_nn_distances(p, ok), [1.0, min(5.0, np.sqrt(18.0)), 1.0, 2.0, 2.0])
+    assert _nn_distances(p[1:2], ok[1:2]).size == 0
