@@ -104,7 +104,7 @@ PINNED = {  # table: (digest of its files, date, machine) for files that record 
     ),
     "reward_transfer": ("b1d6864f8a1b", "2026-12-15", f"{DEV}, load average 6-12 from other jobs"),
     "tracks_reward_from": ("de3131e08ba4", "2026-12-22", DEV),
-    "tracks_scaling": ("4914dd464240", "2026-12-22", f"{DEV}, tests and other runs beside it at times"),
+    "tracks_scaling": ("56a96870f21a", "2026-12-22", f"{DEV}, tests and other runs beside it at times"),
     "tracks_consistency": ("9f6660fc44b3", "2026-12-22", f"{DEV}, the scaling run beside it"),
     "reward_transfer_rendezvous": ("56286adad677", "2026-12-22", f"{DEV}, nothing else running but an 8 s test"),
 }
