@@ -150,7 +150,7 @@ def statistics(trajectories, dt: float) -> dict[str, np.ndarray]:
     return pooled_statistics(trajectories, dt)
 
 
-def _compare(real: dict, sims: dict) -> tuple[dict, dict, dict, list]:
+def compare_statistics(real: dict, sims: dict) -> tuple[dict, dict, dict, list]:
     """swarm_stats.compare on the statistics every sample has values for (others are listed as dropped)."""
     usable = [k for k in real if real[k].size and all(s[k].size for s in sims.values())]
     dropped = [k for k in real if k not in usable]
@@ -197,7 +197,7 @@ def fit_vicsek(
     sims = {"random": statistics(list(np.asarray(rand, np.float64)), dt)}
     for i in range(len(grid)):
         sims[str(i)] = statistics(list(pos[i]), dt)
-    _, _, mean, _ = _compare(train_stats, sims)
+    _, _, mean, _ = compare_statistics(train_stats, sims)
     scores = [mean[str(i)] for i in range(len(grid))]
     best = int(np.nanargmin(scores))
     names = ("align_radius", "noise", "align_rate", "wall_range")
@@ -346,7 +346,7 @@ def _seed_run(s: _Job, seed: int, *, resume: bool, progress: bool, log) -> tuple
         pos = np.asarray(run(), np.float64)
         first[name] = pos[0]
         stats[name] = statistics(list(pos[1:]), dt)
-    distances, normalised, mean_norm, dropped = _compare(s.real_stats, stats)
+    distances, normalised, mean_norm, dropped = compare_statistics(s.real_stats, stats)
     timings["evaluate"] = time.perf_counter() - t
 
     t = time.perf_counter()

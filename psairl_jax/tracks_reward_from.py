@@ -250,7 +250,7 @@ def run_tracks_reward_from(
     from psairl_jax.learned_reward import REWARD, g_scale, learned_reward, reward_params
     from psairl_jax.loop import train_run
     from psairl_jax.tracks.data import track_positions
-    from psairl_jax.tracks_pipeline import _compare, rollout_positions, statistics
+    from psairl_jax.tracks_pipeline import compare_statistics, rollout_positions, statistics
     from psairl_jax.train import Trainer
 
     timings: dict[str, float] = {}
@@ -343,7 +343,7 @@ def run_tracks_reward_from(
         "dropped_statistics": [],
     }
     if agents == data.n_agents:  # a group of the recording's size: how far from the recording
-        distances, normalised, mean_norm, dropped = _compare(recorded, stats)
+        distances, normalised, mean_norm, dropped = compare_statistics(recorded, stats)
         results.update(
             distances=distances,
             normalised_distances=normalised,
