@@ -447,26 +447,8 @@ def run_from_args(job, args, out: str) -> dict:
     import sys
 
     log = (lambda *a, **k: None) if args.no_progress else (lambda m: print(m, file=sys.stderr))
-    if job.scenario == "tracks":
-        from psairl_jax.tracks_reward_from import read_tracks_source, run_tracks_reward_from
-
-        return run_tracks_reward_from(
-            read_tracks_source(args.reward_from, job.neighbours, args.data),
-            out,
-            agents=job.agents,
-            seed=job.seed,
-            budget=job.budget,
-            eval_seeds=job.eval_seeds,
-            eval_episodes=job.eval_episodes,
-            checkpoint_every=job.checkpoint_every,
-            resume=args.resume,
-            log=log,
-        )
-    return run_reward_from(
-        load_source(args.reward_from, job.scenario, job.neighbours),
-        out,
+    shared = dict(
         agents=job.agents,
-        density=1.0 if args.density is None else float(args.density),
         seed=job.seed,
         budget=job.budget,
         eval_seeds=job.eval_seeds,
@@ -475,3 +457,9 @@ def run_from_args(job, args, out: str) -> dict:
         resume=args.resume,
         log=log,
     )
+    if job.scenario == "tracks":
+        from psairl_jax.tracks_reward_from import read_tracks_source, run_tracks_reward_from
+
+        return run_tracks_reward_from(read_tracks_source(args.reward_from, job.neighbours, args.data), out, **shared)
+    density = 1.0 if args.density is None else float(args.density)
+    return run_reward_from(load_source(args.reward_from, job.scenario, job.neighbours), out, density=density, **shared)
